@@ -1,0 +1,241 @@
+"""The ``marl-ribppo`` command.
+
+Heavy modules (highway-env, torch, cvxpy) are imported inside the command that needs them,
+so ``marl-ribppo --help`` and argument errors are instant.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+
+def _add_simulate(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "simulate",
+        help="run scripted episodes and print per-episode metrics",
+        description="Run episodes with a scripted ego and the scenario's HDV policies; print "
+        "distance, mean speed, collisions and lane changes per episode.",
+    )
+    p.add_argument(
+        "--scenario", default="normal", help="shipped scenario name or TOML path (default: normal)"
+    )
+    p.add_argument("--episodes", type=int, default=3, help="number of episodes (default: 3)")
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="seed of the first episode; episode k uses seed+k (default: 0)",
+    )
+    p.add_argument(
+        "--ego",
+        default="idle",
+        choices=("idle", "random"),
+        help="scripted ego: 'idle' keeps its lane at the MPC's desired speed, 'random' draws meta-actions",
+    )
+    p.add_argument(
+        "--hdv-policy", default=None, help="override every HDV's policy (e.g. idm, cut_in)"
+    )
+    p.add_argument(
+        "--max-cycles",
+        type=int,
+        default=None,
+        help="truncate episodes after this many policy steps",
+    )
+    p.add_argument(
+        "--gif", type=Path, default=None, help="write the first episode as an animated GIF"
+    )
+    p.add_argument("--json", type=Path, default=None, help="also write the metrics as JSON")
+    p.set_defaults(func=cmd_simulate)
+
+
+def _positive(name: str, value: int) -> None:
+    if value < 1:
+        raise SystemExit(f"marl-ribppo: error: {name} must be >= 1, got {value}")
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    _positive("--episodes", args.episodes)
+    import numpy as np
+
+    from marl_ribppo.actions import Action
+    from marl_ribppo.env.parallel import EGO, HighwayParallelEnv
+
+    env = HighwayParallelEnv(
+        args.scenario,
+        hdv_policy=args.hdv_policy,
+        max_cycles=args.max_cycles,
+        render_mode="rgb_array" if args.gif else None,
+    )
+    rows: list[dict[str, Any]] = []
+    frames: list[Any] = []
+    header = f"{'episode':>7} {'seed':>5} {'steps':>5} {'time_s':>6} {'distance_m':>10} {'mean_speed':>10} {'collisions':>10} {'lane_changes':>12} {'goal':>5}"
+    print(
+        f"scenario {env.config.name}: {len(env.config.hdv)} HDVs, agents {env.possible_agents}, ego {args.ego}"
+    )
+    print(header)
+    for k in range(args.episodes):
+        seed = args.seed + k
+        rng = np.random.default_rng(seed)
+        env.reset(seed=seed)
+        record = args.gif is not None and k == 0
+        if record:
+            frames.append(env.render())
+        while env.agents:
+            actions: dict[str, Any] = {}
+            for agent in env.agents:
+                if agent == EGO and args.ego == "idle" and not env.is_continuous(EGO):
+                    actions[agent] = int(Action.IDLE)
+                elif agent == EGO and args.ego == "idle":
+                    actions[agent] = np.zeros(2, dtype=np.float32)
+                else:
+                    space = env.action_space(agent)
+                    if hasattr(space, "n"):
+                        actions[agent] = int(rng.integers(space.n))
+                    else:
+                        actions[agent] = rng.uniform(-1, 1, size=2).astype(np.float32)
+            env.step(actions)
+            if record:
+                frames.append(env.render())
+        summary = env.episode_summary()
+        summary = {"episode": k, "seed": seed, **summary}
+        rows.append(summary)
+        print(
+            f"{k:>7} {seed:>5} {summary['steps']:>5} {summary['time_s']:>6.1f} {summary['distance_m']:>10.1f} "
+            f"{summary['mean_speed']:>10.2f} {summary['collisions']:>10} {summary['lane_changes']:>12} "
+            f"{'yes' if summary['goal_reached'] else 'no':>5}"
+        )
+    n = len(rows)
+    mean = {
+        key: sum(float(r[key]) for r in rows) / n
+        for key in ("distance_m", "mean_speed", "collisions", "lane_changes")
+    }
+    print(
+        f"{'mean':>7} {'':>5} {'':>5} {'':>6} {mean['distance_m']:>10.1f} {mean['mean_speed']:>10.2f} "
+        f"{mean['collisions']:>10.2f} {mean['lane_changes']:>12.2f}"
+    )
+    if args.gif is not None:
+        import imageio.v2 as imageio
+
+        args.gif.parent.mkdir(parents=True, exist_ok=True)
+        imageio.mimsave(args.gif, frames, duration=1000 / env.metadata["render_fps"], loop=0)
+        print(f"wrote {args.gif} ({len(frames)} frames)")
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(
+            json.dumps({"scenario": env.config.name, "episodes": rows, "mean": mean}, indent=2)
+        )
+        print(f"wrote {args.json}")
+    env.close()
+    return 0
+
+
+def _add_scenarios(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "scenarios",
+        help="list the shipped scenarios, or validate a scenario file",
+        description="Without arguments, list the shipped scenarios. 'validate FILE' checks a file.",
+    )
+    p.add_argument("action", nargs="?", choices=("list", "validate"), default="list")
+    p.add_argument("file", nargs="?", type=Path, help="scenario file for 'validate'")
+    p.set_defaults(func=cmd_scenarios)
+
+
+def cmd_scenarios(args: argparse.Namespace) -> int:
+    from marl_ribppo.scenario import ScenarioError, list_scenarios, load_scenario
+
+    if args.action == "validate":
+        if args.file is None:
+            print("marl-ribppo: error: 'scenarios validate' needs a FILE", file=sys.stderr)
+            return 2
+        try:
+            config = load_scenario(
+                str(args.file) if str(args.file).endswith(".toml") else f"./{args.file}"
+            )
+        except ScenarioError as exc:
+            print(f"invalid: {exc}", file=sys.stderr)
+            return 1
+        agents = 1 + len(config.external_hdvs)
+        print(
+            f"ok: {args.file}: scenario {config.name!r}, {config.lane_count} lanes, {len(config.hdv)} HDVs, {agents} agent(s)"
+        )
+        return 0
+    for name, path in list_scenarios().items():
+        config = load_scenario(path.as_posix())
+        policies = ",".join(sorted({h.policy for h in config.hdv})) or "-"
+        print(f"{name:<12} {len(config.hdv)} HDVs  [{policies}]  {config.description}")
+    return 0
+
+
+def _add_bench(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "bench",
+        help="measure speed against reference implementations in the same run",
+        description="Benchmarks print ratios against a reference measured in the same run.",
+    )
+    p.add_argument("target", choices=("env",), help="what to benchmark")
+    p.add_argument(
+        "--steps", type=int, default=400, help="policy steps per measurement (default: 400)"
+    )
+    p.add_argument(
+        "--scenario", default="normal", help="scenario whose road and traffic are measured"
+    )
+    p.add_argument(
+        "--repeats",
+        type=int,
+        default=3,
+        help="repeat each measurement, report the best (default: 3)",
+    )
+    p.add_argument("--json", type=Path, default=None, help="also write the table as JSON")
+    p.set_defaults(func=cmd_bench)
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    _positive("--steps", args.steps)
+    _positive("--repeats", args.repeats)
+    from marl_ribppo import bench
+
+    table = bench.bench_env(args.scenario, steps=args.steps, repeats=args.repeats)
+    print(bench.format_table(table))
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(table, indent=2))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="marl-ribppo",
+        description="Safe multi-agent highway driving: simulate scenarios, benchmark the env.",
+    )
+    from marl_ribppo import __version__
+
+    parser.add_argument("--version", action="version", version=f"marl-ribppo {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    _add_simulate(sub)
+    _add_scenarios(sub)
+    _add_bench(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    from marl_ribppo.config import ConfigError
+
+    try:
+        return int(args.func(args))
+    except ConfigError as exc:
+        print(f"marl-ribppo: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

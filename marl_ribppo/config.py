@@ -1,0 +1,219 @@
+"""Loading plain dicts (parsed TOML) into frozen dataclasses, with one-line errors.
+
+Every parameter set of the project is a frozen dataclass whose fields carry their bounds in
+``field(metadata=...)``. `from_mapping` builds one from a mapping and reports the first
+problem as a single `ConfigError` line naming where it is: an unknown key (with the nearest
+valid key), a value of the wrong type, or a value out of range.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import math
+import types
+import typing
+from collections.abc import Mapping
+from typing import Any, TypeVar, Union, get_args, get_origin
+
+T = TypeVar("T")
+
+
+class ConfigError(ValueError):
+    """A configuration value is malformed; the message names the key and the problem."""
+
+
+def param(
+    default: Any = dataclasses.MISSING,
+    *,
+    lo: float | None = None,
+    hi: float | None = None,
+    lo_open: bool = False,
+    choices: tuple[Any, ...] | None = None,
+    unit: str = "",
+    default_factory: Any = dataclasses.MISSING,
+) -> Any:
+    """A dataclass field with bounds checked by `check_bounds` (and by `from_mapping`)."""
+    metadata = {"lo": lo, "hi": hi, "lo_open": lo_open, "choices": choices, "unit": unit}
+    if default_factory is not dataclasses.MISSING:
+        return dataclasses.field(default_factory=default_factory, metadata=metadata)
+    return dataclasses.field(default=default, metadata=metadata)
+
+
+def _range_text(meta: Mapping[str, Any]) -> str:
+    lo, hi = meta.get("lo"), meta.get("hi")
+    unit = f" {meta['unit']}" if meta.get("unit") else ""
+    if lo is not None and hi is not None:
+        left = "(" if meta.get("lo_open") else "["
+        return f"in {left}{lo}, {hi}]{unit}"
+    if lo is not None:
+        return f"{'>' if meta.get('lo_open') else '>='} {lo}{unit}"
+    return f"<= {hi}{unit}"
+
+
+def _check_number(where: str, value: float, meta: Mapping[str, Any]) -> None:
+    lo, hi = meta.get("lo"), meta.get("hi")
+    if lo is None and hi is None:
+        if isinstance(value, float) and not math.isfinite(value):
+            raise ConfigError(f"{where}: must be a finite number, got {value}")
+        return
+    bad = math.isnan(value)
+    if lo is not None:
+        bad = bad or (value <= lo if meta.get("lo_open") else value < lo)
+    if hi is not None:
+        bad = bad or value > hi
+    if bad:
+        raise ConfigError(f"{where}: must be {_range_text(meta)}, got {value}")
+
+
+def check_bounds(obj: Any, where: str | None = None) -> None:
+    """Check every bounded field of a dataclass instance (call it from ``__post_init__``)."""
+    prefix = where or type(obj).__name__
+    for f in dataclasses.fields(obj):
+        meta = f.metadata
+        value = getattr(obj, f.name)
+        if meta.get("choices") is not None and value not in meta["choices"]:
+            options = ", ".join(repr(c) for c in meta["choices"])
+            raise ConfigError(f"{prefix}.{f.name}: must be one of {options}, got {value!r}")
+        if meta.get("lo") is None and meta.get("hi") is None:
+            continue
+        values = value if isinstance(value, tuple) else (value,)
+        for v in values:
+            if isinstance(v, int | float) and not isinstance(v, bool):
+                _check_number(f"{prefix}.{f.name}", float(v), meta)
+
+
+def nearest_key(key: str, valid: list[str]) -> str:
+    """' (did you mean X?)' for the closest valid key, or ''."""
+    match = difflib.get_close_matches(key, valid, n=1, cutoff=0.5)
+    return f"; did you mean {match[0]!r}?" if match else f"; valid keys: {', '.join(sorted(valid))}"
+
+
+def _type_name(tp: Any) -> str:
+    if tp is float:
+        return "a number"
+    if tp is int:
+        return "an integer"
+    if tp is bool:
+        return "true or false"
+    if tp is str:
+        return "a string"
+    return getattr(tp, "__name__", str(tp))
+
+
+def _convert(where: str, value: Any, tp: Any, meta: Mapping[str, Any]) -> Any:
+    origin = get_origin(tp)
+    if origin in (Union, types.UnionType):
+        members = [a for a in get_args(tp) if a is not type(None)]
+        if value is None and len(members) < len(get_args(tp)):
+            return None
+        errors = []
+        for arg in members:
+            try:
+                return _convert(where, value, arg, meta)
+            except ConfigError as exc:
+                errors.append(str(exc))
+        raise ConfigError(errors[0])
+    if tp is Any:
+        return value
+    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
+        if isinstance(value, tp):
+            return value
+        if not isinstance(value, Mapping):
+            raise ConfigError(f"{where}: must be a table, got {type(value).__name__} {value!r}")
+        return from_mapping(tp, value, where)
+    if origin is tuple:
+        args: tuple[Any, ...] = get_args(tp)
+        if not isinstance(value, list | tuple):
+            if len(args) == 2 and args[1] is not Ellipsis and args[0] is args[1] is float:
+                # A scalar where a [low, high] range is expected: a fixed value.
+                number = _convert(where, value, float, meta)
+                return (number, number)
+            raise ConfigError(f"{where}: must be a list, got {type(value).__name__} {value!r}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_convert(f"{where}[{i}]", v, args[0], meta) for i, v in enumerate(value))
+        if len(value) != len(args):
+            raise ConfigError(f"{where}: must have {len(args)} entries, got {len(value)}")
+        out = tuple(
+            _convert(f"{where}[{i}]", v, a, meta)
+            for i, (v, a) in enumerate(zip(value, args, strict=True))
+        )
+        if len(args) == 2 and args[0] is args[1] is float and out[0] > out[1]:
+            raise ConfigError(f"{where}: range [low, high] has low > high: {list(value)}")
+        return out
+    if origin is dict or tp is dict:
+        if not isinstance(value, Mapping):
+            raise ConfigError(f"{where}: must be a table, got {type(value).__name__} {value!r}")
+        return dict(value)
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(
+                f"{where}: must be true or false, got {type(value).__name__} {value!r}"
+            )
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            if isinstance(value, float) and value.is_integer():
+                value = int(value)
+            else:
+                raise ConfigError(
+                    f"{where}: must be an integer, got {type(value).__name__} {value!r}"
+                )
+        _check_number(where, float(value), meta)
+        return int(value)
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"{where}: must be a number, got {type(value).__name__} {value!r}")
+        _check_number(where, float(value), meta)
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where}: must be a string, got {type(value).__name__} {value!r}")
+        if meta.get("choices") is not None and value not in meta["choices"]:
+            options = ", ".join(repr(c) for c in meta["choices"])
+            raise ConfigError(f"{where}: must be one of {options}, got {value!r}")
+        return value
+    if isinstance(tp, type) and isinstance(value, tp):
+        return value
+    raise ConfigError(f"{where}: must be {_type_name(tp)}, got {type(value).__name__} {value!r}")
+
+
+def from_mapping(cls: type[T], data: Mapping[str, Any], where: str = "") -> T:
+    """Build the dataclass ``cls`` from ``data``, checking keys, types and bounds."""
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{where or cls.__name__}: must be a table, got {type(data).__name__}")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}  # type: ignore[arg-type]
+    kwargs: dict[str, Any] = {}
+    for key, value in data.items():
+        here = f"{where}.{key}" if where else str(key)
+        if key not in fields:
+            raise ConfigError(f"{here}: unknown key {key!r}{nearest_key(str(key), list(fields))}")
+        kwargs[key] = _convert(here, value, hints[key], fields[key].metadata)
+    try:
+        return cls(**kwargs)
+    except ConfigError as exc:
+        # Messages from __post_init__ name the field relative to the table: prefix the table.
+        text = str(exc)
+        raise ConfigError(
+            f"{where}.{text}" if where and not text.startswith(where) else text
+        ) from None
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"{where or cls.__name__}: {exc}") from None
+
+
+def to_mapping(obj: Any) -> Any:
+    """The inverse of `from_mapping`: nested dicts, lists and scalars (TOML-compatible)."""
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        out = {}
+        for f in dataclasses.fields(obj):
+            value = getattr(obj, f.name)
+            if value is None:
+                continue
+            out[f.name] = to_mapping(value)
+        return out
+    if isinstance(obj, tuple | list):
+        return [to_mapping(v) for v in obj]
+    if isinstance(obj, Mapping):
+        return {k: to_mapping(v) for k, v in obj.items()}
+    return obj

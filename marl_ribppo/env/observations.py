@@ -1,0 +1,66 @@
+"""Kinematics observations in numpy: a flat float32 vector per agent.
+
+For the observing vehicle (row r) and its K nearest other vehicles within the perception
+range (Euclidean distance between centres; ties broken by row), one row of six features
+each, flattened to a vector of length ``(K + 1) * 6``::
+
+    self row:  [1, y / road_width, vx / v_scale, vy / v_scale, heading / pi, lane / (lanes - 1)]
+    other row: [presence, dx / x_scale, dy / road_width, dvx / v_scale, dvy / v_scale, dlane / (lanes - 1)]
+
+Offsets are *other minus self* (highway-env's Kinematics convention; note that the risk
+field uses the opposite, self minus other). Every feature is clipped to [-1, 1]; missing
+vehicles are all-zero rows (presence 0). Crashed vehicles stay observable obstacles.
+The flat layout keeps RLlib and other consumers that reject 2-D Box spaces working.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from gymnasium import spaces
+
+from marl_ribppo.scenario import ObservationConfig
+from marl_ribppo.state import TrafficState
+
+FEATURES = ("presence", "x", "y", "vx", "vy", "lane")
+
+
+class KinematicsObservation:
+    """Builds the kinematics vector of any row of a `TrafficState`."""
+
+    def __init__(self, config: ObservationConfig, lane_count: int, lane_width: float) -> None:
+        self.config = config
+        self.k = config.vehicles_count
+        self.road_width = lane_count * lane_width
+        self.lane_norm = float(max(lane_count - 1, 1))
+        self.shape = ((self.k + 1) * len(FEATURES),)
+
+    def space(self) -> spaces.Box:
+        return spaces.Box(low=-1.0, high=1.0, shape=self.shape, dtype=np.float32)
+
+    def observe(self, state: TrafficState, row: int) -> np.ndarray:
+        c = self.config
+        out = np.zeros((self.k + 1, len(FEATURES)), dtype=np.float64)
+        out[0] = (
+            1.0,
+            state.y[row] / self.road_width,
+            state.vx[row] / c.v_scale,
+            state.vy[row] / c.v_scale,
+            state.heading[row] / np.pi,
+            state.lane[row] / self.lane_norm,
+        )
+        dx = state.x - state.x[row]
+        dy = state.y - state.y[row]
+        dist = np.hypot(dx, dy)
+        dist[row] = np.inf
+        visible = np.flatnonzero(dist <= c.perception_range)
+        if visible.size:
+            order = visible[np.argsort(dist[visible], kind="stable")][: self.k]
+            m = order.size
+            out[1 : m + 1, 0] = 1.0
+            out[1 : m + 1, 1] = dx[order] / c.x_scale
+            out[1 : m + 1, 2] = dy[order] / self.road_width
+            out[1 : m + 1, 3] = (state.vx[order] - state.vx[row]) / c.v_scale
+            out[1 : m + 1, 4] = (state.vy[order] - state.vy[row]) / c.v_scale
+            out[1 : m + 1, 5] = (state.lane[order] - state.lane[row]) / self.lane_norm
+        np.clip(out, -1.0, 1.0, out=out)
+        return out.reshape(-1).astype(np.float32)

@@ -1,0 +1,488 @@
+"""The multi-agent highway: a PettingZoo ``ParallelEnv`` whose agents are the ego and HDVs.
+
+Agents
+    ``ego_0`` always; ``hdv_<i>`` for every HDV ``i`` of the scenario whose policy is
+    ``external`` (its row in `TrafficState` is ``i + 1``, so names stay stable whichever
+    HDVs are agents). Other HDVs are driven by their scripted or learned policy.
+
+Actions
+    ``Discrete(5)`` meta-actions (`marl_ribppo.Action`) by default, or a normalised
+    ``Box(-1, 1, (2,))`` (acceleration in [-5, 5] m/s^2, steering in [-pi/4, pi/4] rad) for
+    the ego (``ego.action = "continuous"``) or the HDV agents (``hdv_action``). The ego's
+    meta-actions move the target speed (FASTER/SLOWER, by ``ego.speed_step``) and the
+    target lane of a longitudinal MPC (cvxpy, re-solved each policy step) and of
+    highway-env's lane controller; a continuous ego action bypasses the MPC.
+
+Observations
+    A flat float32 kinematics vector per agent (see `marl_ribppo.env.observations`).
+
+Rewards, terminations, truncations
+    Per agent: ``speed_weight * clip((v - v_low) / (v_high - v_low), 0, 1)`` minus
+    ``collision_penalty`` on a crash. A crashed vehicle is terminated, leaves ``agents``
+    after that step, and stays on the road as a stopped obstacle. The ego reaching
+    ``goal_distance`` is a termination with ``infos["ego_0"]["goal_reached"] = True``.
+    When the ego terminates every other agent is truncated; ``duration`` or ``max_cycles``
+    running out truncates everyone.
+
+Determinism
+    Every random draw comes from one generator seeded by ``reset(seed=...)`` (or by the
+    constructor's ``seed`` for the first reset without one): same seed, same trajectory.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from typing import Any, ClassVar
+
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+
+from marl_ribppo.actions import Action
+from marl_ribppo.env.backend import AGENT_HDV_COLOR, HighwayBackend, Spawn
+from marl_ribppo.env.mpc import LongitudinalMPC
+from marl_ribppo.env.observations import KinematicsObservation
+from marl_ribppo.env.policies import (
+    EXTERNAL,
+    Accelerate,
+    Command,
+    Control,
+    HDVPolicy,
+    IDMParams,
+    LearnedPolicy,
+    Meta,
+    PolicyContext,
+    make_policy,
+    policy_names,
+)
+from marl_ribppo.scenario import ScenarioConfig, ScenarioError, load_scenario
+from marl_ribppo.selection import NO_VEHICLE, neighbours
+from marl_ribppo.state import TrafficState
+
+EGO = "ego_0"
+ACCEL_RANGE = 5.0  # [m/s^2] continuous actions map [-1, 1] to [-5, 5] (highway-env's range)
+STEER_RANGE = math.pi / 4  # [rad] continuous actions map [-1, 1] to [-pi/4, pi/4]
+STATE_FIELDS = 10  # columns of TrafficState.as_array()
+
+HDVPolicySpec = str | Callable[[np.ndarray], Any] | LearnedPolicy | None
+
+
+def hdv_agent_name(index: int) -> str:
+    """Agent name of HDV ``index`` of the scenario (row ``index + 1``)."""
+    return f"hdv_{index}"
+
+
+class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
+    """See the module docstring. Build it with `parallel_env`."""
+
+    metadata: ClassVar[dict[str, Any]] = {
+        "render_modes": ["human", "rgb_array"],
+        "name": "marl_ribppo_highway_v0",
+        "is_parallelizable": True,
+        "render_fps": 2,
+    }
+
+    def __init__(
+        self,
+        scenario: str | ScenarioConfig | Mapping[str, Any] = "normal",
+        *,
+        hdv_policy: HDVPolicySpec = None,
+        seed: int | None = None,
+        max_cycles: int | None = None,
+        render_mode: str | None = None,
+        **overrides: Any,
+    ) -> None:
+        config = load_scenario(scenario, **overrides)
+        learned: LearnedPolicy | None = None
+        if isinstance(hdv_policy, str):
+            if hdv_policy not in policy_names():
+                raise ScenarioError(
+                    f"hdv_policy: unknown HDV policy {hdv_policy!r}; known: {', '.join(policy_names())}"
+                )
+            config = config.with_hdv_policy(hdv_policy)
+        elif isinstance(hdv_policy, LearnedPolicy):
+            learned = hdv_policy
+        elif callable(hdv_policy):
+            learned = LearnedPolicy(hdv_policy)
+        elif hdv_policy is not None:
+            raise TypeError(
+                f"hdv_policy must be a policy name, a callable observation -> action, or None; "
+                f"got {hdv_policy!r}"
+            )
+        if learned is not None:
+            config = config.with_hdv_policy("idm")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}"
+            )
+        if max_cycles is not None and (not isinstance(max_cycles, int) or max_cycles < 1):
+            raise ValueError(f"max_cycles must be a positive integer or None, got {max_cycles!r}")
+        if seed is not None and not isinstance(seed, int | np.integer):
+            raise TypeError(f"seed must be an integer or None, got {seed!r}")
+
+        self.config = config
+        self.render_mode = render_mode
+        self.max_cycles = max_cycles
+        self._initial_seed = None if seed is None else int(seed)
+        self._rng: np.random.Generator | None = None
+
+        external = config.external_hdvs
+        self.possible_agents = [EGO] + [hdv_agent_name(i) for i in external]
+        self.agents: list[str] = []
+        self._row = {EGO: 0} | {hdv_agent_name(i): i + 1 for i in external}
+        self._policies: dict[int, HDVPolicy] = {}
+        for i, hdv in enumerate(config.hdv):
+            if hdv.policy == EXTERNAL:
+                continue
+            policy = learned if learned is not None else make_policy(hdv.policy, hdv.params)
+            self._policies[i + 1] = policy
+        if learned is not None:
+            learned.action_to_command = self._hdv_command
+
+        obs = KinematicsObservation(config.observation, config.lane_count, config.lane_width)
+        self._observer = obs
+        self._observation_space = {a: obs.space() for a in self.possible_agents}
+        self._action_space = {
+            a: self._make_action_space(self.is_continuous(a)) for a in self.possible_agents
+        }
+        n = 1 + len(config.hdv)
+        self.state_space = spaces.Box(-1e6, 1e6, shape=(n * STATE_FIELDS,), dtype=np.float32)
+
+        self._backend = HighwayBackend(
+            config.lane_count,
+            config.lane_width,
+            config.road_length,
+            config.speed_limit,
+            config.simulation_frequency,
+        )
+        self._mpc = LongitudinalMPC(
+            config.mpc, front_gap_constraint=config.ego.front_gap_constraint
+        )
+        self._renderer: Any = None
+        self._state: TrafficState | None = None
+        self._context: PolicyContext | None = None
+        self._cycles = 0
+        self._stats: dict[str, Any] = {}
+
+    # ------------------------------------------------------------------ spaces
+
+    def is_continuous(self, agent: str) -> bool:
+        if agent == EGO:
+            return self.config.ego.action == "continuous"
+        return self.config.hdv_action == "continuous"
+
+    @staticmethod
+    def _make_action_space(continuous: bool) -> spaces.Space[Any]:
+        if continuous:
+            return spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+        return spaces.Discrete(len(Action))
+
+    def observation_space(self, agent: str) -> spaces.Space[Any]:
+        try:
+            return self._observation_space[agent]
+        except KeyError:
+            raise KeyError(
+                f"unknown agent {agent!r}; possible agents: {self.possible_agents}"
+            ) from None
+
+    def action_space(self, agent: str) -> spaces.Space[Any]:
+        try:
+            return self._action_space[agent]
+        except KeyError:
+            raise KeyError(
+                f"unknown agent {agent!r}; possible agents: {self.possible_agents}"
+            ) from None
+
+    # ------------------------------------------------------------------ reset
+
+    def reset(
+        self, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
+        """Start an episode. ``options`` is accepted for the API; unknown keys are ignored."""
+        if seed is not None:
+            self._rng = np.random.default_rng(int(seed))
+        elif self._rng is None:
+            self._rng = np.random.default_rng(self._initial_seed)
+        rng = self._rng
+        cfg = self.config
+        ego = cfg.ego
+        spawns = [Spawn(ego.x, ego.lane, float(rng.uniform(*ego.speed)), _EGO_IDM)]
+        for hdv in cfg.hdv:
+            x = ego.x + float(rng.uniform(*hdv.x))
+            spawns.append(Spawn(x, hdv.lane, float(rng.uniform(*hdv.speed)), hdv.idm))
+        state = self._backend.reset(spawns, seed=int(rng.integers(2**31 - 1)))
+        for name, row in self._row.items():
+            if name != EGO:
+                self._backend.vehicles[row].color = AGENT_HDV_COLOR
+        ego_vehicle = self._backend.vehicles[0]
+        ego_vehicle.mode = "accel"
+        self._desired_speed = float(rng.uniform(*ego.desired_speed))
+        self._target_speed = self._desired_speed
+        self._prev_accel = 0.0
+        self._mpc_fallback = False
+        self._mpc.reset()  # cold start: an episode's solves never depend on the previous one
+        self._state = state
+        self._context = PolicyContext(
+            rng=rng, policy_period=1.0 / cfg.policy_frequency, observe=self._observe_row
+        )
+        for row, policy in self._policies.items():
+            policy.reset(state, row, self._context)
+        self.agents = list(self.possible_agents)
+        self._cycles = 0
+        self._start_x = float(state.x[0])
+        self._stats = {
+            "steps": 0,
+            "speed_sum": 0.0,
+            "collisions": 0,
+            "lane_changes": 0,
+            "goal_reached": False,
+            "mpc_fallbacks": 0,
+        }
+        observations = {a: self._observe_row(self._row[a]) for a in self.agents}
+        infos = {a: self._info(a, state, goal=False) for a in self.agents}
+        return observations, infos
+
+    # ------------------------------------------------------------------ step
+
+    def step(
+        self, actions: Mapping[str, Any]
+    ) -> tuple[
+        dict[str, np.ndarray],
+        dict[str, float],
+        dict[str, bool],
+        dict[str, bool],
+        dict[str, dict[str, Any]],
+    ]:
+        if self._state is None or not self.agents:
+            raise RuntimeError("the episode is over (or never started): call reset() first")
+        for name in actions:
+            if name not in self._row:
+                raise ValueError(
+                    f"action given for unknown agent {name!r}; possible agents: {self.possible_agents}"
+                )
+        missing = [a for a in self.agents if a not in actions]
+        if missing:
+            raise ValueError(
+                f"missing actions for live agents {missing}; every agent in env.agents acts each step"
+            )
+        state = self._state
+        commands: list[Command | None] = [None] * state.n_vehicles
+        for agent in self.agents:
+            row = self._row[agent]
+            if agent == EGO:
+                commands[0] = self._ego_command(state, actions[agent])
+            else:
+                commands[row] = self._hdv_command(actions[agent], agent)
+        assert self._context is not None
+        for row, policy in self._policies.items():
+            commands[row] = policy.command(state, row, self._context)
+        self._backend.apply(commands)
+        self._backend.step_frames(self.config.frames_per_step)
+        new = self._backend.traffic_state()
+        self._state = new
+        self._cycles += 1
+
+        stats = self._stats
+        stats["steps"] += 1
+        stats["speed_sum"] += float(new.vx[0])
+        if new.lane[0] != state.lane[0]:
+            stats["lane_changes"] += 1
+        stats["collisions"] += int(new.crashed[0] and not state.crashed[0])
+
+        live = list(self.agents)
+        distance = float(new.x[0]) - self._start_x
+        goal = self.config.goal_distance > 0 and distance >= self.config.goal_distance
+        stats["goal_reached"] = bool(goal)
+        terminations = {a: bool(new.crashed[self._row[a]]) for a in live}
+        if EGO in live and goal:
+            terminations[EGO] = True
+        ego_done = terminations.get(EGO, False)
+        out_of_time = new.time >= self.config.duration - 1e-9 or (
+            self.max_cycles is not None and self._cycles >= self.max_cycles
+        )
+        truncations = {a: (not terminations[a]) and (ego_done or out_of_time) for a in live}
+        observations = {a: self._observe_row(self._row[a]) for a in live}
+        rewards = {a: self._reward(new, self._row[a]) for a in live}
+        infos = {a: self._info(a, new, goal=goal) for a in live}
+        self.agents = [a for a in live if not (terminations[a] or truncations[a])]
+        if self.render_mode == "human":
+            self.render()
+        return observations, rewards, terminations, truncations, infos
+
+    def _ego_command(self, state: TrafficState, action: Any) -> Command:
+        ego = self._backend.vehicles[0]
+        if self.is_continuous(EGO):
+            a = self._continuous(action, EGO)
+            return Control(ACCEL_RANGE * a[0], STEER_RANGE * a[1])
+        meta = self._discrete(action, EGO)
+        cfg = self.config.ego
+        if meta is Action.FASTER:
+            self._target_speed = min(self._target_speed + cfg.speed_step, cfg.max_speed)
+        elif meta is Action.SLOWER:
+            self._target_speed = max(self._target_speed - cfg.speed_step, 0.0)
+        elif meta.is_lane_change:
+            ego.set_target_lane(ego.target_lane + meta.lane_delta)
+        gap, front_speed = self._ego_front(state, ego.target_lane)
+        result = self._mpc.solve(
+            speed=float(ego.speed),
+            prev_acceleration=self._prev_accel,
+            target_speed=self._target_speed,
+            front_gap=gap,
+            front_speed=front_speed,
+        )
+        self._prev_accel = result.acceleration
+        self._mpc_fallback = result.used_fallback
+        self._stats["mpc_fallbacks"] += int(result.used_fallback)
+        return Accelerate(result.acceleration, ego.target_lane)
+
+    @staticmethod
+    def _ego_front(state: TrafficState, target_lane: int) -> tuple[float, float]:
+        """Closest front vehicle over the ego's lane and its target lane: (gap [m], speed)."""
+        best_gap, best_speed = math.inf, 0.0
+        for lane in {int(state.lane[0]), int(target_lane)}:
+            front, _ = neighbours(state, lane, 0)
+            if front == NO_VEHICLE:
+                continue
+            gap = float(state.x[front] - state.x[0] - 0.5 * (state.length[front] + state.length[0]))
+            if gap < best_gap:
+                best_gap, best_speed = gap, float(state.vx[front])
+        return best_gap, best_speed
+
+    def _hdv_command(self, action: Any, agent: str = "learned HDV") -> Command:
+        if self.config.hdv_action == "continuous":
+            a = self._continuous(action, agent)
+            return Control(ACCEL_RANGE * a[0], STEER_RANGE * a[1])
+        return Meta(self._discrete(action, agent))
+
+    @staticmethod
+    def _discrete(action: Any, agent: str) -> Action:
+        value = action
+        if isinstance(value, np.ndarray) and value.size == 1:
+            value = value.reshape(()).item()
+        try:
+            return Action.parse(value)
+        except ValueError as exc:
+            raise ValueError(f"invalid action for {agent}: {exc}") from None
+
+    @staticmethod
+    def _continuous(action: Any, agent: str) -> np.ndarray:
+        try:
+            a = np.asarray(action, dtype=np.float64).reshape(-1)
+        except (TypeError, ValueError):
+            raise ValueError(
+                f"invalid action for {agent}: expected (acceleration, steering) in [-1, 1]^2, got {action!r}"
+            ) from None
+        if a.shape != (2,) or not np.all(np.isfinite(a)) or np.any(np.abs(a) > 1.0 + 1e-6):
+            raise ValueError(
+                f"invalid action for {agent}: expected (acceleration, steering) in [-1, 1]^2, got {action!r}"
+            )
+        return np.clip(a, -1.0, 1.0)
+
+    # ------------------------------------------------------------------ outputs
+
+    def _observe_row(self, row: int) -> np.ndarray:
+        assert self._state is not None
+        return self._observer.observe(self._state, row)
+
+    def _reward(self, state: TrafficState, row: int) -> float:
+        r = self.config.reward
+        lo, hi = r.speed_range
+        speed_term = float(np.clip((state.vx[row] - lo) / max(hi - lo, 1e-9), 0.0, 1.0))
+        return r.speed_weight * speed_term - r.collision_penalty * float(state.crashed[row])
+
+    def _info(self, agent: str, state: TrafficState, goal: bool) -> dict[str, Any]:
+        row = self._row[agent]
+        info: dict[str, Any] = {
+            "speed": float(state.vx[row]),
+            "lane": int(state.lane[row]),
+            "crashed": bool(state.crashed[row]),
+            "time": float(state.time),
+        }
+        if agent == EGO:
+            info.update(
+                distance=float(state.x[0]) - self._start_x,
+                goal_reached=bool(goal),
+                target_speed=float(self._target_speed),
+                desired_speed=float(self._desired_speed),
+                mpc_fallback=bool(self._mpc_fallback),
+            )
+        return info
+
+    def traffic_state(self) -> TrafficState:
+        """The current `TrafficState` (row 0 the ego, rows i + 1 the scenario's HDVs)."""
+        if self._state is None:
+            raise RuntimeError("call reset() before traffic_state()")
+        return self._state
+
+    def state(self) -> np.ndarray:
+        """Global state: `TrafficState.as_array()` flattened (10 columns per vehicle)."""
+        return self.traffic_state().as_array().reshape(-1).astype(np.float32)
+
+    def episode_summary(self) -> dict[str, Any]:
+        """Metrics of the episode so far (distance, speeds, collisions, lane changes)."""
+        s = self._stats
+        steps = max(int(s.get("steps", 0)), 1)
+        state = self.traffic_state()
+        return {
+            "steps": int(s.get("steps", 0)),
+            "time_s": float(state.time),
+            "distance_m": float(state.x[0]) - self._start_x,
+            "mean_speed": float(s.get("speed_sum", 0.0)) / steps,
+            "collisions": int(s.get("collisions", 0)),
+            "lane_changes": int(s.get("lane_changes", 0)),
+            "goal_reached": bool(s.get("goal_reached", False)),
+            "mpc_fallbacks": int(s.get("mpc_fallbacks", 0)),
+        }
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode is None:
+            import warnings
+
+            warnings.warn(
+                "render() called with render_mode=None; pass render_mode='rgb_array'", stacklevel=2
+            )
+            return None
+        if self._state is None:
+            raise RuntimeError("call reset() before render()")
+        if self._renderer is None:
+            from marl_ribppo.env.render import Renderer
+
+            self._renderer = Renderer(self.render_mode)
+        frame = self._renderer.draw(self._backend)
+        return frame if self.render_mode == "rgb_array" else None
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+
+_EGO_IDM = IDMParams()  # unused while the ego is MPC-driven; highway-env needs one
+
+
+def parallel_env(
+    scenario: str | ScenarioConfig | Mapping[str, Any] = "normal",
+    *,
+    hdv_policy: HDVPolicySpec = None,
+    seed: int | None = None,
+    max_cycles: int | None = None,
+    render_mode: str | None = None,
+    **overrides: Any,
+) -> HighwayParallelEnv:
+    """The multi-agent highway as a PettingZoo ``ParallelEnv``.
+
+    ``scenario`` is a shipped name (`marl_ribppo.list_scenarios`), a path to a TOML file,
+    or a `ScenarioConfig`; ``overrides`` are scenario keys validated like the file.
+    ``hdv_policy`` replaces every HDV's policy: ``"external"`` makes them all agents,
+    ``"idm"`` leaves ``ego_0`` the only agent, a callable drives them all as a learned
+    policy. ``seed`` seeds the first ``reset()`` that gets none.
+    """
+    return HighwayParallelEnv(
+        scenario,
+        hdv_policy=hdv_policy,
+        seed=seed,
+        max_cycles=max_cycles,
+        render_mode=render_mode,
+        **overrides,
+    )

@@ -1,0 +1,343 @@
+"""Scenarios: TOML files loaded into frozen dataclasses and validated on load.
+
+A scenario file has top-level keys for the road and the clock, an ``[ego]`` table, optional
+``[observation]``, ``[reward]`` and ``[mpc]`` tables, and one ``[[hdv]]`` table per HDV::
+
+    name = "normal"
+    lane_count = 3
+    duration = 40.0            # [s]
+
+    [ego]
+    lane = 1
+    speed = [22.0, 24.0]       # [m/s], drawn uniformly per episode
+
+    [[hdv]]
+    lane = 1
+    x = [25.0, 35.0]           # [m] ahead of the ego's start, drawn per episode
+    speed = [20.0, 22.0]
+    policy = "idm"             # or "external", "cut_in", "brake_check", ...
+    params = {}                # the policy's own parameters
+    idm = { time_wanted = 1.5 } # the driver model used whenever the HDV follows IDM/MOBIL
+
+A value written ``[low, high]`` is a range drawn uniformly at every reset; a single number is
+fixed. Every error is one `ScenarioError` line naming the file, the key and the problem, and
+surfaces when the scenario is loaded (so when the env is built, never at reset).
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import os
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from marl_ribppo.config import ConfigError, check_bounds, from_mapping, param, to_mapping
+from marl_ribppo.env.mpc import MPCParams
+from marl_ribppo.env.policies import IDMParams, policy_names, validate_policy_params
+
+Range = tuple[float, float]
+
+
+class ScenarioError(ConfigError):
+    """A scenario file or override is invalid; the message is one line naming the problem."""
+
+
+@dataclass(frozen=True)
+class EgoConfig:
+    """The ego vehicle (row 0) and its longitudinal MPC."""
+
+    lane: int = param(1, lo=0)
+    """Starting lane index."""
+    x: float = param(100.0, lo=0.0, unit="m")
+    """Starting longitudinal position [m] (HDV positions are offsets from it)."""
+    speed: Range = param((22.0, 24.0), lo=0.0, hi=40.0, unit="m/s")
+    """Initial speed [m/s], drawn per episode."""
+    desired_speed: Range = param((23.0, 25.0), lo=0.0, hi=40.0, unit="m/s")
+    """Desired speed the MPC tracks [m/s], drawn per episode (paper Section VII: 23-25)."""
+    max_speed: float = param(40.0, lo=1.0, hi=60.0, unit="m/s")
+    """Largest target speed FASTER can reach [m/s]."""
+    speed_step: float = param(2.0, lo=0.1, hi=10.0, unit="m/s")
+    """Change of the MPC's target speed per FASTER / SLOWER [m/s]."""
+    action: str = param("discrete", choices=("discrete", "continuous"))
+    """Ego actions: the five meta-actions, or normalised (acceleration, steering) in [-1, 1]^2."""
+    observation: str = param("kinematics", choices=("kinematics",))
+    """Observation of the ego."""
+    front_gap_constraint: bool = True
+    """Whether the MPC keeps a safe front gap (part of the ego's safety stack)."""
+
+
+@dataclass(frozen=True)
+class HDVConfig:
+    """One human-driven vehicle. Its row in `TrafficState` is its index in the file plus 1."""
+
+    lane: int = param(0, lo=0)
+    """Starting lane index."""
+    x: Range = param((30.0, 30.0), lo=-1000.0, hi=1000.0, unit="m")
+    """Starting position relative to the ego's start [m] (positive: ahead)."""
+    speed: Range = param((22.0, 22.0), lo=0.0, hi=40.0, unit="m/s")
+    """Initial speed [m/s]; the IDM desired speed too unless ``idm.target_speed`` is set."""
+    policy: str = "idm"
+    """Driver: "idm", "external" (an agent), or a scripted manoeuvre (see `policy_names`)."""
+    params: dict[str, Any] = param(default_factory=dict)
+    """Parameters of the policy (validated against its parameter class)."""
+    idm: IDMParams = param(default_factory=IDMParams)
+    """Driver model whenever this HDV follows IDM/MOBIL."""
+
+    def __post_init__(self) -> None:
+        check_bounds(self, "hdv")
+        names = policy_names()
+        if self.policy not in names:
+            from marl_ribppo.config import nearest_key
+
+            raise ScenarioError(
+                f"policy: unknown HDV policy {self.policy!r}"
+                f"{nearest_key(self.policy, names).replace('keys', 'policies')}"
+            )
+        object.__setattr__(self, "params", validate_policy_params(self.policy, self.params))
+
+
+@dataclass(frozen=True)
+class ObservationConfig:
+    """Kinematics observation (a flat float32 vector per agent)."""
+
+    vehicles_count: int = param(5, lo=1, hi=50)
+    """K: how many nearest other vehicles each agent observes."""
+    perception_range: float = param(150.0, lo=1.0, unit="m")
+    """Vehicles farther than this (Euclidean) are not observed [m]."""
+    x_scale: float = param(100.0, lo=1.0, lo_open=True, unit="m")
+    """Normalisation of longitudinal offsets [m]."""
+    v_scale: float = param(40.0, lo=1.0, unit="m/s")
+    """Normalisation of speeds [m/s]."""
+    hdv: str = param("kinematics", choices=("kinematics",))
+    """Observation of HDV agents."""
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """The per-agent reward: a speed term minus a collision penalty.
+
+    r = speed_weight * clip((v - v_low) / (v_high - v_low), 0, 1) - collision_penalty * crashed
+    """
+
+    speed_range: Range = param((20.0, 30.0), lo=0.0, hi=60.0, unit="m/s")
+    """Speeds mapped linearly to 0 and 1 [m/s]."""
+    speed_weight: float = param(1.0, lo=0.0)
+    collision_penalty: float = param(1.0, lo=0.0)
+
+
+@dataclass(frozen=True)
+class ScenarioConfig:
+    """A whole scenario: road, clock, ego, HDVs, observation, reward and MPC."""
+
+    name: str = "custom"
+    description: str = ""
+    lane_count: int = param(3, lo=1, hi=8)
+    lane_width: float = param(4.0, lo=2.5, hi=6.0, unit="m")
+    road_length: float = param(5000.0, lo=100.0, hi=100000.0, unit="m")
+    speed_limit: float = param(30.0, lo=1.0, hi=60.0, unit="m/s")
+    simulation_frequency: int = param(10, lo=1, hi=100, unit="Hz")
+    policy_frequency: int = param(2, lo=1, hi=100, unit="Hz")
+    duration: float = param(40.0, lo=0.0, lo_open=True, hi=3600.0, unit="s")
+    """Episode length [s]; all agents are truncated when it runs out."""
+    goal_distance: float = param(0.0, lo=0.0, unit="m")
+    """Distance the ego must travel to succeed [m]; 0 for no goal."""
+    hdv_action: str = param("discrete", choices=("discrete", "continuous"))
+    """Actions of HDV agents: meta-actions, or normalised (acceleration, steering)."""
+    ego: EgoConfig = param(default_factory=EgoConfig)
+    hdv: tuple[HDVConfig, ...] = ()
+    observation: ObservationConfig = param(default_factory=ObservationConfig)
+    reward: RewardConfig = param(default_factory=RewardConfig)
+    mpc: MPCParams = param(default_factory=MPCParams)
+    """The ego's MPC; its ``dt`` is always set to the policy period."""
+
+    def __post_init__(self) -> None:
+        check_bounds(self, "scenario")
+        if self.simulation_frequency % self.policy_frequency:
+            raise ScenarioError(
+                f"policy_frequency ({self.policy_frequency} Hz) must divide "
+                f"simulation_frequency ({self.simulation_frequency} Hz)"
+            )
+        if self.ego.lane >= self.lane_count:
+            raise ScenarioError(
+                f"ego.lane: must be in [0, {self.lane_count - 1}] for {self.lane_count} lanes, "
+                f"got {self.ego.lane}"
+            )
+        for i, hdv in enumerate(self.hdv):
+            if hdv.lane >= self.lane_count:
+                raise ScenarioError(
+                    f"hdv[{i}].lane: must be in [0, {self.lane_count - 1}] for "
+                    f"{self.lane_count} lanes, got {hdv.lane}"
+                )
+            if self.ego.x + hdv.x[0] < 0 or self.ego.x + hdv.x[1] > self.road_length:
+                raise ScenarioError(
+                    f"hdv[{i}].x: offsets {list(hdv.x)} m put the vehicle off the "
+                    f"{self.road_length:g} m road (ego starts at {self.ego.x:g} m)"
+                )
+        dt = 1.0 / self.policy_frequency
+        if self.mpc.dt != dt:
+            object.__setattr__(self, "mpc", dataclasses.replace(self.mpc, dt=dt))
+        self._check_spawn_overlap()
+
+    def _check_spawn_overlap(self) -> None:
+        """Reject scenarios where two vehicles of one lane can spawn overlapping.
+
+        Positions are drawn from ranges, so the check is on the worst case: the closest the
+        two ranges allow must leave at least one vehicle length between the centres.
+        """
+        length = 5.0  # [m] highway-env's vehicle length, the one every vehicle here has
+        spans = [("ego", self.ego.lane, (0.0, 0.0))]
+        spans += [(f"hdv[{i}]", h.lane, h.x) for i, h in enumerate(self.hdv)]
+        for a in range(len(spans)):
+            for b in range(a + 1, len(spans)):
+                name_a, lane_a, (lo_a, hi_a) = spans[a]
+                name_b, lane_b, (lo_b, hi_b) = spans[b]
+                if lane_a != lane_b:
+                    continue
+                closest = max(lo_b - hi_a, lo_a - hi_b, 0.0)
+                if closest < length:
+                    raise ScenarioError(
+                        f"{name_a} and {name_b} can overlap at spawn in lane {lane_a}: their x "
+                        f"offsets [{lo_a:g}, {hi_a:g}] and [{lo_b:g}, {hi_b:g}] m come within "
+                        f"{closest:g} m, less than the {length:g} m vehicle length"
+                    )
+
+    @property
+    def frames_per_step(self) -> int:
+        """Simulation frames per policy step."""
+        return self.simulation_frequency // self.policy_frequency
+
+    @property
+    def external_hdvs(self) -> tuple[int, ...]:
+        """Indices (in ``hdv``) of the HDVs that are agents."""
+        return tuple(i for i, h in enumerate(self.hdv) if h.policy == "external")
+
+    def to_dict(self) -> dict[str, Any]:
+        """A TOML-compatible dict that `scenario_from_dict` turns back into this config."""
+        mapping: dict[str, Any] = to_mapping(self)
+        return mapping
+
+    def with_hdv_policy(self, policy: str) -> ScenarioConfig:
+        """A copy with every HDV's policy replaced (see `with_hdv_policy_for`)."""
+        return self.with_hdv_policy_for(tuple(range(len(self.hdv))), policy)
+
+    def with_hdv_policy_for(self, indices: tuple[int, ...], policy: str) -> ScenarioConfig:
+        """A copy where the HDVs at ``indices`` get ``policy``.
+
+        An HDV that already has that policy keeps its parameters; the others get the
+        policy's defaults.
+        """
+        hdvs = tuple(
+            dataclasses.replace(h, policy=policy, params={})
+            if i in indices and h.policy != policy
+            else h
+            for i, h in enumerate(self.hdv)
+        )
+        return dataclasses.replace(self, hdv=hdvs)
+
+
+def _scenario_dirs() -> list[Path]:
+    """Where shipped scenarios live: inside the wheel, or the checkout's ``scenarios/``."""
+    dirs = []
+    try:
+        packaged = resources.files("marl_ribppo").joinpath("scenarios")
+        if packaged.is_dir():
+            dirs.append(Path(str(packaged)))
+    except (ModuleNotFoundError, NotADirectoryError):  # pragma: no cover - odd installs
+        pass
+    checkout = Path(__file__).resolve().parent.parent / "scenarios"
+    if checkout.is_dir():
+        dirs.append(checkout)
+    return dirs
+
+
+def list_scenarios() -> dict[str, Path]:
+    """Shipped scenario names and their files."""
+    found: dict[str, Path] = {}
+    for d in _scenario_dirs():
+        for path in sorted(d.glob("*.toml")):
+            found.setdefault(path.stem, path)
+    return dict(sorted(found.items()))
+
+
+def _deep_merge(base: dict[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:
+    out = copy.deepcopy(base)
+    for key, value in overrides.items():
+        if isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
+            out[key] = _deep_merge(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value) if isinstance(value, dict | list) else value
+    return out
+
+
+def scenario_from_dict(data: Mapping[str, Any], source: str = "scenario") -> ScenarioConfig:
+    """Validate a parsed scenario; every problem is one `ScenarioError` naming ``source``."""
+    data = dict(data)
+    if "hdv" in data:
+        hdvs = data["hdv"]
+        if isinstance(hdvs, Mapping):
+            hdvs = [hdvs]
+        if not isinstance(hdvs, list | tuple):
+            raise ScenarioError(f"{source}: hdv: must be an array of tables ([[hdv]])")
+        data["hdv"] = list(hdvs)
+    try:
+        hdv_items = data.pop("hdv", [])
+        hdv_configs = []
+        for i, item in enumerate(hdv_items):
+            try:
+                hdv_configs.append(from_mapping(HDVConfig, item, f"hdv[{i}]"))
+            except ConfigError as exc:
+                msg = str(exc)
+                if not msg.startswith(f"hdv[{i}]"):
+                    msg = f"hdv[{i}].{msg}"
+                raise ScenarioError(msg) from None
+        data["hdv"] = tuple(hdv_configs)
+        config = from_mapping(ScenarioConfig, data)
+    except ConfigError as exc:
+        raise ScenarioError(f"{source}: {exc}") from None
+    return config
+
+
+def load_scenario(
+    scenario: str | os.PathLike[str] | ScenarioConfig | Mapping[str, Any] = "normal",
+    **overrides: Any,
+) -> ScenarioConfig:
+    """Resolve a scenario given by shipped name, path, dict or config, then apply overrides.
+
+    A string is a path when it ends in ``.toml`` or contains a path separator; otherwise it
+    is the name of a shipped scenario. Overrides are scenario keys (nested tables as dicts,
+    merged into the file's), validated exactly like the file.
+    """
+    if isinstance(scenario, ScenarioConfig):
+        if not overrides:
+            return scenario
+        return scenario_from_dict(_deep_merge(scenario.to_dict(), overrides), scenario.name)
+    if isinstance(scenario, Mapping):
+        return scenario_from_dict(_deep_merge(dict(scenario), overrides), "scenario")
+    text = os.fspath(scenario)
+    if text.endswith(".toml") or os.sep in text or "/" in text:
+        path = Path(text)
+        source = str(path)
+        if not path.is_file():
+            raise ScenarioError(f"{source}: scenario file not found")
+    else:
+        shipped = list_scenarios()
+        if text not in shipped:
+            from marl_ribppo.config import nearest_key
+
+            hint = nearest_key(text, list(shipped)).replace("valid keys", "shipped scenarios")
+            raise ScenarioError(f"unknown scenario {text!r}{hint}")
+        path = shipped[text]
+        source = f"{path.name}"
+    try:
+        raw = tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{source}: malformed TOML: {exc}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError(f"{source}: cannot read scenario file: {exc}") from None
+    raw.setdefault("name", path.stem)
+    return scenario_from_dict(_deep_merge(raw, overrides), source)

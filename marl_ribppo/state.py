@@ -1,0 +1,188 @@
+"""`TrafficState`: the numpy snapshot of the road that every pure component reads.
+
+Row 0 is the ego; rows 1..n are the HDVs, in an order fixed for the whole episode (HDV ``i``
+of the scenario is row ``i + 1`` and, when it is an agent, is called ``hdv_<i>``).
+
+Coordinates follow highway-env: ``x`` is longitudinal (m, increasing in the direction of
+travel), ``y`` lateral (m), lane ``i``'s centre at ``y = i * lane_width``, lane 0 leftmost.
+The lateral position ``y`` is the truth; ``lane`` is derived from it (nearest lane centre)
+unless given.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+FloatArray = NDArray[np.float64]
+
+DEFAULT_LENGTH = 5.0  # [m]
+DEFAULT_WIDTH = 2.0  # [m]
+
+
+def _as_float(name: str, value: ArrayLike, n: int | None) -> FloatArray:
+    arr = np.array(value, dtype=np.float64, copy=True).reshape(-1)
+    if n is not None and arr.shape[0] != n:
+        if arr.shape[0] == 1:
+            arr = np.full(n, arr[0])
+        else:
+            raise ValueError(f"TrafficState.{name} has {arr.shape[0]} entries, expected {n}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"TrafficState.{name} contains NaN or infinite values: {arr}")
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class TrafficState:
+    """Positions, speeds and sizes of every vehicle at one instant.
+
+    Only ``x``, ``y`` and ``vx`` are required; the other per-vehicle fields default from
+    them (``vy`` and ``heading`` 0, ``lane`` from ``y``, ``length`` 5 m, ``width`` 2 m,
+    ``ax`` 0, ``crashed`` False). Scalars broadcast to every vehicle. Arrays are copied
+    and made read-only, so a state never changes after it is built.
+    """
+
+    x: FloatArray
+    """Longitudinal centre position [m]."""
+    y: FloatArray
+    """Lateral centre position [m]; lane i's centre is at i * lane_width."""
+    vx: FloatArray
+    """Longitudinal speed [m/s]."""
+    vy: FloatArray = None  # type: ignore[assignment]
+    """Lateral speed [m/s] (positive towards higher lane indices, i.e. rightwards)."""
+    heading: FloatArray = None  # type: ignore[assignment]
+    """Heading [rad], 0 along the road."""
+    length: FloatArray = None  # type: ignore[assignment]
+    """Vehicle length [m]."""
+    width: FloatArray = None  # type: ignore[assignment]
+    """Vehicle width [m]."""
+    ax: FloatArray = None  # type: ignore[assignment]
+    """Longitudinal acceleration last applied [m/s^2]."""
+    lane: NDArray[np.int64] = None  # type: ignore[assignment]
+    """Index of the lane whose centre is nearest (derived from y when not given)."""
+    crashed: NDArray[np.bool_] = None  # type: ignore[assignment]
+    """Whether each vehicle has been in a collision."""
+    lane_count: int = 3
+    """Number of lanes of the road."""
+    lane_width: float = 4.0
+    """Lane width [m]."""
+    time: float = 0.0
+    """Simulation time [s] since the episode started."""
+
+    def __post_init__(self) -> None:
+        x = _as_float("x", self.x, None)
+        n = x.shape[0]
+        if n < 1:
+            raise ValueError("TrafficState needs at least one vehicle (row 0 is the ego)")
+        if int(self.lane_count) < 1:
+            raise ValueError(f"TrafficState.lane_count must be >= 1, got {self.lane_count}")
+        if not float(self.lane_width) > 0:
+            raise ValueError(f"TrafficState.lane_width must be > 0, got {self.lane_width}")
+        set_ = object.__setattr__
+        set_(self, "lane_count", int(self.lane_count))
+        set_(self, "lane_width", float(self.lane_width))
+        set_(self, "time", float(self.time))
+        set_(self, "x", x)
+        set_(self, "y", _as_float("y", self.y, n))
+        set_(self, "vx", _as_float("vx", self.vx, n))
+        defaults: dict[str, Any] = {
+            "vy": 0.0,
+            "heading": 0.0,
+            "length": DEFAULT_LENGTH,
+            "width": DEFAULT_WIDTH,
+            "ax": 0.0,
+        }
+        for name, default in defaults.items():
+            value = getattr(self, name)
+            set_(self, name, _as_float(name, default if value is None else value, n))
+        if np.any(self.length <= 0) or np.any(self.width <= 0):
+            raise ValueError("TrafficState.length and width must be > 0")
+        if self.lane is None:
+            lane = self.lane_of(self.y)
+        else:
+            lane = np.array(self.lane, dtype=np.int64, copy=True).reshape(-1)
+            if lane.shape[0] == 1 and n > 1:
+                lane = np.full(n, lane[0], dtype=np.int64)
+            if lane.shape[0] != n:
+                raise ValueError(f"TrafficState.lane has {lane.shape[0]} entries, expected {n}")
+        lane.setflags(write=False)
+        set_(self, "lane", lane)
+        crashed = np.zeros(n, dtype=bool) if self.crashed is None else self.crashed
+        crashed = np.array(crashed, dtype=bool, copy=True).reshape(-1)
+        if crashed.shape[0] == 1 and n > 1:
+            crashed = np.full(n, bool(crashed[0]))
+        if crashed.shape[0] != n:
+            raise ValueError(f"TrafficState.crashed has {crashed.shape[0]} entries, expected {n}")
+        crashed.setflags(write=False)
+        set_(self, "crashed", crashed)
+
+    @property
+    def n_vehicles(self) -> int:
+        """Number of vehicles, the ego included."""
+        return int(self.x.shape[0])
+
+    @property
+    def n_hdvs(self) -> int:
+        """Number of HDVs (rows 1..n)."""
+        return self.n_vehicles - 1
+
+    def lane_of(self, y: ArrayLike) -> NDArray[np.int64]:
+        """Index of the lane whose centre is nearest to each lateral position ``y``."""
+        idx = np.rint(np.asarray(y, dtype=np.float64) / self.lane_width).astype(np.int64)
+        return np.clip(idx, 0, self.lane_count - 1)
+
+    def lane_center(self, lane: ArrayLike) -> FloatArray:
+        """Lateral position [m] of the centre of each lane index."""
+        return np.asarray(lane, dtype=np.float64) * self.lane_width
+
+    def replace(self, **changes: Any) -> TrafficState:
+        """A copy with some fields replaced (``lane`` is re-derived unless given)."""
+        fields: dict[str, Any] = {
+            "x": self.x,
+            "y": self.y,
+            "vx": self.vx,
+            "vy": self.vy,
+            "heading": self.heading,
+            "length": self.length,
+            "width": self.width,
+            "ax": self.ax,
+            "crashed": self.crashed,
+            "lane_count": self.lane_count,
+            "lane_width": self.lane_width,
+            "time": self.time,
+        }
+        if "lane" in changes or ("y" not in changes and "lane_width" not in changes):
+            fields["lane"] = changes.pop("lane", self.lane)
+        fields.update(changes)
+        return TrafficState(**fields)
+
+    def as_array(self) -> FloatArray:
+        """All per-vehicle fields stacked, shape (n_vehicles, 10), for hashing and logging.
+
+        Columns: x, y, vx, vy, heading, length, width, ax, lane, crashed.
+        """
+        return np.column_stack(
+            [
+                self.x,
+                self.y,
+                self.vx,
+                self.vy,
+                self.heading,
+                self.length,
+                self.width,
+                self.ax,
+                self.lane.astype(np.float64),
+                self.crashed.astype(np.float64),
+            ]
+        )
+
+    def __repr__(self) -> str:
+        return (
+            f"TrafficState(n_vehicles={self.n_vehicles}, time={self.time:.2f}, "
+            f"x={np.round(self.x, 2).tolist()}, y={np.round(self.y, 2).tolist()}, "
+            f"vx={np.round(self.vx, 2).tolist()})"
+        )

@@ -1,0 +1,299 @@
+"""Behaviour of the multi-agent env: agents, terminations, errors, seeding, infos."""
+
+import math
+
+import numpy as np
+import pytest
+
+import marl_ribppo
+from marl_ribppo import Action, parallel_env
+
+IDLE = int(Action.IDLE)
+
+
+def run_episode(env, policy=lambda agent, rng: IDLE, seed=0):
+    rng = np.random.default_rng(seed)
+    obs, infos = env.reset(seed=seed)
+    history = [(obs, None, None, None, infos)]
+    while env.agents:
+        out = env.step({a: policy(a, rng) for a in env.agents})
+        history.append(out)
+    return history
+
+
+def random_discrete(agent, rng):
+    return int(rng.integers(5))
+
+
+def test_each_agent_leaves_exactly_once_and_never_returns():
+    env = parallel_env("dense", hdv_policy="external", max_cycles=60)
+    for seed in range(3):
+        history = run_episode(env, random_discrete, seed)
+        done_count = dict.fromkeys(env.possible_agents, 0)
+        for _, _, terms, truncs, _ in history[1:]:
+            for agent in terms:
+                assert done_count[agent] == 0, f"{agent} stepped after leaving"
+                done_count[agent] += int(terms[agent] or truncs[agent])
+        assert set(done_count.values()) == {1}
+
+
+def blocker_scene(**extra):
+    """Ego at 25 m/s behind a stopped blocker 40 m ahead (35 m gap), gap constraint off."""
+    return {
+        "name": "crash",
+        "duration": 20.0,
+        "ego": {"lane": 1, "speed": 25.0, "desired_speed": 25.0, "front_gap_constraint": False},
+        "hdv": [
+            {
+                "lane": 1,
+                "x": 40.0,
+                "speed": 0.0,
+                "policy": "slow_blocker",
+                "params": {"speed": 0.0},
+            },
+            {"lane": 0, "x": -30.0, "speed": 20.0, "policy": "external"},
+        ],
+        **extra,
+    }
+
+
+def test_ego_crash_terminates_ego_truncates_others_and_leaves_a_stopped_obstacle():
+    env = parallel_env(blocker_scene())
+    env.reset(seed=0)
+    terms = truncs = infos = None
+    while env.agents:
+        _, rewards, terms, truncs, infos = env.step({a: IDLE for a in env.agents})
+    assert terms == {"ego_0": True, "hdv_1": False}
+    assert truncs == {"ego_0": False, "hdv_1": True}
+    assert infos["ego_0"]["crashed"] is True and rewards["ego_0"] < 0
+    state = env.traffic_state()
+    assert state.n_vehicles == 3 and state.crashed[0] and state.crashed[1]
+    assert env.episode_summary()["collisions"] == 1
+
+
+def test_front_gap_constraint_prevents_the_same_crash():
+    scene = blocker_scene()
+    scene["ego"]["front_gap_constraint"] = True
+    scene["hdv"][0]["x"] = 90.0  # 85 m gap: room to stop from 25 m/s at 6 m/s^2 with the jerk ramp
+    env = parallel_env(scene, max_cycles=30)
+    run_episode(env)
+    assert not env.traffic_state().crashed[0]
+    assert env.traffic_state().vx[0] < 1.0  # stopped behind the blocker
+
+
+def test_crashed_hdv_agent_terminates_and_stays_as_an_obstacle():
+    scene = {
+        "name": "side_swipe",
+        "ego": {"lane": 2, "speed": 22.0},
+        "hdv": [
+            {"lane": 0, "x": -60.0, "speed": 22.0, "policy": "external"},
+            {"lane": 1, "x": -60.0, "speed": 22.0, "policy": "external"},
+        ],
+    }
+    env = parallel_env(scene, max_cycles=30)
+    env.reset(seed=0)
+    left = {}
+    for step in range(30):
+        actions = {a: (int(Action.LANE_RIGHT) if a == "hdv_0" else IDLE) for a in env.agents}
+        _, _, terms, _, _ = env.step(actions)
+        for a, t in terms.items():
+            if t:
+                left[a] = step
+        if "hdv_0" in left:
+            break
+    assert set(left) == {"hdv_0", "hdv_1"}
+    assert env.agents == ["ego_0"]
+    for _ in range(6):
+        env.step({"ego_0": IDLE})
+    state = env.traffic_state()
+    assert state.crashed[1] and state.crashed[2] and not state.crashed[0]
+    assert state.vx[1] == 0.0 and state.vx[2] == 0.0  # wrecks stop (10 m/s^2) and stay
+
+
+def test_goal_distance_is_a_successful_termination():
+    env = parallel_env("long_100m", hdv_policy="external")
+    history = run_episode(env)
+    _, _, terms, truncs, infos = history[-1]
+    assert terms["ego_0"] and infos["ego_0"]["goal_reached"]
+    assert infos["ego_0"]["distance"] >= 100.0
+    assert all(truncs[a] for a in truncs if a != "ego_0" and not terms[a])
+    assert env.episode_summary()["goal_reached"]
+
+
+def test_duration_truncates_everyone():
+    env = parallel_env("normal", hdv_policy="external", duration=2.0)
+    history = run_episode(env)
+    assert len(history) == 1 + 4  # 2 s at 2 Hz
+    _, _, terms, truncs, infos = history[-1]
+    assert all(truncs.values()) and not any(terms.values())
+    assert infos["ego_0"]["time"] == pytest.approx(2.0)
+
+
+def test_invalid_actions_name_the_agent_and_the_problem():
+    env = parallel_env("normal", hdv_policy="external")
+    env.reset(seed=0)
+    full = dict.fromkeys(env.agents, IDLE)
+    with pytest.raises(ValueError, match="invalid action for ego_0: invalid meta-action 7"):
+        env.step({**full, "ego_0": 7})
+    with pytest.raises(ValueError, match=r"missing actions for live agents \['hdv_1'\]"):
+        env.step({a: IDLE for a in env.agents if a != "hdv_1"})
+    with pytest.raises(ValueError, match="unknown agent 'hdv_9'"):
+        env.step({**full, "hdv_9": IDLE})
+    cont = parallel_env("normal", ego={"action": "continuous"})
+    cont.reset(seed=0)
+    with pytest.raises(
+        ValueError, match=r"invalid action for ego_0: expected \(acceleration, steering\)"
+    ):
+        cont.step({"ego_0": np.array([2.0, 0.0])})
+    with pytest.raises(ValueError, match="expected"):
+        cont.step({"ego_0": IDLE})
+
+
+def test_step_before_reset_and_after_the_end():
+    env = parallel_env("normal", duration=0.5)
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step({"ego_0": IDLE})
+    run_episode(env)
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step({"ego_0": IDLE})
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "error", "message"),
+    [
+        ({"hdv_policy": "kamikaze"}, ValueError, "unknown HDV policy 'kamikaze'"),
+        ({"hdv_policy": 3}, TypeError, "hdv_policy must be"),
+        ({"render_mode": "ascii"}, ValueError, "render_mode must be one of"),
+        ({"max_cycles": 0}, ValueError, "max_cycles must be a positive integer"),
+    ],
+)
+def test_bad_constructor_arguments(kwargs, error, message):
+    with pytest.raises(error, match=message):
+        parallel_env("normal", **kwargs)
+
+
+def test_no_nan_in_observations_or_infos_and_observations_in_space():
+    env = parallel_env("dense", hdv_policy="external", max_cycles=40)
+    for obs, rewards, _, _, infos in run_episode(env, random_discrete, seed=4):
+        for agent, o in obs.items():
+            assert o.dtype == np.float32 and env.observation_space(agent).contains(o)
+        for info in infos.values():
+            for value in info.values():
+                assert not (isinstance(value, float) and math.isnan(value))
+        for r in (rewards or {}).values():
+            assert math.isfinite(r)
+
+
+def test_spaces_are_cached_and_their_seeding_survives_reset():
+    env = parallel_env("normal", hdv_policy="external")
+    space = env.action_space("hdv_0")
+    assert space is env.action_space("hdv_0") and env.observation_space(
+        "ego_0"
+    ) is env.observation_space("ego_0")
+    space.seed(7)
+    expected = [space.sample() for _ in range(5)]
+    space.seed(7)
+    env.reset(seed=1)
+    env.step(dict.fromkeys(env.agents, IDLE))
+    env.reset(seed=2)
+    assert [space.sample() for _ in range(5)] == expected
+    with pytest.raises(KeyError, match="unknown agent"):
+        env.action_space("hdv_42")
+
+
+def test_constructor_seed_seeds_the_first_reset_only():
+    a, _ = parallel_env("normal", seed=5).reset()
+    b, _ = parallel_env("normal").reset(seed=5)
+    np.testing.assert_array_equal(a["ego_0"], b["ego_0"])
+    env = parallel_env("normal", seed=5)
+    first, _ = env.reset()
+    second, _ = env.reset()
+    assert not np.array_equal(first["ego_0"], second["ego_0"])
+    again, _ = env.reset(seed=5, options={"unknown_option": 1})
+    np.testing.assert_array_equal(again["ego_0"], first["ego_0"])
+
+
+def test_agent_names_follow_scenario_rows():
+    env = parallel_env("cut_in", hdv_policy="external")
+    assert env.possible_agents == ["ego_0", "hdv_0", "hdv_1", "hdv_2"]
+    scene = marl_ribppo.load_scenario("normal").to_dict()
+    scene["hdv"][2]["policy"] = "external"
+    env = parallel_env(scene)
+    assert env.possible_agents == ["ego_0", "hdv_2"]
+    obs, _ = env.reset(seed=0)
+    state = env.traffic_state()
+    own = obs["hdv_2"].reshape(-1, 6)[0]
+    assert own[2] == pytest.approx(state.vx[3] / 40.0, abs=1e-6)  # row 3 is hdv_2
+
+
+def test_infos_report_speed_lane_crash_and_ego_distance():
+    env = parallel_env("normal", hdv_policy="external")
+    _, infos = env.reset(seed=0)
+    assert set(infos["hdv_0"]) >= {"speed", "lane", "crashed"}
+    assert {"distance", "goal_reached", "target_speed"} <= set(infos["ego_0"])
+    _, _, _, _, infos = env.step(dict.fromkeys(env.agents, IDLE))
+    state = env.traffic_state()
+    assert infos["hdv_1"]["speed"] == pytest.approx(state.vx[2])
+    assert infos["ego_0"]["distance"] == pytest.approx(state.x[0] - 100.0)
+
+
+def test_faster_and_slower_move_the_mpc_target_within_bounds():
+    env = parallel_env("normal", ego={"speed_step": 2.0, "max_speed": 30.0, "desired_speed": 24.0})
+    _, infos = env.reset(seed=0)
+    assert infos["ego_0"]["target_speed"] == 24.0
+    _, _, _, _, infos = env.step({"ego_0": int(Action.FASTER)})
+    assert infos["ego_0"]["target_speed"] == 26.0
+    for _ in range(5):
+        _, _, _, _, infos = env.step({"ego_0": int(Action.FASTER)})
+    assert infos["ego_0"]["target_speed"] == 30.0
+    _, _, _, _, infos = env.step({"ego_0": int(Action.SLOWER)})
+    assert infos["ego_0"]["target_speed"] == 28.0
+
+
+def test_lane_change_action_moves_the_ego_and_is_counted():
+    env = parallel_env({"name": "empty", "ego": {"lane": 1}}, max_cycles=8)
+    env.reset(seed=0)
+    env.step({"ego_0": int(Action.LANE_LEFT)})
+    for _ in range(5):
+        env.step({"ego_0": IDLE})
+    state = env.traffic_state()
+    assert state.lane[0] == 0 and abs(state.y[0]) < 0.3
+    assert env.episode_summary()["lane_changes"] == 1
+    env.step({"ego_0": int(Action.LANE_LEFT)})  # already leftmost: stays on the road
+    env.step({"ego_0": IDLE})
+    assert env.traffic_state().lane[0] == 0
+
+
+def test_continuous_ego_action_bypasses_the_mpc():
+    env = parallel_env({"name": "empty", "ego": {"action": "continuous", "speed": 20.0}})
+    env.reset(seed=0)
+    v0 = env.traffic_state().vx[0]
+    env.step({"ego_0": np.array([1.0, 0.0], dtype=np.float32)})  # +5 m/s^2 for 0.5 s
+    assert env.traffic_state().vx[0] == pytest.approx(v0 + 2.5, abs=1e-6)
+
+
+def test_learned_hdv_policy_is_called_with_observations():
+    calls = []
+
+    def slow_down(obs):
+        calls.append(obs.shape)
+        return int(Action.SLOWER)
+
+    env = parallel_env("normal", hdv_policy=slow_down, max_cycles=6)
+    env.reset(seed=0)
+    v0 = env.traffic_state().vx[1:].copy()
+    for _ in range(6):
+        env.step({"ego_0": IDLE})
+    assert len(calls) == 6 * 4 and set(calls) == {(36,)}
+    assert np.all(env.traffic_state().vx[1:] < v0 - 4.0)
+
+
+def test_state_and_render():
+    env = parallel_env("normal", render_mode="rgb_array")
+    env.reset(seed=0)
+    s = env.state()
+    assert s.shape == env.state_space.shape and s.dtype == np.float32
+    frame = env.render()
+    assert frame.ndim == 3 and frame.shape[2] == 3 and frame.dtype == np.uint8
+    assert frame.std() > 10  # a real picture, not a blank frame
+    env.close()
