@@ -106,10 +106,16 @@ from __future__ import annotations
 import math
 import warnings
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
-import cvxpy as cp
 import numpy as np
 from numpy.typing import NDArray
+
+if TYPE_CHECKING:
+    import cvxpy as cp
+
+# cvxpy (about 1 s to import) loads when the first controller is built, so that reading
+# scenario files, which hold MPCParams, stays fast.
 
 FloatArray = NDArray[np.float64]
 
@@ -130,7 +136,9 @@ OSQP_SETTINGS: dict[str, float | int | bool] = {
 }
 """Options passed to OSQP on every solve."""
 
-_ACCEPTED_STATUSES = frozenset({cp.OPTIMAL, cp.OPTIMAL_INACCURATE})
+_ACCEPTED_STATUSES = frozenset(
+    {"optimal", "optimal_inaccurate"}
+)  # cvxpy.OPTIMAL, OPTIMAL_INACCURATE
 _INACCURATE_WARNING = "Solution may be inaccurate"
 
 
@@ -230,6 +238,8 @@ class LongitudinalMPC:
     """
 
     def __init__(self, params: MPCParams = MPCParams(), front_gap_constraint: bool = True) -> None:
+        import cvxpy as cp
+
         self.params: MPCParams = params
         self.front_gap_constraint: bool = bool(front_gap_constraint)
         self._cold_next = False
@@ -329,6 +339,8 @@ class LongitudinalMPC:
             ValueError: if an input is NaN or infinite (``front_gap`` may be ``+inf``;
                 ``front_speed`` must be finite only when it is used).
         """
+        import cvxpy as cp
+
         speed, prev_acceleration, target_speed, front_gap, front_speed = self._check_inputs(
             speed, prev_acceleration, target_speed, front_gap, front_speed
         )

@@ -254,8 +254,17 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         dict[str, bool],
         dict[str, dict[str, Any]],
     ]:
-        if self._state is None or not self.agents:
-            raise RuntimeError("the episode is over (or never started): call reset() first")
+        if self._state is None:
+            raise RuntimeError("the episode has not started: call reset() first")
+        if not self.agents:
+            # A finished episode steps as a no-op with no agents, as PettingZoo envs do
+            # (SuperSuit's black_death_v3 relies on it to detect the end); acting for an
+            # agent that has left is still an error.
+            if any(self._row.get(name) is not None for name in actions):
+                raise RuntimeError(
+                    f"the episode is over; agents {sorted(actions)} have left: call reset()"
+                )
+            return {}, {}, {}, {}, {}
         for name in actions:
             if name not in self._row:
                 raise ValueError(

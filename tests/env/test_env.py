@@ -154,7 +154,8 @@ def test_step_before_reset_and_after_the_end():
     with pytest.raises(RuntimeError, match="reset"):
         env.step({"ego_0": IDLE})
     run_episode(env)
-    with pytest.raises(RuntimeError, match="reset"):
+    assert env.step({}) == ({}, {}, {}, {}, {})  # a finished episode steps as a no-op
+    with pytest.raises(RuntimeError, match="episode is over.*call reset"):
         env.step({"ego_0": IDLE})
 
 
