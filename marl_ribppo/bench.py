@@ -160,3 +160,120 @@ def format_table(table: dict[str, Any]) -> str:
         ok = "ok" if q[key] >= t[key] else "BELOW TARGET"
         lines.append(f"{label:<44} {q[key]:>8.2f}x {t[key]:>6.1f}x  {ok}")
     return "\n".join(lines)
+
+
+def _median_seconds(fn: Callable[[], Any], calls: int, repeats: int) -> float:
+    """Best over ``repeats`` of the median time of one call over ``calls`` calls [s]."""
+    best = float("inf")
+    for _ in range(repeats):
+        times = np.empty(calls)
+        for i in range(calls):
+            t0 = time.perf_counter()
+            fn()
+            times[i] = time.perf_counter() - t0
+        best = min(best, float(np.median(times)))
+    return best
+
+
+def bench_risk(
+    scenario: str = "normal", calls: int = 400, repeats: int = 3, seed: int = 0
+) -> dict[str, Any]:
+    """Time per full image observation and risk-map evaluations per second.
+
+    Ours: `rasterize` with all four channels (road, ego, HDVs, hybrid risk) on the scenario's
+    scene after a few steps, at highway-env's default GrayscaleObservation size (128 x 64)
+    and at our default size. Reference: highway-env's ``GrayscaleObservation.observe()`` at
+    128 x 64 on ``highway-v0`` with the same lanes and number of vehicles, in the same run.
+    """
+    import gymnasium
+    import highway_env  # noqa: F401
+
+    from marl_ribppo.env.parallel import HighwayParallelEnv
+    from marl_ribppo.env.raster import RasterConfig, image_shape, pixel_centers, rasterize
+    from marl_ribppo.risk import risk_map
+    from marl_ribppo.selection import select_surrounding
+
+    env = HighwayParallelEnv(scenario, hdv_policy="idm")
+    env.reset(seed=seed)
+    for _ in range(4):
+        env.step({"ego_0": 1})
+    state = env.traffic_state()
+    risk = env.config.risk
+    big = RasterConfig(ahead=88.0, behind=40.0, res_x=1.0, res_y=0.25)
+    default = env.config.image
+    ours_big = _median_seconds(lambda: rasterize(state, big, risk), calls, repeats)
+    ours_default = _median_seconds(lambda: rasterize(state, default, risk), calls, repeats)
+    xs, ys = pixel_centers(state, big)
+    map_time = _median_seconds(lambda: risk_map(state, xs, ys, risk), calls, repeats)
+
+    ref = gymnasium.make(
+        "highway-v0",
+        config={
+            "lanes_count": env.config.lane_count,
+            "vehicles_count": len(env.config.hdv),
+            "offscreen_rendering": True,
+            "observation": {
+                "type": "GrayscaleObservation",
+                "observation_shape": (128, 64),
+                "stack_size": 1,
+                "weights": [0.2989, 0.5870, 0.1140],
+                "scaling": 1.75,
+            },
+        },
+    )
+    ref.reset(seed=seed)
+    observer = ref.unwrapped.observation_type  # type: ignore[attr-defined]
+    reference = _median_seconds(observer.observe, calls, repeats)
+    ref.close()
+    lanes, width = state.lane_count, state.lane_width
+    return {
+        "scenario": env.config.name,
+        "vehicles": state.n_vehicles,
+        "kept_hdvs": int(select_surrounding(state).size),
+        "calls": calls,
+        "ms_per_observation": {
+            "ours_4ch_128x64": ours_big * 1e3,
+            "ours_4ch_default": ours_default * 1e3,
+            "highway_env_grayscale_128x64": reference * 1e3,
+        },
+        "shapes": {
+            "ours_4ch_128x64": list(image_shape(big, lanes, width)),
+            "ours_4ch_default": list(image_shape(default, lanes, width)),
+            "highway_env_grayscale_128x64": [1, 64, 128],
+        },
+        "risk_map": {
+            "grid": [int(ys.size), int(xs.size)],
+            "maps_per_s": 1.0 / map_time,
+            "points_per_s": xs.size * ys.size / map_time,
+        },
+        "ratio_reference_over_ours_128x64": reference / ours_big,
+    }
+
+
+def format_risk_table(table: dict[str, Any]) -> str:
+    ms = table["ms_per_observation"]
+    shapes = table["shapes"]
+    rm = table["risk_map"]
+    lines = [
+        f"bench risk: scenario {table['scenario']}, {table['vehicles']} vehicles "
+        f"({table['kept_hdvs']} HDVs kept by the selection rule), median of {table['calls']} calls, best of repeats",
+        f"{'observation':<44} {'shape':>14} {'ms':>8}",
+    ]
+    labels = {
+        "ours_4ch_128x64": "marl-ribppo image, 4 channels",
+        "ours_4ch_default": "marl-ribppo image, 4 channels (default size)",
+        "highway_env_grayscale_128x64": "highway-env GrayscaleObservation",
+    }
+    for key, label in labels.items():
+        shape = "x".join(str(v) for v in shapes[key])
+        lines.append(f"{label:<44} {shape:>14} {ms[key]:>8.3f}")
+    ratio = table["ratio_reference_over_ours_128x64"]
+    ok = "ok" if ratio >= 1.0 else "BELOW TARGET"
+    lines.append(
+        f"{'grayscale time / our 4-channel time (128x64)':<44} {'':>14} {ratio:>7.1f}x  target >= 1x  {ok}"
+    )
+    grid = "x".join(str(v) for v in rm["grid"])
+    lines.append(
+        f"risk_map on a {grid} grid: {rm['maps_per_s']:.0f} maps/s, {rm['points_per_s']:.3g} points/s"
+    )
+    return "\n".join(lines)

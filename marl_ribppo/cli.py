@@ -73,7 +73,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     )
     rows: list[dict[str, Any]] = []
     frames: list[Any] = []
-    header = f"{'episode':>7} {'seed':>5} {'steps':>5} {'time_s':>6} {'distance_m':>10} {'mean_speed':>10} {'collisions':>10} {'lane_changes':>12} {'goal':>5}"
+    header = (
+        f"{'episode':>7} {'seed':>5} {'steps':>5} {'time_s':>6} {'distance_m':>10} {'mean_speed':>10} "
+        f"{'collisions':>10} {'lane_changes':>12} {'risky_s':>7} {'risky_frac':>10} {'goal':>5}"
+    )
     print(
         f"scenario {env.config.name}: {len(env.config.hdv)} HDVs, agents {env.possible_agents}, ego {args.ego}"
     )
@@ -107,16 +110,25 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         print(
             f"{k:>7} {seed:>5} {summary['steps']:>5} {summary['time_s']:>6.1f} {summary['distance_m']:>10.1f} "
             f"{summary['mean_speed']:>10.2f} {summary['collisions']:>10} {summary['lane_changes']:>12} "
+            f"{summary['risky_time_s']:>7.1f} {summary['risky_time_fraction']:>10.3f} "
             f"{'yes' if summary['goal_reached'] else 'no':>5}"
         )
     n = len(rows)
     mean = {
         key: sum(float(r[key]) for r in rows) / n
-        for key in ("distance_m", "mean_speed", "collisions", "lane_changes")
+        for key in (
+            "distance_m",
+            "mean_speed",
+            "collisions",
+            "lane_changes",
+            "risky_time_s",
+            "risky_time_fraction",
+        )
     }
     print(
         f"{'mean':>7} {'':>5} {'':>5} {'':>6} {mean['distance_m']:>10.1f} {mean['mean_speed']:>10.2f} "
-        f"{mean['collisions']:>10.2f} {mean['lane_changes']:>12.2f}"
+        f"{mean['collisions']:>10.2f} {mean['lane_changes']:>12.2f} {mean['risky_time_s']:>7.2f} "
+        f"{mean['risky_time_fraction']:>10.3f}"
     )
     if args.gif is not None:
         import imageio.v2 as imageio
@@ -177,7 +189,7 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
         help="measure speed against reference implementations in the same run",
         description="Benchmarks print ratios against a reference measured in the same run.",
     )
-    p.add_argument("target", choices=("env",), help="what to benchmark")
+    p.add_argument("target", choices=("env", "risk"), help="what to benchmark")
     p.add_argument(
         "--steps", type=int, default=400, help="policy steps per measurement (default: 400)"
     )
@@ -199,18 +211,101 @@ def cmd_bench(args: argparse.Namespace) -> int:
     _positive("--repeats", args.repeats)
     from marl_ribppo import bench
 
-    table = bench.bench_env(args.scenario, steps=args.steps, repeats=args.repeats)
-    print(bench.format_table(table))
+    if args.target == "env":
+        table = bench.bench_env(args.scenario, steps=args.steps, repeats=args.repeats)
+        print(bench.format_table(table))
+    else:
+        table = bench.bench_risk(args.scenario, calls=args.steps, repeats=args.repeats)
+        print(bench.format_risk_table(table))
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(table, indent=2))
     return 0
 
 
+def _add_plot(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "plot",
+        help="draw the project's figures",
+        description="risk-field: the static, dynamic and hybrid fields of the paper's Fig. 3 scene.",
+    )
+    p.add_argument("figure", choices=("risk-field",), help="which figure")
+    p.add_argument("--out", type=Path, default=None, help="output PNG (default: <figure>.png)")
+    p.set_defaults(func=cmd_plot)
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    out = args.out or Path(f"{args.figure.replace('-', '_')}.png")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    from marl_ribppo.risk.plot import plot_risk_field
+
+    path = plot_risk_field(out)
+    print(f"wrote {path}")
+    return 0
+
+
+def _add_render_obs(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "render-obs",
+        help="save the channels of a real ego image observation",
+        description="Run the scenario with an idling ego for STEP policy steps and save every "
+        "channel of the ego's image observation side by side, beside the rendered scene.",
+    )
+    p.add_argument("--scenario", default="normal", help="shipped scenario name or TOML path")
+    p.add_argument(
+        "--step", type=int, default=6, help="policy steps to run before the snapshot (default: 6)"
+    )
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--observation",
+        default="risk_image",
+        choices=("risk_image", "scene_image"),
+        help="which image observation (default: risk_image)",
+    )
+    p.add_argument("--out", type=Path, default=Path("observation.png"), help="output PNG")
+    p.set_defaults(func=cmd_render_obs)
+
+
+def cmd_render_obs(args: argparse.Namespace) -> int:
+    if args.step < 0:
+        raise SystemExit(f"marl-ribppo: error: --step must be >= 0, got {args.step}")
+    from marl_ribppo.actions import Action
+    from marl_ribppo.env.parallel import EGO, HighwayParallelEnv
+    from marl_ribppo.env.plots import plot_observation
+
+    env = HighwayParallelEnv(
+        args.scenario,
+        hdv_policy="idm",
+        render_mode="rgb_array",
+        ego={"observation": args.observation},
+    )
+    obs, infos = env.reset(seed=args.seed)
+    for done in range(args.step):
+        if not env.agents:
+            raise SystemExit(
+                f"marl-ribppo: error: the episode ended before --step {args.step} "
+                f"(after {done} steps); choose a smaller step"
+            )
+        obs, _, _, _, infos = env.step({EGO: int(Action.IDLE)})
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    path = plot_observation(
+        obs[EGO],
+        env.config.ego_raster,
+        env.render(),
+        args.out,
+        title=f"{env.config.name}, seed {args.seed}, step {args.step}, t = {infos[EGO]['time']:.1f} s, "
+        f"ego risk {infos[EGO]['risk']:.2f}",
+    )
+    env.close()
+    print(f"wrote {path}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="marl-ribppo",
-        description="Safe multi-agent highway driving: simulate scenarios, benchmark the env.",
+        description="Safe multi-agent highway driving: simulate scenarios, draw the risk field, "
+        "inspect observations, benchmark.",
     )
     from marl_ribppo import __version__
 
@@ -219,6 +314,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_simulate(sub)
     _add_scenarios(sub)
     _add_bench(sub)
+    _add_plot(sub)
+    _add_render_obs(sub)
     return parser
 
 

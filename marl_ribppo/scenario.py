@@ -39,6 +39,8 @@ from typing import Any
 from marl_ribppo.config import ConfigError, check_bounds, from_mapping, param, to_mapping
 from marl_ribppo.env.mpc import MPCParams
 from marl_ribppo.env.policies import IDMParams, policy_names, validate_policy_params
+from marl_ribppo.env.raster import CHANNELS, RasterConfig
+from marl_ribppo.risk import RiskParams
 
 Range = tuple[float, float]
 
@@ -65,8 +67,9 @@ class EgoConfig:
     """Change of the MPC's target speed per FASTER / SLOWER [m/s]."""
     action: str = param("discrete", choices=("discrete", "continuous"))
     """Ego actions: the five meta-actions, or normalised (acceleration, steering) in [-1, 1]^2."""
-    observation: str = param("kinematics", choices=("kinematics",))
-    """Observation of the ego."""
+    observation: str = param("kinematics", choices=("kinematics", "risk_image", "scene_image"))
+    """Observation of the ego: the kinematics vector, the top-down image with the hybrid-risk
+    channel (road, ego, hdv, risk), or the scene-only image (road, ego, hdv); see [image]."""
     front_gap_constraint: bool = True
     """Whether the MPC keeps a safe front gap (part of the ego's safety stack)."""
 
@@ -154,6 +157,13 @@ class ScenarioConfig:
     reward: RewardConfig = param(default_factory=RewardConfig)
     mpc: MPCParams = param(default_factory=MPCParams)
     """The ego's MPC; its ``dt`` is always set to the policy period."""
+    risk: RiskParams = param(default_factory=RiskParams)
+    """The hybrid risk field (the one home of its weights)."""
+    image: RasterConfig = param(default_factory=RasterConfig)
+    """Extent, resolution, frame stack and risk scaling of the ego's image observations.
+    Its channels follow ``ego.observation`` and cannot be set here."""
+    risk_threshold: float = param(0.5, lo=0.0)
+    """Ego risk above which a step counts as time in a risky area (see docs/risk_field.md)."""
 
     def __post_init__(self) -> None:
         check_bounds(self, "scenario")
@@ -178,6 +188,11 @@ class ScenarioConfig:
                     f"hdv[{i}].x: offsets {list(hdv.x)} m put the vehicle off the "
                     f"{self.road_length:g} m road (ego starts at {self.ego.x:g} m)"
                 )
+        if self.image.channels != CHANNELS:
+            raise ScenarioError(
+                "image.channels: the channels follow ego.observation (risk_image: road, ego, "
+                "hdv, risk; scene_image: road, ego, hdv) and cannot be set in [image]"
+            )
         dt = 1.0 / self.policy_frequency
         if self.mpc.dt != dt:
             object.__setattr__(self, "mpc", dataclasses.replace(self.mpc, dt=dt))
@@ -216,9 +231,17 @@ class ScenarioConfig:
         """Indices (in ``hdv``) of the HDVs that are agents."""
         return tuple(i for i, h in enumerate(self.hdv) if h.policy == "external")
 
+    @property
+    def ego_raster(self) -> RasterConfig:
+        """The image configuration of the ego's observation (channels by observation type)."""
+        if self.ego.observation == "scene_image":
+            return dataclasses.replace(self.image, channels=("road", "ego", "hdv"))
+        return self.image
+
     def to_dict(self) -> dict[str, Any]:
         """A TOML-compatible dict that `scenario_from_dict` turns back into this config."""
         mapping: dict[str, Any] = to_mapping(self)
+        mapping["image"].pop("channels", None)
         return mapping
 
     def with_hdv_policy(self, policy: str) -> ScenarioConfig:

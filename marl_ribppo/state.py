@@ -12,7 +12,7 @@ unless given.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -72,6 +72,25 @@ class TrafficState:
     """Lane width [m]."""
     time: float = 0.0
     """Simulation time [s] since the episode started."""
+
+    if TYPE_CHECKING:
+        # What callers may pass (the stored fields are the normalised numpy arrays above).
+        def __init__(
+            self,
+            x: ArrayLike,
+            y: ArrayLike,
+            vx: ArrayLike,
+            vy: ArrayLike | None = None,
+            heading: ArrayLike | None = None,
+            length: ArrayLike | None = None,
+            width: ArrayLike | None = None,
+            ax: ArrayLike | None = None,
+            lane: ArrayLike | None = None,
+            crashed: ArrayLike | None = None,
+            lane_count: int = 3,
+            lane_width: float = 4.0,
+            time: float = 0.0,
+        ) -> None: ...
 
     def __post_init__(self) -> None:
         x = _as_float("x", self.x, None)

@@ -95,3 +95,29 @@ def test_bench_env_runs_and_prints_ratios(tmp_path):
         "highway_env_one_controlled",
     }
     assert all(v > 0 for v in table["steps_per_s"].values())
+
+
+def test_plot_risk_field_writes_a_png(tmp_path):
+    out = tmp_path / "fields.png"
+    result = cli("plot", "risk-field", "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_render_obs_saves_the_channels(tmp_path):
+    out = tmp_path / "obs.png"
+    result = cli("render-obs", "--scenario", "dense", "--step", "2", "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    assert out.stat().st_size > 10_000
+    result = cli("render-obs", "--scenario", "long_100m", "--step", "500", "--out", str(out))
+    assert result.returncode != 0 and "episode ended before --step" in result.stderr
+
+
+def test_bench_risk_runs(tmp_path):
+    js = tmp_path / "risk.json"
+    out = cli("bench", "risk", "--steps", "5", "--repeats", "1", "--json", str(js))
+    assert out.returncode == 0, out.stderr
+    assert "GrayscaleObservation" in out.stdout
+    table = json.loads(js.read_text())
+    assert table["shapes"]["ours_4ch_128x64"] == [4, 64, 128]
+    assert table["risk_map"]["maps_per_s"] > 0

@@ -42,7 +42,7 @@ from pettingzoo import ParallelEnv
 from marl_ribppo.actions import Action
 from marl_ribppo.env.backend import AGENT_HDV_COLOR, HighwayBackend, Spawn
 from marl_ribppo.env.mpc import LongitudinalMPC
-from marl_ribppo.env.observations import KinematicsObservation
+from marl_ribppo.env.observations import ImageObservation, KinematicsObservation
 from marl_ribppo.env.policies import (
     EXTERNAL,
     Accelerate,
@@ -56,6 +56,7 @@ from marl_ribppo.env.policies import (
     make_policy,
     policy_names,
 )
+from marl_ribppo.risk import ego_risk
 from marl_ribppo.scenario import ScenarioConfig, ScenarioError, load_scenario
 from marl_ribppo.selection import NO_VEHICLE, neighbours
 from marl_ribppo.state import TrafficState
@@ -142,7 +143,15 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
 
         obs = KinematicsObservation(config.observation, config.lane_count, config.lane_width)
         self._observer = obs
-        self._observation_space = {a: obs.space() for a in self.possible_agents}
+        self._ego_image: ImageObservation | None = None
+        if config.ego.observation != "kinematics":
+            self._ego_image = ImageObservation(
+                config.ego_raster, config.risk, config.lane_count, config.lane_width
+            )
+        self._observation_space = {
+            a: (self._ego_image.space() if a == EGO and self._ego_image else obs.space())
+            for a in self.possible_agents
+        }
         self._action_space = {
             a: self._make_action_space(self.is_continuous(a)) for a in self.possible_agents
         }
@@ -238,8 +247,10 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
             "lane_changes": 0,
             "goal_reached": False,
             "mpc_fallbacks": 0,
+            "risky_time": 0.0,
         }
-        observations = {a: self._observe_row(self._row[a]) for a in self.agents}
+        self._risk = ego_risk(state, cfg.risk)
+        observations = {a: self._observe(a, reset=True) for a in self.agents}
         infos = {a: self._info(a, state, goal=False) for a in self.agents}
         return observations, infos
 
@@ -298,6 +309,9 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         if new.lane[0] != state.lane[0]:
             stats["lane_changes"] += 1
         stats["collisions"] += int(new.crashed[0] and not state.crashed[0])
+        self._risk = ego_risk(new, self.config.risk)
+        if self._risk > self.config.risk_threshold:
+            stats["risky_time"] += 1.0 / self.config.policy_frequency
 
         live = list(self.agents)
         distance = float(new.x[0]) - self._start_x
@@ -311,7 +325,7 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
             self.max_cycles is not None and self._cycles >= self.max_cycles
         )
         truncations = {a: (not terminations[a]) and (ego_done or out_of_time) for a in live}
-        observations = {a: self._observe_row(self._row[a]) for a in live}
+        observations = {a: self._observe(a) for a in live}
         rewards = {a: self._reward(new, self._row[a]) for a in live}
         infos = {a: self._info(a, new, goal=goal) for a in live}
         self.agents = [a for a in live if not (terminations[a] or truncations[a])]
@@ -390,7 +404,17 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
 
     # ------------------------------------------------------------------ outputs
 
+    def _observe(self, agent: str, reset: bool = False) -> np.ndarray:
+        """The agent's observation of the current state (advances the ego's frame stack)."""
+        assert self._state is not None
+        if agent == EGO and self._ego_image is not None:
+            if reset:
+                return self._ego_image.reset(self._state)
+            return self._ego_image.push(self._state)
+        return self._observer.observe(self._state, self._row[agent])
+
     def _observe_row(self, row: int) -> np.ndarray:
+        """Kinematics observation of any row (learned HDV policies read it)."""
         assert self._state is not None
         return self._observer.observe(self._state, row)
 
@@ -415,6 +439,7 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
                 target_speed=float(self._target_speed),
                 desired_speed=float(self._desired_speed),
                 mpc_fallback=bool(self._mpc_fallback),
+                risk=float(self._risk),
             )
         return info
 
@@ -442,6 +467,8 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
             "lane_changes": int(s.get("lane_changes", 0)),
             "goal_reached": bool(s.get("goal_reached", False)),
             "mpc_fallbacks": int(s.get("mpc_fallbacks", 0)),
+            "risky_time_s": float(s.get("risky_time", 0.0)),
+            "risky_time_fraction": float(s.get("risky_time", 0.0)) / max(float(state.time), 1e-9),
         }
 
     def render(self) -> np.ndarray | None:

@@ -64,12 +64,13 @@ def plot_risk_field(out: str | pathlib.Path, params: RiskParams | None = None) -
         ),
     )
 
-    fig, axes = plt.subplots(1, 3, figsize=(17.0, 4.0), constrained_layout=True)
+    # Stacked panels at equal aspect, so 5 m x 2 m vehicles look like vehicles.
+    fig, axes = plt.subplots(3, 1, figsize=(11.0, 7.5), constrained_layout=True)
     extent = (xs[0], xs[-1], ys[-1], ys[0])  # y grows downwards: lane 0 on top
     length, width = VEHICLE_SIZE
     for ax, (title, field, ref) in zip(axes, panels, strict=True):
-        image = ax.imshow(field, extent=extent, aspect="auto", cmap="magma", origin="upper")
-        fig.colorbar(image, ax=ax, shrink=0.9, label="risk")
+        image = ax.imshow(field, extent=extent, aspect="equal", cmap="magma", origin="upper")
+        fig.colorbar(image, ax=ax, shrink=0.9, label="risk", pad=0.01)
         for k in range(LANE_COUNT + 1):
             y_line = (k - 0.5) * LANE_WIDTH
             edge = k in (0, LANE_COUNT)
