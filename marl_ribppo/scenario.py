@@ -40,6 +40,7 @@ from marl_ribppo.config import ConfigError, check_bounds, from_mapping, param, t
 from marl_ribppo.env.mpc import MPCParams
 from marl_ribppo.env.policies import IDMParams, policy_names, validate_policy_params
 from marl_ribppo.env.raster import CHANNELS, RasterConfig
+from marl_ribppo.reward import RewardWeights
 from marl_ribppo.risk import RiskParams
 
 Range = tuple[float, float]
@@ -121,19 +122,6 @@ class ObservationConfig:
 
 
 @dataclass(frozen=True)
-class RewardConfig:
-    """The per-agent reward: a speed term minus a collision penalty.
-
-    r = speed_weight * clip((v - v_low) / (v_high - v_low), 0, 1) - collision_penalty * crashed
-    """
-
-    speed_range: Range = param((20.0, 30.0), lo=0.0, hi=60.0, unit="m/s")
-    """Speeds mapped linearly to 0 and 1 [m/s]."""
-    speed_weight: float = param(1.0, lo=0.0)
-    collision_penalty: float = param(1.0, lo=0.0)
-
-
-@dataclass(frozen=True)
 class ScenarioConfig:
     """A whole scenario: road, clock, ego, HDVs, observation, reward and MPC."""
 
@@ -154,7 +142,8 @@ class ScenarioConfig:
     ego: EgoConfig = param(default_factory=EgoConfig)
     hdv: tuple[HDVConfig, ...] = ()
     observation: ObservationConfig = param(default_factory=ObservationConfig)
-    reward: RewardConfig = param(default_factory=RewardConfig)
+    reward: RewardWeights = param(default_factory=RewardWeights)
+    """Weights of the ego's step reward components (see marl_ribppo.reward)."""
     mpc: MPCParams = param(default_factory=MPCParams)
     """The ego's MPC; its ``dt`` is always set to the policy period."""
     risk: RiskParams = param(default_factory=RiskParams)

@@ -17,8 +17,9 @@ Observations
     A flat float32 kinematics vector per agent (see `marl_ribppo.env.observations`).
 
 Rewards, terminations, truncations
-    Per agent: ``speed_weight * clip((v - v_low) / (v_high - v_low), 0, 1)`` minus
-    ``collision_penalty`` on a crash. A crashed vehicle is terminated, leaves ``agents``
+    The ego's reward is R_t = r_s + r_st + r_e + r_a (`marl_ribppo.reward`), its components in
+    ``infos["ego_0"]["rewards"]`` (an array in ``REWARD_COMPONENTS`` order); an HDV agent gets the same safety, efficiency (towards
+    the road's speed limit) and constant terms, without the risk term. A crashed vehicle is terminated, leaves ``agents``
     after that step, and stays on the road as a stopped obstacle. The ego reaching
     ``goal_distance`` is a termination with ``infos["ego_0"]["goal_reached"] = True``.
     When the ego terminates every other agent is truncated; ``duration`` or ``max_cycles``
@@ -56,7 +57,9 @@ from marl_ribppo.env.policies import (
     make_policy,
     policy_names,
 )
+from marl_ribppo.reward import components_array, reward_components
 from marl_ribppo.risk import ego_risk
+from marl_ribppo.selection import select_surrounding
 from marl_ribppo.scenario import ScenarioConfig, ScenarioError, load_scenario
 from marl_ribppo.selection import NO_VEHICLE, neighbours
 from marl_ribppo.state import TrafficState
@@ -250,6 +253,11 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
             "risky_time": 0.0,
         }
         self._risk = ego_risk(state, cfg.risk)
+        self._n_surrounding = int(select_surrounding(state).size)
+        self._lane_change_started = False
+        self._rewards = reward_components(
+            float(state.vx[0]), self._desired_speed, False, False, self._risk, cfg.reward
+        )
         observations = {a: self._observe(a, reset=True) for a in self.agents}
         infos = {a: self._info(a, state, goal=False) for a in self.agents}
         return observations, infos
@@ -287,6 +295,7 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
                 f"missing actions for live agents {missing}; every agent in env.agents acts each step"
             )
         state = self._state
+        self._lane_change_started = False
         commands: list[Command | None] = [None] * state.n_vehicles
         for agent in self.agents:
             row = self._row[agent]
@@ -308,8 +317,19 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         stats["speed_sum"] += float(new.vx[0])
         if new.lane[0] != state.lane[0]:
             stats["lane_changes"] += 1
+            if self.is_continuous(EGO):
+                self._lane_change_started = True
         stats["collisions"] += int(new.crashed[0] and not state.crashed[0])
         self._risk = ego_risk(new, self.config.risk)
+        self._n_surrounding = int(select_surrounding(new).size)
+        self._rewards = reward_components(
+            float(new.vx[0]),
+            self._desired_speed,
+            bool(new.crashed[0]),
+            self._lane_change_started,
+            self._risk,
+            self.config.reward,
+        )
         if self._risk > self.config.risk_threshold:
             stats["risky_time"] += 1.0 / self.config.policy_frequency
 
@@ -345,7 +365,7 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         elif meta is Action.SLOWER:
             self._target_speed = max(self._target_speed - cfg.speed_step, 0.0)
         elif meta.is_lane_change:
-            ego.set_target_lane(ego.target_lane + meta.lane_delta)
+            self._lane_change_started = ego.set_target_lane(ego.target_lane + meta.lane_delta)
         gap, front_speed = self._ego_front(state, ego.target_lane)
         result = self._mpc.solve(
             speed=float(ego.speed),
@@ -419,10 +439,17 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         return self._observer.observe(self._state, row)
 
     def _reward(self, state: TrafficState, row: int) -> float:
-        r = self.config.reward
-        lo, hi = r.speed_range
-        speed_term = float(np.clip((state.vx[row] - lo) / max(hi - lo, 1e-9), 0.0, 1.0))
-        return r.speed_weight * speed_term - r.collision_penalty * float(state.crashed[row])
+        if row == 0:
+            return float(self._rewards["total"])
+        parts = reward_components(
+            float(state.vx[row]),
+            self.config.speed_limit,
+            bool(state.crashed[row]),
+            False,
+            0.0,
+            self.config.reward,
+        )
+        return float(parts["total"])
 
     def _info(self, agent: str, state: TrafficState, goal: bool) -> dict[str, Any]:
         row = self._row[agent]
@@ -440,6 +467,10 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
                 desired_speed=float(self._desired_speed),
                 mpc_fallback=bool(self._mpc_fallback),
                 risk=float(self._risk),
+                n_surrounding=self._n_surrounding,
+                rewards=components_array(self._rewards),
+                reward_raw=float(self._rewards["total"]),
+                lane_change_started=bool(self._lane_change_started),
             )
         return info
 
