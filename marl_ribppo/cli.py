@@ -227,9 +227,11 @@ def _add_plot(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "plot",
         help="draw the project's figures",
-        description="risk-field: the static, dynamic and hybrid fields of the paper's Fig. 3 scene.",
+        description="risk-field: the static, dynamic and hybrid fields of the paper's Fig. 3 "
+        "scene. curves RUN_DIR...: return, speed and collision rate over training (Fig. 8).",
     )
-    p.add_argument("figure", choices=("risk-field",), help="which figure")
+    p.add_argument("figure", choices=("risk-field", "curves"), help="which figure")
+    p.add_argument("runs", nargs="*", type=Path, help="run directories (for 'curves')")
     p.add_argument("--out", type=Path, default=None, help="output PNG (default: <figure>.png)")
     p.set_defaults(func=cmd_plot)
 
@@ -237,9 +239,18 @@ def _add_plot(sub: argparse._SubParsersAction) -> None:
 def cmd_plot(args: argparse.Namespace) -> int:
     out = args.out or Path(f"{args.figure.replace('-', '_')}.png")
     out.parent.mkdir(parents=True, exist_ok=True)
-    from marl_ribppo.risk.plot import plot_risk_field
+    if args.figure == "curves":
+        if not args.runs:
+            raise SystemExit("marl-ribppo: error: 'plot curves' needs one or more run directories")
+        from marl_ribppo.ppo.plots import plot_curves
 
-    path = plot_risk_field(out)
+        path = plot_curves(args.runs, out)
+    else:
+        if args.runs:
+            raise SystemExit("marl-ribppo: error: 'plot risk-field' takes no run directories")
+        from marl_ribppo.risk.plot import plot_risk_field
+
+        path = plot_risk_field(out)
     print(f"wrote {path}")
     return 0
 
@@ -301,6 +312,127 @@ def cmd_render_obs(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_train(sub: argparse._SubParsersAction) -> None:
+    from marl_ribppo.ppo.config import add_arguments
+
+    p = sub.add_parser(
+        "train",
+        help="train an ego (ribppo-s, the ablations, or an SB3 baseline)",
+        description="Train the ego with --algo into --out DIR (config.toml, checkpoint.pt, "
+        "metrics.csv, tensorboard/). --resume DIR continues an interrupted run.",
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="run directory (default: runs/{scenario}__{algo}__{seed}__{time})",
+    )
+    p.add_argument(
+        "--config", type=Path, default=None, help="TOML file of TrainConfig values (flags win)"
+    )
+    p.add_argument(
+        "--resume",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="continue the run in DIR from its checkpoint",
+    )
+    add_arguments(p)
+    p.set_defaults(func=cmd_train)
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    import time as _time
+
+    from marl_ribppo.ppo.config import dump_toml, load_train_toml, resolve
+
+    if args.resume is not None:
+        run_dir: Path = args.resume
+        from marl_ribppo.ppo.evaluate import load_run_config
+
+        saved = load_run_config(run_dir).to_dict()
+        given = {
+            k: v for k, v in vars(args).items() if v is not None and k in saved and saved[k] != v
+        }
+        allowed = {"total_steps", "checkpoint_every", "torch_threads"}
+        changed = sorted(set(given) - allowed)
+        if changed:
+            raise SystemExit(
+                f"marl-ribppo: error: --resume continues the saved config; these flags differ from it: {', '.join(changed)} "
+                f"(only {', '.join(sorted(allowed))} may change)"
+            )
+        config = resolve(args, saved)
+        resume = True
+    else:
+        base = load_train_toml(args.config) if args.config is not None else {}
+        config = resolve(args, base)
+        stamp = _time.strftime("%Y%m%d-%H%M%S")
+        run_dir = (
+            args.out
+            or Path("runs") / f"{Path(config.scenario).stem}__{config.algo}__{config.seed}__{stamp}"
+        )
+        if (run_dir / "checkpoint.pt").exists() or (run_dir / "sb3_model.zip").exists():
+            raise SystemExit(
+                f"marl-ribppo: error: {run_dir} already holds a trained run; use --resume {run_dir} or another --out"
+            )
+        resume = False
+    # Validate the scenario (and the variant's overrides) before any worker starts.
+    from marl_ribppo.scenario import load_scenario
+
+    load_scenario(config.scenario, **config.env_overrides())
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "config.toml").write_text(dump_toml(config.to_dict()))
+    print(
+        f"{'resuming' if resume else 'training'} {config.algo} on {config.scenario} for {config.total_steps} steps -> {run_dir}"
+    )
+    from marl_ribppo.ppo.trainer import TrainingInterrupted, train
+
+    try:
+        result = train(config, run_dir, resume=resume)
+    except TrainingInterrupted as exc:
+        print(
+            f"interrupted at step {exc.global_step}; checkpoint saved; resume with: marl-ribppo train --resume {run_dir}"
+        )
+        return 130
+    print(f"done: {result.global_step} steps, {result.episodes} episodes, checkpoint in {run_dir}")
+    return 0
+
+
+def _add_evaluate(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "evaluate",
+        help="evaluate a trained run and print metrics with 95%% intervals",
+        description="Roll out the run's greedy policy; print a table and optionally write JSON.",
+    )
+    p.add_argument("run_dir", type=Path, help="run directory written by 'marl-ribppo train'")
+    p.add_argument("--episodes", type=int, default=10)
+    p.add_argument("--scenario", default=None, help="scenario (default: the one trained on)")
+    p.add_argument(
+        "--seed", type=int, default=0, help="seed of the first episode; episode k uses seed+k"
+    )
+    p.add_argument(
+        "--shield",
+        choices=("on", "off"),
+        default=None,
+        help="shield and MPC gap constraint (default: as trained)",
+    )
+    p.add_argument("--json", type=Path, default=None, help="write the report as JSON")
+    p.add_argument("--gif", type=Path, default=None, help="record the first episode as a GIF")
+    p.set_defaults(func=cmd_evaluate)
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    _positive("--episodes", args.episodes)
+    from marl_ribppo.ppo.evaluate import evaluate, format_report, write_json
+
+    report = evaluate(args.run_dir, args.episodes, args.scenario, args.seed, args.shield, args.gif)
+    print(format_report(report))
+    if args.json is not None:
+        write_json(report, args.json)
+        print(f"wrote {args.json}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="marl-ribppo",
@@ -316,6 +448,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_bench(sub)
     _add_plot(sub)
     _add_render_obs(sub)
+    _add_train(sub)
+    _add_evaluate(sub)
     return parser
 
 
@@ -327,6 +461,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(args.func(args))
     except ConfigError as exc:
+        print(f"marl-ribppo: error: {exc}", file=sys.stderr)
+        return 2
+    except RuntimeError as exc:
+        from marl_ribppo.ppo.checkpoint import CheckpointError
+
+        if not isinstance(exc, CheckpointError):
+            raise
         print(f"marl-ribppo: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

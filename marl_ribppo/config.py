@@ -32,9 +32,20 @@ def param(
     choices: tuple[Any, ...] | None = None,
     unit: str = "",
     default_factory: Any = dataclasses.MISSING,
+    doc: str = "",
 ) -> Any:
-    """A dataclass field with bounds checked by `check_bounds` (and by `from_mapping`)."""
-    metadata = {"lo": lo, "hi": hi, "lo_open": lo_open, "choices": choices, "unit": unit}
+    """A dataclass field with bounds checked by `check_bounds` (and by `from_mapping`).
+
+    ``doc`` is the one-line help that command lines built from the dataclass show.
+    """
+    metadata = {
+        "lo": lo,
+        "hi": hi,
+        "lo_open": lo_open,
+        "choices": choices,
+        "unit": unit,
+        "doc": doc,
+    }
     if default_factory is not dataclasses.MISSING:
         return dataclasses.field(default_factory=default_factory, metadata=metadata)
     return dataclasses.field(default=default, metadata=metadata)

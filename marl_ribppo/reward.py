@@ -161,5 +161,7 @@ class BalancedReward:
         self._sum += reward
         self._count += 1
         beta = self.params.moving_beta
-        self._moving = reward if self._moving is None else beta * self._moving + (1.0 - beta) * reward
+        self._moving = (
+            reward if self._moving is None else beta * self._moving + (1.0 - beta) * reward
+        )
         return balanced

@@ -42,6 +42,7 @@ from marl_ribppo.env.policies import IDMParams, policy_names, validate_policy_pa
 from marl_ribppo.env.raster import CHANNELS, RasterConfig
 from marl_ribppo.reward import RewardWeights
 from marl_ribppo.risk import RiskParams
+from marl_ribppo.shield import ShieldParams
 
 Range = tuple[float, float]
 
@@ -121,6 +122,24 @@ class ObservationConfig:
     """Observation of HDV agents."""
 
 
+SHIELD_MODES = ("off", "replace", "mask")
+
+
+@dataclass(frozen=True)
+class ShieldConfig:
+    """The safety shield in the ego's stack (see docs/shield.md).
+
+    ``mode``: ``off``; ``replace`` (every ego meta-action passes through the shield, a vetoed
+    one is replaced by its fallback); ``mask`` (as ``replace``, and the mask of allowed
+    actions is published in ``infos["ego_0"]["action_mask"]`` as int8 so a learner samples
+    only allowed actions). ``params`` are `ShieldParams` fields; the risk field is the
+    scenario's ``[risk]`` table, its one home.
+    """
+
+    mode: str = param("off", choices=SHIELD_MODES)
+    params: dict[str, Any] = param(default_factory=dict)
+
+
 @dataclass(frozen=True)
 class ScenarioConfig:
     """A whole scenario: road, clock, ego, HDVs, observation, reward and MPC."""
@@ -151,6 +170,8 @@ class ScenarioConfig:
     image: RasterConfig = param(default_factory=RasterConfig)
     """Extent, resolution, frame stack and risk scaling of the ego's image observations.
     Its channels follow ``ego.observation`` and cannot be set here."""
+    shield: ShieldConfig = param(default_factory=ShieldConfig)
+    """The ego's safety shield (off by default)."""
     risk_threshold: float = param(0.5, lo=0.0)
     """Ego risk above which a step counts as time in a risky area (see docs/risk_field.md)."""
 
@@ -181,6 +202,18 @@ class ScenarioConfig:
             raise ScenarioError(
                 "image.channels: the channels follow ego.observation (risk_image: road, ego, "
                 "hdv, risk; scene_image: road, ego, hdv) and cannot be set in [image]"
+            )
+        if "risk" in self.shield.params:
+            raise ScenarioError(
+                "shield.params.risk: the shield uses the scenario's [risk] table; set it there"
+            )
+        try:
+            self.shield_params  # noqa: B018 (validates the parameters now, not at reset)
+        except ConfigError as exc:
+            raise ScenarioError(str(exc)) from None
+        if self.shield.mode != "off" and self.ego.action == "continuous":
+            raise ScenarioError(
+                "shield.mode: the shield checks meta-actions; it needs ego.action = 'discrete'"
             )
         dt = 1.0 / self.policy_frequency
         if self.mpc.dt != dt:
@@ -219,6 +252,13 @@ class ScenarioConfig:
     def external_hdvs(self) -> tuple[int, ...]:
         """Indices (in ``hdv``) of the HDVs that are agents."""
         return tuple(i for i, h in enumerate(self.hdv) if h.policy == "external")
+
+    @property
+    def shield_params(self) -> ShieldParams:
+        """The shield's parameters, holding this scenario's RiskParams."""
+        return from_mapping(
+            ShieldParams, {**self.shield.params, "risk": self.risk}, "shield.params"
+        )
 
     @property
     def ego_raster(self) -> RasterConfig:

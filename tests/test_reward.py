@@ -17,9 +17,18 @@ from marl_ribppo.reward import (
 
 
 def test_components_hand_values():
-    w = RewardWeights(collision=3.0, risk=0.2, risk_cap=2.0, lane_change=0.1, efficiency=1.0,
-                      speed_tolerance=10.0, constant=0.1)
-    r = reward_components(speed=22.0, desired_speed=24.0, crashed=False, lane_change_started=True, risk=0.5, weights=w)
+    w = RewardWeights(
+        collision=3.0,
+        risk=0.2,
+        risk_cap=2.0,
+        lane_change=0.1,
+        efficiency=1.0,
+        speed_tolerance=10.0,
+        constant=0.1,
+    )
+    r = reward_components(
+        speed=22.0, desired_speed=24.0, crashed=False, lane_change_started=True, risk=0.5, weights=w
+    )
     assert r["safety"] == pytest.approx(-0.1)  # -0.2 * 0.5
     assert r["stability"] == pytest.approx(-0.1)
     assert r["efficiency"] == pytest.approx(0.8)  # 1 - 2 / 10

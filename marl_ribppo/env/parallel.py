@@ -59,15 +59,18 @@ from marl_ribppo.env.policies import (
 )
 from marl_ribppo.reward import components_array, reward_components
 from marl_ribppo.risk import ego_risk
-from marl_ribppo.selection import select_surrounding
 from marl_ribppo.scenario import ScenarioConfig, ScenarioError, load_scenario
-from marl_ribppo.selection import NO_VEHICLE, neighbours
+from marl_ribppo.selection import NO_VEHICLE, neighbours, select_surrounding
+from marl_ribppo.shield import SafetyShield, ShieldReason
 from marl_ribppo.state import TrafficState
 
 EGO = "ego_0"
 ACCEL_RANGE = 5.0  # [m/s^2] continuous actions map [-1, 1] to [-5, 5] (highway-env's range)
 STEER_RANGE = math.pi / 4  # [rad] continuous actions map [-1, 1] to [-pi/4, pi/4]
 STATE_FIELDS = 10  # columns of TrafficState.as_array()
+SHIELD_REASONS = tuple(ShieldReason)
+"""``infos["ego_0"]["shield_reason"]`` is an index into this tuple (0: OK), an int so that
+tensor-based consumers can stack infos."""
 
 HDVPolicySpec = str | Callable[[np.ndarray], Any] | LearnedPolicy | None
 
@@ -171,6 +174,9 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         self._mpc = LongitudinalMPC(
             config.mpc, front_gap_constraint=config.ego.front_gap_constraint
         )
+        self._shield: SafetyShield | None = None
+        if config.shield.mode != "off":
+            self._shield = SafetyShield(config.shield_params)
         self._renderer: Any = None
         self._state: TrafficState | None = None
         self._context: PolicyContext | None = None
@@ -251,7 +257,9 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
             "goal_reached": False,
             "mpc_fallbacks": 0,
             "risky_time": 0.0,
+            "shield": dict.fromkeys((r.value for r in SHIELD_REASONS[1:]), 0),
         }
+        self._shield_reason = ShieldReason.OK
         self._risk = ego_risk(state, cfg.risk)
         self._n_surrounding = int(select_surrounding(state).size)
         self._lane_change_started = False
@@ -296,6 +304,7 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
             )
         state = self._state
         self._lane_change_started = False
+        self._shield_reason = ShieldReason.OK
         commands: list[Command | None] = [None] * state.n_vehicles
         for agent in self.agents:
             row = self._row[agent]
@@ -359,6 +368,12 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
             a = self._continuous(action, EGO)
             return Control(ACCEL_RANGE * a[0], STEER_RANGE * a[1])
         meta = self._discrete(action, EGO)
+        if self._shield is not None:
+            decision = self._shield.check(state, meta, target_lane=ego.target_lane)
+            self._shield_reason = decision.reason
+            if not decision.allowed:
+                self._stats["shield"][decision.reason.value] += 1
+            meta = decision.action
         cfg = self.config.ego
         if meta is Action.FASTER:
             self._target_speed = min(self._target_speed + cfg.speed_step, cfg.max_speed)
@@ -471,7 +486,12 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
                 rewards=components_array(self._rewards),
                 reward_raw=float(self._rewards["total"]),
                 lane_change_started=bool(self._lane_change_started),
+                shield_intervened=self._shield_reason is not ShieldReason.OK,
+                shield_reason=SHIELD_REASONS.index(self._shield_reason),
             )
+            if self.config.shield.mode == "mask" and self._shield is not None:
+                target = self._backend.vehicles[0].target_lane
+                info["action_mask"] = self._shield.mask(state, target_lane=target).astype(np.int8)
         return info
 
     def traffic_state(self) -> TrafficState:
@@ -500,6 +520,8 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
             "mpc_fallbacks": int(s.get("mpc_fallbacks", 0)),
             "risky_time_s": float(s.get("risky_time", 0.0)),
             "risky_time_fraction": float(s.get("risky_time", 0.0)) / max(float(state.time), 1e-9),
+            "shield_interventions": int(sum(s.get("shield", {}).values())),
+            "shield_interventions_by_reason": dict(s.get("shield", {})),
         }
 
     def render(self) -> np.ndarray | None:

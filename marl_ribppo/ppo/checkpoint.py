@@ -1,0 +1,79 @@
+"""Checkpoints: written atomically, read with ``torch.load(weights_only=True)``.
+
+A checkpoint is a dict of tensors and plain Python values (no pickled objects): the model
+and optimiser state dicts, the step and update counters, the run's config, the shapes the
+model was built for, and the RNG states. It is written to a temporary file in the same
+folder and renamed over the old one, so an interruption at any moment leaves either the
+previous or the new checkpoint, never a torn file.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import torch
+
+FORMAT_VERSION = 1
+CHECKPOINT = "checkpoint.pt"
+REQUIRED = (
+    "format_version",
+    "algo",
+    "model",
+    "optimizer",
+    "global_step",
+    "update",
+    "obs_shape",
+    "n_actions",
+)
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint is missing, corrupt or does not match the run; the message says which."""
+
+
+def save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
+    """Write ``payload`` to ``path`` atomically (temporary file + rename)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=".checkpoint-", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            torch.save({"format_version": FORMAT_VERSION, **payload}, handle)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def load_checkpoint(path: Path, algo: str | None = None) -> dict[str, Any]:
+    """Read a checkpoint safely; raise `CheckpointError` with the reason on any problem."""
+    if not path.is_file():
+        raise CheckpointError(
+            f"{path}: no checkpoint (was the run started? is this a run directory?)"
+        )
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises several types for corrupt files
+        raise CheckpointError(
+            f"{path}: corrupt or unreadable checkpoint ({type(exc).__name__}: {exc})"
+        ) from None
+    if not isinstance(data, dict):
+        raise CheckpointError(f"{path}: not a marl-ribppo checkpoint (got {type(data).__name__})")
+    missing = [k for k in REQUIRED if k not in data]
+    if missing:
+        raise CheckpointError(
+            f"{path}: not a marl-ribppo checkpoint (missing {', '.join(missing)})"
+        )
+    if data["format_version"] != FORMAT_VERSION:
+        raise CheckpointError(
+            f"{path}: checkpoint format {data['format_version']} is not the supported {FORMAT_VERSION}"
+        )
+    if algo is not None and data["algo"] != algo:
+        raise CheckpointError(
+            f"{path}: checkpoint is for algo {data['algo']!r}, the run is {algo!r}"
+        )
+    return data

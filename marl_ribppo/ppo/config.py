@@ -1,0 +1,187 @@
+"""The typed training configuration: CLI flags, an optional TOML file, and the variants.
+
+`TrainConfig` is the one source of hyperparameters. ``marl-ribppo train`` builds its flags
+from the fields (each field's ``doc`` is its ``--help`` line); ``--config F.toml`` supplies
+values under them (flags given on the command line win), and the resolved config is saved
+as ``config.toml`` in the run directory, from which ``--resume`` restarts.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from marl_ribppo.config import ConfigError, check_bounds, from_mapping, param
+
+PPO_ALGOS = ("ppo", "bppo", "rppo", "ppo-s", "ribppo-s")
+SB3_ALGOS = ("dqn", "a2c", "ddpg", "sb3-ppo")
+ALGOS = PPO_ALGOS + SB3_ALGOS
+
+
+@dataclass(frozen=True)
+class Variant:
+    """What distinguishes the five PPO variants (paper Section VII ablations) and baselines."""
+
+    observation: str
+    """Ego observation: scene_image, risk_image or kinematics."""
+    network: str
+    """attention or cnn (our PPO), or sb3 (a Stable-Baselines3 MLP policy)."""
+    balanced: bool
+    """Train on the balanced reward."""
+    shield: bool
+    """Safety shield (action masking) and the MPC's front-gap constraint."""
+    continuous: bool = False
+    """Continuous ego action (DDPG)."""
+
+
+VARIANTS: dict[str, Variant] = {
+    "ppo": Variant("scene_image", "cnn", balanced=False, shield=False),
+    "bppo": Variant("scene_image", "cnn", balanced=True, shield=False),
+    "rppo": Variant("risk_image", "attention", balanced=False, shield=False),
+    "ppo-s": Variant("scene_image", "cnn", balanced=False, shield=True),
+    "ribppo-s": Variant("risk_image", "attention", balanced=True, shield=True),
+    "dqn": Variant("kinematics", "sb3", balanced=False, shield=False),
+    "a2c": Variant("kinematics", "sb3", balanced=False, shield=False),
+    "ddpg": Variant("kinematics", "sb3", balanced=False, shield=False, continuous=True),
+    "sb3-ppo": Variant("kinematics", "sb3", balanced=False, shield=False),
+}
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Hyperparameters of a training run (CleanRL's names where they exist)."""
+
+    algo: str = param("ribppo-s", choices=ALGOS, doc="algorithm: " + ", ".join(ALGOS))
+    scenario: str = param("normal", doc="scenario name or TOML path to train on")
+    total_steps: int = param(50_000, lo=1, doc="total environment steps (all envs together)")
+    seed: int = param(0, lo=0, doc="seed of torch, numpy and the environments")
+    num_envs: int = param(2, lo=1, hi=64, doc="environments stepped in parallel worker processes")
+    num_steps: int = param(128, lo=1, doc="steps per environment per rollout")
+    learning_rate: float = param(2.5e-4, lo=0.0, lo_open=True, doc="Adam learning rate")
+    anneal_lr: bool = param(True, doc="anneal the learning rate linearly to 0")
+    gamma: float = param(0.99, lo=0.0, hi=1.0, doc="discount factor")
+    gae_lambda: float = param(0.95, lo=0.0, hi=1.0, doc="GAE lambda")
+    num_minibatches: int = param(4, lo=1, doc="minibatches per epoch")
+    update_epochs: int = param(4, lo=1, doc="epochs per update")
+    norm_adv: bool = param(True, doc="normalise advantages per minibatch")
+    clip_coef: float = param(0.2, lo=0.0, lo_open=True, doc="surrogate clipping coefficient")
+    clip_vloss: bool = param(True, doc="clip the value loss")
+    ent_coef: float = param(0.01, lo=0.0, doc="entropy bonus coefficient")
+    vf_coef: float = param(0.5, lo=0.0, doc="value loss coefficient")
+    max_grad_norm: float = param(0.5, lo=0.0, lo_open=True, doc="gradient clipping norm")
+    target_kl: float = param(
+        0.0, lo=0.0, doc="stop an update's epochs when approx KL exceeds it (0: never)"
+    )
+    frame_stack: int = param(
+        4, lo=1, hi=16, doc="frames per image observation (the GRU's time axis)"
+    )
+    max_cycles: int = param(
+        0, lo=0, doc="truncate training episodes after this many steps (0: the scenario's duration)"
+    )
+    checkpoint_every: int = param(5, lo=1, doc="write a checkpoint every this many updates")
+    torch_threads: int = param(1, lo=1, hi=64, doc="torch intra-op threads in the learner")
+
+    def __post_init__(self) -> None:
+        check_bounds(self, "train")
+
+    @property
+    def variant(self) -> Variant:
+        return VARIANTS[self.algo]
+
+    @property
+    def batch_size(self) -> int:
+        return self.num_envs * self.num_steps
+
+    @property
+    def num_updates(self) -> int:
+        """Updates the budget allows; a budget below one rollout still runs one (shortened)."""
+        return max(1, math.ceil(self.total_steps / self.batch_size))
+
+    def env_overrides(self) -> dict[str, Any]:
+        """Scenario overrides that realise this run's variant."""
+        v = self.variant
+        ego: dict[str, Any] = {"observation": v.observation, "front_gap_constraint": v.shield}
+        if v.continuous:
+            ego["action"] = "continuous"
+        overrides: dict[str, Any] = {"ego": ego, "shield": {"mode": "mask" if v.shield else "off"}}
+        if v.observation != "kinematics":
+            overrides["image"] = {"frame_stack": self.frame_stack}
+        return overrides
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+def dump_toml(data: dict[str, Any]) -> str:
+    """A flat dict of scalars as TOML (all a TrainConfig needs)."""
+    lines = []
+    for key, value in data.items():
+        if isinstance(value, bool):
+            text = "true" if value else "false"
+        elif isinstance(value, int | float):
+            text = repr(value)
+        elif isinstance(value, str):
+            text = '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+        else:
+            raise TypeError(f"cannot write {key}={value!r} as TOML")
+        lines.append(f"{key} = {text}")
+    return "\n".join(lines) + "\n"
+
+
+def load_train_toml(path: str | Path) -> dict[str, Any]:
+    """Read a training TOML file (errors name the file)."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: config file not found") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: malformed TOML: {exc}") from None
+    try:
+        from_mapping(TrainConfig, data)
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
+    return data
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """One flag per TrainConfig field (``--total-steps``...), defaulting to None (unset)."""
+    for f in dataclasses.fields(TrainConfig):
+        flag = "--" + f.name.replace("_", "-")
+        doc = f.metadata.get("doc", "")
+        default = f.default
+        if f.type in (bool, "bool"):
+            parser.add_argument(
+                flag,
+                dest=f.name,
+                default=None,
+                action=argparse.BooleanOptionalAction,
+                help=f"{doc} (default: {default})",
+            )
+            continue
+        kind = {"int": int, "float": float, "str": str}.get(str(f.type), str)
+        choices = f.metadata.get("choices")
+        parser.add_argument(
+            flag,
+            dest=f.name,
+            default=None,
+            type=kind,
+            choices=choices,
+            metavar=None if choices else f.name.upper(),
+            help=f"{doc} (default: {default})",
+        )
+
+
+def resolve(args: argparse.Namespace, base: dict[str, Any] | None = None) -> TrainConfig:
+    """TrainConfig from a base mapping (a TOML file or a saved config) and the flags given."""
+    data = dict(base or {})
+    for f in dataclasses.fields(TrainConfig):
+        value = getattr(args, f.name, None)
+        if value is not None:
+            data[f.name] = value
+    return from_mapping(TrainConfig, data, "train")

@@ -1,0 +1,110 @@
+"""The ego's training environments: the Gymnasium view, the balanced reward, episode metrics.
+
+`EpisodeMetrics` wraps the ego's Gymnasium view: it returns the training reward (the
+balanced reward for the variants that use it, the raw R_t otherwise) and, on the last step
+of an episode, adds ``info["episode"]`` with the raw and training returns, the length,
+whether the ego crashed, its mean speed and speed spread, the time in a risky area, the
+distance, the lane changes and the shield's interventions. Vector envs step several of
+them in worker processes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from marl_ribppo.reward import BalancedReward, BalanceParams
+
+
+class EpisodeMetrics(gym.Wrapper[np.ndarray, Any, np.ndarray, Any]):
+    """Training reward and per-episode metrics of the ego (see the module docstring)."""
+
+    def __init__(
+        self, env: gym.Env[np.ndarray, Any], balanced: bool, balance: BalanceParams | None = None
+    ) -> None:
+        super().__init__(env)
+        self.balancer = BalancedReward(balance) if balanced else None
+        self._reset_stats()
+
+    def _reset_stats(self) -> None:
+        self._raw = 0.0
+        self._train = 0.0
+        self._speeds: list[float] = []
+        self._crashed = False
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        if self.balancer is not None:
+            self.balancer.reset()
+        self._reset_stats()
+        return self.env.reset(seed=seed, options=options)
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        raw = float(reward)
+        train = raw
+        if self.balancer is not None:
+            train = self.balancer(raw, float(info["risk"]), int(info["n_surrounding"]))
+        self._raw += raw
+        self._train += train
+        self._speeds.append(float(info["speed"]))
+        self._crashed = self._crashed or bool(info["crashed"])
+        info["reward_train"] = train
+        if terminated or truncated:
+            summary = self.env.unwrapped.episode_summary()  # type: ignore[attr-defined]
+            speeds = np.asarray(self._speeds)
+            info["episode"] = {
+                "return_raw": self._raw,
+                "return_train": self._train,
+                "length": len(self._speeds),
+                "collision": float(self._crashed),
+                "mean_speed": float(speeds.mean()),
+                "speed_std": float(speeds.std()),
+                "distance_m": float(summary["distance_m"]),
+                "lane_changes": float(summary["lane_changes"]),
+                "risky_time_s": float(summary["risky_time_s"]),
+                "risky_time_fraction": float(summary["risky_time_fraction"]),
+                "shield_interventions": float(summary.get("shield_interventions", 0)),
+            }
+        return obs, train, terminated, truncated, info
+
+
+def make_env_fn(
+    scenario: str,
+    overrides: dict[str, Any],
+    balanced: bool,
+    max_cycles: int | None,
+    seed: int,
+) -> Callable[[], gym.Env[np.ndarray, Any]]:
+    """A picklable-by-closure thunk building one wrapped ego env (for vector envs)."""
+
+    def thunk() -> gym.Env[np.ndarray, Any]:
+        from marl_ribppo.env.gym_env import gym_env
+
+        env = gym_env(scenario, seed=seed, max_cycles=max_cycles, **overrides)
+        return EpisodeMetrics(env, balanced=balanced)
+
+    return thunk
+
+
+def make_vector_env(
+    scenario: str,
+    overrides: dict[str, Any],
+    balanced: bool,
+    num_envs: int,
+    seed: int,
+    max_cycles: int | None = None,
+) -> gym.vector.VectorEnv:
+    """``num_envs`` ego envs, in worker processes when more than one (same-step autoreset)."""
+    from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
+
+    fns = [
+        make_env_fn(scenario, overrides, balanced, max_cycles, seed + i) for i in range(num_envs)
+    ]
+    if num_envs == 1:
+        return SyncVectorEnv(fns, autoreset_mode=AutoresetMode.SAME_STEP)
+    return AsyncVectorEnv(fns, autoreset_mode=AutoresetMode.SAME_STEP)

@@ -1,0 +1,206 @@
+"""``marl-ribppo evaluate``: roll a trained ego out and report metrics with 95% intervals.
+
+Every algorithm is evaluated the same way: its greedy policy (the most likely allowed action
+for our PPO variants, ``predict(deterministic=True)`` for Stable-Baselines3) drives the ego
+on the scenario it was trained on (or ``--scenario``) for ``episodes`` seeded episodes.
+``--shield on`` puts the safety shield and the MPC's front-gap constraint in the ego's stack
+(masking for our variants, replacement for the baselines), ``--shield off`` removes both;
+by default the run's own setting is kept.
+
+Metrics (each ``{"mean", "ci_low", "ci_high"}``):
+
+- ``return_raw``: the undiscounted episode return of R_t (comparable across algorithms);
+  ``return_train``: of the reward the algorithm trains on (balanced or raw);
+- ``mean_speed``, ``speed_std``: the ego's speed over the episode and its spread [m/s];
+- ``collision_rate``: fraction of episodes that end in a collision (Clopper-Pearson
+  interval); ``collisions_per_100``: collisions per 100 km driven (bootstrap interval);
+- ``risky_time_s``, ``risky_time_fraction``: time in a risky area (see docs/risk_field.md);
+- ``lane_changes_per_km``: lane changes per km driven (bootstrap interval);
+- ``shield_interventions``: actions the shield replaced per episode (0 without a shield).
+
+Per-episode means use Student's t interval.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from marl_ribppo.ppo.config import TrainConfig
+
+METRICS = (
+    "return_raw",
+    "return_train",
+    "mean_speed",
+    "speed_std",
+    "collision_rate",
+    "collisions_per_100",
+    "risky_time_s",
+    "risky_time_fraction",
+    "lane_changes_per_km",
+    "shield_interventions",
+)
+BOOTSTRAP_SAMPLES = 2000
+
+
+def mean_interval(values: np.ndarray, level: float = 0.95) -> dict[str, float]:
+    """Mean with Student's t interval (a point interval for one sample)."""
+    from scipy import stats
+
+    mean = float(values.mean())
+    if values.size < 2 or float(values.std()) == 0.0:
+        return {"mean": mean, "ci_low": mean, "ci_high": mean}
+    half = (
+        float(stats.t.ppf(0.5 + level / 2, values.size - 1))
+        * float(values.std(ddof=1))
+        / math.sqrt(values.size)
+    )
+    return {"mean": mean, "ci_low": mean - half, "ci_high": mean + half}
+
+
+def clopper_pearson(successes: int, trials: int, level: float = 0.95) -> dict[str, float]:
+    """A proportion with its exact (Clopper-Pearson) interval."""
+    from scipy import stats
+
+    alpha = 1.0 - level
+    low = (
+        0.0
+        if successes == 0
+        else float(stats.beta.ppf(alpha / 2, successes, trials - successes + 1))
+    )
+    high = (
+        1.0
+        if successes == trials
+        else float(stats.beta.ppf(1 - alpha / 2, successes + 1, trials - successes))
+    )
+    return {"mean": successes / trials, "ci_low": low, "ci_high": high}
+
+
+def ratio_interval(
+    numerator: np.ndarray, denominator: np.ndarray, scale: float, seed: int, level: float = 0.95
+) -> dict[str, float]:
+    """scale * sum(num) / sum(den) with a percentile bootstrap interval over episodes."""
+    total = float(denominator.sum())
+    value = scale * float(numerator.sum()) / total if total > 0 else 0.0
+    if numerator.size < 2:
+        return {"mean": value, "ci_low": value, "ci_high": value}
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(numerator.size, size=(BOOTSTRAP_SAMPLES, numerator.size))
+    den = denominator[idx].sum(axis=1)
+    boot = scale * numerator[idx].sum(axis=1) / np.where(den > 0, den, np.inf)
+    low, high = np.quantile(boot, [(1 - level) / 2, 0.5 + level / 2])
+    return {"mean": value, "ci_low": float(min(low, value)), "ci_high": float(max(high, value))}
+
+
+def summarise(records: list[dict[str, float]], seed: int) -> dict[str, dict[str, float]]:
+    """The METRICS of a list of ``info["episode"]`` records."""
+    col = {k: np.array([r[k] for r in records], dtype=np.float64) for k in records[0]}
+    km = col["distance_m"] / 1000.0
+    return {
+        "return_raw": mean_interval(col["return_raw"]),
+        "return_train": mean_interval(col["return_train"]),
+        "mean_speed": mean_interval(col["mean_speed"]),
+        "speed_std": mean_interval(col["speed_std"]),
+        "collision_rate": clopper_pearson(int(col["collision"].sum()), len(records)),
+        "collisions_per_100": ratio_interval(col["collision"], km, 100.0, seed),
+        "risky_time_s": mean_interval(col["risky_time_s"]),
+        "risky_time_fraction": mean_interval(col["risky_time_fraction"]),
+        "lane_changes_per_km": ratio_interval(col["lane_changes"], km, 1.0, seed + 1),
+        "shield_interventions": mean_interval(col["shield_interventions"]),
+    }
+
+
+def eval_overrides(config: TrainConfig, shield: str | None) -> dict[str, Any]:
+    """The run's env overrides with the shield switched as asked (on, off, or as trained)."""
+    overrides = config.env_overrides()
+    if shield is None:
+        return overrides
+    on = shield == "on"
+    overrides["ego"]["front_gap_constraint"] = on
+    if not on:
+        mode = "off"
+    else:
+        mode = "mask" if config.variant.network != "sb3" else "replace"
+    overrides["shield"] = {"mode": mode}
+    return overrides
+
+
+def evaluate(
+    run_dir: Path,
+    episodes: int,
+    scenario: str | None = None,
+    seed: int = 0,
+    shield: str | None = None,
+    gif: Path | None = None,
+) -> dict[str, Any]:
+    """Evaluate the run in ``run_dir``; returns the JSON-ready report."""
+    from marl_ribppo.env.gym_env import gym_env
+    from marl_ribppo.ppo.envs import EpisodeMetrics
+    from marl_ribppo.ppo.policy import load_policy
+
+    config = load_run_config(run_dir)
+    policy = load_policy(run_dir, config)
+    name = scenario or config.scenario
+    base = gym_env(
+        name,
+        max_cycles=config.max_cycles or None,
+        render_mode="rgb_array" if gif else None,
+        **eval_overrides(config, shield),
+    )
+    env = EpisodeMetrics(base, balanced=config.variant.balanced)
+    records: list[dict[str, float]] = []
+    frames: list[Any] = []
+    for k in range(episodes):
+        obs, info = env.reset(seed=seed + k)
+        policy.reset()
+        record = gif is not None and k == 0
+        if record:
+            frames.append(base.render())
+        while True:
+            action = policy.act(obs, info)
+            obs, _, terminated, truncated, info = env.step(action)
+            if record:
+                frames.append(base.render())
+            if terminated or truncated:
+                records.append(info["episode"])
+                break
+    env.close()
+    if gif is not None:
+        import imageio.v2 as imageio
+
+        gif.parent.mkdir(parents=True, exist_ok=True)
+        imageio.mimsave(gif, frames, duration=500, loop=0)
+    report: dict[str, Any] = summarise(records, seed)
+    report.update(episodes=episodes, algo=config.algo, scenario=str(name), seed=seed)
+    return report
+
+
+def load_run_config(run_dir: Path) -> TrainConfig:
+    """The resolved config saved in a run directory (errors name the problem)."""
+    from marl_ribppo.config import ConfigError, from_mapping
+    from marl_ribppo.ppo.config import load_train_toml
+
+    path = run_dir / "config.toml"
+    if not path.is_file():
+        raise ConfigError(f"{run_dir}: not a run directory (no config.toml)")
+    return from_mapping(TrainConfig, load_train_toml(path), "train")
+
+
+def format_report(report: dict[str, Any]) -> str:
+    lines = [
+        f"evaluate: algo {report['algo']}, scenario {report['scenario']}, {report['episodes']} episodes, seed {report['seed']}",
+        f"{'metric':<22} {'mean':>10} {'95% CI':>23}",
+    ]
+    for key in METRICS:
+        m = report[key]
+        lines.append(f"{key:<22} {m['mean']:>10.3f}   [{m['ci_low']:>8.3f}, {m['ci_high']:>8.3f}]")
+    return "\n".join(lines)
+
+
+def write_json(report: dict[str, Any], path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(report, indent=2))

@@ -1,0 +1,84 @@
+"""Trained policies loaded from a run directory, for evaluation and as learned HDVs."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+import torch
+
+from marl_ribppo.ppo.checkpoint import CHECKPOINT, CheckpointError, load_checkpoint
+from marl_ribppo.ppo.config import TrainConfig
+
+SB3_MODEL = "sb3_model.zip"
+
+
+class Policy(Protocol):
+    def reset(self) -> None: ...
+
+    def act(self, obs: np.ndarray, info: dict[str, Any]) -> Any: ...
+
+
+class TorchPolicy:
+    """Our PPO variants: the most likely action allowed by the shield's mask (if any)."""
+
+    def __init__(self, run_dir: Path, config: TrainConfig) -> None:
+        from marl_ribppo.ppo.trainer import build_agent
+
+        data = load_checkpoint(run_dir / CHECKPOINT, config.algo)
+        self.obs_shape = tuple(int(v) for v in data["obs_shape"])
+        self.agent = build_agent(config, self.obs_shape, int(data["n_actions"]))
+        try:
+            self.agent.load_state_dict(data["model"])
+        except (RuntimeError, KeyError) as exc:
+            raise CheckpointError(
+                f"{run_dir / CHECKPOINT}: weights do not match the {config.algo} network: {exc}"
+            ) from None
+        self.agent.eval()
+        self.global_step = int(data["global_step"])
+
+    def reset(self) -> None:
+        pass
+
+    def act(self, obs: np.ndarray, info: dict[str, Any]) -> int:
+        if tuple(obs.shape) != self.obs_shape:
+            raise CheckpointError(
+                f"the checkpoint expects observations of shape {self.obs_shape}, the env gives {tuple(obs.shape)}"
+            )
+        x = torch.as_tensor(obs, dtype=torch.float32)[None]
+        mask = info.get("action_mask")
+        m = None if mask is None else torch.as_tensor(np.asarray(mask, dtype=bool))[None]
+        with torch.no_grad():
+            logits, _ = self.agent(x, mask=m)  # masked logits are MASKED_LOGIT
+        return int(torch.argmax(logits, dim=-1).item())
+
+
+class SB3Policy:
+    """A Stable-Baselines3 baseline (SB3's own zip format: load only files you trust)."""
+
+    def __init__(self, run_dir: Path, config: TrainConfig) -> None:
+        from marl_ribppo.ppo.baselines import sb3_class
+
+        path = run_dir / SB3_MODEL
+        if not path.is_file():
+            raise CheckpointError(f"{path}: no Stable-Baselines3 model in the run directory")
+        try:
+            self.model = sb3_class(config.algo).load(path, device="cpu")
+        except Exception as exc:
+            raise CheckpointError(
+                f"{path}: corrupt or unreadable Stable-Baselines3 model ({type(exc).__name__}: {exc})"
+            ) from None
+
+    def reset(self) -> None:
+        pass
+
+    def act(self, obs: np.ndarray, info: dict[str, Any]) -> Any:
+        action, _ = self.model.predict(obs, deterministic=True)
+        return int(action) if np.ndim(action) == 0 else np.asarray(action, dtype=np.float32)
+
+
+def load_policy(run_dir: Path, config: TrainConfig) -> Policy:
+    if config.variant.network == "sb3":
+        return SB3Policy(run_dir, config)
+    return TorchPolicy(run_dir, config)

@@ -1,0 +1,127 @@
+"""The shield written the plain way: one Python loop over samples and one over vehicles.
+
+This is the specification in its most readable form, kept for two uses only: the tests
+check `SafetyShield` against it on many random scenes, and ``marl-ribppo bench shield``
+times both side by side. It calls `select_surrounding`, `neighbours`, `front_gap` and the
+scalar field functions of `marl_ribppo.risk` exactly as their documentation describes, and
+repeats the decision rules of `marl_ribppo.shield.core` without sharing its code.
+"""
+
+from __future__ import annotations
+
+import math
+
+from marl_ribppo.actions import Action
+from marl_ribppo.risk.fields import dynamic_risk, static_risk
+from marl_ribppo.selection import NO_VEHICLE, neighbours, select_surrounding
+from marl_ribppo.shield.core import ShieldDecision, ShieldParams, ShieldReason
+from marl_ribppo.state import TrafficState
+
+
+def _predict(state: TrafficState, k: int, t: float, prediction: str) -> tuple[float, float, float]:
+    """(x, y, vx) of vehicle ``k`` after ``t`` seconds."""
+    x, y = float(state.x[k]), float(state.y[k])
+    vx, vy, ax = float(state.vx[k]), float(state.vy[k]), float(state.ax[k])
+    if prediction == "constant_velocity":
+        return x + vx * t, y + vy * t, vx
+    tt = t
+    if ax < 0.0 and vx > 0.0:
+        tt = min(t, vx / -ax)  # standing still once stopped
+    return x + vx * tt + 0.5 * ax * tt * tt, y + vy * t, vx + ax * tt
+
+
+def reference_trajectory(
+    state: TrafficState, params: ShieldParams, target: int
+) -> list[tuple[float, float, float]]:
+    """The ego's samples ``(t_i, x_i, y_i)`` for a lane change into lane ``target``."""
+    n, duration = params.n_samples, params.duration
+    x0, y0, v0 = float(state.x[0]), float(state.y[0]), float(state.vx[0])
+    y_end = target * state.lane_width
+    samples = []
+    for i in range(1, n + 1):
+        t = duration * i / n
+        u = t / duration
+        # Corrected cubic of DESIGN.md section 3, rescaled to the lateral distance left.
+        samples.append((t, x0 + v0 * t, y0 + (y_end - y0) * (3.0 * u * u - 2.0 * u**3)))
+    return samples
+
+
+def reference_risk_set(state: TrafficState, params: ShieldParams, target: int) -> list[int]:
+    kept = set(select_surrounding(state, params.selection).tolist())
+    kept.update(i for i in neighbours(state, target, 0) if i != NO_VEHICLE)
+    return sorted(kept)
+
+
+def reference_lane_change_risk(state: TrafficState, params: ShieldParams, target: int) -> float:
+    """Eq. (15): sum over samples, then over the risk set, of w_s R_s + w_d R_d."""
+    r = params.risk
+    total = 0.0
+    v0 = float(state.vx[0])
+    rows = reference_risk_set(state, params, target)
+    for t, ex, ey in reference_trajectory(state, params, target):
+        for k in rows:
+            hx, hy, hv = _predict(state, k, t, params.prediction)
+            dx, dy, dv = ex - hx, ey - hy, hv - v0
+            total += r.w_s * float(static_risk(dx, dy, r)) + r.w_d * float(
+                dynamic_risk(dx, dy, dv, r)
+            )
+    return total
+
+
+def _front_margin(state: TrafficState, params: ShieldParams, lane: int, t: float) -> float:
+    """Gap to the nearest vehicle now ahead in ``lane``, predicted to ``t``, minus the
+    safe distance; inf when there is none."""
+    front, _ = neighbours(state, lane, 0)
+    if front == NO_VEHICLE:
+        return math.inf
+    v0 = float(state.vx[0])
+    fx, _, fv = _predict(state, front, t, params.prediction)
+    ego_x = float(state.x[0]) + v0 * t
+    gap = fx - ego_x - 0.5 * (float(state.length[front]) + float(state.length[0]))
+    return gap - params.safe_distance(v0, fv)
+
+
+def reference_lane_keeping_margin(
+    state: TrafficState, params: ShieldParams, target_lane: int | None = None
+) -> float:
+    lanes = {int(state.lane[0])}
+    if target_lane is not None:
+        lanes.add(int(target_lane))
+    return min(_front_margin(state, params, lane, 0.0) for lane in lanes)
+
+
+def reference_check(
+    state: TrafficState,
+    action: Action | int,
+    params: ShieldParams | None = None,
+    target_lane: int | None = None,
+) -> ShieldDecision:
+    """The decision of `SafetyShield.check`, computed the slow way."""
+    p = ShieldParams() if params is None else params
+    a = Action.parse(action)
+    lk = reference_lane_keeping_margin(state, p, target_lane)
+    if a is Action.SLOWER:
+        return ShieldDecision(a, True, ShieldReason.OK, math.nan, lk)
+    if a in (Action.IDLE, Action.FASTER):
+        if lk < 0.0:
+            return ShieldDecision(Action.SLOWER, False, ShieldReason.LANE_KEEPING_GAP, math.nan, lk)
+        return ShieldDecision(a, True, ShieldReason.OK, math.nan, lk)
+    fallback = Action.IDLE if lk >= 0.0 else Action.SLOWER
+    base = int(state.lane[0]) if target_lane is None else int(target_lane)
+    target = base + a.lane_delta
+    if not 0 <= target < state.lane_count:
+        return ShieldDecision(fallback, False, ShieldReason.OFF_ROAD, math.nan, lk)
+    risk = reference_lane_change_risk(state, p, target)
+    margin = _front_margin(state, p, target, p.duration)
+    if margin < 0.0:
+        return ShieldDecision(fallback, False, ShieldReason.TARGET_GAP, risk, margin)
+    if risk > p.r_safe:
+        return ShieldDecision(fallback, False, ShieldReason.LANE_CHANGE_RISK, risk, margin)
+    return ShieldDecision(a, True, ShieldReason.OK, risk, margin)
+
+
+def reference_mask(
+    state: TrafficState, params: ShieldParams | None = None, target_lane: int | None = None
+) -> list[bool]:
+    """``[reference_check(state, a).allowed for a in Action]``."""
+    return [reference_check(state, a, params, target_lane).allowed for a in Action]
