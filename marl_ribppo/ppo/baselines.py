@@ -133,7 +133,7 @@ def train_sb3(config: TrainConfig, run_dir: Path, resume: bool = False) -> Any:
         def _on_step(self) -> bool:
             step = int(self.num_timesteps)
             for info in self.locals.get("infos", []):
-                record = info.get("episode")
+                record = info.get("episode_metrics")
                 if isinstance(record, dict) and "return_raw" in record:
                     state["episodes"] += 1
                     self.recent.append(record)

@@ -2,7 +2,7 @@
 
 `EpisodeMetrics` wraps the ego's Gymnasium view: it returns the training reward (the
 balanced reward for the variants that use it, the raw R_t otherwise) and, on the last step
-of an episode, adds ``info["episode"]`` with the raw and training returns, the length,
+of an episode, adds ``info["episode_metrics"]`` with the raw and training returns, the length,
 whether the ego crashed, its mean speed and speed spread, the time in a risky area, the
 distance, the lane changes and the shield's interventions. Vector envs step several of
 them in worker processes.
@@ -57,7 +57,7 @@ class EpisodeMetrics(gym.Wrapper[np.ndarray, Any, np.ndarray, Any]):
         if terminated or truncated:
             summary = self.env.unwrapped.episode_summary()  # type: ignore[attr-defined]
             speeds = np.asarray(self._speeds)
-            info["episode"] = {
+            info["episode_metrics"] = {
                 "return_raw": self._raw,
                 "return_train": self._train,
                 "length": len(self._speeds),

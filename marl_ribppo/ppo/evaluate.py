@@ -97,7 +97,7 @@ def ratio_interval(
 
 
 def summarise(records: list[dict[str, float]], seed: int) -> dict[str, dict[str, float]]:
-    """The METRICS of a list of ``info["episode"]`` records."""
+    """The METRICS of a list of ``info["episode_metrics"]`` records."""
     col = {k: np.array([r[k] for r in records], dtype=np.float64) for k in records[0]}
     km = col["distance_m"] / 1000.0
     return {
@@ -166,7 +166,7 @@ def evaluate(
             if record:
                 frames.append(base.render())
             if terminated or truncated:
-                records.append(info["episode"])
+                records.append(info["episode_metrics"])
                 break
     env.close()
     if gif is not None:

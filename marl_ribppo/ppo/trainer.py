@@ -61,11 +61,11 @@ def seed_everything(seed: int) -> None:
 
 
 def episode_records(infos: dict[str, Any]) -> list[dict[str, float]]:
-    """The ``info["episode"]`` dicts of the environments whose episode just ended."""
+    """The ``info["episode_metrics"]`` dicts of the environments whose episode just ended."""
     final = infos.get("final_info")
-    if not final or "episode" not in final:
+    if not final or "episode_metrics" not in final:
         return []
-    episode, present = final["episode"], final["_episode"]
+    episode, present = final["episode_metrics"], final["_episode_metrics"]
     keys = [k for k in episode if not k.startswith("_")]
     return [{k: float(episode[k][i]) for k in keys} for i in np.flatnonzero(present)]
 

@@ -1,0 +1,92 @@
+"""GAE and the clipped PPO loss against hand computations."""
+
+import functools
+import math
+
+import pytest
+import torch
+
+from marl_ribppo.ppo.core import compute_gae, ppo_loss
+
+approx = functools.partial(pytest.approx, rel=1e-5, abs=1e-6)  # float32 arithmetic
+
+
+def test_gae_single_env_by_hand():
+    # 3 steps, no episode boundary, gamma 0.9, lambda 0.8
+    r = torch.tensor([[1.0], [0.0], [2.0]])
+    v = torch.tensor([[0.5], [1.0], [1.5]])
+    dones = torch.zeros(3, 1)
+    next_value, next_done = torch.tensor([2.0]), torch.tensor([0.0])
+    adv, ret = compute_gae(r, v, dones, next_value, next_done, gamma=0.9, gae_lambda=0.8)
+    d2 = 2.0 + 0.9 * 2.0 - 1.5  # 2.3
+    d1 = 0.0 + 0.9 * 1.5 - 1.0  # 0.35
+    d0 = 1.0 + 0.9 * 1.0 - 0.5  # 1.4
+    a2 = d2
+    a1 = d1 + 0.9 * 0.8 * a2
+    a0 = d0 + 0.9 * 0.8 * a1
+    torch.testing.assert_close(adv[:, 0], torch.tensor([a0, a1, a2]))
+    torch.testing.assert_close(ret, adv + v)
+
+
+def test_gae_stops_at_episode_boundaries():
+    # the observation at t=2 starts a new episode: no bootstrap from it into t=1
+    r = torch.tensor([[1.0], [1.0], [1.0]])
+    v = torch.tensor([[0.0], [0.0], [5.0]])
+    dones = torch.tensor([[0.0], [0.0], [1.0]])
+    adv, _ = compute_gae(r, v, dones, torch.tensor([0.0]), torch.tensor([1.0]), 0.99, 0.95)
+    assert adv[1, 0].item() == approx(1.0)  # r only: the next state belongs to another episode
+    assert adv[2, 0].item() == approx(1.0 - 5.0)  # next_done: no bootstrap
+    assert adv[0, 0].item() == approx(1.0 + 0.99 * 0.0 - 0.0 + 0.99 * 0.95 * 1.0)
+
+
+def test_clipped_surrogate_and_value_loss_by_hand():
+    old = torch.log(torch.tensor([0.5, 0.5]))
+    new = torch.log(torch.tensor([0.8, 0.2]))  # ratios 1.6 and 0.4
+    adv = torch.tensor([1.0, -1.0])
+    loss = ppo_loss(
+        new,
+        old,
+        adv,
+        new_value=torch.tensor([1.0, 0.0]),
+        old_value=torch.tensor([0.5, 0.5]),
+        returns=torch.tensor([2.0, 0.0]),
+        entropy=torch.tensor([0.3, 0.5]),
+        clip_coef=0.2,
+        vf_coef=0.5,
+        ent_coef=0.01,
+        clip_vloss=True,
+        norm_adv=False,
+    )
+    # policy term is max(-A r, -A clip(r)): s0 max(-1.6, -1.2) = -1.2; s1 max(0.4, 0.8) = 0.8
+    assert loss.policy.item() == approx((-1.2 + 0.8) / 2)
+    # value: s0 unclipped (1-2)^2 = 1, clipped V = 0.5 + clip(0.5) = 0.7 -> (0.7-2)^2 = 1.69 -> 1.69
+    #        s1 unclipped 0, clipped 0.5 + clip(-0.5) = 0.3 -> 0.09 -> 0.09
+    assert loss.value.item() == approx(0.5 * (1.69 + 0.09) / 2)
+    assert loss.entropy.item() == approx(0.4)
+    assert loss.total.item() == approx(-0.2 - 0.01 * 0.4 + 0.5 * 0.5 * (1.69 + 0.09) / 2)
+    assert loss.clipfrac.item() == approx(1.0)
+    log_r = torch.log(torch.tensor([1.6, 0.4]))
+    assert loss.approx_kl.item() == approx(((torch.tensor([1.6, 0.4]) - 1) - log_r).mean().item())
+
+
+def test_value_loss_without_clipping_and_advantage_normalisation():
+    lp = torch.zeros(4)
+    adv = torch.tensor([1.0, 2.0, 3.0, 4.0])
+    loss = ppo_loss(
+        lp,
+        lp,
+        adv,
+        torch.zeros(4),
+        torch.zeros(4),
+        torch.ones(4),
+        torch.zeros(4),
+        0.2,
+        1.0,
+        0.0,
+        clip_vloss=False,
+        norm_adv=True,
+    )
+    assert loss.value.item() == approx(0.5)
+    # ratio 1 everywhere: policy loss = -mean(normalised A) = 0
+    assert loss.policy.item() == approx(0.0, abs=1e-7)
+    assert math.isclose(loss.approx_kl.item(), 0.0, abs_tol=1e-9)

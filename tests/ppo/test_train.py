@@ -1,0 +1,267 @@
+"""``marl-ribppo train`` / ``evaluate`` end to end with tiny budgets, resume, bad input."""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+import torch
+
+from marl_ribppo.cli import main
+from marl_ribppo.ppo.checkpoint import load_checkpoint
+from marl_ribppo.ppo.config import ALGOS
+from marl_ribppo.ppo.evaluate import METRICS
+
+TINY = [
+    "--total-steps",
+    "24",
+    "--num-steps",
+    "12",
+    "--num-envs",
+    "1",
+    "--max-cycles",
+    "10",
+    "--update-epochs",
+    "1",
+]
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_every_algorithm_trains_and_evaluates(tmp_path, algo, capsys):
+    run = tmp_path / algo
+    assert (
+        main(
+            [
+                "train",
+                "--algo",
+                algo,
+                "--scenario",
+                "normal",
+                "--seed",
+                "1",
+                "--out",
+                str(run),
+                *TINY,
+            ]
+        )
+        == 0
+    )
+    assert (run / "config.toml").is_file() and (run / "metrics.csv").is_file()
+    assert (
+        run / ("sb3_model.zip" if algo in ("dqn", "a2c", "ddpg", "sb3-ppo") else "checkpoint.pt")
+    ).is_file()
+    report_path = tmp_path / "eval.json"
+    assert (
+        main(["evaluate", str(run), "--episodes", "2", "--seed", "3", "--json", str(report_path)])
+        == 0
+    )
+    report = json.loads(report_path.read_text())
+    assert set(report) == {*METRICS, "episodes", "algo", "scenario", "seed"}
+    assert (report["episodes"], report["algo"], report["scenario"], report["seed"]) == (
+        2,
+        algo,
+        "normal",
+        3,
+    )
+    for key in METRICS:
+        m = report[key]
+        assert set(m) == {"mean", "ci_low", "ci_high"}
+        assert m["ci_low"] <= m["mean"] + 1e-9 <= m["ci_high"] + 2e-9
+    if "-s" not in algo:
+        assert report["shield_interventions"]["mean"] == 0.0
+    out = capsys.readouterr().out
+    assert "collision_rate" in out and "95% CI" in out
+
+
+def test_metrics_are_namespaced_and_shield_runs_log_safety(tmp_path):
+    run = tmp_path / "r"
+    assert main(["train", "--algo", "ppo-s", "--out", str(run), *TINY]) == 0
+    keys = {line.split(",")[1] for line in (run / "metrics.csv").read_text().splitlines()[1:]}
+    assert {
+        "charts/learning_rate",
+        "charts/SPS",
+        "losses/approx_kl",
+        "losses/clipfrac",
+        "losses/value_loss",
+    } <= keys
+    config = (run / "config.toml").read_text()
+    assert 'algo = "ppo-s"' in config and "total_steps = 24" in config
+
+
+def test_budget_below_one_rollout_runs_one_shortened_update(tmp_path):
+    run = tmp_path / "r"
+    assert (
+        main(
+            [
+                "train",
+                "--algo",
+                "ppo",
+                "--out",
+                str(run),
+                "--total-steps",
+                "5",
+                "--num-envs",
+                "1",
+                "--update-epochs",
+                "1",
+            ]
+        )
+        == 0
+    )
+    data = load_checkpoint(run / "checkpoint.pt")
+    assert data["global_step"] == 5 and data["update"] == 1
+
+
+def test_same_seed_gives_identical_parameters_after_two_updates(tmp_path):
+    args = [
+        "--algo",
+        "rppo",
+        "--total-steps",
+        "16",
+        "--num-steps",
+        "8",
+        "--num-envs",
+        "1",
+        "--seed",
+        "7",
+        "--update-epochs",
+        "2",
+    ]
+    for name in ("a", "b"):
+        assert main(["train", *args, "--out", str(tmp_path / name)]) == 0
+    a = load_checkpoint(tmp_path / "a" / "checkpoint.pt")
+    b = load_checkpoint(tmp_path / "b" / "checkpoint.pt")
+    assert a["update"] == b["update"] == 2
+    for key in a["model"]:
+        assert torch.equal(a["model"][key], b["model"][key]), key
+    main(["train", *args[:-4], "--seed", "8", "--update-epochs", "2", "--out", str(tmp_path / "c")])
+    c = load_checkpoint(tmp_path / "c" / "checkpoint.pt")
+    assert any(not torch.equal(a["model"][k], c["model"][k]) for k in a["model"])
+
+
+def test_resume_continues_steps_and_optimizer_state(tmp_path):
+    run = tmp_path / "r"
+    base = [
+        "--algo",
+        "ppo",
+        "--num-steps",
+        "8",
+        "--num-envs",
+        "1",
+        "--num-minibatches",
+        "2",
+        "--update-epochs",
+        "1",
+    ]
+    assert (
+        main(["train", *base, "--total-steps", "16", "--checkpoint-every", "1", "--out", str(run)])
+        == 0
+    )
+    first = load_checkpoint(run / "checkpoint.pt")
+    adam_steps = first["optimizer"]["state"][0]["step"].item()
+    assert (first["global_step"], first["update"], adam_steps) == (16, 2, 4)
+    rows_before = len((run / "metrics.csv").read_text().splitlines())
+    assert main(["train", "--resume", str(run), "--total-steps", "32"]) == 0
+    second = load_checkpoint(run / "checkpoint.pt")
+    assert (second["global_step"], second["update"]) == (32, 4)
+    assert second["optimizer"]["state"][0]["step"].item() == 8
+    assert (
+        len((run / "metrics.csv").read_text().splitlines()) > rows_before
+    )  # appended, not rewritten
+    assert "total_steps = 32" in (run / "config.toml").read_text()
+
+
+def test_resume_refuses_a_changed_config_and_training_refuses_to_overwrite(tmp_path, capsys):
+    run = tmp_path / "r"
+    assert main(["train", "--algo", "ppo", "--out", str(run), *TINY]) == 0
+    before = (run / "checkpoint.pt").read_bytes()
+    with pytest.raises(SystemExit, match="these flags differ from it: algo"):
+        main(["train", "--resume", str(run), "--algo", "rppo"])
+    with pytest.raises(SystemExit, match="already holds a trained run"):
+        main(["train", "--algo", "ppo", "--out", str(run), *TINY])
+    assert (run / "checkpoint.pt").read_bytes() == before
+
+
+def test_corrupt_missing_and_mismatched_checkpoints_are_clear_errors(tmp_path, capsys):
+    run = tmp_path / "r"
+    assert main(["train", "--algo", "ppo", "--out", str(run), *TINY]) == 0
+    capsys.readouterr()
+    assert main(["evaluate", str(tmp_path / "nope"), "--episodes", "1"]) == 2
+    assert "not a run directory" in capsys.readouterr().err
+    (run / "checkpoint.pt").write_bytes(b"not a checkpoint")
+    assert main(["evaluate", str(run), "--episodes", "1"]) == 2
+    assert "corrupt or unreadable checkpoint" in capsys.readouterr().err
+    torch.save({"format_version": 1}, run / "checkpoint.pt")
+    assert main(["evaluate", str(run), "--episodes", "1"]) == 2
+    assert "not a marl-ribppo checkpoint (missing algo" in capsys.readouterr().err
+    (run / "config.toml").write_text((run / "config.toml").read_text().replace('"ppo"', '"ppo-s"'))
+    other = tmp_path / "o"
+    main(["train", "--algo", "ppo", "--out", str(other), *TINY])
+    (run / "checkpoint.pt").write_bytes((other / "checkpoint.pt").read_bytes())
+    assert main(["evaluate", str(run), "--episodes", "1"]) == 2
+    assert "checkpoint is for algo 'ppo', the run is 'ppo-s'" in capsys.readouterr().err
+
+
+def test_bad_train_flags(tmp_path, capsys):
+    assert main(["train", "--algo", "ppo", "--total-steps", "0", "--out", str(tmp_path / "x")]) == 2
+    assert "train.total_steps: must be >= 1" in capsys.readouterr().err
+    bad = tmp_path / "bad.toml"
+    bad.write_text("learning_rat = 0.1\n")
+    assert main(["train", "--config", str(bad), "--out", str(tmp_path / "y")]) == 2
+    assert "did you mean 'learning_rate'" in capsys.readouterr().err
+
+
+def test_config_file_values_and_flags_win(tmp_path):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(
+        'algo = "bppo"\nnum_steps = 6\ntotal_steps = 12\nnum_envs = 1\nupdate_epochs = 1\n'
+    )
+    run = tmp_path / "r"
+    assert main(["train", "--config", str(cfg), "--total-steps", "6", "--out", str(run)]) == 0
+    saved = (run / "config.toml").read_text()
+    assert 'algo = "bppo"' in saved and "num_steps = 6" in saved and "total_steps = 6" in saved
+
+
+def test_worker_processes_and_ctrl_c_saves_a_resumable_checkpoint(tmp_path):
+    run = tmp_path / "r"
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "marl_ribppo.cli",
+            "train",
+            "--algo",
+            "ppo",
+            "--out",
+            str(run),
+            "--total-steps",
+            "100000",
+            "--num-steps",
+            "8",
+            "--num-envs",
+            "2",
+            "--update-epochs",
+            "1",
+            "--checkpoint-every",
+            "1000",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    deadline = time.time() + 120
+    while time.time() < deadline:
+        metrics = run / "metrics.csv"
+        if metrics.exists() and "losses/approx_kl" in metrics.read_text():
+            break
+        time.sleep(0.5)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "checkpoint saved" in out and "--resume" in out
+    data = load_checkpoint(run / "checkpoint.pt")
+    assert (
+        data["global_step"] >= 16 and data["global_step"] % 16 == 0
+    )  # whole updates of 2 envs x 8 steps
