@@ -277,3 +277,90 @@ def format_risk_table(table: dict[str, Any]) -> str:
         f"risk_map on a {grid} grid: {rm['maps_per_s']:.0f} maps/s, {rm['points_per_s']:.3g} points/s"
     )
     return "\n".join(lines)
+
+
+def bench_train(scenario: str = "normal", steps: int = 1024, seed: int = 0) -> dict[str, Any]:
+    """Environment steps per second during training (rollout and update together).
+
+    ``ribppo-s`` and ``ppo`` (our loop, one environment, the rate from the ``charts/SPS`` of
+    every update) beside Stable-Baselines3 PPO with its ``CnnPolicy`` on the same env and
+    the same image observation (``learn()`` timed alone), with the same rollout length,
+    epochs and minibatch size. The image is 64 x 90 (``res_y = 0.25``) because SB3's
+    NatureCNN needs at least 36 pixels a side.
+    """
+    import tempfile
+    from pathlib import Path
+
+    from marl_ribppo.ppo.config import TrainConfig
+    from marl_ribppo.ppo.plots import read_metrics
+    from marl_ribppo.ppo.trainer import train
+
+    common = {
+        "num_envs": 1,
+        "num_steps": 128,
+        "update_epochs": 4,
+        "num_minibatches": 4,
+        "seed": seed,
+    }
+    image = {"res_y": 0.25}
+    rates: dict[str, float] = {}
+    for algo in ("ribppo-s", "ppo"):
+        config = TrainConfig(
+            algo=algo, scenario=scenario, total_steps=steps, checkpoint_every=10_000, **common
+        )
+        with tempfile.TemporaryDirectory() as tmp:
+            run = Path(tmp)
+            train(config, run, extra_overrides={"image": image})
+            sps = read_metrics(run)["charts/SPS"][1]
+            rates[algo] = float(sps.mean())
+
+    import stable_baselines3 as sb3
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from marl_ribppo.ppo.envs import make_env_fn
+
+    ppo = TrainConfig(algo="ppo", scenario=scenario, total_steps=steps, **common)
+    overrides = ppo.env_overrides()
+    overrides["image"] = {**overrides.get("image", {}), **image}
+    env = DummyVecEnv([make_env_fn(scenario, overrides, False, None, seed)])
+    model = sb3.PPO(
+        "CnnPolicy",
+        env,
+        n_steps=128,
+        batch_size=32,
+        n_epochs=4,
+        seed=seed,
+        device="cpu",
+        verbose=0,
+        policy_kwargs={"normalize_images": False},
+    )
+    t0 = time.perf_counter()
+    model.learn(total_timesteps=steps)
+    rates["sb3_ppo_cnn"] = steps / (time.perf_counter() - t0)
+    env.close()
+    import torch
+
+    shape = list(env.observation_space.shape or ())
+    return {
+        "scenario": scenario,
+        "steps": steps,
+        "observation": shape,
+        "torch_threads": torch.get_num_threads(),
+        "steps_per_s": rates,
+        "ratios": {algo: rates[algo] / rates["sb3_ppo_cnn"] for algo in ("ribppo-s", "ppo")},
+    }
+
+
+def format_train_table(table: dict[str, Any]) -> str:
+    r, q = table["steps_per_s"], table["ratios"]
+    shape = "x".join(str(v) for v in table["observation"])
+    lines = [
+        f"bench train: scenario {table['scenario']}, {table['steps']} steps, one environment, "
+        f"image observation {shape}, rollout 128, 4 epochs x 4 minibatches, {table['torch_threads']} torch threads",
+        f"{'learner':<40} {'env steps/s':>12} {'vs SB3':>8}",
+        f"{'marl-ribppo ribppo-s (attention, shield)':<40} {r['ribppo-s']:>12.1f} {q['ribppo-s']:>7.2f}x",
+        f"{'marl-ribppo ppo (CNN)':<40} {r['ppo']:>12.1f} {q['ppo']:>7.2f}x",
+        f"{'Stable-Baselines3 PPO, CnnPolicy':<40} {r['sb3_ppo_cnn']:>12.1f} {'1.00x':>8}",
+        "target: not slower than Stable-Baselines3 (ratio >= 1)",
+    ]
+    return "\n".join(lines)

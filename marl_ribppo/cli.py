@@ -189,7 +189,7 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
         help="measure speed against reference implementations in the same run",
         description="Benchmarks print ratios against a reference measured in the same run.",
     )
-    p.add_argument("target", choices=("env", "risk"), help="what to benchmark")
+    p.add_argument("target", choices=("env", "risk", "train"), help="what to benchmark")
     p.add_argument(
         "--steps", type=int, default=400, help="policy steps per measurement (default: 400)"
     )
@@ -214,9 +214,12 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if args.target == "env":
         table = bench.bench_env(args.scenario, steps=args.steps, repeats=args.repeats)
         print(bench.format_table(table))
-    else:
+    elif args.target == "risk":
         table = bench.bench_risk(args.scenario, calls=args.steps, repeats=args.repeats)
         print(bench.format_risk_table(table))
+    else:
+        table = bench.bench_train(args.scenario, steps=args.steps)
+        print(bench.format_train_table(table))
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(table, indent=2))

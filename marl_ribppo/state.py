@@ -179,6 +179,31 @@ class TrafficState:
         fields.update(changes)
         return TrafficState(**fields)
 
+    def viewed_from(self, row: int) -> TrafficState:
+        """The same scene with vehicle ``row`` as row 0 (the others keep their order).
+
+        Pure components read row 0 as "the ego"; this lets an HDV's policy see the road
+        from its own seat (for example a trained ego policy driving an HDV).
+        """
+        if not 0 <= row < self.n_vehicles:
+            raise IndexError(f"row {row} out of range for {self.n_vehicles} vehicles")
+        order = np.array([row] + [i for i in range(self.n_vehicles) if i != row])
+        return TrafficState(
+            x=self.x[order],
+            y=self.y[order],
+            vx=self.vx[order],
+            vy=self.vy[order],
+            heading=self.heading[order],
+            length=self.length[order],
+            width=self.width[order],
+            ax=self.ax[order],
+            lane=self.lane[order],
+            crashed=self.crashed[order],
+            lane_count=self.lane_count,
+            lane_width=self.lane_width,
+            time=self.time,
+        )
+
     def as_array(self) -> FloatArray:
         """All per-vehicle fields stacked, shape (n_vehicles, 10), for hashing and logging.
 

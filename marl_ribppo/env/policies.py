@@ -450,6 +450,44 @@ class LearnedPolicy(HDVPolicy):
         return self.action_to_command(self.fn(ctx.observe(row)))
 
 
+@dataclass(frozen=True)
+class CheckpointParams:
+    run: str = ""
+    """Run directory written by ``marl-ribppo train`` (its config.toml and checkpoint)."""
+
+    def __post_init__(self) -> None:
+        if not self.run:
+            raise ConfigError(
+                "params.run: the learned policy needs the run directory of a trained ego"
+            )
+
+
+@register_policy
+class CheckpointPolicy(HDVPolicy):
+    """An HDV driven by a trained ego policy, seeing the road from its own seat.
+
+    The run's policy gets the observation it was trained on, built with this HDV as row 0
+    (`TrafficState.viewed_from`): the image observations with their own frame stack per
+    HDV, or the kinematics vector. It acts greedily and without a shield. The checkpoint is
+    loaded when the policy is built, so a missing or corrupt run fails at env construction.
+    """
+
+    name = "learned"
+    Params = CheckpointParams
+
+    def __init__(self, params: Any = None) -> None:
+        super().__init__(params)
+        from marl_ribppo.ppo.policy import ViewpointDriver  # torch loads only for this policy
+
+        self.driver = ViewpointDriver(self.params.run)
+
+    def reset(self, state: TrafficState, row: int, ctx: PolicyContext) -> None:
+        self.driver.reset(row)
+
+    def command(self, state: TrafficState, row: int, ctx: PolicyContext) -> Command:
+        return Meta(Action.parse(self.driver.act(state, row)))
+
+
 def front_vehicle(state: TrafficState, row: int) -> int:
     """Row of the vehicle ahead of ``row`` in its lane, or `NO_VEHICLE`."""
     front, _ = neighbours(state, int(state.lane[row]), row)

@@ -12,8 +12,8 @@ Two architectures with one interface (`ActorCritic`):
     The same layers with the attention blocks removed. The ``k`` frames enter the first
     convolution as ``k * C`` channels (early fusion, as in the Nature-DQN / CleanRL Atari
     agents). Running the trunk per frame and concatenating the ``k`` feature maps instead
-    would make the hidden linear layer ``k`` times wider (about 6 M instead of 1.5 M
-    weights for ``k = 4``), so the two architectures would no longer be of matching size;
+    would make the hidden linear layer ``k`` times wider (about 1.6 M instead of 0.4 M
+    weights for ``k = 4`` on the default 32 x 90 image), so the two architectures would no longer be of matching size;
     with early fusion every layer has the attention network's shape except the first
     convolution's input channels, and the stack still lets the net see motion.
 
@@ -56,7 +56,7 @@ class NetConfig:
     """Output channels of the two trunk convolutions."""
     conv_kernels: tuple[int, int] = param((5, 3), lo=1)
     """Kernel sizes of the two trunk convolutions (padding ``kernel // 2``)."""
-    conv_strides: tuple[int, int] = param((2, 2), lo=1)
+    conv_strides: tuple[int, int] = param((4, 2), lo=1)
     """Strides of the two trunk convolutions."""
     hidden: int = param(256, lo=1)
     """Width of the actor's ReLU linear layer."""

@@ -82,3 +82,45 @@ def load_policy(run_dir: Path, config: TrainConfig) -> Policy:
     if config.variant.network == "sb3":
         return SB3Policy(run_dir, config)
     return TorchPolicy(run_dir, config)
+
+
+class ViewpointDriver:
+    """A trained run's greedy policy acting for any vehicle, from that vehicle's seat."""
+
+    def __init__(self, run: str | Path) -> None:
+        from marl_ribppo.ppo.evaluate import load_run_config
+        from marl_ribppo.scenario import load_scenario
+
+        run_dir = Path(run)
+        self.config = load_run_config(run_dir)
+        if self.config.variant.continuous:
+            raise CheckpointError(
+                f"{run_dir}: a continuous-action policy ({self.config.algo}) cannot drive an HDV with meta-actions"
+            )
+        self.policy = load_policy(run_dir, self.config)
+        scenario = load_scenario(self.config.scenario, **self.config.env_overrides())
+        self.observation = scenario.ego.observation
+        self._scenario = scenario
+        self._stacks: dict[int, Any] = {}
+
+    def reset(self, row: int) -> None:
+        self._stacks.pop(row, None)
+
+    def observe(self, state: Any, row: int) -> np.ndarray:
+        from marl_ribppo.env.observations import ImageObservation, KinematicsObservation
+
+        view = state.viewed_from(row)
+        cfg = self._scenario
+        if self.observation == "kinematics":
+            return KinematicsObservation(cfg.observation, view.lane_count, view.lane_width).observe(
+                view, 0
+            )
+        stack = self._stacks.get(row)
+        if stack is None:
+            stack = ImageObservation(cfg.ego_raster, cfg.risk, view.lane_count, view.lane_width)
+            self._stacks[row] = stack
+            return stack.reset(view)
+        return stack.push(view)
+
+    def act(self, state: Any, row: int) -> int:
+        return int(self.policy.act(self.observe(state, row), {}))

@@ -85,8 +85,17 @@ def build_agent(config: TrainConfig, obs_shape: tuple[int, ...], n_actions: int)
     return build_actor_critic(config.variant.network, obs_shape, n_actions, channels_per_frame)
 
 
-def train(config: TrainConfig, run_dir: Path, resume: bool = False) -> TrainResult:
-    """Train ``config.algo`` into ``run_dir`` (see the module docstring)."""
+def train(
+    config: TrainConfig,
+    run_dir: Path,
+    resume: bool = False,
+    extra_overrides: dict[str, Any] | None = None,
+) -> TrainResult:
+    """Train ``config.algo`` into ``run_dir`` (see the module docstring).
+
+    ``extra_overrides`` are scenario overrides merged over the variant's (tables merged
+    key by key), for experiments such as a larger image.
+    """
     if config.variant.network == "sb3":
         from marl_ribppo.ppo.baselines import train_sb3
 
@@ -99,9 +108,12 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = False) -> TrainResu
     global_step = int(checkpoint["global_step"]) if checkpoint else 0
     num_updates = config.num_updates
 
+    overrides = config.env_overrides()
+    for key, value in (extra_overrides or {}).items():
+        overrides[key] = {**overrides.get(key, {}), **value} if isinstance(value, dict) else value
     envs = make_vector_env(
         config.scenario,
-        config.env_overrides(),
+        overrides,
         balanced=config.variant.balanced,
         num_envs=config.num_envs,
         seed=config.seed * 10_007 + start_update,

@@ -130,13 +130,13 @@ class ShieldParams:
     ``x_r``: the lane controller that moves the ego (highway-env's) changes lane in a
     nearly fixed time whatever the speed, so a fixed ``T`` matches it at every speed, and
     the path is defined even at standstill. The paper's ``x_r`` follows as
-    ``x_r = T v / 2`` (`ShieldParams.x_r`); the default 1.4 s gives 17.5 m at 25 m/s.
+    ``x_r = T v / 2`` (`ShieldParams.x_r`); the default 1.05 s gives 13.1 m at 25 m/s.
 
     ``R_total`` is a sum over ``n_samples`` points, so ``r_safe`` scales with it: keep
     ``r_safe / n_samples`` (the mean hybrid risk per sample allowed) when changing one.
     """
 
-    duration: float = param(1.4, lo=0.0, lo_open=True, hi=10.0, unit="s")
+    duration: float = param(1.05, lo=0.0, lo_open=True, hi=10.0, unit="s")
     """Duration T of a lane change [s]: the cubic spans 2 x_r = T v at the ego's speed v."""
     n_samples: int = param(10, lo=1, hi=1000)
     """Number N of sample points along the lane change (Eq. (15))."""

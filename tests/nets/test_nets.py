@@ -80,8 +80,8 @@ def test_network_shapes(kind: str, frames: int) -> None:
     torch.manual_seed(0)
     net = build_actor_critic(kind, obs_shape, N_ACTIONS, channels)
     assert net.frames == frames
-    # two stride-2 convs with padding k // 2: 32 x 90 -> 16 x 45 -> 8 x 23
-    assert net.actor.encoder.feature_dim == 32 * 8 * 23
+    # convs of stride 4 and 2 with padding k // 2: 32 x 90 -> 8 x 23 -> 4 x 12
+    assert net.actor.encoder.feature_dim == 32 * 4 * 12
     obs = _obs(2, obs_shape)
     logits, value = net(obs)
     assert logits.shape == (2, N_ACTIONS)
@@ -355,13 +355,14 @@ def test_same_seed_same_network(kind: str) -> None:
 
 
 def _expected_params(frames: int, channels: int, attention: bool) -> int:
-    """Hand count for the default `NetConfig` on a 32 x 90 image (feature map 32 x 8 x 23)."""
+    """Hand count for the default `NetConfig` on a 32 x 90 image (feature map 32 x 4 x 12:
+    conv 5x5 stride 4 pad 2 gives 8 x 23, conv 3x3 stride 2 pad 1 gives 4 x 12)."""
     in_channels = channels if attention else frames * channels
     trunk = (in_channels * 16 * 5 * 5 + 16) + (16 * 32 * 3 * 3 + 32)
     channel_att = (32 * 8 + 8) + (8 * 32 + 32) + 3 * (32 * 32 + 32 * 32 + 32 + 32)  # MLP + GRU
     spatial_att = (2 * 8 * 7 * 7 + 8) + (8 * 1 * 7 * 7 + 1)
     encoder = trunk + (channel_att + spatial_att if attention else 0)
-    features = 32 * 8 * 23
+    features = 32 * 4 * 12
     actor = encoder + (features * 256 + 256) + (256 * N_ACTIONS + N_ACTIONS)
     critic = encoder + (features + N_ACTIONS) + 1
     return actor + critic
