@@ -436,6 +436,59 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+MAIN_BUDGET = 24_000
+"""Steps of the main job: about 10 minutes of ribppo-s training on 2 CPU cores (see README)."""
+
+
+def _add_run(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "run",
+        help="the main job: train, evaluate and write a report",
+        description="Train --algo (default ribppo-s) on --scenario (default normal), evaluate the "
+        "result and write report.md, eval.json and curves.png into --out. The default budget "
+        f"({MAIN_BUDGET} steps) takes about 10 minutes on 2 CPU cores.",
+    )
+    p.add_argument("--algo", default="ribppo-s")
+    p.add_argument("--scenario", default="normal")
+    p.add_argument("--total-steps", type=int, default=MAIN_BUDGET)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--episodes", type=int, default=20, help="evaluation episodes")
+    p.add_argument(
+        "--out", type=Path, default=Path("runs/main"), help="run directory (default: runs/main)"
+    )
+    p.set_defaults(func=cmd_run)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    _positive("--total-steps", args.total_steps)
+    _positive("--episodes", args.episodes)
+    from marl_ribppo.ppo.report import write_report
+
+    run_dir: Path = args.out
+    flags = ["train", "--algo", args.algo, "--scenario", args.scenario, "--seed", str(args.seed)]
+    if (run_dir / "checkpoint.pt").exists() or (run_dir / "sb3_model.zip").exists():
+        print(f"{run_dir} holds a run: resuming it up to {args.total_steps} steps")
+        flags = ["train", "--resume", str(run_dir)]
+    code = main(
+        [
+            *flags,
+            "--total-steps",
+            str(args.total_steps),
+            *(["--out", str(run_dir)] if "--resume" not in flags else []),
+        ]
+    )
+    if code != 0:
+        return code
+    from marl_ribppo.ppo.evaluate import evaluate, format_report, write_json
+
+    report = evaluate(run_dir, args.episodes, seed=10_000 + args.seed)
+    print(format_report(report))
+    write_json(report, run_dir / "eval.json")
+    path = write_report(run_dir, report)
+    print(f"wrote {path}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="marl-ribppo",
@@ -453,6 +506,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_render_obs(sub)
     _add_train(sub)
     _add_evaluate(sub)
+    _add_run(sub)
     return parser
 
 

@@ -240,6 +240,8 @@ class ActorCritic(nn.Module):
 
     actor: Actor
     critic: Critic
+    config: NetConfig
+    """The layer sizes the network was built with (saved in checkpoints)."""
 
     def __init__(self, obs_shape: tuple[int, ...], n_actions: int, channels_per_frame: int) -> None:
         super().__init__()
@@ -324,6 +326,7 @@ class AttentionActorCritic(ActorCritic):
         config: NetConfig = DEFAULT_NET,
     ) -> None:
         super().__init__(obs_shape, n_actions, channels_per_frame)
+        self.config = config
         self.actor = AttentionActor(obs_shape, n_actions, channels_per_frame, config)
         self.critic = AttentionCritic(obs_shape, n_actions, channels_per_frame, config)
 
@@ -339,6 +342,7 @@ class CNNActorCritic(ActorCritic):
         config: NetConfig = DEFAULT_NET,
     ) -> None:
         super().__init__(obs_shape, n_actions, channels_per_frame)
+        self.config = config
         _, height, width = _split_obs_shape(obs_shape, channels_per_frame)
         channels = int(obs_shape[0])
         self.actor = Actor(

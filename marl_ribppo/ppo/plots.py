@@ -82,7 +82,8 @@ def plot_curves(run_dirs: list[Path], out: Path, bins: int = 20) -> Path:
         ax.set_xlabel("environment steps")
         ax.set_title(label)
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8)
+    if axes[0].get_legend_handles_labels()[0]:
+        axes[0].legend(fontsize=8)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)
     plt.close(fig)

@@ -28,7 +28,7 @@ class TorchPolicy:
 
         data = load_checkpoint(run_dir / CHECKPOINT, config.algo)
         self.obs_shape = tuple(int(v) for v in data["obs_shape"])
-        self.agent = build_agent(config, self.obs_shape, int(data["n_actions"]))
+        self.agent = build_agent(config, self.obs_shape, int(data["n_actions"]), data.get("net"))
         try:
             self.agent.load_state_dict(data["model"])
         except (RuntimeError, KeyError) as exc:

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from marl_ribppo.config import to_mapping
 from marl_ribppo.nets import ActorCritic
 from marl_ribppo.ppo.checkpoint import CHECKPOINT, load_checkpoint, save_checkpoint
 from marl_ribppo.ppo.config import TrainConfig
@@ -78,11 +79,21 @@ def action_masks(infos: dict[str, Any], num_envs: int, n_actions: int) -> torch.
     return torch.as_tensor(mask)
 
 
-def build_agent(config: TrainConfig, obs_shape: tuple[int, ...], n_actions: int) -> ActorCritic:
-    from marl_ribppo.nets import build_actor_critic
+def build_agent(
+    config: TrainConfig,
+    obs_shape: tuple[int, ...],
+    n_actions: int,
+    net: dict[str, Any] | None = None,
+) -> ActorCritic:
+    """The variant's actor-critic; ``net`` is a saved `NetConfig` mapping (default sizes if None)."""
+    from marl_ribppo.config import from_mapping
+    from marl_ribppo.nets import DEFAULT_NET, NetConfig, build_actor_critic
 
+    sizes = DEFAULT_NET if net is None else from_mapping(NetConfig, net, "net")
     channels_per_frame = obs_shape[0] // config.frame_stack
-    return build_actor_critic(config.variant.network, obs_shape, n_actions, channels_per_frame)
+    return build_actor_critic(
+        config.variant.network, obs_shape, n_actions, channels_per_frame, sizes
+    )
 
 
 def train(
@@ -121,7 +132,7 @@ def train(
     )
     obs_shape = tuple(envs.single_observation_space.shape or ())
     n_actions = int(envs.single_action_space.n)  # type: ignore[attr-defined]
-    agent = build_agent(config, obs_shape, n_actions)
+    agent = build_agent(config, obs_shape, n_actions, checkpoint.get("net") if checkpoint else None)
     optimizer = torch.optim.Adam(agent.parameters(), lr=config.learning_rate, eps=1e-5)
     if checkpoint:
         if (
@@ -165,6 +176,7 @@ def train(
                 "episodes": episodes,
                 "obs_shape": list(obs_shape),
                 "n_actions": n_actions,
+                "net": to_mapping(agent.config),
                 "config": config.to_dict(),
                 "torch_rng": torch.get_rng_state(),
             },

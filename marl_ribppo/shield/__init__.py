@@ -4,6 +4,7 @@ Public names::
 
     ShieldParams, ShieldReason, ShieldDecision, SafetyShield, LaneChangeProfile
     rss_safe_distance(v_rear, v_front, response_time, accel_max, brake_min, brake_max)
+    smooth_step(u)                                             # the normalised lane-change cubic
     bench_shield(repeats, seed), format_shield_table(table)   # marl-ribppo bench shield
     plot_shield(out, params, scene)                            # imports matplotlib when called
 
@@ -26,6 +27,7 @@ from marl_ribppo.shield.core import (
     ShieldParams,
     ShieldReason,
     rss_safe_distance,
+    smooth_step,
 )
 from marl_ribppo.shield.plot import plot_shield
 
@@ -39,4 +41,5 @@ __all__ = [
     "format_shield_table",
     "plot_shield",
     "rss_safe_distance",
+    "smooth_step",
 ]

@@ -220,7 +220,7 @@ def veto_rates(
             executed = decision.action if execute == "shielded" else action
             if executed.is_lane_change:
                 target_lane = min(max(target_lane + executed.lane_delta, 0), state.lane_count - 1)
-            _, _, terminations, _, infos = env.step({"ego_0": int(executed)})
+            _, _, _, _, infos = env.step({"ego_0": int(executed)})
             collisions += int(bool(infos.get("ego_0", {}).get("crashed", False)))
     env.close()
     total_vetoes = sum(vetoed.values())

@@ -60,7 +60,7 @@ from enum import StrEnum
 from typing import NamedTuple
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from marl_ribppo.actions import Action
 from marl_ribppo.config import ConfigError, check_bounds, param
@@ -90,6 +90,17 @@ class ShieldReason(StrEnum):
     """After the lane change the gap to the target lane's front vehicle would be too short."""
     LANE_KEEPING_GAP = "lane_keeping_gap"
     """The gap to the front vehicle is below the safe distance: FASTER / IDLE become SLOWER."""
+
+
+def smooth_step(u: ArrayLike) -> FloatArray:
+    """``s(u) = 3 u^2 - 2 u^3``: the corrected lane-change cubic, normalised.
+
+    ``s(0) = 0``, ``s(1) = 1``, ``s'(0) = s'(1) = 0``, ``s(1/2) = 1/2``. With
+    ``u = x / (2 x_r)`` and a lateral distance ``w``, ``-w/2 + w s(u)`` is ``DESIGN.md``'s
+    ``y(x) = -w/2 + (3w/4)(x/x_r)^2 - (w/4)(x/x_r)^3``. Not clipped outside [0, 1].
+    """
+    u = np.asarray(u, dtype=np.float64)
+    return np.asarray((3.0 - 2.0 * u) * u * u)
 
 
 def rss_safe_distance(
@@ -264,6 +275,8 @@ class _Scan(NamedTuple):
     target_margin: list[float]
     """Target-lane gap margin at the end of each lane change [m]."""
     on_road: tuple[bool, bool]
+    weights: FloatArray
+    """Risk sets as 0 / 1 per vehicle, shape (2N, n): rows :N left, N: right."""
 
 
 class SafetyShield:
@@ -285,7 +298,7 @@ class SafetyShield:
         # Both lane changes are evaluated together: their samples are stacked, left first.
         self._t_col = np.concatenate((self._t, self._t))[:, None]  # (2N, 1)
         # Smooth-step of the corrected cubic: s(0) = 0, s(1) = 1, s'(0) = s'(1) = 0.
-        self._step = (3.0 - 2.0 * u) * u * u
+        self._step = smooth_step(u)
         self._step.setflags(write=False)
         self._one_minus_step_col = np.concatenate((1.0 - self._step, 1.0 - self._step))[:, None]
         self._layouts: dict[tuple[int, int, int, float], _Layout] = {}
@@ -558,7 +571,7 @@ class SafetyShield:
                 gap_end = -float(dx[end, f]) - 0.5 * (len_l[f] + l0)
                 v_front = vx_l[f] if v_hdv.ndim == 1 else float(v_hdv[end, f])
                 margins[k] = gap_end - p.safe_distance(v0, v_front)
-        return _Scan(lk_margin, totals, margins, layout.on_road)
+        return _Scan(lk_margin, totals, margins, layout.on_road, weights)
 
     def _risk_totals(
         self,

@@ -100,8 +100,11 @@ def plot_shield(
 
     fig = plt.figure(figsize=(16.0, 7.0))
     grid = fig.add_gridspec(2, 2, width_ratios=(1.55, 1.0), hspace=0.35, wspace=0.08)
-    ax3 = fig.add_subplot(grid[:, 0], projection="3d")
-    ax3.plot_surface(gx, gy, field, cmap=cm.BuPu, linewidth=0, antialiased=True, alpha=0.8)
+    # Drawn in the order given (not by depth), so the road plane stays visible.
+    ax3 = fig.add_subplot(grid[:, 0], projection="3d", computed_zorder=False)
+    ax3.plot_surface(
+        gx, gy, field, cmap=cm.BuPu, linewidth=0, antialiased=True, alpha=0.7, zorder=1
+    )
     for k in range(n_lanes + 1):  # lane markings on the road plane
         y_line = (k - 0.5) * lane_w
         ax3.plot(
@@ -124,8 +127,8 @@ def plot_shield(
         half_l, half_w = 0.5 * float(state.length[k]), 0.5 * float(state.width[k])
         bx = [cx - half_l, cx + half_l, cx + half_l, cx - half_l, cx - half_l]
         by = [cy - half_w, cy - half_w, cy + half_w, cy + half_w, cy - half_w]
-        colour = "tab:red" if k == 0 else ("black" if k in rows.tolist() else "0.6")
-        ax3.plot(bx, by, [0.0] * 5, color=colour, lw=1.6)
+        colour = "red" if k == 0 else ("black" if k in rows.tolist() else "0.5")
+        ax3.plot(bx, by, [0.0] * 5, color=colour, lw=1.6, zorder=6)
         label = names.get(k, f"HDV {k}")
         ax3.text(
             cx,
@@ -166,7 +169,9 @@ def plot_shield(
     ax3.legend(loc="upper left", fontsize=8)
     verdict = "allowed" if decision.allowed else f"vetoed ({decision.reason.value})"
     ax3.set_title(
-        f"Hybrid field of the risk set and the lane change (Sec. VI.A, Eq. (15)): {verdict}",
+        "Hybrid field of the lane change's risk set at t = 0 (Sec. VI.A), and the AV's cubic"
+        f"\nlane change {action.name}: {verdict}, $R_{{total}}$ = {decision.risk:.2f}, "
+        f"$R_{{safe}}$ = {p.r_safe:g}",
         fontsize=10,
     )
 
