@@ -9,7 +9,9 @@ import time
 import pytest
 import torch
 
+from marl_ribppo import Action
 from marl_ribppo.cli import main
+from marl_ribppo.config import ConfigError
 from marl_ribppo.ppo.checkpoint import load_checkpoint
 from marl_ribppo.ppo.config import ALGOS
 from marl_ribppo.ppo.evaluate import METRICS
@@ -265,3 +267,40 @@ def test_worker_processes_and_ctrl_c_saves_a_resumable_checkpoint(tmp_path):
     assert (
         data["global_step"] >= 16 and data["global_step"] % 16 == 0
     )  # whole updates of 2 envs x 8 steps
+
+
+@pytest.mark.parametrize("algo", ["rppo", "dqn"])
+def test_a_trained_run_drives_an_hdv_from_its_own_seat(tmp_path, algo):
+    from marl_ribppo import parallel_env
+    from marl_ribppo.ppo.policy import ViewpointDriver
+
+    run = tmp_path / algo
+    assert main(["train", "--algo", algo, "--out", str(run), *TINY]) == 0
+    hdv = {"lane": 0, "x": 20.0, "speed": 22.0, "policy": "learned", "params": {"run": str(run)}}
+    env = parallel_env("normal", hdv=[hdv], max_cycles=6)
+    env.reset(seed=0)
+    driver = env._policies[1].driver
+    applied: list[int] = []
+    act = driver.act
+    driver.act = lambda state, row: applied.append(act(state, row)) or applied[-1]
+    reference = ViewpointDriver(run)  # a second copy fed the same states from outside
+    reference.reset(1)
+    expected = []
+    for _ in range(6):
+        expected.append(reference.act(env.traffic_state(), 1))
+        env.step({"ego_0": 1})
+    assert applied == expected and len(applied) == 6
+    assert env._backend.vehicles[1].mode == "track"  # driven by meta-actions, not IDM
+    with pytest.raises(ConfigError, match="not a run directory"):
+        parallel_env("normal", hdv=[{**hdv, "params": {"run": str(tmp_path / "missing")}}])
+
+
+def test_bench_train_runs(tmp_path):
+    out = subprocess.run(
+        [sys.executable, "-m", "marl_ribppo.cli", "bench", "train", "--steps", "8", "--json", str(tmp_path / "b.json")],
+        capture_output=True, text=True,
+    )
+    assert out.returncode == 0, out.stderr
+    table = json.loads((tmp_path / "b.json").read_text())
+    assert set(table["steps_per_s"]) == {"ribppo-s", "ppo", "sb3_ppo_cnn"}
+    assert "Stable-Baselines3 PPO, CnnPolicy" in out.stdout
