@@ -3,7 +3,7 @@
 Every policy step the ego has a target speed (the meta-actions change it); this module turns
 that target into the acceleration to apply over the next step, within the acceleration and
 jerk bounds, while keeping a time-headway gap to the vehicle in front. It depends on cvxpy
-and numpy only.
+and numpy (and on OSQP and scipy, which cvxpy installs).
 
 The program
 -----------
@@ -60,6 +60,28 @@ another parameter or a variable, so cvxpy compiles the canonical form once and e
 solve only maps the parameter values into OSQP's vectors. The matrices never change, so
 OSQP never refactorises, and it is warm-started from the previous solution.
 
+Fast path
+---------
+Mapping the parameter values through cvxpy still costs more than OSQP itself (cvxpy
+rebuilds sparse matrices on every solve). By default (``fast=True``) the program is written
+and compiled by cvxpy; per solve only the parameter-dependent vectors are recomputed, as an
+affine map fixed at construction, and OSQP is called directly. At construction the
+controller takes cvxpy's OSQP data (``Problem.get_problem_data``) at the zero parameter
+vector and at each unit vector of the stacked parameter vector ``p`` (speed, previous
+acceleration, target speed, front gap, front speed, the two speed-bound vectors), so that
+OSQP's ``q``, ``l``, ``u`` are ``base + M p``, one matrix product. It derives ``l``, ``u``
+exactly as cvxpy's OSQP interface does (equality rows ``l = u = b``, inequality rows
+``F x <= g`` as ``-inf <= F x <= g``) and finds the acceleration and speed entries of
+OSQP's primal vector through cvxpy's own inverse map. It checks at construction that ``P``
+and ``A`` do not depend on the parameters (identical at every probe) and that the map
+reproduces cvxpy's vectors at a generic parameter value; if a check fails it warns
+(``RuntimeWarning``) and keeps using cvxpy (`LongitudinalMPC.fast` is then ``False``).
+One ``osqp.OSQP`` object is set up at construction, with `OSQP_SETTINGS` as they are then,
+and warm-started like cvxpy does (from the previous solution if it was optimal);
+`LongitudinalMPC.reset` sets up a new one. Both paths solve the same QP with the same
+settings; their accelerations agree to solver tolerance, not bit for bit. ``fast=False``
+solves through cvxpy on every step (the reference).
+
 "No front vehicle" and "gap constraint off" reuse the same compiled program: the gap
 parameter is set to `FAR_GAP` (``1e4`` m), which no plan reaches within the horizon
 (``v_max * horizon * dt`` is far smaller for any sensible parameters), so the gap rows are
@@ -76,12 +98,15 @@ unique and defeat polishing). The objective is multiplied by `COST_SCALE`; this 
 minimiser unchanged and brings the large multipliers of an emergency (slack in the tens of
 metres) to a size OSQP's tolerances handle. If OSQP stops without an optimal status (in practice:
 the iteration limit, in rare badly conditioned emergencies) the same program is solved once
-more with Clarabel, an interior-point solver, before falling back.
+more with Clarabel, an interior-point solver, through cvxpy (on both paths), before falling
+back.
 
 Fallback rule
 -------------
-If a solver raises ``cvxpy.error.SolverError``, if no solve ends ``optimal`` or
-``optimal_inaccurate``, or if the solution holds no finite acceleration, the controller
+If a solver raises ``cvxpy.error.SolverError`` (on the fast path also ``osqp.OSQPException``,
+or OSQP ending with a status that cvxpy reports as ``solver_error``), if no solve ends
+``optimal`` or ``optimal_inaccurate``, or if the solution holds no finite acceleration, the
+controller
 applies an explicit rule instead (`LongitudinalMPC.fallback`):
 
 1. proportional speed tracking ``a = (v_target - speed) / FALLBACK_TAU`` with
@@ -134,7 +159,8 @@ OSQP_SETTINGS: dict[str, float | int | bool] = {
     "max_iter": 4000,
     "polishing": True,
 }
-"""Options passed to OSQP on every solve."""
+"""Options passed to OSQP: on every solve through cvxpy; the fast path reads them when it
+sets OSQP up (at construction and at the first solve after `LongitudinalMPC.reset`)."""
 
 _ACCEPTED_STATUSES = frozenset(
     {"optimal", "optimal_inaccurate"}

@@ -9,7 +9,6 @@ import time
 import pytest
 import torch
 
-from marl_ribppo import Action
 from marl_ribppo.cli import main
 from marl_ribppo.config import ConfigError
 from marl_ribppo.ppo.checkpoint import load_checkpoint
