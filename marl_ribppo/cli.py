@@ -47,6 +47,13 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
         help="truncate episodes after this many policy steps",
     )
     p.add_argument(
+        "--shield",
+        choices=("off", "replace", "mask"),
+        default=None,
+        help="the ego's safety shield (default: the scenario's); on also turns the MPC gap "
+        "constraint on, off turns it off",
+    )
+    p.add_argument(
         "--gif", type=Path, default=None, help="write the first episode as an animated GIF"
     )
     p.add_argument("--json", type=Path, default=None, help="also write the metrics as JSON")
@@ -65,17 +72,21 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from marl_ribppo.actions import Action
     from marl_ribppo.env.parallel import EGO, HighwayParallelEnv
 
+    overrides: dict[str, Any] = {}
+    if args.shield is not None:
+        overrides = {"shield": {"mode": args.shield}, "ego": {"front_gap_constraint": args.shield != "off"}}
     env = HighwayParallelEnv(
         args.scenario,
         hdv_policy=args.hdv_policy,
         max_cycles=args.max_cycles,
         render_mode="rgb_array" if args.gif else None,
+        **overrides,
     )
     rows: list[dict[str, Any]] = []
     frames: list[Any] = []
     header = (
         f"{'episode':>7} {'seed':>5} {'steps':>5} {'time_s':>6} {'distance_m':>10} {'mean_speed':>10} "
-        f"{'collisions':>10} {'lane_changes':>12} {'risky_s':>7} {'risky_frac':>10} {'goal':>5}"
+        f"{'collisions':>10} {'lane_changes':>12} {'risky_s':>7} {'risky_frac':>10} {'shield':>6} {'goal':>5}"
     )
     print(
         f"scenario {env.config.name}: {len(env.config.hdv)} HDVs, agents {env.possible_agents}, ego {args.ego}"
@@ -111,7 +122,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             f"{k:>7} {seed:>5} {summary['steps']:>5} {summary['time_s']:>6.1f} {summary['distance_m']:>10.1f} "
             f"{summary['mean_speed']:>10.2f} {summary['collisions']:>10} {summary['lane_changes']:>12} "
             f"{summary['risky_time_s']:>7.1f} {summary['risky_time_fraction']:>10.3f} "
-            f"{'yes' if summary['goal_reached'] else 'no':>5}"
+            f"{summary['shield_interventions']:>6} {'yes' if summary['goal_reached'] else 'no':>5}"
         )
     n = len(rows)
     mean = {

@@ -68,6 +68,12 @@ def situations(draw: st.DrawFn) -> tuple[TrafficState, int | None, str]:
 TIE = TrafficState(  # two HDVs at the same gap on each side, one alongside the ego
     x=[0.0, 10.0, -10.0, 10.0, 0.0, -20.0], y=[4.0, 0.0, 0.0, 8.0, 4.0, 8.0], vx=[25.0] * 6
 )
+TIE_BY_CENTRE = TrafficState(  # boxed in; lane 0: equal 6 m gaps, the nearer centre wins
+    x=[0.0, -11.5, 10.5, 8.0, -8.0],
+    y=[4.0, 0.0, 0.0, 4.0, 4.0],
+    vx=[25.0] * 5,
+    length=[5.0, 6.0, 4.0, 5.0, 5.0],
+)
 
 
 @SETTINGS
@@ -149,6 +155,7 @@ def test_lane_change_risk_ignores_vehicles_outside_the_risk_set(
 @settings(max_examples=50, deadline=None)
 @given(situations(), st.sampled_from(list(Action)))
 @example((TIE, None, "closed"), Action.LANE_RIGHT)
+@example((TIE_BY_CENTRE, None, "closed"), Action.LANE_RIGHT)
 def test_reference_loop_agrees_on_dyadic_scenes(
     situation: tuple[TrafficState, int | None, str], action: Action
 ) -> None:
@@ -169,6 +176,7 @@ def test_reference_loop_agrees_on_dyadic_scenes(
 @given(situations())
 @example((TIE, None, "closed"))
 @example((TIE, None, "cv"))
+@example((TIE_BY_CENTRE, None, "closed"))
 def test_fused_risk_sets_equal_the_readable_definition(
     situation: tuple[TrafficState, int | None, str],
 ) -> None:
