@@ -131,7 +131,7 @@ from __future__ import annotations
 import math
 import warnings
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -261,9 +261,19 @@ class LongitudinalMPC:
     ``front_gap_constraint`` is a plain attribute; setting it to ``False`` (at any time)
     removes the front-gap constraint, i.e. the safety layer, from the following solves and
     from the fallback rule.
+
+    ``fast`` (default) calls OSQP directly on the data cvxpy compiled, with the
+    parameter-dependent vectors from an affine map fixed at construction; ``False`` solves
+    through cvxpy on every step (see the module doc, "Fast path"). `fast` tells which path
+    is in use.
     """
 
-    def __init__(self, params: MPCParams = MPCParams(), front_gap_constraint: bool = True) -> None:
+    def __init__(
+        self,
+        params: MPCParams = MPCParams(),
+        front_gap_constraint: bool = True,
+        fast: bool = True,
+    ) -> None:
         import cvxpy as cp
 
         self.params: MPCParams = params
@@ -281,6 +291,18 @@ class LongitudinalMPC:
         self._front_speed = cp.Parameter(name="front_speed")
         self._v_lo = cp.Parameter(h, name="speed_lower_bound", nonpos=True)
         self._v_hi = cp.Parameter(h, name="speed_upper_bound", nonneg=True)
+        # Their values are stacked in this order in `_p` (see `_set_parameters`).
+        self._parameters: tuple[cp.Parameter, ...] = (
+            self._speed,
+            self._prev_accel,
+            self._target,
+            self._gap,
+            self._front_speed,
+            self._v_lo,
+            self._v_hi,
+        )
+        self._p: FloatArray = np.zeros(5 + 2 * h)
+        self._params_stale = False
 
         # Decision variables.
         self._a = cp.Variable(h, name="acceleration")
@@ -324,11 +346,37 @@ class LongitudinalMPC:
 
         self._ramp = p.jerk_step * np.arange(1, h + 1, dtype=np.float64)
         self._set_parameters(0.0, 0.0, 0.0, FAR_GAP, 0.0)
+        # The fast path's OSQP is set up at this "idle" point, at construction and after
+        # every reset, so that a reset controller behaves exactly like a new one.
+        self._p_idle: FloatArray = self._p.copy()
+        self._first_status: str | None = None  # status of the last OSQP solve (for tests)
+        self._direct: _DirectQP | None = None
+        if fast:
+            try:
+                self._direct = _DirectQP(self._problem, self._parameters, a, v, self._p_idle)
+            except _FastPathUnavailable as exc:
+                warnings.warn(
+                    f"LongitudinalMPC: fast path disabled, solving through cvxpy ({exc})",
+                    RuntimeWarning,
+                    stacklevel=2,
+                )
+            self._params_stale = True  # the construction probes overwrote the values
+        self._write_parameters()
 
     @property
     def problem(self) -> cp.Problem:
-        """The compiled (DPP) cvxpy problem; its parameters hold the last solve's values."""
+        """The compiled (DPP) cvxpy problem; its parameters hold the last solve's values.
+
+        On the fast path its status and variable values are those of its last solve
+        through cvxpy, if any (OSQP is called directly); the Clarabel try solves a copy.
+        """
+        self._write_parameters()
         return self._problem
+
+    @property
+    def fast(self) -> bool:
+        """Whether solves call OSQP directly (the fast path) rather than through cvxpy."""
+        return self._direct is not None
 
     def reset(self) -> None:
         """Drop the warm start: the next solve sets OSQP up from scratch.
@@ -379,22 +427,36 @@ class LongitudinalMPC:
             front_speed if gap_active else 0.0,
         )
         args = (speed, prev_acceleration, target_speed, front_gap, front_speed)
+        a_plan: FloatArray | None
+        v_plan: FloatArray | None
         try:
             with warnings.catch_warnings():
                 # An inexact status is handled below (and reported in MPCResult.status).
                 warnings.filterwarnings("ignore", _INACCURATE_WARNING, UserWarning)
-                self._problem.solve(solver=cp.OSQP, warm_start=not self._cold_next, **OSQP_SETTINGS)
-                self._cold_next = False
-                status = str(self._problem.status)
+                direct = self._direct
+                if direct is None:
+                    self._write_parameters()
+                    self._problem.solve(
+                        solver=cp.OSQP, warm_start=not self._cold_next, **OSQP_SETTINGS
+                    )
+                    self._cold_next = False
+                    status = str(self._problem.status)
+                    a_plan, v_plan = self._a.value, self._v.value
+                else:
+                    if self._cold_next:
+                        direct.setup(self._p_idle)
+                        self._cold_next = False
+                    status, a_plan, v_plan = direct.solve(self._p)
+                self._first_status = status
                 if status not in _ACCEPTED_STATUSES:
+                    self._write_parameters()
                     self._backup.solve(solver=cp.CLARABEL)
                     status = str(self._backup.status)
+                    a_plan, v_plan = self._a.value, self._v.value
         except cp.error.SolverError as exc:
             return self.fallback(*args, reason=f"solver error: {exc}")
         if status not in _ACCEPTED_STATUSES:
             return self.fallback(*args, reason=f"solver status {status}")
-        a_plan = self._a.value
-        v_plan = self._v.value
         if a_plan is None or v_plan is None or not np.isfinite(a_plan[0]):
             return self.fallback(*args, reason="no finite acceleration in the solution")
         p = self.params
@@ -484,18 +546,245 @@ class LongitudinalMPC:
         front_gap: float,
         front_speed: float,
     ) -> None:
+        """Stack the parameter values into `_p` (written to cvxpy by `_write_parameters`)."""
         p = self.params
+        h = p.horizon
         prev = _clip(prev_acceleration, p.a_min, p.a_max)
         # Speeds after the fastest admissible rise / fall of the acceleration.
         v_rise = speed + p.dt * np.cumsum(np.minimum(prev + self._ramp, p.a_max))
         v_fall = speed + p.dt * np.cumsum(np.maximum(prev - self._ramp, p.a_min))
-        self._speed.value = speed
-        self._prev_accel.value = prev
-        self._target.value = _clip(target_speed, 0.0, p.v_max)
-        self._gap.value = front_gap
-        self._front_speed.value = front_speed
-        self._v_lo.value = np.minimum(v_rise, 0.0)
-        self._v_hi.value = np.maximum(v_fall, p.v_max)
+        values = self._p  # in the order of self._parameters
+        values[0] = speed
+        values[1] = prev
+        values[2] = _clip(target_speed, 0.0, p.v_max)
+        values[3] = front_gap
+        values[4] = front_speed
+        values[5 : 5 + h] = np.minimum(v_rise, 0.0)
+        values[5 + h :] = np.maximum(v_fall, p.v_max)
+        self._params_stale = True
+
+    def _write_parameters(self) -> None:
+        """Give the cvxpy parameters the values in `_p`, unless they hold them already."""
+        if self._params_stale:
+            _assign(self._parameters, self._p)
+            self._params_stale = False
+
+
+class _FastPathUnavailable(Exception):
+    """The program does not have the form the fast path relies on (the reason says why)."""
+
+
+class _DirectQP:
+    """The program in OSQP's form, taken from cvxpy once, and the OSQP object solving it.
+
+    OSQP solves ``min 1/2 x' P x + q' x`` subject to ``l <= A x <= u``. ``P`` and ``A`` are
+    fixed; ``(q, l, u)`` are affine in the stacked parameter vector ``p``:
+    ``[q; b; g] = base + M p``, where cvxpy's QP form has equality rows ``A_eq x = b`` and
+    inequality rows ``F x <= g``, so that ``l = [b; -inf]`` and ``u = [b; g]`` (as in cvxpy's
+    OSQP interface). `accel_index` and `speed_index` locate the acceleration and speed
+    variables in OSQP's primal vector.
+
+    Raises `_FastPathUnavailable` at construction if any of this does not hold.
+    """
+
+    def __init__(
+        self,
+        problem: cp.Problem,
+        parameters: tuple[cp.Parameter, ...],
+        accel: cp.Variable,
+        speed: cp.Variable,
+        p_setup: FloatArray,
+    ) -> None:
+        import cvxpy as cp
+
+        try:
+            import osqp
+            from cvxpy.reductions.solvers.qp_solvers.osqp_qpif import OSQP as CvxOSQP
+        except ImportError as exc:
+            raise _FastPathUnavailable(f"cannot import OSQP: {exc}") from exc
+        if int(str(osqp.__version__).split(".")[0]) < 1:
+            raise _FastPathUnavailable(f"needs OSQP >= 1, found {osqp.__version__}")
+        self._osqp = osqp
+        self._solver_error = cp.error.SolverError
+        self._status_map: dict[int, str] = {int(k): str(v) for k, v in CvxOSQP.STATUS_MAP.items()}
+        self._solved = int(osqp.SolverStatus.OSQP_SOLVED)
+        try:
+            self._compile(problem, parameters, accel, speed)
+        except (AttributeError, IndexError, KeyError, TypeError, ValueError) as exc:
+            raise _FastPathUnavailable(f"{type(exc).__name__}: {exc}") from exc
+        self.solver: osqp.OSQP | None = None
+        self._warm: tuple[FloatArray, FloatArray] | None = None
+        try:
+            self.setup(p_setup)
+        except cp.error.SolverError as exc:
+            raise _FastPathUnavailable(f"OSQP setup failed: {exc}") from exc
+
+    def _compile(
+        self,
+        problem: cp.Problem,
+        parameters: tuple[cp.Parameter, ...],
+        accel: cp.Variable,
+        speed: cp.Variable,
+    ) -> None:
+        import cvxpy as cp
+        import cvxpy.settings as s
+        import scipy.sparse as sp
+
+        if {x.id for x in problem.parameters()} != {x.id for x in parameters}:
+            raise _FastPathUnavailable("the problem's parameters are not the stacked ones")
+        # Probe each entry in its allowed sign (the speed lower bound is nonpos).
+        signs = np.concatenate(
+            [
+                np.full(prm.size, -1.0 if prm.is_nonpos() and not prm.is_nonneg() else 1.0)
+                for prm in parameters
+            ]
+        )
+        n_p = signs.size
+
+        def compile_at(values: FloatArray) -> tuple[Any, Any, FloatArray, dict[str, Any]]:
+            _assign(parameters, values)
+            data, chain, inverse = problem.get_problem_data(cp.OSQP)
+            matrix_a = sp.vstack([data[s.A], data[s.F]], format="csc")
+            vectors = np.concatenate([data[s.Q], data[s.B], data[s.G]]).astype(np.float64)
+            extra = {"chain": chain, "inverse": inverse, "n_eq": data[s.A].shape[0]}
+            return sp.csc_matrix(data[s.P]), matrix_a, vectors, extra
+
+        matrix_p, matrix_a, base, extra = compile_at(np.zeros(n_p))
+
+        def check_matrices(other_p: Any, other_a: Any, where: str) -> None:
+            if not (_same_matrix(other_p, matrix_p) and _same_matrix(other_a, matrix_a)):
+                raise _FastPathUnavailable(f"P or A depends on the parameters ({where})")
+
+        columns = np.empty((base.size, n_p))
+        for j in range(n_p):
+            unit = np.zeros(n_p)
+            unit[j] = signs[j]
+            probe_p, probe_a, vectors, _ = compile_at(unit)
+            check_matrices(probe_p, probe_a, f"entry {j}")
+            columns[:, j] = (vectors - base) * signs[j]
+        # The map must reproduce cvxpy's vectors at a generic point (affinity).
+        generic = signs * np.random.default_rng(0).uniform(0.5, 2.0, n_p)
+        probe_p, probe_a, vectors, _ = compile_at(generic)
+        check_matrices(probe_p, probe_a, "generic point")
+        if not np.allclose(base + columns @ generic, vectors, rtol=1e-9, atol=1e-9):
+            raise _FastPathUnavailable("q, l, u are not affine in the parameters")
+
+        n, m = matrix_p.shape[0], matrix_a.shape[0]
+        if matrix_p.shape != (n, n) or matrix_a.shape[1] != n or base.size != n + m:
+            raise _FastPathUnavailable("unexpected shapes of the QP data")
+        self.accel_index = self._locate(extra, accel, n, m)
+        self.speed_index = self._locate(extra, speed, n, m)
+        # OSQP wants CSC matrices with the index type it was built with (cvxpy does the same).
+        self.P = sp.csc_matrix((matrix_p.data, matrix_p.indices, matrix_p.indptr), shape=(n, n))
+        self.A = sp.csc_matrix((matrix_a.data, matrix_a.indices, matrix_a.indptr), shape=(m, n))
+        self.base = base
+        self.M = columns
+        self.n = n
+        self.n_eq = int(extra["n_eq"])
+        self._lower = np.full(m, -np.inf)
+
+    def _locate(
+        self, extra: dict[str, Any], variable: cp.Variable, n: int, m: int
+    ) -> NDArray[np.intp]:
+        """Entries of OSQP's primal vector holding ``variable``, through cvxpy's own inverse map.
+
+        A primal vector ``0, 1, .., n - 1`` is mapped back as if OSQP had returned it; each
+        entry of the variable must come back as one distinct integer.
+        """
+        from types import SimpleNamespace
+
+        raw = SimpleNamespace(
+            x=np.arange(n, dtype=np.float64),
+            y=np.zeros(m),
+            prim_inf_cert=None,
+            dual_inf_cert=None,
+            info=SimpleNamespace(status_val=self._solved, obj_val=0.0, run_time=0.0, iter=0),
+        )
+        solution = extra["chain"].invert(raw, extra["inverse"])
+        value = solution.primal_vars.get(variable.id)
+        if value is None:
+            raise _FastPathUnavailable(f"variable {variable.name()} not in the primal vector")
+        entries = np.asarray(value, dtype=np.float64).ravel(order="F")
+        index = np.rint(entries).astype(np.intp)
+        if (
+            entries.size != variable.size
+            or not np.array_equal(index, entries)
+            or np.unique(index).size != index.size
+            or index.min() < 0
+            or index.max() >= n
+        ):
+            raise _FastPathUnavailable(
+                f"variable {variable.name()} is not a slice of the primal vector"
+            )
+        return index
+
+    def vectors(self, p: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """OSQP's ``q``, ``l``, ``u`` at the stacked parameter values ``p``."""
+        stacked = self.base + self.M @ p
+        q = stacked[: self.n]
+        u = stacked[self.n :]
+        lower = self._lower.copy()
+        lower[: self.n_eq] = u[: self.n_eq]
+        return q, lower, u
+
+    def setup(self, p: FloatArray) -> None:
+        """A new OSQP object (cold start), set up at ``p`` with the current `OSQP_SETTINGS`."""
+        q, lower, upper = self.vectors(p)
+        solver = self._osqp.OSQP()
+        settings = {**OSQP_SETTINGS, "verbose": False, "warm_starting": True}
+        try:
+            solver.setup(P=self.P, q=q, A=self.A, l=lower, u=upper, **settings)
+        except (self._osqp.OSQPException, ValueError) as exc:
+            raise self._solver_error(f"OSQP setup failed: {exc!r}") from exc
+        self.solver = solver
+        self._warm = None
+
+    def solve(self, p: FloatArray) -> tuple[str, FloatArray | None, FloatArray | None]:
+        """Solve at ``p``: cvxpy status, planned accelerations and speeds (``None`` unless
+        the status is accepted).
+
+        Like cvxpy's OSQP interface it warm-starts from the previous solution if that was
+        optimal, and raises ``cvxpy.error.SolverError`` where cvxpy would.
+        """
+        solver = self.solver
+        if solver is None:
+            raise self._solver_error("OSQP is not set up")
+        q, lower, upper = self.vectors(p)
+        warm, self._warm = self._warm, None
+        try:
+            solver.update(q=q, l=lower, u=upper)
+            if warm is not None:
+                solver.warm_start(x=warm[0], y=warm[1])
+            results = solver.solve(raise_error=False)
+        except (self._osqp.OSQPException, ValueError) as exc:
+            raise self._solver_error(f"OSQP failed: {exc!r}") from exc
+        status_val = int(results.info.status_val)
+        status = self._status_map.get(status_val, "solver_error")
+        if status == "solver_error":  # cvxpy raises here too
+            raise self._solver_error(f"Solver 'OSQP' failed (status {results.info.status})")
+        if status not in _ACCEPTED_STATUSES:
+            return status, None, None
+        x = np.array(results.x, dtype=np.float64)
+        if status_val == self._solved:
+            self._warm = (x, np.array(results.y, dtype=np.float64))
+        return status, x[self.accel_index], x[self.speed_index]
+
+
+def _assign(parameters: tuple[cp.Parameter, ...], values: FloatArray) -> None:
+    """Give ``parameters`` the stacked ``values`` (each parameter a copy of its slice)."""
+    offset = 0
+    for prm in parameters:
+        size = int(prm.size)
+        chunk = values[offset : offset + size]
+        prm.value = (
+            float(chunk[0]) if prm.shape == () else chunk.reshape(prm.shape, order="F").copy()
+        )
+        offset += size
+
+
+def _same_matrix(first: Any, second: Any) -> bool:
+    """Whether two sparse matrices have the same shape and the same entries."""
+    return bool(first.shape == second.shape and (first != second).nnz == 0)
 
 
 def _clip(value: float, low: float, high: float) -> float:

@@ -137,18 +137,7 @@ def train_sb3(config: TrainConfig, run_dir: Path, resume: bool = False) -> Any:
                 if isinstance(record, dict) and "return_raw" in record:
                     state["episodes"] += 1
                     self.recent.append(record)
-                    logger.log_many(
-                        step,
-                        {
-                            "charts/episodic_return": record["return_train"],
-                            "charts/episodic_return_raw": record["return_raw"],
-                            "charts/episodic_length": record["length"],
-                            "charts/mean_speed": record["mean_speed"],
-                            "safety/collision": record["collision"],
-                            "safety/risky_time_s": record["risky_time_s"],
-                            "safety/shield_interventions": record["shield_interventions"],
-                        },
-                    )
+                    logger.log_episode(step, record)
             if step - self.last_print >= config.batch_size:
                 self.last_print = step
                 rets = [r["return_raw"] for r in self.recent]

@@ -44,6 +44,21 @@ class MetricsLogger:
         for key, value in values.items():
             self.log(step, key, value)
 
+    def log_episode(self, step: int, record: dict[str, float]) -> None:
+        """One finished episode (an ``info["episode_metrics"]`` record)."""
+        self.log_many(
+            step,
+            {
+                "charts/episodic_return": record["return_train"],
+                "charts/episodic_return_raw": record["return_raw"],
+                "charts/episodic_length": record["length"],
+                "charts/mean_speed": record["mean_speed"],
+                "safety/collision": record["collision"],
+                "safety/risky_time_s": record["risky_time_s"],
+                "safety/shield_interventions": record["shield_interventions"],
+            },
+        )
+
     def flush(self) -> None:
         self._file.flush()
         if self._tb is not None:

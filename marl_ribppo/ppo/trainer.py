@@ -223,18 +223,7 @@ def train(
                 for record in episode_records(infos):
                     episodes += 1
                     recent.append(record)
-                    logger.log_many(
-                        global_step,
-                        {
-                            "charts/episodic_return": record["return_train"],
-                            "charts/episodic_return_raw": record["return_raw"],
-                            "charts/episodic_length": record["length"],
-                            "charts/mean_speed": record["mean_speed"],
-                            "safety/collision": record["collision"],
-                            "safety/risky_time_s": record["risky_time_s"],
-                            "safety/shield_interventions": record["shield_interventions"],
-                        },
-                    )
+                    logger.log_episode(global_step, record)
 
             # ---- advantages
             with torch.no_grad():

@@ -44,11 +44,15 @@ Order of the checks and fallbacks
     so that it can be logged.
 
 Speed
-    Both lane changes are evaluated together in one pass of about 50 numpy calls: the
-    longitudinal factors of the separable fields are shared by the two directions, and the
-    selection rule is evaluated fused with the neighbour searches (`_scan`), with the same
-    result as `select_surrounding` (the tests compare them on random scenes and on ties).
-    `marl_ribppo.shield.reference` is the plain per-sample, per-vehicle loop that the
+    At these sizes (N = 10 samples, a handful of vehicles) the cost is the number of numpy
+    calls, not the arithmetic. `SafetyShield._scan` evaluates both lane changes in one pass
+    with the samples of the two stacked into (2N, n) arrays; the fields' longitudinal and
+    lateral factors are formed with few calls; and the selection rule is evaluated fused
+    with the neighbour searches rather than by calling `select_surrounding` (about 28 us
+    by itself on the development machine, more than half of the 50 us budget). The fused
+    rule makes the same comparisons on the same numbers, and the tests check its risk sets
+    against `SafetyShield.risk_set` (the readable definition) on random scenes with exact
+    ties. `marl_ribppo.shield.reference` is the plain per-sample, per-vehicle loop that the
     tests and ``marl-ribppo bench shield`` compare against.
 """
 

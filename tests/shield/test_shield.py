@@ -147,7 +147,7 @@ def test_mid_lane_change_uses_the_target_lane() -> None:
     # LANE_RIGHT turns back to lane 1, behind the slow car: too close.
     d = SHIELD.check(state, Action.LANE_RIGHT, target_lane=0)
     assert d.reason is ShieldReason.TARGET_GAP
-    t, x, y = SHIELD.lane_change_trajectory(state, +1, target_lane=0)
+    _, _, y = SHIELD.lane_change_trajectory(state, +1, target_lane=0)
     assert y[-1] == pytest.approx(4.0) and y[0] > 2.5
 
 
@@ -258,7 +258,9 @@ def test_reference_loop_matches_on_random_scenes(prediction: str, rule: str) -> 
     shield = SafetyShield(params)
     rng = np.random.default_rng(7)
     for _ in range(40):
-        state = random_scene(rng, n_hdvs=int(rng.integers(0, 9)), lane_count=int(rng.integers(2, 5)))
+        state = random_scene(
+            rng, n_hdvs=int(rng.integers(0, 9)), lane_count=int(rng.integers(2, 5))
+        )
         lanes = [None, *range(state.lane_count)]
         target = lanes[int(rng.integers(len(lanes)))]
         for action in Action:
