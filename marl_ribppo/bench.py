@@ -295,7 +295,7 @@ def bench_train(scenario: str = "normal", steps: int = 1024, seed: int = 0) -> d
     from marl_ribppo.ppo.plots import read_metrics
     from marl_ribppo.ppo.trainer import train
 
-    common = {
+    common: dict[str, Any] = {
         "num_envs": 1,
         "num_steps": 128,
         "update_epochs": 4,

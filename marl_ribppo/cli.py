@@ -74,7 +74,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
     overrides: dict[str, Any] = {}
     if args.shield is not None:
-        overrides = {"shield": {"mode": args.shield}, "ego": {"front_gap_constraint": args.shield != "off"}}
+        overrides = {
+            "shield": {"mode": args.shield},
+            "ego": {"front_gap_constraint": args.shield != "off"},
+        }
     env = HighwayParallelEnv(
         args.scenario,
         hdv_policy=args.hdv_policy,
@@ -200,7 +203,7 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
         help="measure speed against reference implementations in the same run",
         description="Benchmarks print ratios against a reference measured in the same run.",
     )
-    p.add_argument("target", choices=("env", "risk", "train"), help="what to benchmark")
+    p.add_argument("target", choices=("env", "risk", "shield", "train"), help="what to benchmark")
     p.add_argument(
         "--steps", type=int, default=400, help="policy steps per measurement (default: 400)"
     )
@@ -225,6 +228,11 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if args.target == "env":
         table = bench.bench_env(args.scenario, steps=args.steps, repeats=args.repeats)
         print(bench.format_table(table))
+    elif args.target == "shield":
+        from marl_ribppo.shield.benchmark import bench_shield, format_shield_table
+
+        table = bench_shield(repeats=max(args.steps, 100))
+        print(format_shield_table(table))
     elif args.target == "risk":
         table = bench.bench_risk(args.scenario, calls=args.steps, repeats=args.repeats)
         print(bench.format_risk_table(table))
@@ -242,9 +250,11 @@ def _add_plot(sub: argparse._SubParsersAction) -> None:
         "plot",
         help="draw the project's figures",
         description="risk-field: the static, dynamic and hybrid fields of the paper's Fig. 3 "
-        "scene. curves RUN_DIR...: return, speed and collision rate over training (Fig. 8).",
+        "scene. shield: the Fig. 7 lane-change check (risk surface, trajectory, cumulative risk "
+        "against R_safe). curves RUN_DIR...: return, speed and collision rate over training "
+        "(Fig. 8).",
     )
-    p.add_argument("figure", choices=("risk-field", "curves"), help="which figure")
+    p.add_argument("figure", choices=("risk-field", "shield", "curves"), help="which figure")
     p.add_argument("runs", nargs="*", type=Path, help="run directories (for 'curves')")
     p.add_argument("--out", type=Path, default=None, help="output PNG (default: <figure>.png)")
     p.set_defaults(func=cmd_plot)
@@ -259,9 +269,13 @@ def cmd_plot(args: argparse.Namespace) -> int:
         from marl_ribppo.ppo.plots import plot_curves
 
         path = plot_curves(args.runs, out)
+    elif args.runs:
+        raise SystemExit(f"marl-ribppo: error: 'plot {args.figure}' takes no run directories")
+    elif args.figure == "shield":
+        from marl_ribppo.shield.plot import plot_shield
+
+        path = plot_shield(out)
     else:
-        if args.runs:
-            raise SystemExit("marl-ribppo: error: 'plot risk-field' takes no run directories")
         from marl_ribppo.risk.plot import plot_risk_field
 
         path = plot_risk_field(out)

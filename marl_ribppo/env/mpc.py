@@ -60,32 +60,38 @@ another parameter or a variable, so cvxpy compiles the canonical form once and e
 solve only maps the parameter values into OSQP's vectors. The matrices never change, so
 OSQP never refactorises, and it is warm-started from the previous solution.
 
-Fast path
----------
-Mapping the parameter values through cvxpy still costs more than OSQP itself (cvxpy
-rebuilds sparse matrices on every solve). By default (``fast=True``) the program is written
-and compiled by cvxpy; per solve only the parameter-dependent vectors are recomputed, as an
-affine map fixed at construction, and OSQP is called directly. At construction the
-controller takes cvxpy's OSQP data (``Problem.get_problem_data``) at the zero parameter
-vector and at each unit vector of the stacked parameter vector ``p`` (speed, previous
-acceleration, target speed, front gap, front speed, the two speed-bound vectors), so that
-OSQP's ``q``, ``l``, ``u`` are ``base + M p``, one matrix product. It derives ``l``, ``u``
-exactly as cvxpy's OSQP interface does (equality rows ``l = u = b``, inequality rows
-``F x <= g`` as ``-inf <= F x <= g``) and finds the acceleration and speed entries of
-OSQP's primal vector through cvxpy's own inverse map. It checks at construction that ``P``
-and ``A`` do not depend on the parameters (identical at every probe) and that the map
-reproduces cvxpy's vectors at a generic parameter value; if a check fails it warns
-(``RuntimeWarning``) and keeps using cvxpy (`LongitudinalMPC.fast` is then ``False``).
-One ``osqp.OSQP`` object is set up at construction, with `OSQP_SETTINGS` as they are then,
-and warm-started like cvxpy does (from the previous solution if it was optimal);
-`LongitudinalMPC.reset` sets up a new one. Both paths solve the same QP with the same
-settings; their accelerations agree to solver tolerance, not bit for bit. ``fast=False``
-solves through cvxpy on every step (the reference).
-
 "No front vehicle" and "gap constraint off" reuse the same compiled program: the gap
 parameter is set to `FAR_GAP` (``1e4`` m), which no plan reaches within the horizon
 (``v_max * horizon * dt`` is far smaller for any sensible parameters), so the gap rows are
 inactive and their slack is zero.
+
+Fast path
+---------
+Mapping the parameter values through cvxpy still costs much more than OSQP itself (cvxpy
+rebuilds sparse matrices on every solve). By default (``fast=True``) the program is written
+and compiled by cvxpy; per solve only the parameter-dependent vectors are recomputed, as an
+affine map fixed at construction, and OSQP is called directly:
+
+- At construction the controller takes cvxpy's OSQP data (``Problem.get_problem_data``) at
+  the zero vector and at each unit vector (in its allowed sign) of the stacked parameter
+  vector ``p`` (speed, previous acceleration, target speed, front gap, front speed, lower
+  and upper speed bounds), so that OSQP's ``q``, ``l``, ``u`` are ``base + M p``, one matrix
+  product. ``l`` and ``u`` are formed as cvxpy's OSQP interface forms them: ``l = u = b``
+  on the equality rows ``A_eq x = b``, ``-inf <= F x <= g`` on the inequality rows.
+- It checks that ``P`` and ``A`` do not depend on the parameters (identical at every probe)
+  and that the map reproduces cvxpy's vectors at a generic parameter value, and it finds
+  the acceleration and speed entries of OSQP's primal vector through cvxpy's own inverse
+  map. If any of this fails it warns (``RuntimeWarning``) and keeps solving through cvxpy
+  (`LongitudinalMPC.fast` is then ``False``).
+- One ``osqp.OSQP`` object, set up at construction with `OSQP_SETTINGS`, is updated and
+  solved per step, warm-started as cvxpy does (from the previous solution if that was
+  optimal). `LongitudinalMPC.reset` sets up a new one at the same construction-time data,
+  so that a reset controller behaves exactly like a new one.
+
+Both paths solve the same QP with the same settings, but not from the same OSQP state (cvxpy
+sets OSQP up at the first solve's data), so their accelerations agree to solver tolerance,
+and to rounding where polishing succeeds on both. ``fast=False`` solves through cvxpy on
+every step (the reference).
 
 Solving
 -------
@@ -106,8 +112,7 @@ Fallback rule
 If a solver raises ``cvxpy.error.SolverError`` (on the fast path also ``osqp.OSQPException``,
 or OSQP ending with a status that cvxpy reports as ``solver_error``), if no solve ends
 ``optimal`` or ``optimal_inaccurate``, or if the solution holds no finite acceleration, the
-controller
-applies an explicit rule instead (`LongitudinalMPC.fallback`):
+controller applies an explicit rule instead (`LongitudinalMPC.fallback`):
 
 1. proportional speed tracking ``a = (v_target - speed) / FALLBACK_TAU`` with
    ``FALLBACK_TAU = 0.6`` s, clipped to ``[a_min, a_max]`` and then to the jerk bound
@@ -610,7 +615,14 @@ class _DirectQP:
         self._solved = int(osqp.SolverStatus.OSQP_SOLVED)
         try:
             self._compile(problem, parameters, accel, speed)
-        except (AttributeError, IndexError, KeyError, TypeError, ValueError) as exc:
+        except (
+            AttributeError,
+            IndexError,
+            KeyError,
+            TypeError,
+            ValueError,
+            cp.error.SolverError,
+        ) as exc:
             raise _FastPathUnavailable(f"{type(exc).__name__}: {exc}") from exc
         self.solver: osqp.OSQP | None = None
         self._warm: tuple[FloatArray, FloatArray] | None = None
@@ -674,7 +686,7 @@ class _DirectQP:
             raise _FastPathUnavailable("unexpected shapes of the QP data")
         self.accel_index = self._locate(extra, accel, n, m)
         self.speed_index = self._locate(extra, speed, n, m)
-        # OSQP wants CSC matrices with the index type it was built with (cvxpy does the same).
+        # OSQP takes scipy csc_matrix (not csc_array) with compact indices, as cvxpy passes.
         self.P = sp.csc_matrix((matrix_p.data, matrix_p.indices, matrix_p.indptr), shape=(n, n))
         self.A = sp.csc_matrix((matrix_a.data, matrix_a.indices, matrix_a.indptr), shape=(m, n))
         self.base = base

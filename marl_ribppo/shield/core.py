@@ -149,6 +149,10 @@ class ShieldParams:
 
     ``R_total`` is a sum over ``n_samples`` points, so ``r_safe`` scales with it: keep
     ``r_safe / n_samples`` (the mean hybrid risk per sample allowed) when changing one.
+
+    The fallbacks are fixed, not parameters: a vetoed lane change becomes IDLE, or SLOWER
+    when IDLE would break the lane-keeping distance; a lane-keeping violation turns FASTER
+    and IDLE into SLOWER; SLOWER is always allowed.
     """
 
     duration: float = param(1.05, lo=0.0, lo_open=True, hi=10.0, unit="s")
@@ -179,9 +183,7 @@ class ShieldParams:
     """RSS rule: largest braking the front car may apply [m/s^2]."""
 
     def __post_init__(self) -> None:
-        for name in ("duration", "r_safe", "min_gap", "time_headway", "response_time"):
-            _require_real(self, name)
-        for name in ("rss_accel_max", "rss_brake_min", "rss_brake_max"):
+        for name in _REAL_FIELDS:
             _require_real(self, name)
         if isinstance(self.n_samples, bool) or not isinstance(self.n_samples, int | np.integer):
             raise ConfigError(f"ShieldParams.n_samples: must be an integer, got {self.n_samples!r}")
@@ -219,6 +221,18 @@ class ShieldParams:
             self.rss_brake_min,
             self.rss_brake_max,
         )
+
+
+_REAL_FIELDS = (
+    "duration",
+    "r_safe",
+    "min_gap",
+    "time_headway",
+    "response_time",
+    "rss_accel_max",
+    "rss_brake_min",
+    "rss_brake_max",
+)
 
 
 def _require_real(obj: ShieldParams, name: str) -> None:

@@ -2,7 +2,7 @@
 
 This is the specification in its most readable form, kept for two uses only: the tests
 check `SafetyShield` against it on many random scenes, and ``marl-ribppo bench shield``
-times both side by side. It calls `select_surrounding`, `neighbours`, `front_gap` and the
+times both side by side. It calls `select_surrounding`, `neighbours` and the
 scalar field functions of `marl_ribppo.risk` exactly as their documentation describes, and
 repeats the decision rules of `marl_ribppo.shield.core` without sharing its code.
 """

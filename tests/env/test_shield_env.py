@@ -12,7 +12,9 @@ from marl_ribppo.shield import SafetyShield, ShieldReason
 
 def test_replacement_executes_the_shield_decision_and_counts_it():
     # LANE_LEFT from the leftmost lane is OFF_ROAD: the shield turns it into IDLE.
-    env = parallel_env({"name": "edge", "ego": {"lane": 0}}, shield={"mode": "replace"}, max_cycles=4)
+    env = parallel_env(
+        {"name": "edge", "ego": {"lane": 0}}, shield={"mode": "replace"}, max_cycles=4
+    )
     env.reset(seed=0)
     _, _, _, _, infos = env.step({"ego_0": int(Action.LANE_LEFT)})
     info = infos["ego_0"]
@@ -75,13 +77,17 @@ def test_shield_configuration_errors():
         parallel_env("normal", shield={"mode": "sometimes"})
     with pytest.raises(ScenarioError, match="r_sfe.*did you mean 'r_safe'"):
         parallel_env("normal", shield={"mode": "mask", "params": {"r_sfe": 3.0}})
-    with pytest.raises(ScenarioError, match="shield.params.risk: the shield uses the scenario's \\[risk\\]"):
+    with pytest.raises(
+        ScenarioError, match="shield.params.risk: the shield uses the scenario's \\[risk\\]"
+    ):
         parallel_env("normal", shield={"params": {"risk": {}}})
     with pytest.raises(ScenarioError, match="needs ego.action = 'discrete'"):
         parallel_env("normal", shield={"mode": "replace"}, ego={"action": "continuous"})
 
 
 def test_the_shield_reads_the_scenario_risk_table():
-    env = parallel_env("normal", shield={"mode": "replace", "params": {"r_safe": 7.5}}, risk={"w_d": 0.5})
+    env = parallel_env(
+        "normal", shield={"mode": "replace", "params": {"r_safe": 7.5}}, risk={"w_d": 0.5}
+    )
     assert env._shield is not None
     assert env._shield.params.r_safe == 7.5 and env._shield.params.risk.w_d == 0.5

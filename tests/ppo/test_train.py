@@ -296,8 +296,19 @@ def test_a_trained_run_drives_an_hdv_from_its_own_seat(tmp_path, algo):
 
 def test_bench_train_runs(tmp_path):
     out = subprocess.run(
-        [sys.executable, "-m", "marl_ribppo.cli", "bench", "train", "--steps", "8", "--json", str(tmp_path / "b.json")],
-        capture_output=True, text=True,
+        [
+            sys.executable,
+            "-m",
+            "marl_ribppo.cli",
+            "bench",
+            "train",
+            "--steps",
+            "8",
+            "--json",
+            str(tmp_path / "b.json"),
+        ],
+        capture_output=True,
+        text=True,
     )
     assert out.returncode == 0, out.stderr
     table = json.loads((tmp_path / "b.json").read_text())
