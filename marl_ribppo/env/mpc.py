@@ -273,6 +273,12 @@ class LongitudinalMPC:
     is in use.
     """
 
+    def __reduce__(self) -> tuple[Any, ...]:
+        """Pickle as its construction arguments (the compiled program and the OSQP object
+        are rebuilt; the copy starts cold, as after `reset`). Vector-env libraries pickle
+        environments to send them to worker processes."""
+        return (type(self), (self.params, self.front_gap_constraint, self._fast_requested))
+
     def __init__(
         self,
         params: MPCParams = MPCParams(),
@@ -281,6 +287,7 @@ class LongitudinalMPC:
     ) -> None:
         import cvxpy as cp
 
+        self._fast_requested = fast
         self.params: MPCParams = params
         self.front_gap_constraint: bool = bool(front_gap_constraint)
         self._cold_next = False

@@ -239,3 +239,17 @@ def test_fast_path_solver_error_falls_back(monkeypatch: pytest.MonkeyPatch, fail
     # A reset sets up a new (working) OSQP object.
     mpc.reset()
     assert not mpc.solve(20.0, 1.0, 21.0).used_fallback
+
+
+def test_controller_pickles_as_its_construction_arguments():
+    """Vector-env libraries pickle environments; the copy solves exactly like a fresh one."""
+    import pickle
+
+    from marl_ribppo.env.mpc import LongitudinalMPC, MPCParams
+
+    mpc = LongitudinalMPC(MPCParams(horizon=8), front_gap_constraint=False)
+    mpc.solve(20.0, 0.0, 25.0)
+    copy = pickle.loads(pickle.dumps(mpc))
+    assert copy.params == mpc.params and copy.front_gap_constraint is False
+    mpc.reset()
+    assert copy.solve(22.0, 1.0, 25.0).acceleration == mpc.solve(22.0, 1.0, 25.0).acceleration
