@@ -387,6 +387,105 @@ class SlowBlockerPolicy(HDVPolicy):
 
 
 @dataclass(frozen=True)
+class SqueezeParams:
+    offset: float = param(0.0, lo=-60.0, hi=60.0, unit="m")
+    """Centre of the HDV minus centre of the ego, held before and during the squeeze [m]
+    (positive: ahead; 0: side by side)."""
+    trigger_time: float = param(3.0, lo=0.0, hi=300.0, unit="s")
+    """Time at which the HDV starts moving into the ego's lane [s]."""
+    align_gain: float = param(0.5, lo=0.0, lo_open=True, hi=5.0, unit="1/s")
+    """Gain of the longitudinal alignment [1/s]."""
+
+    def __post_init__(self) -> None:
+        check_bounds(self, "params")
+
+
+@register_policy
+class SqueezePolicy(HDVPolicy):
+    """Close in on the ego from the side: hold a longitudinal offset, then steer into its lane.
+
+    Speed command, always: the ego's speed plus ``align_gain`` times the error of the
+    centre offset, so the HDV keeps ``offset`` metres ahead of (or behind) the ego. Before
+    ``trigger_time`` the HDV stays in its starting lane; from ``trigger_time`` on it steers
+    into the ego's lane (one lane at a time, following the ego if the ego changes lanes).
+    Two of them, one in each adjacent lane, squeeze the ego.
+    """
+
+    name = "squeeze"
+    Params = SqueezeParams
+    benign: ClassVar[dict[str, float]] = {"offset": 60.0, "trigger_time": 300.0}
+
+    def reset(self, state: TrafficState, row: int, ctx: PolicyContext) -> None:
+        self._lane = int(state.lane[row])
+
+    def command(self, state: TrafficState, row: int, ctx: PolicyContext) -> Command:
+        p: SqueezeParams = self.params
+        error = p.offset - (state.x[row] - state.x[0])
+        speed = _clip_speed(float(state.vx[0] + p.align_gain * error))
+        if state.time + 1e-9 < p.trigger_time:
+            return Track(speed, self._lane)
+        return Track(speed, _lane_toward(state, row, int(state.lane[0])))
+
+
+@dataclass(frozen=True)
+class TargetLaneCutParams:
+    offset: float = param(0.0, lo=-60.0, hi=60.0, unit="m")
+    """Centre of the HDV minus centre of the ego, held while waiting [m] (positive: ahead)."""
+    delay: float = param(0.0, lo=0.0, hi=300.0, unit="s")
+    """Reaction time from detecting the ego's lane change to starting its own [s]."""
+    speed_diff: float = param(0.0, lo=-15.0, hi=15.0, unit="m/s")
+    """HDV speed minus ego speed from the start of its lane change on [m/s]."""
+    detect_speed: float = param(0.3, lo=0.0, lo_open=True, hi=5.0, unit="m/s")
+    """Lateral speed of the ego above which a lane change counts as started [m/s]."""
+    align_gain: float = param(0.5, lo=0.0, lo_open=True, hi=5.0, unit="1/s")
+    """Gain of the longitudinal alignment while waiting [1/s]."""
+
+    def __post_init__(self) -> None:
+        check_bounds(self, "params")
+
+
+@register_policy
+class TargetLaneCutPolicy(HDVPolicy):
+    """Change lanes suddenly into the lane the ego is changing into.
+
+    While waiting, the HDV holds its lane and a centre offset of ``offset`` metres from the
+    ego (speed: the ego's plus ``align_gain`` times the offset error). It watches the ego's
+    lateral speed: once ``|vy| > detect_speed`` the ego is changing lanes, towards the lane
+    ``L`` next to its own on the side it moves to. If ``L`` is the lane next to the HDV's
+    own and not the ego's origin lane (the HDV is two lanes from the ego, ``L`` between
+    them), the HDV waits ``delay`` seconds and then changes into ``L`` at the ego's speed
+    plus ``speed_diff``, and stays there. Otherwise it keeps waiting (for a later lane
+    change of the ego).
+    """
+
+    name = "target_lane_cut"
+    Params = TargetLaneCutParams
+    benign: ClassVar[dict[str, float]] = {"offset": 60.0, "delay": 300.0, "speed_diff": 0.0}
+
+    def reset(self, state: TrafficState, row: int, ctx: PolicyContext) -> None:
+        self._lane = int(state.lane[row])
+        self._target: int | None = None
+        self._start = math.inf
+
+    def command(self, state: TrafficState, row: int, ctx: PolicyContext) -> Command:
+        p: TargetLaneCutParams = self.params
+        ego_v = float(state.vx[0])
+        if self._target is None:
+            vy = float(state.vy[0])
+            if abs(vy) > p.detect_speed:
+                side = 1 if vy > 0 else -1
+                origin = int(state.lane_of(state.y[0] - side * 0.5 * state.lane_width))
+                lane = origin + side
+                if abs(lane - self._lane) == 1 and self._lane != origin:
+                    self._target = lane
+                    self._start = state.time + p.delay
+        if self._target is not None and state.time + 1e-9 >= self._start:
+            return Track(_clip_speed(ego_v + p.speed_diff), self._target)
+        error = p.offset - (state.x[row] - state.x[0])
+        return Track(_clip_speed(ego_v + p.align_gain * error), self._lane)
+
+
+@dataclass(frozen=True)
 class ReplayParams:
     commands: tuple[Any, ...] = ()
     """One entry per policy step: a meta-action or an [acceleration, steering] pair."""
@@ -511,7 +610,9 @@ __all__ = [
     "PolicyContext",
     "ReplayPolicy",
     "SlowBlockerPolicy",
+    "SqueezePolicy",
     "TailgatePolicy",
+    "TargetLaneCutPolicy",
     "Track",
     "command_to_entry",
     "make_policy",
