@@ -314,3 +314,16 @@ def test_bench_train_runs(tmp_path):
     table = json.loads((tmp_path / "b.json").read_text())
     assert set(table["steps_per_s"]) == {"ribppo-s", "ppo", "sb3_ppo_cnn"}
     assert "Stable-Baselines3 PPO, CnnPolicy" in out.stdout
+
+
+def test_main_job_trains_evaluates_and_writes_the_report(tmp_path):
+    run = tmp_path / "main"
+    assert main(["run", "--total-steps", "16", "--episodes", "2", "--out", str(run)]) == 0
+    report = (run / "report.md").read_text()
+    assert report.startswith("# ribppo-s on normal")
+    assert "| collision_rate |" in report and "![training curves](curves.png)" in report
+    assert (run / "curves.png").stat().st_size > 1000
+    assert json.loads((run / "eval.json").read_text())["algo"] == "ribppo-s"
+    # a second call resumes the run instead of refusing or overwriting it
+    assert main(["run", "--total-steps", "24", "--episodes", "1", "--out", str(run)]) == 0
+    assert load_checkpoint(run / "checkpoint.pt")["global_step"] >= 24
