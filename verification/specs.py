@@ -244,7 +244,7 @@ def _rear_end(
         return margin, "unsafe_cut_in" if margin > 0.0 else "safe_cut_in"
     w0 = _window_start(k, rp.cut_in_window, dt)
     if p > w0:
-        hardest = float(-np.min(st.ax[w0:p + 1, front]))
+        hardest = float(-np.min(st.ax[w0 : p + 1, front]))
         if hardest > rp.brake_max + 1e-9:
             return hardest - rp.brake_max, "hard_braking"
     closing = max(float(st.vx[p, rear] - st.vx[p, front]), 0.0)
@@ -440,7 +440,9 @@ def get_spec(name: str) -> SpecFunction:
         raise ConfigError(f"unknown spec {name!r}{hint}") from None
 
 
-def check_spec(trace: Trace, spec: str = "not_at_fault", params: SpecParams | None = None) -> SpecResult:
+def check_spec(
+    trace: Trace, spec: str = "not_at_fault", params: SpecParams | None = None
+) -> SpecResult:
     """Evaluate the spec called ``spec`` on ``trace``."""
     return get_spec(spec)(trace, params)
 

@@ -97,11 +97,6 @@ class TrainConfig:
     def batch_size(self) -> int:
         return self.num_envs * self.num_steps
 
-    @property
-    def num_updates(self) -> int:
-        """Updates the budget allows; a budget below one rollout still runs one (shortened)."""
-        return max(1, math.ceil(self.total_steps / self.batch_size))
-
     def env_overrides(self) -> dict[str, Any]:
         """Scenario overrides that realise this run's variant."""
         v = self.variant

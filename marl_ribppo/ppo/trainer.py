@@ -117,7 +117,6 @@ def train(
     checkpoint = load_checkpoint(run_dir / CHECKPOINT, config.algo) if resume else None
     start_update = int(checkpoint["update"]) + 1 if checkpoint else 1
     global_step = int(checkpoint["global_step"]) if checkpoint else 0
-    num_updates = config.num_updates
 
     overrides = config.env_overrides()
     for key, value in (extra_overrides or {}).items():
@@ -189,12 +188,17 @@ def train(
     next_done = torch.zeros(n)
     completed_update, completed_step = start_update - 1, global_step
     try:
-        for update in range(start_update, num_updates + 1):
+        update = start_update - 1
+        # Until the budget is spent; a fresh run always makes at least one update.
+        while global_step < config.total_steps or update == 0:
+            update += 1
             started = time.perf_counter()
             # A budget that ends inside this rollout shortens it (at least one step).
             steps = max(1, min(t_max, math.ceil((config.total_steps - global_step) / n)))
+            # Annealed by the share of the budget spent, so a resumed run with a larger
+            # --total-steps continues the schedule smoothly.
             lr = (
-                config.learning_rate * (1.0 - (update - 1.0) / num_updates)
+                config.learning_rate * (1.0 - global_step / config.total_steps)
                 if config.anneal_lr
                 else config.learning_rate
             )
@@ -310,7 +314,7 @@ def train(
                 float(np.mean(window_collisions)) if recent else None,
             )
             completed_update, completed_step = update, global_step
-            if update % config.checkpoint_every == 0 or update == num_updates:
+            if update % config.checkpoint_every == 0 or global_step >= config.total_steps:
                 save(update, global_step)
     except KeyboardInterrupt:
         # The interrupted rollout is dropped: resume restarts from the last whole update.
@@ -325,4 +329,4 @@ def train(
     progress.close()
     logger.close()
     envs.close()
-    return TrainResult(run_dir, global_step, num_updates, episodes)
+    return TrainResult(run_dir, global_step, completed_update, episodes)

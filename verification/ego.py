@@ -1,0 +1,187 @@
+"""The ego under test: the scripted greedy ego, or a trained run's greedy policy.
+
+``greedy`` (the default) asks for FASTER at every step and for a lane change whenever an
+adjacent lane looks better, so that every check of the shield is exercised: lane keeping
+(FASTER towards a slower vehicle), target gap and lane-change risk (lane changes next to
+other traffic). A lane's value is the gap to its nearest vehicle ahead of the ego (capped at
+``horizon``, an empty lane counting as ``horizon`` at the road's top speed) plus
+``speed_weight`` times that vehicle's speed advantage over the ego; the ego asks for the
+adjacent lane with the highest value when it beats its own lane's by ``lane_margin``. No
+new lane change is asked for while one is under way.
+
+A run directory (``marl-ribppo train`` output) drives the ego with the run's greedy policy
+(`marl_ribppo.ppo.policy.load_policy`): the env gets the run's observation overrides
+(image type, frame stack, continuous actions for DDPG).
+
+The shield switch (`shield_overrides`): ``on`` puts the safety shield (mode ``replace`` for
+the scripted ego and the Stable-Baselines3 baselines, ``mask`` for our PPO variants, whose
+policies read the mask) and the MPC's front-gap constraint into the ego's stack; ``off``
+removes both, so the stack is really weakened.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from marl_ribppo.actions import Action
+from marl_ribppo.config import ConfigError, check_bounds, param
+from marl_ribppo.selection import NO_VEHICLE, neighbours
+from marl_ribppo.state import TrafficState
+
+GREEDY = "greedy"
+SHIELD_SWITCH = ("on", "off")
+TOP_SPEED = 40.0  # [m/s] the value of an empty lane assumes traffic could go this fast
+
+
+@dataclass(frozen=True)
+class GreedyParams:
+    """Parameters of the greedy scripted ego."""
+
+    horizon: float = param(150.0, lo=1.0, hi=1000.0, unit="m")
+    """Gap at which a lane counts as empty [m]."""
+    speed_weight: float = param(2.0, lo=0.0, hi=20.0, unit="s")
+    """Value of a front vehicle's speed advantage [m per m/s]."""
+    lane_margin: float = param(10.0, lo=0.0, hi=500.0, unit="m")
+    """How much better an adjacent lane must look to change into it [m]."""
+
+    def __post_init__(self) -> None:
+        check_bounds(self, "greedy")
+
+
+def lane_value(state: TrafficState, lane: int, params: GreedyParams | None = None) -> float:
+    """The greedy ego's value of ``lane`` [m]: front gap plus weighted speed advantage."""
+    p = params or GreedyParams()
+    front, _ = neighbours(state, lane, 0)
+    v0 = float(state.vx[0])
+    if front == NO_VEHICLE:
+        return p.horizon + p.speed_weight * (TOP_SPEED - v0)
+    gap = float(state.x[front] - state.x[0] - 0.5 * (state.length[front] + state.length[0]))
+    if gap >= p.horizon:
+        return p.horizon + p.speed_weight * (TOP_SPEED - v0)
+    return gap + p.speed_weight * (float(state.vx[front]) - v0)
+
+
+def greedy_action(
+    state: TrafficState, target_lane: int | None = None, params: GreedyParams | None = None
+) -> Action:
+    """The greedy ego's meta-action (module docstring); ``target_lane`` as for the shield."""
+    p = params or GreedyParams()
+    lane = int(state.lane[0])
+    if target_lane is not None and int(target_lane) != lane:
+        return Action.FASTER  # a lane change is under way
+    own = lane_value(state, lane, p)
+    best, best_value = Action.FASTER, own + p.lane_margin
+    for action, other in ((Action.LANE_LEFT, lane - 1), (Action.LANE_RIGHT, lane + 1)):
+        if 0 <= other < state.lane_count:
+            value = lane_value(state, other, p)
+            if value > best_value:
+                best, best_value = action, value
+    return best
+
+
+class EgoDriver(Protocol):
+    """What drives the ego in an evaluation."""
+
+    name: str
+
+    def overrides(self, shield: str) -> dict[str, Any]:
+        """Scenario overrides that set up this ego's stack with the shield on or off."""
+        ...
+
+    def reset(self) -> None: ...
+
+    def act(self, obs: Any, info: dict[str, Any], state: TrafficState, target_lane: int) -> Any:
+        """The ego's proposed action for this step."""
+        ...
+
+
+def _check_shield(shield: str) -> bool:
+    if shield not in SHIELD_SWITCH:
+        raise ConfigError(f"shield: must be 'on' or 'off', got {shield!r}")
+    return shield == "on"
+
+
+def shield_overrides(shield: str, mode_on: str = "replace") -> dict[str, Any]:
+    """The shield mode and the MPC's front-gap constraint for ``shield`` = on / off."""
+    on = _check_shield(shield)
+    return {"ego": {"front_gap_constraint": on}, "shield": {"mode": mode_on if on else "off"}}
+
+
+class GreedyEgo:
+    """The scripted greedy ego (module docstring)."""
+
+    name = GREEDY
+
+    def __init__(self, params: GreedyParams | None = None) -> None:
+        self.params = params or GreedyParams()
+
+    def overrides(self, shield: str) -> dict[str, Any]:
+        return shield_overrides(shield, "replace")
+
+    def reset(self) -> None:
+        pass
+
+    def act(self, obs: Any, info: dict[str, Any], state: TrafficState, target_lane: int) -> int:
+        return int(greedy_action(state, target_lane, self.params))
+
+
+class RunEgo:
+    """A trained run's greedy policy (its own observation overrides)."""
+
+    def __init__(self, run_dir: str | Path) -> None:
+        from marl_ribppo.ppo.evaluate import load_run_config
+        from marl_ribppo.ppo.policy import load_policy
+
+        path = Path(run_dir)
+        self.name = str(path)
+        self.config = load_run_config(path)
+        self.policy = load_policy(path, self.config)
+
+    @property
+    def continuous(self) -> bool:
+        return bool(self.config.variant.continuous)
+
+    def overrides(self, shield: str) -> dict[str, Any]:
+        from marl_ribppo.ppo.evaluate import eval_overrides
+
+        on = _check_shield(shield)
+        if on and self.continuous:
+            raise ConfigError(
+                f"ego {self.name}: a continuous-action policy ({self.config.algo}) cannot run "
+                "with the shield, which checks meta-actions; use --shield off"
+            )
+        return eval_overrides(self.config, shield)
+
+    def reset(self) -> None:
+        self.policy.reset()
+
+    def act(self, obs: Any, info: dict[str, Any], state: TrafficState, target_lane: int) -> Any:
+        action = self.policy.act(obs, info)
+        if isinstance(action, np.ndarray) and action.size == 1:
+            return int(action.reshape(()).item())
+        return action
+
+
+@functools.lru_cache(maxsize=4)
+def _run_ego(path: str) -> RunEgo:
+    import torch
+
+    torch.set_num_threads(1)  # one evaluation per process: no oversubscription, same sums
+    return RunEgo(path)
+
+
+def make_ego(ego: str) -> EgoDriver:
+    """``"greedy"`` or a run directory (loaded once per process)."""
+    if ego == GREEDY:
+        return GreedyEgo()
+    path = Path(ego)
+    if not path.is_dir():
+        raise ConfigError(
+            f"ego: {ego!r} is neither 'greedy' nor a run directory (marl-ribppo train --out DIR)"
+        )
+    return _run_ego(str(path.resolve()))
