@@ -461,8 +461,9 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
-MAIN_BUDGET = 24_000
-"""Steps of the main job: about 10 minutes of ribppo-s training on 2 CPU cores (see README)."""
+MAIN_BUDGET = 48_000
+"""Steps of the main job: about 10 minutes of ribppo-s training on 2 CPU cores (24,000 steps
+took 282 s here, docs/learner.md), plus the evaluation."""
 
 
 def _add_run(sub: argparse._SubParsersAction) -> None:
