@@ -121,3 +121,13 @@ def test_bench_risk_runs(tmp_path):
     table = json.loads(js.read_text())
     assert table["shapes"]["ours_4ch_128x64"] == [4, 64, 128]
     assert table["risk_map"]["maps_per_s"] > 0
+
+
+def test_help_does_not_import_heavy_modules():
+    code = (
+        "import sys; import marl_ribppo.cli as c; c.build_parser();"
+        "heavy = [m for m in ('torch', 'highway_env', 'cvxpy', 'matplotlib', 'stable_baselines3') if m in sys.modules];"
+        "print(heavy); assert not heavy"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0, out.stdout + out.stderr
