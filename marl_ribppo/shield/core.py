@@ -708,7 +708,9 @@ def _stop_times(vx: FloatArray, ax: FloatArray) -> FloatArray:
     """Time [s] at which a vehicle braking at ``ax < 0`` from ``vx > 0`` stops; inf otherwise."""
     braking = (ax < 0.0) & (vx > 0.0)
     out = np.full(vx.shape, _INF)
-    np.divide(vx, -ax, out=out, where=braking)
+    # A vanishing deceleration gives a stop time that overflows to inf: the right answer.
+    with np.errstate(over="ignore"):
+        np.divide(vx, -ax, out=out, where=braking)
     return out
 
 
