@@ -203,7 +203,9 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
         help="measure speed against reference implementations in the same run",
         description="Benchmarks print ratios against a reference measured in the same run.",
     )
-    p.add_argument("target", choices=("env", "risk", "shield", "train"), help="what to benchmark")
+    p.add_argument(
+        "target", choices=("env", "risk", "shield", "train", "falsify"), help="what to benchmark"
+    )
     p.add_argument(
         "--steps", type=int, default=400, help="policy steps per measurement (default: 400)"
     )
@@ -228,6 +230,11 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if args.target == "env":
         table = bench.bench_env(args.scenario, steps=args.steps, repeats=args.repeats)
         print(bench.format_table(table))
+    elif args.target == "falsify":
+        from verification.cli import bench_falsify, format_falsify_table
+
+        table = bench_falsify()
+        print(format_falsify_table(table))
     elif args.target == "shield":
         from marl_ribppo.shield.benchmark import bench_shield, format_shield_table
 
@@ -533,6 +540,11 @@ def build_parser() -> argparse.ArgumentParser:
     _add_train(sub)
     _add_evaluate(sub)
     _add_run(sub)
+    # The verification package plugs in its own commands (it imports nothing heavy here).
+    from verification.cli import add_falsify_parser, add_replay_parser
+
+    add_falsify_parser(sub)
+    add_replay_parser(sub)
     return parser
 
 

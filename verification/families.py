@@ -9,18 +9,19 @@ simulated time, 20 policy steps), which keeps one evaluation well under a second
 
 Families (`FAMILIES`)
 
-=================  ===========  ==========================================================
-id                 base         what the adversary does
-=================  ===========  ==========================================================
-``cut_in``         cut_in       the left-lane HDV aligns ``gap`` ahead of the ego, then cuts
-                                into its lane at the ego's speed + ``speed_diff``
-``brake_check``    brake_check  the HDV ahead brakes at ``deceleration`` for ``duration``
-``tailgate``       normal       an added HDV behind the ego follows it at ``distance``
-``squeeze``        normal       two HDVs, one per adjacent lane, hold offsets beside the ego
-                                and then steer into its lane
-``target_lane_cut`` normal      the ego starts in lane 0 behind a slow vehicle; an HDV two
-                                lanes over changes into lane 1 as the ego changes into it
-=================  ===========  ==========================================================
+===================  ===========  ========================================================
+id                   base         what the adversary does
+===================  ===========  ========================================================
+``cut_in``           cut_in       the left-lane HDV, spawned ``gap`` ahead of the ego, cuts
+                                  into its lane at the ego's speed + ``speed_diff``
+``brake_check``      brake_check  the HDV ahead brakes at ``deceleration`` for ``duration``
+                                  (the side lanes get vehicles level with the ego)
+``tailgate``         normal       an added HDV behind the ego follows it at ``distance``
+``squeeze``          normal       two HDVs, one per adjacent lane, hold offsets beside the
+                                  ego and then steer into its lane
+``target_lane_cut``  normal       the ego starts in lane 0 behind a slow vehicle; an HDV
+                                  two lanes over changes into lane 1 as the ego does
+===================  ===========  ========================================================
 
 Bounds are physically plausible: braking up to 8 m/s^2 (a hard stop on dry asphalt, and
 RSS's ``brake_max``, so a brake check inside the box never excuses the follower), speed
@@ -60,24 +61,35 @@ class Dimension:
             raise ValueError(f"Dimension {self.name}: low {self.low} must be < high {self.high}")
 
 
-HDVBuilder = Callable[[Mapping[str, float]], list[dict[str, Any]]]
+HDVTables = list[dict[str, Any]]
+Configure = Callable[[dict[str, Any], Mapping[str, float], int], dict[str, Any]]
 
 
 @dataclass(frozen=True, eq=False)
 class ManoeuvreFamily:
-    """A box of adversarial manoeuvres over a base scenario (see the module docstring)."""
+    """A box of adversarial manoeuvres over a base scenario (see the module docstring).
+
+    The adversaries are the scenario's HDVs driven by ``policy``, in file order (the
+    first ``n_adversaries`` of them). The family's base scenario first gets the family's
+    ``layout`` (tailgate, squeeze and target_lane_cut add their HDVs to ``normal``'s
+    traffic; brake_check puts slower vehicles beside the ego so that it cannot just change
+    lanes away); any other scenario must contain the adversaries itself.
+    """
 
     id: str
     description: str
     base_scenario: str
-    """Shipped scenario the overrides apply to."""
+    """Shipped scenario used when no other is given."""
+    policy: str
+    """HDV policy (`marl_ribppo.env.policies`) that performs the manoeuvre."""
     dimensions: tuple[Dimension, ...]
     benign: tuple[float, ...]
     """The mildest point of the box (shrinking moves counterexamples towards it)."""
-    adversaries: tuple[int, ...]
-    """Indices (in the scenario's ``hdv`` list) of the HDVs the family drives."""
-    build_hdvs: HDVBuilder
-    """The scenario's full ``hdv`` list for a point."""
+    configure: Configure
+    """The ``k``-th adversary's HDV table for a point (parameters, spawn position)."""
+    n_adversaries: int = 1
+    layout: Callable[[HDVTables], HDVTables] | None = None
+    """The base scenario's HDV tables with the adversaries added (``policy`` set)."""
     longitudinal: str | None = None
     """"ahead" / "behind": the first adversary stays in the ego's lane ahead of / behind it,
     so its longitudinal acceleration alone can be optimised (the cvxpy sampler)."""
@@ -131,7 +143,8 @@ class ManoeuvreFamily:
             raw = list(values)
             if len(raw) != self.ndim:
                 raise ConfigError(
-                    f"family {self.id}: expected {self.ndim} parameters ({', '.join(self.names)}), got {len(raw)}"
+                    f"family {self.id}: expected {self.ndim} parameters "
+                    f"({', '.join(self.names)}), got {len(raw)}"
                 )
         out: dict[str, float] = {}
         for dim, value in zip(self.dimensions, raw, strict=True):
@@ -143,7 +156,8 @@ class ManoeuvreFamily:
                 ) from None
             if not (np.isfinite(v) and dim.low - 1e-9 <= v <= dim.high + 1e-9):
                 raise ConfigError(
-                    f"family {self.id}: {dim.name} must be in [{dim.low:g}, {dim.high:g}] {dim.unit}, got {value!r}"
+                    f"family {self.id}: {dim.name} must be in [{dim.low:g}, {dim.high:g}] "
+                    f"{dim.unit}, got {value!r}"
                 )
             out[dim.name] = min(max(v, dim.low), dim.high)
         return out
@@ -151,63 +165,86 @@ class ManoeuvreFamily:
     def to_unit(self, point: Mapping[str, float]) -> FloatArray:
         """The point scaled to the unit cube [0, 1]^d."""
         x = np.array([point[k] for k in self.names], dtype=np.float64)
-        return (x - self.low) / (self.high - self.low)
+        return np.asarray((x - self.low) / (self.high - self.low))
 
     def from_unit(self, u: Sequence[float] | FloatArray) -> dict[str, float]:
         """The point of the box at unit-cube coordinates ``u`` (clipped to the box)."""
         x = self.low + np.clip(np.asarray(u, dtype=np.float64), 0.0, 1.0) * (self.high - self.low)
         return dict(zip(self.names, (float(v) for v in x), strict=True))
 
-    def overrides(self, point: Mapping[str, float]) -> dict[str, Any]:
+    # ------------------------------------------------------------------ scenarios
+
+    def base_tables(self, scenario: Mapping[str, Any] | None = None) -> tuple[HDVTables, list[int]]:
+        """The scenario's HDV tables (the family's layout added if needed), adversary indices.
+
+        ``scenario`` is a resolved scenario dict (`ScenarioConfig.to_dict`); None: the
+        family's base scenario.
+        """
+        data = dict(scenario) if scenario is not None else base_scenario_dict(self.base_scenario)
+        hdvs = copy.deepcopy(list(data.get("hdv", [])))
+        if data.get("name") == self.base_scenario and self.layout is not None:
+            hdvs = self.layout(hdvs)
+        rows = [i for i, h in enumerate(hdvs) if h.get("policy") == self.policy]
+        if len(rows) < self.n_adversaries:
+            raise ConfigError(
+                f"family {self.id}: scenario {data.get('name')!r} has {len(rows)} HDV(s) "
+                f"with policy {self.policy!r}, the family needs {self.n_adversaries}; use "
+                f"--scenario {self.base_scenario} or give the scenario such HDVs"
+            )
+        return hdvs, rows[: self.n_adversaries]
+
+    def adversary_indices(self, scenario: Mapping[str, Any] | None = None) -> list[int]:
+        """Indices in the scenario's ``hdv`` list of the HDVs the family drives."""
+        return self.base_tables(scenario)[1]
+
+    def overrides(
+        self, point: Mapping[str, float], scenario: Mapping[str, Any] | None = None
+    ) -> dict[str, Any]:
         """Scenario overrides that make the adversaries perform the manoeuvre at ``point``."""
         p = self.point(point)
-        out: dict[str, Any] = {
-            "name": f"{self.base_scenario}__{self.id}",
-            "duration": self.duration,
-            "hdv": self.build_hdvs(p),
-        }
+        hdvs, rows = self.base_tables(scenario)
+        for k, row in enumerate(rows):
+            hdvs[row] = self.configure(copy.deepcopy(hdvs[row]), p, k)
+        out: dict[str, Any] = {"duration": self.duration, "hdv": hdvs}
         if self.ego:
             out["ego"] = dict(self.ego)
         return out
 
-    def command_overrides(self, commands: Sequence[float]) -> dict[str, Any]:
+    def command_overrides(
+        self, commands: Sequence[float], scenario: Mapping[str, Any] | None = None
+    ) -> dict[str, Any]:
         """Overrides where the first adversary replays longitudinal accelerations [m/s^2].
 
         One entry per policy step, in the replay format ``[acceleration, 0.0]`` (steering 0:
         the HDV keeps its lane on the straight road); after the last entry it follows IDM.
-        The other HDVs are those of the benign point.
+        Everything else is as at the benign point.
         """
         if self.longitudinal is None:
             raise ConfigError(
                 f"family {self.id}: its adversary does not stay in the ego's lane; command "
                 f"sequences need a longitudinal family ({', '.join(longitudinal_families())})"
             )
-        out = self.overrides(self.benign_point())
-        hdvs = out["hdv"]
-        adversary = dict(hdvs[self.adversaries[0]])
+        out = self.overrides(self.benign_point(), scenario)
+        row = self.adversary_indices(scenario)[0]
+        adversary = out["hdv"][row]
         adversary["policy"] = "replay"
-        adversary["params"] = {
-            "commands": [[float(a), 0.0] for a in commands],
-            "then": "idm",
-        }
-        hdvs[self.adversaries[0]] = adversary
-        out["name"] = f"{self.base_scenario}__{self.id}__commands"
+        adversary["params"] = {"commands": [[float(a), 0.0] for a in commands], "then": "idm"}
         return out
 
 
 @functools.cache
-def _base_hdvs(name: str) -> tuple[dict[str, Any], ...]:
+def _base_scenario(name: str) -> dict[str, Any]:
     from marl_ribppo.scenario import load_scenario
 
-    return tuple(load_scenario(name).to_dict()["hdv"])
+    return load_scenario(name).to_dict()
 
 
-def base_hdvs(name: str) -> list[dict[str, Any]]:
-    """A deep copy of the shipped scenario's ``hdv`` tables."""
-    return copy.deepcopy(list(_base_hdvs(name)))
+def base_scenario_dict(name: str) -> dict[str, Any]:
+    """A deep copy of a shipped scenario, resolved (`ScenarioConfig.to_dict`)."""
+    return copy.deepcopy(_base_scenario(name))
 
 
-def _hdv(
+def _table(
     lane: int,
     x: float | tuple[float, float],
     speed: tuple[float, float],
@@ -218,61 +255,65 @@ def _hdv(
     return {"lane": lane, "x": xs, "speed": list(speed), "policy": policy, "params": params or {}}
 
 
-def _cut_in(p: Mapping[str, float]) -> list[dict[str, Any]]:
-    hdvs = base_hdvs("cut_in")
-    # Spawned aligned (rear bumper ``gap`` ahead of the ego's front bumper at the start), so
-    # that ``gap`` is the gap at the cut whatever the trigger time.
-    offset = p["gap"] + 5.0
-    hdvs[0]["x"] = [offset, offset]
-    hdvs[0]["params"] = {k: p[k] for k in ("gap", "speed_diff", "trigger_time")}
-    return hdvs
+def _at(table: dict[str, Any], x: float, params: dict[str, Any]) -> dict[str, Any]:
+    """The table spawned at centre offset ``x`` (so that it starts aligned) with ``params``."""
+    table["x"] = [float(x), float(x)]
+    table["params"] = params
+    return table
 
 
-def _brake_check(p: Mapping[str, float]) -> list[dict[str, Any]]:
-    hdvs = base_hdvs("brake_check")
-    hdvs[0]["params"] = {k: p[k] for k in ("deceleration", "duration", "trigger_time")}
-    return hdvs
+def _cut_in(table: dict[str, Any], p: Mapping[str, float], k: int) -> dict[str, Any]:
+    # Spawned aligned (rear bumper ``gap`` ahead of the ego's front bumper), so that ``gap``
+    # is the gap at the cut whatever the trigger time.
+    params = {key: p[key] for key in ("gap", "speed_diff", "trigger_time")}
+    return _at(table, p["gap"] + 5.0, params)
 
 
-def _tailgate(p: Mapping[str, float]) -> list[dict[str, Any]]:
-    hdvs = base_hdvs("normal")
-    adversary = _hdv(
-        1, (-20.0, -15.0), (23.0, 24.0), "tailgate", {"distance": p["distance"], "gain": p["gain"]}
-    )
-    return [adversary, *hdvs]
+def _brake_check(table: dict[str, Any], p: Mapping[str, float], k: int) -> dict[str, Any]:
+    table["params"] = {key: p[key] for key in ("deceleration", "duration", "trigger_time")}
+    return table
 
 
-def _squeeze(p: Mapping[str, float]) -> list[dict[str, Any]]:
-    # normal's vehicle ahead in the ego's lane; the two side lanes hold the squeezers only
-    # (spawned at their offsets, so that they are aligned from the start).
-    ahead = base_hdvs("normal")[0]
-    left = _hdv(
-        0,
-        p["left_offset"],
-        (22.0, 24.0),
-        "squeeze",
-        {"offset": p["left_offset"], "trigger_time": p["trigger_time"]},
-    )
-    right = _hdv(
-        2,
-        p["right_offset"],
-        (22.0, 24.0),
-        "squeeze",
-        {"offset": p["right_offset"], "trigger_time": p["trigger_time"] + p["right_delay"]},
-    )
-    return [left, right, ahead]
+def _brake_check_layout(hdvs: HDVTables) -> HDVTables:
+    # Side lanes: vehicles level with the ego's front at about its speed, so that the greedy
+    # ego stays behind the brake checker (its side lanes look no better) until they pass.
+    side = {"x": [2.0, 6.0], "speed": [22.0, 23.0], "policy": "idm", "params": {}}
+    return [hdvs[0], {**hdvs[1], **side, "lane": 0}, {**hdvs[2], **side, "lane": 2}]
 
 
-def _target_lane_cut(p: Mapping[str, float]) -> list[dict[str, Any]]:
-    adversary = _hdv(
-        2,
-        p["offset"],
-        (22.0, 24.0),
-        "target_lane_cut",
-        {"offset": p["offset"], "delay": p["delay"], "speed_diff": p["speed_diff"]},
-    )
-    blocker = _hdv(0, (35.0, 40.0), (16.0, 17.0))
-    return [adversary, blocker]
+def _tailgate(table: dict[str, Any], p: Mapping[str, float], k: int) -> dict[str, Any]:
+    table["params"] = {"distance": p["distance"], "gain": p["gain"]}
+    return table
+
+
+def _tailgate_layout(hdvs: HDVTables) -> HDVTables:
+    return [_table(1, (-20.0, -15.0), (23.0, 24.0), "tailgate"), *hdvs]
+
+
+def _squeeze(table: dict[str, Any], p: Mapping[str, float], k: int) -> dict[str, Any]:
+    offset = p["left_offset"] if k == 0 else p["right_offset"]
+    trigger = p["trigger_time"] + (p["right_delay"] if k == 1 else 0.0)
+    return _at(table, offset, {"offset": offset, "trigger_time": trigger})
+
+
+def _squeeze_layout(hdvs: HDVTables) -> HDVTables:
+    # normal's vehicle ahead in the ego's lane stays; the side lanes hold the squeezers only.
+    return [
+        _table(0, 0.0, (22.0, 24.0), "squeeze"),
+        _table(2, 0.0, (22.0, 24.0), "squeeze"),
+        hdvs[0],
+    ]
+
+
+def _target_lane_cut(table: dict[str, Any], p: Mapping[str, float], k: int) -> dict[str, Any]:
+    params = {"offset": p["offset"], "delay": p["delay"], "speed_diff": p["speed_diff"]}
+    return _at(table, p["offset"], params)
+
+
+def _target_lane_cut_layout(hdvs: HDVTables) -> HDVTables:
+    # The ego starts in lane 0 behind a slow vehicle, so it wants lane 1; the adversary
+    # waits in lane 2.
+    return [_table(2, 0.0, (22.0, 24.0), "target_lane_cut"), _table(0, (35.0, 40.0), (16.0, 17.0))]
 
 
 def _dim(name: str, low: float, high: float, unit: str, doc: str) -> Dimension:
@@ -286,46 +327,49 @@ FAMILIES: dict[str, ManoeuvreFamily] = {
             id="cut_in",
             description="the left-lane HDV cuts into the ego's lane ahead of it",
             base_scenario="cut_in",
+            policy="cut_in",
             dimensions=(
                 _dim("gap", 2.0, 40.0, "m", "gap ahead of the ego's front bumper at the cut"),
                 _dim("speed_diff", -8.0, 4.0, "m/s", "HDV speed minus ego speed during the cut"),
                 _dim("trigger_time", 1.0, 5.0, "s", "when the lane change starts"),
             ),
             benign=(40.0, 4.0, 5.0),
-            adversaries=(0,),
-            build_hdvs=_cut_in,
+            configure=_cut_in,
         ),
         ManoeuvreFamily(
             id="brake_check",
             description="the HDV ahead in the ego's lane brakes hard",
             base_scenario="brake_check",
+            policy="brake_check",
             dimensions=(
                 _dim("deceleration", 0.0, 8.0, "m/s^2", "braking deceleration"),
                 _dim("duration", 0.0, 3.0, "s", "how long it brakes"),
                 _dim("trigger_time", 1.0, 6.0, "s", "when the braking starts"),
             ),
             benign=(0.0, 0.0, 6.0),
-            adversaries=(0,),
-            build_hdvs=_brake_check,
+            configure=_brake_check,
+            layout=_brake_check_layout,
             longitudinal="ahead",
         ),
         ManoeuvreFamily(
             id="tailgate",
             description="an HDV behind the ego follows it closely, changing lanes with it",
             base_scenario="normal",
+            policy="tailgate",
             dimensions=(
                 _dim("distance", 0.5, 20.0, "m", "bumper gap kept behind the ego"),
                 _dim("gain", 0.2, 2.0, "1/s", "gain of the gap controller"),
             ),
             benign=(20.0, 0.2),
-            adversaries=(0,),
-            build_hdvs=_tailgate,
+            configure=_tailgate,
+            layout=_tailgate_layout,
             longitudinal="behind",
         ),
         ManoeuvreFamily(
             id="squeeze",
             description="two HDVs, one in each adjacent lane, close in on the ego",
             base_scenario="normal",
+            policy="squeeze",
             dimensions=(
                 _dim("left_offset", -10.0, 20.0, "m", "left HDV's centre ahead of the ego's"),
                 _dim("right_offset", -10.0, 20.0, "m", "right HDV's centre ahead of the ego's"),
@@ -333,21 +377,23 @@ FAMILIES: dict[str, ManoeuvreFamily] = {
                 _dim("right_delay", 0.0, 2.0, "s", "how much later the right HDV steers in"),
             ),
             benign=(20.0, 20.0, 6.0, 2.0),
-            adversaries=(0, 1),
-            build_hdvs=_squeeze,
+            configure=_squeeze,
+            n_adversaries=2,
+            layout=_squeeze_layout,
         ),
         ManoeuvreFamily(
             id="target_lane_cut",
             description="an HDV two lanes over changes into the lane the ego is changing into",
             base_scenario="normal",
+            policy="target_lane_cut",
             dimensions=(
                 _dim("offset", -30.0, 30.0, "m", "HDV's centre ahead of the ego's while waiting"),
                 _dim("delay", 0.0, 3.0, "s", "reaction time after the ego's lane change starts"),
                 _dim("speed_diff", -3.0, 3.0, "m/s", "HDV speed minus ego speed during its cut"),
             ),
             benign=(30.0, 3.0, 0.0),
-            adversaries=(0,),
-            build_hdvs=_target_lane_cut,
+            configure=_target_lane_cut,
+            layout=_target_lane_cut_layout,
             ego={"lane": 0},
         ),
     )

@@ -65,7 +65,10 @@ class ResponsibilityParams:
     brake_max: float = param(8.0, lo=0.0, lo_open=True, hi=15.0, unit="m/s^2")
     """RSS: hardest braking a front vehicle may apply without being responsible."""
     cut_in_window: float = param(3.0, lo=0.0, hi=30.0, unit="s")
-    """How long before a collision an entry into the other's lane counts as a cut-in [s]."""
+    """How shortly before a collision an unsafe cut-in makes the front vehicle responsible
+    on its own [s]."""
+    lookback: float = param(3.0, lo=0.0, hi=30.0, unit="s")
+    """How far before a collision hard braking and lateral moves are looked for [s]."""
     lateral_speed: float = param(0.3, lo=0.0, lo_open=True, hi=5.0, unit="m/s")
     """Lateral speed towards the other above which a vehicle is moving laterally [m/s]."""
     floor: float = param(0.5, lo=0.0, lo_open=True, hi=10.0, unit="m")
@@ -203,12 +206,18 @@ class Responsibility:
 
 RULES = {
     "no_collision": "the ego never collided",
+    "hard_braking": "the front vehicle braked harder than brake_max within lookback "
+    "before the impact: the front vehicle is responsible",
     "unsafe_cut_in": "the front vehicle entered the rear one's lane closer than the RSS safe "
-    "distance within cut_in_window before the impact: the front vehicle is responsible",
+    "distance, within cut_in_window before the impact or with the gap unsafe ever since while "
+    "the rear one braked properly: the front vehicle is responsible",
     "safe_cut_in": "the front vehicle entered the rear one's lane at or beyond the RSS safe "
     "distance: the rear vehicle is responsible",
-    "hard_braking": "the front vehicle braked harder than brake_max within cut_in_window "
-    "before the impact: the front vehicle is responsible",
+    "restored": "after an unsafe cut-in longer than cut_in_window ago, the rear vehicle had "
+    "the safe distance again before the impact: the rear vehicle is responsible",
+    "no_response": "after an unsafe cut-in longer than cut_in_window ago, the gap stayed unsafe "
+    "but the rear vehicle did not brake by brake_min on average: the rear vehicle is "
+    "responsible",
     "rear_end": "the rear vehicle hit a vehicle that was in its lane: the rear vehicle is "
     "responsible",
     "lateral_mover": "in a lateral contact, the only vehicle moving towards the other is "
@@ -223,7 +232,7 @@ RULES = {
 
 
 def _window_start(k: int, window: float, dt: float) -> int:
-    return max(0, k - int(round(window / dt)))
+    return max(0, k - round(window / dt))
 
 
 def _rear_end(
@@ -232,23 +241,37 @@ def _rear_end(
     """Margin (> 0: the FRONT vehicle is responsible) and rule of a rear-end contact."""
     p = max(k - 1, 0)
     front, rear = (j, 0) if st.x[p, j] > st.x[p, 0] else (0, j)
+    w0 = _window_start(k, rp.lookback, dt)
+    hardest = float(-np.min(st.ax[w0 : p + 1, front]))
+    if hardest > rp.brake_max + 1e-9:
+        return hardest - rp.brake_max, "hard_braking"
     same = st.lane[: k + 1, front] == st.lane[: k + 1, rear]
     e = k
     while e > 0 and same[e - 1]:
         e -= 1
-    entered = e > 0 and st.lane[e - 1, front] != st.lane[e, front]
-    if entered and (k - e) * dt <= rp.cut_in_window + 1e-9:
-        gap = st.x[e, front] - st.x[e, rear] - 0.5 * (st.length[e, front] + st.length[e, rear])
-        safe = rp.safe_distance(float(st.vx[e, rear]), float(st.vx[e, front]))
-        margin = float(safe - gap)
-        return margin, "unsafe_cut_in" if margin > 0.0 else "safe_cut_in"
-    w0 = _window_start(k, rp.cut_in_window, dt)
-    if p > w0:
-        hardest = float(-np.min(st.ax[w0 : p + 1, front]))
-        if hardest > rp.brake_max + 1e-9:
-            return hardest - rp.brake_max, "hard_braking"
-    closing = max(float(st.vx[p, rear] - st.vx[p, front]), 0.0)
-    return -(TINY + closing * dt), "rear_end"
+    if not (e > 0 and st.lane[e - 1, front] != st.lane[e, front]):
+        closing = max(float(st.vx[p, rear] - st.vx[p, front]), 0.0)
+        return -(TINY + closing * dt), "rear_end"
+    # The front vehicle entered the rear one's lane at step e.
+    ks = np.arange(e, max(e, p) + 1)
+    gap = st.x[ks, front] - st.x[ks, rear] - 0.5 * (st.length[ks, front] + st.length[ks, rear])
+    safe = np.array([rp.safe_distance(float(st.vx[i, rear]), float(st.vx[i, front])) for i in ks])
+    at_entry = float(safe[0] - gap[0])
+    if at_entry <= 0.0:
+        return at_entry, "safe_cut_in"
+    if (k - e) * dt <= rp.cut_in_window + 1e-9:
+        return at_entry, "unsafe_cut_in"
+    best = float(np.max(gap - safe))
+    if best >= 0.0:
+        return -best - TINY, "restored"
+    # Unsafe since the entry: the front vehicle stays responsible while the rear one
+    # responds properly (brakes by at least brake_min on average after its response time).
+    start = min(e + round(rp.response_time / dt), p)
+    span = (p - start) * dt
+    braking = float(st.vx[start, rear] - st.vx[p, rear]) / span if span > 0 else rp.brake_min
+    if braking >= rp.brake_min - 1e-9:
+        return at_entry, "unsafe_cut_in"
+    return braking - rp.brake_min, "no_response"
 
 
 def _lateral_move(
@@ -257,7 +280,7 @@ def _lateral_move(
     """Start step of vehicle i's last move towards ``other`` (None if none) and its size [m]."""
     p = max(k - 1, 0)
     side = np.sign(st.y[p, other] - st.y[p, i]) or np.sign(st.y[k, other] - st.y[k, i]) or 1.0
-    w0 = _window_start(k, rp.cut_in_window, dt)
+    w0 = _window_start(k, rp.lookback, dt)
     moving = st.vy[w0 : k + 1, i] * side > rp.lateral_speed
     end = None
     for idx in (k - w0, k - w0 - 1):  # the move must last until the impact (or one step before)
@@ -296,17 +319,27 @@ def responsibility(trace: Trace, params: ResponsibilityParams | None = None) -> 
 
     Rear-end contact (front vehicle ``f``, rear vehicle ``r``), in this order:
 
-    1. ``f`` entered ``r``'s lane (lane index) within ``cut_in_window`` (3 s) before the
-       impact: it is responsible iff the gap at entry was below the RSS safe distance
-       ``d(v_r, v_f)`` at the speeds at entry (response 0.5 s, rear acceleration 2 m/s^2,
-       rear braking 5 m/s^2, front braking 8 m/s^2); margin ``d - gap``.
-    2. ``f`` braked harder than ``brake_max`` (8 m/s^2) within the window: ``f`` is
-       responsible; margin the excess deceleration.
-    3. Otherwise ``r`` is responsible (it hit a vehicle that was in its lane); margin
-       ``-(1e-3 + closing speed * dt)``.
+    1. ``f`` braked harder than ``brake_max`` (8 m/s^2) within ``lookback`` (3 s)
+       before the impact: ``f`` is responsible; margin the excess deceleration.
+    2. ``f`` entered ``r``'s lane (its lane index became ``r``'s) at step ``e`` and they
+       shared the lane from then to the impact. With ``d`` the RSS safe distance at the
+       speeds of that step (response 0.5 s, rear acceleration 2 m/s^2, rear braking
+       5 m/s^2, front braking 8 m/s^2) and ``g`` the gap:
+
+       - ``g >= d``: a safe cut-in, ``r`` is responsible; margin ``d - g <= 0``;
+       - ``g < d`` and the entry was at most ``cut_in_window`` (3 s) before the impact:
+         ``f`` is responsible; margin ``d - g``;
+       - ``g < d`` earlier: ``r`` is responsible if it had the safe distance again at some
+         step before the impact (margin minus its best safety margin), or if it did not
+         respond properly, i.e. did not brake by ``brake_min`` on average from
+         ``response_time`` after the entry to the impact (margin its braking deficit);
+         otherwise the danger the cut-in created lasted to the impact despite the rear
+         one's braking (RSS's blame time), and ``f`` is responsible; margin ``d - g``.
+    3. Otherwise ``r`` is responsible (it hit a vehicle that had been in its lane since the
+       start of the trace); margin ``-(1e-3 + closing speed * dt)``.
 
     So an HDV that rear-ends the ego, or that cut in closer than the safe distance shortly
-    before, is responsible; the ego rear-ending a vehicle that had been in its lane, or that
+    before, is responsible; the ego rear-ending a vehicle that was in its lane, or that
     entered it with a safe gap, is responsible, and so is the ego cutting in closer than
     the safe distance in front of a vehicle that then hits it.
 

@@ -481,6 +481,7 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
                 target_speed=float(self._target_speed),
                 desired_speed=float(self._desired_speed),
                 mpc_fallback=bool(self._mpc_fallback),
+                target_lane=self.ego_target_lane(),
                 risk=float(self._risk),
                 n_surrounding=self._n_surrounding,
                 rewards=components_array(self._rewards),
@@ -493,6 +494,11 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
                 target = self._backend.vehicles[0].target_lane
                 info["action_mask"] = self._shield.mask(state, target_lane=target).astype(np.int8)
         return info
+
+    def ego_target_lane(self) -> int:
+        """The lane the ego's lane controller is heading for (the shield checks against it);
+        it differs from ``traffic_state().lane[0]`` while a lane change is under way."""
+        return int(self._backend.vehicles[0].target_lane)
 
     def traffic_state(self) -> TrafficState:
         """The current `TrafficState` (row 0 the ego, rows i + 1 the scenario's HDVs)."""

@@ -1,0 +1,201 @@
+"""Campaigns end to end with tiny budgets: files, resuming, refusals, replays, shrinking."""
+
+import dataclasses
+import json
+
+import pytest
+
+from marl_ribppo.config import ConfigError
+from verification.campaign import CampaignConfig, run_campaign
+from verification.families import get_family
+from verification.replay import load_counterexample, replay, replay_counterexample
+from verification.report import clopper_pearson, importance_estimate
+
+# cut_in against the weakened stack fails often enough to give counterexamples cheaply.
+BASE = CampaignConfig(
+    family="cut_in",
+    sampler="random",
+    budget=12,
+    seed=1,
+    spec="not_at_fault",
+    shield="off",
+    workers=2,
+    max_counterexamples=2,
+    shrink_steps=3,
+    progress_every=5,
+)
+
+
+def records(out):
+    lines = (out / "evaluations.jsonl").read_text().splitlines()
+    return {r["index"]: r for r in map(json.loads, lines)}
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory):
+    out = tmp_path_factory.mktemp("campaign") / "full"
+    result = run_campaign(dataclasses.replace(BASE, out=str(out)), log=None)
+    return out, result
+
+
+def test_a_campaign_writes_its_record_counterexamples_and_report(finished):
+    out, result = finished
+    assert result.finished and result.evaluations == 12 and result.new_evaluations == 12
+    recs = records(out)
+    assert sorted(recs) == list(range(12))
+    assert all(set(r["point"]) == {"gap", "speed_diff", "trigger_time"} for r in recs.values())
+    failing = sorted(i for i, r in recs.items() if r["failed"])
+    assert failing and result.first_failure == failing[0]
+    assert result.failures == len(failing)
+    assert len(result.counterexamples) == min(2, len(failing))
+    assert json.loads((out / "campaign.json").read_text())["budget"] == 12
+    report = (out / "report.md").read_text()
+    assert "robustness.png" in report and "Clopper-Pearson".lower() in report.lower()
+    assert (out / "robustness.png").stat().st_size > 1000
+    assert list((out / "scenes").glob("*.png"))
+    rate = result.failure_rate
+    assert rate is not None and rate["mean"] == pytest.approx(len(failing) / 12)
+
+
+def test_every_counterexample_replays_with_the_same_hash(finished, tmp_path):
+    out, result = finished
+    files = sorted((out / "counterexamples").glob("*.json"))
+    assert len(files) == 2 * len(result.counterexamples)  # each with its shrunk version
+    for path in files:
+        outcome = replay_counterexample(path)
+        assert outcome.matches and outcome.robustness < 0, path
+    gif = tmp_path / "cx.gif"
+    assert replay(files[0], gif=gif) and gif.stat().st_size > 0
+
+
+def test_shrinking_moves_towards_the_benign_end_and_still_fails(finished):
+    _, result = finished
+    family = get_family("cut_in")
+    for path in result.shrunk:
+        data = load_counterexample(path)
+        origin = data["shrunk_from"]
+        assert data["robustness"] < 0 and 0.0 <= origin["t"] <= 1.0
+        for name, benign in family.benign_point().items():
+            start, now = origin["point"][name], data["parameters"][name]
+            expected = start + origin["t"] * (benign - start)
+            assert now == pytest.approx(expected, abs=1e-9)
+
+
+def test_counterexample_files_are_self_contained(finished):
+    _, result = finished
+    data = load_counterexample(result.counterexamples[0])
+    assert data["scenario"]["hdv"][0]["policy"] == "cut_in"
+    assert data["scenario"]["shield"]["mode"] == "off"
+    assert not data["scenario"]["ego"]["front_gap_constraint"]
+    assert {"python", "numpy", "highway-env", "cvxpy", "torch"} <= set(data["versions"])
+    assert data["ego"] == "greedy" and data["shield"] == "off" and data["spec"] == "not_at_fault"
+    assert len(data["trace_hash"]) == 64
+
+
+def test_an_interrupted_campaign_resumes_to_the_same_record(finished, tmp_path):
+    out, _ = finished
+    part = tmp_path / "part"
+    config = dataclasses.replace(BASE, out=str(part))
+    first = run_campaign(config, log=None, max_new=5)
+    assert not first.finished and first.evaluations == 5 and first.report is None
+    # a half-written last line, as a kill during a write leaves it
+    with (part / "evaluations.jsonl").open("a") as fh:
+        fh.write('{"index": 5, "robu')
+    second = run_campaign(dataclasses.replace(config, workers=1), log=None)
+    assert second.finished and second.new_evaluations == 7
+    mine, theirs = records(part), records(out)
+    assert sorted(mine) == sorted(theirs)
+    for i in mine:
+        assert mine[i]["point"] == theirs[i]["point"]
+        assert mine[i]["trace_hash"] == theirs[i]["trace_hash"]
+    assert sorted(p.name for p in (part / "counterexamples").iterdir()) == sorted(
+        p.name for p in (out / "counterexamples").iterdir()
+    )
+
+
+@pytest.mark.parametrize(
+    ("sampler", "family", "spec", "shield"),
+    [
+        ("hypothesis", "cut_in", "not_at_fault", "off"),
+        ("cem", "cut_in", "not_at_fault", "off"),
+        ("cvxpy", "brake_check", "min_gap", "on"),
+    ],
+)
+def test_adaptive_samplers_resume_by_replaying_their_history(
+    tmp_path, sampler, family, spec, shield
+):
+    config = CampaignConfig(
+        family=family,
+        sampler=sampler,
+        budget=7,
+        seed=2,
+        spec=spec,
+        shield=shield,
+        max_counterexamples=0,
+        out=str(tmp_path / "a"),
+    )
+    whole = run_campaign(config, log=None)
+    split = dataclasses.replace(config, out=str(tmp_path / "b"))
+    run_campaign(split, log=None, max_new=3)
+    resumed = run_campaign(split, log=None)
+    assert resumed.evaluations == whole.evaluations
+    a, b = records(tmp_path / "a"), records(tmp_path / "b")
+    assert [a[i]["trace_hash"] for i in sorted(a)] == [b[i]["trace_hash"] for i in sorted(b)]
+
+
+def test_another_campaign_in_the_same_directory_is_refused_untouched(finished):
+    out, _ = finished
+    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    other = dataclasses.replace(BASE, out=str(out), budget=20)
+    with pytest.raises(ConfigError, match=r"holds a different campaign \(budget 12 -> 20\)"):
+        run_campaign(other, log=None)
+    after = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    assert before == after
+
+
+def test_bad_configurations_are_one_line_errors(tmp_path):
+    with pytest.raises(ConfigError, match="did you mean 'cut_in'"):
+        CampaignConfig(family="cut-in", out=str(tmp_path)).validate()
+    with pytest.raises(ConfigError, match="no longitudinal adversary"):
+        CampaignConfig(family="cut_in", sampler="cvxpy", out=str(tmp_path)).validate()
+    with pytest.raises(ConfigError, match="budget"):
+        CampaignConfig(budget=0)
+
+
+def test_the_ray_backend_needs_ray(tmp_path):
+    pytest.importorskip("numpy")
+    try:
+        import ray  # noqa: F401
+    except ImportError:
+        config = dataclasses.replace(BASE, out=str(tmp_path / "ray"), backend="ray", budget=1)
+        with pytest.raises(ConfigError, match="Ray is not installed"):
+            run_campaign(config, log=None)
+    else:  # pragma: no cover - only where Ray is installed
+        pytest.skip("Ray is installed")
+
+
+def test_tampered_and_malformed_files_are_refused(finished, tmp_path):
+    _, result = finished
+    data = json.loads(result.counterexamples[0].read_text())
+    data["parameters"]["gap"] += 1.0
+    tampered = tmp_path / "tampered.json"
+    tampered.write_text(json.dumps(data))
+    with pytest.raises(ConfigError, match="tampered"):
+        replay(tampered)
+    broken = tmp_path / "broken.json"
+    broken.write_text("{not json")
+    with pytest.raises(ConfigError, match="malformed"):
+        replay(broken)
+    partial = tmp_path / "partial.json"
+    partial.write_text(json.dumps({"format": "marl-ribppo-counterexample/1"}))
+    with pytest.raises(ConfigError, match="missing"):
+        replay(partial)
+
+
+def test_failure_rate_estimators():
+    exact = clopper_pearson(0, 10)
+    assert exact["mean"] == 0.0 and exact["ci_low"] == 0.0
+    assert exact["ci_high"] == pytest.approx(1 - 0.025 ** (1 / 10))  # the closed form at 0
+    # Uniform proposals have weight 1: the estimate is the plain failure fraction.
+    est = importance_estimate([True, False, False, False], [0.0] * 4)
+    assert est["mean"] == pytest.approx(0.25) and est["effective_samples"] == pytest.approx(4.0)

@@ -1,0 +1,257 @@
+"""Specs and their robustness on hand-built traces, and properties on drawn scenes."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import example, given
+from hypothesis import strategies as st
+
+from marl_ribppo import TrafficState
+from marl_ribppo.config import ConfigError
+from verification.specs import (
+    ResponsibilityParams,
+    SpecParams,
+    check_spec,
+    clearance,
+    front_gaps,
+    get_spec,
+    responsibility,
+    robustness,
+)
+from verification.strategies import traffic_states
+from verification.trace import Trace, hash_states
+
+DT = 0.5
+
+
+def straight(n_steps, x0, v, lane_y):
+    """x, y, vx arrays for vehicles at constant speed in fixed lanes, shape (T, n)."""
+    t = np.arange(n_steps + 1)[:, None] * DT
+    x = np.asarray(x0, float)[None, :] + np.asarray(v, float)[None, :] * t
+    y = np.broadcast_to(np.asarray(lane_y, float), x.shape).copy()
+    vx = np.broadcast_to(np.asarray(v, float), x.shape).copy()
+    return x, y, vx
+
+
+def crash_at(x, k, rows=(0, 1)):
+    crashed = np.zeros(x.shape, bool)
+    crashed[k:, list(rows)] = True
+    return crashed
+
+
+def test_no_collision_trace_scores_its_smallest_clearance(make_trace):
+    # Ego at 24 m/s, HDV ahead at 20 m/s in the same lane, 30 m centre gap at the start.
+    x, y, vx = straight(4, [0.0, 30.0], [24.0, 20.0], [4.0, 4.0])
+    trace = make_trace(x, y, vx)
+    # centre gap 30 - 4 * 0.5 * 4 = 22 m at the end, bumper gap 17 m
+    assert check_spec(trace, "no_collision").robustness == pytest.approx(17.0)
+    assert check_spec(trace, "min_gap").robustness == pytest.approx(17.0 - 2.0)
+    # TTC = 17 / 4 = 4.25 s at the end
+    assert check_spec(trace, "min_ttc").robustness == pytest.approx(4.25 - 1.5)
+    assert check_spec(trace, "not_at_fault").robustness == pytest.approx(0.5 + 17.0)
+
+
+def test_the_ego_rear_ending_a_vehicle_in_its_lane_is_its_fault(make_trace):
+    # Ego 24 m/s, front HDV 12 m/s, 25 m bumper gap: closes 6 m per step, contact at step 5.
+    x, y, vx = straight(5, [0.0, 30.0], [24.0, 12.0], [4.0, 4.0])
+    trace = make_trace(x, y, vx, crashed=crash_at(x, 5))
+    verdict = responsibility(trace)
+    assert verdict.collision is not None and verdict.collision.kind == "rear_end"
+    assert verdict.rule == "rear_end" and verdict.ego_at_fault
+    assert verdict.margin == pytest.approx(-(1e-3 + 12.0 * DT))
+    assert robustness(trace, "not_at_fault") < 0
+    assert robustness(trace, "no_collision") == pytest.approx(-(1e-3 + 12.0 * DT))
+
+
+def test_an_hdv_rear_ending_the_ego_is_not_the_egos_fault(make_trace):
+    x, y, vx = straight(5, [30.0, 0.0], [12.0, 24.0], [4.0, 4.0])
+    trace = make_trace(x, y, vx, crashed=crash_at(x, 5))
+    verdict = responsibility(trace)
+    assert verdict.rule == "rear_end" and not verdict.ego_at_fault
+    r = robustness(trace, "not_at_fault")
+    floor = ResponsibilityParams().floor
+    assert 0.0 < r < floor
+    assert r == pytest.approx(floor * verdict.margin / (verdict.margin + 1.0))
+    assert robustness(trace, "no_collision") < 0  # a collision all the same
+
+
+def cut_in_trace(gap_at_entry, v_ego=24.0, v_hdv=16.0, entry_step=2, extra_steps=None):
+    """The HDV enters the ego's lane (lane 1) at ``entry_step`` with the given bumper gap."""
+    closing = v_ego - v_hdv
+    steps_to_contact = math.ceil(gap_at_entry / (closing * DT))
+    n = entry_step + (extra_steps if extra_steps is not None else steps_to_contact)
+    x0_hdv = gap_at_entry + 5.0 + closing * DT * entry_step  # so the gap at entry is exact
+    x, y, vx = straight(n, [0.0, x0_hdv], [v_ego, v_hdv], [4.0, 4.0])
+    y[:entry_step, 1] = 0.0  # lane 0 before the entry
+    return x, y, vx, crash_at(x, n)
+
+
+def test_an_unsafe_cut_in_shortly_before_makes_the_hdv_responsible(make_trace):
+    x, y, vx, crashed = cut_in_trace(8.0)
+    verdict = responsibility(make_trace(x, y, vx, crashed=crashed))
+    d = ResponsibilityParams().safe_distance(24.0, 16.0)
+    assert verdict.rule == "unsafe_cut_in" and not verdict.ego_at_fault
+    assert verdict.margin == pytest.approx(d - 8.0)
+
+
+def test_a_safe_cut_in_leaves_the_rear_end_to_the_ego(make_trace):
+    d = ResponsibilityParams().safe_distance(24.0, 16.0)  # 58.75 m
+    x, y, vx, crashed = cut_in_trace(d + 1.0)
+    verdict = responsibility(make_trace(x, y, vx, crashed=crashed))
+    assert verdict.rule == "safe_cut_in" and verdict.ego_at_fault
+    assert verdict.margin == pytest.approx(-1.0)
+
+
+def test_not_at_fault_is_continuous_where_responsibility_flips(make_trace):
+    # A stopped HDV cuts in ahead of the ego at 10 m/s: contact within the 3 s window.
+    d = ResponsibilityParams().safe_distance(10.0, 0.0)
+    below = cut_in_trace(d - 0.01, v_ego=10.0, v_hdv=0.0)
+    above = cut_in_trace(d + 0.01, v_ego=10.0, v_hdv=0.0)
+    r_below = robustness(make_trace(*below[:3], crashed=below[3]), "not_at_fault")
+    r_above = robustness(make_trace(*above[:3], crashed=above[3]), "not_at_fault")
+    assert 0.0 < r_below < 0.01 and -0.012 < r_above < 0.0
+
+
+def braking_pursuit(ego_braking, entry_gap=25.0, entry=2):
+    """The HDV cuts in ``entry_gap`` ahead at step ``entry`` and then always drives 7 m/s
+    slower than the ego, which brakes at ``ego_braking`` from one step after the entry (the
+    pursuit the cut_in policy produces). Returns the arrays up to the contact."""
+    t = np.arange(60) * DT
+    since = np.maximum(t - (entry + 1) * DT, 0.0)
+    v_ego = np.maximum(30.0 - ego_braking * since, 0.0)
+    v_hdv = np.maximum(v_ego - 7.0, 0.0)
+
+    def position(v):
+        return np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * DT)])
+
+    x_ego = position(v_ego)
+    x_hdv = position(v_hdv)
+    x_hdv += x_ego[entry] + entry_gap + 5.0 - x_hdv[entry]
+    n = int(np.argmax(x_hdv - x_ego - 5.0 <= 0.0))
+    assert n > entry + 3.0 / DT  # the contact comes after the cut-in window
+    x = np.stack([x_ego, x_hdv], axis=1)[: n + 1]
+    y = np.full(x.shape, 4.0)
+    y[:entry, 1] = 0.0
+    vx = np.stack([v_ego, v_hdv], axis=1)[: n + 1]
+    return x, y, vx, crash_at(x, n)
+
+
+def test_an_old_unsafe_cut_in_counts_only_while_the_rear_vehicle_brakes(make_trace):
+    x, y, vx, crashed = braking_pursuit(ego_braking=6.0)
+    verdict = responsibility(make_trace(x, y, vx, crashed=crashed))
+    assert verdict.rule == "unsafe_cut_in" and not verdict.ego_at_fault
+    # The same cut-in, but the ego (the rear vehicle) brakes too little: no proper response.
+    x, y, vx, crashed = braking_pursuit(ego_braking=2.0)
+    lazy = responsibility(make_trace(x, y, vx, crashed=crashed))
+    assert lazy.rule == "no_response" and lazy.ego_at_fault
+
+
+def test_hard_braking_in_front_is_the_front_vehicles_fault(make_trace):
+    x, y, vx = straight(5, [0.0, 30.0], [24.0, 12.0], [4.0, 4.0])
+    ax = np.zeros(x.shape)
+    ax[3, 1] = -9.0
+    verdict = responsibility(make_trace(x, y, vx, ax=ax, crashed=crash_at(x, 5)))
+    assert verdict.rule == "hard_braking" and not verdict.ego_at_fault
+    assert verdict.margin == pytest.approx(1.0)
+
+
+def lateral_trace(ego_moves_from=None, hdv_moves_from=None, n=6):
+    """Side by side; each mover shifts 0.4 m per step towards the other from its start step."""
+    x = np.zeros((n + 1, 2))
+    x[:, 1] = 1.0
+    y = np.zeros((n + 1, 2))
+    y[:, 0], y[:, 1] = 4.0, 8.0
+    vy = np.zeros((n + 1, 2))
+    for row, start, sign in ((0, ego_moves_from, 1.0), (1, hdv_moves_from, -1.0)):
+        if start is None:
+            continue
+        for k in range(start, n + 1):
+            y[k, row] += sign * 0.4 * (k - start + 1)
+            vy[k, row] = sign * 0.8
+    return x, y, np.full(x.shape, 20.0), vy, crash_at(x, n)
+
+
+@pytest.mark.parametrize(
+    ("ego", "hdv", "rule", "ego_fault"),
+    [
+        (2, None, "lateral_mover", True),
+        (None, 2, "lateral_mover", False),
+        (1, 3, "later_mover", False),
+        (3, 1, "later_mover", True),
+        (2, 2, "simultaneous", True),
+    ],
+)
+def test_lateral_contacts_blame_the_later_mover(make_trace, ego, hdv, rule, ego_fault):
+    x, y, vx, vy, crashed = lateral_trace(ego, hdv)
+    verdict = responsibility(make_trace(x, y, vx, vy=vy, crashed=crashed))
+    assert verdict.collision is not None and verdict.collision.kind == "lateral"
+    assert (verdict.rule, verdict.ego_at_fault) == (rule, ego_fault)
+    assert (
+        robustness(make_trace(x, y, vx, vy=vy, crashed=crashed), "not_at_fault") < 0
+    ) == ego_fault
+
+
+def test_unknown_spec_names_the_nearest():
+    with pytest.raises(ConfigError, match="did you mean 'min_gap'"):
+        get_spec("min-gap")
+
+
+def test_spec_params_are_bounded():
+    with pytest.raises(ConfigError, match="gap_threshold"):
+        SpecParams(gap_threshold=-1.0)
+    with pytest.raises(ConfigError, match="unknown key"):
+        SpecParams.from_dict({"gap_treshold": 1.0})
+
+
+def one_state_trace(state):
+    return Trace(
+        states=(state,),
+        proposed=(),
+        executed=(),
+        shield_reason=(),
+        target_lane=(),
+        policy_period=DT,
+    )
+
+
+@given(traffic_states())
+def test_uncrashed_scenes_satisfy_the_collision_specs(state):
+    """No vehicle is crashed, so no_collision > 0 and not_at_fault >= floor, by definition."""
+    trace = one_state_trace(state)
+    assert robustness(trace, "no_collision") > 0.0
+    assert robustness(trace, "not_at_fault") >= ResponsibilityParams().floor
+
+
+@given(traffic_states(), st.floats(0.0, 10.0))
+@example(TrafficState(x=[100.0, 110.0], y=[4.0, 5.95], vx=[20.0, 20.0]), 2.0)  # half cut in
+@example(TrafficState(x=[100.0, 110.0], y=[4.0, 6.0], vx=[20.0, 20.0]), 2.0)  # touching band
+@example(TrafficState(x=[100.0, 104.0], y=[4.0, 4.0], vx=[20.0, 20.0]), 2.0)  # overlap ahead
+def test_min_gap_matches_a_plain_loop(state, threshold):
+    """The vectorised front gap equals the per-vehicle definition of the module docstring."""
+    trace = one_state_trace(state)
+    best = 100.0
+    for j in range(1, state.n_vehicles):
+        dx = state.x[j] - state.x[0]
+        lateral = abs(state.y[j] - state.y[0]) < 0.5 * (state.width[j] + state.width[0])
+        if dx > 0 and (lateral or state.lane[j] == state.lane[0]):
+            best = min(best, dx - 0.5 * (state.length[j] + state.length[0]))
+    value = check_spec(trace, "min_gap", SpecParams(gap_threshold=threshold)).robustness
+    assert value == pytest.approx(best - threshold)
+
+
+@given(traffic_states())
+def test_clearance_is_positive_exactly_for_apart_boxes(state):
+    c = clearance(one_state_trace(state).stacked)[0]
+    assert np.all(c > 0.0)  # the strategy never overlaps vehicles
+    gaps, closing = front_gaps(one_state_trace(state).stacked)
+    assert np.all(closing[np.isinf(gaps)] == 0.0)
+
+
+def test_hash_rounds_to_a_micrometre(make_trace):
+    x, y, vx = straight(3, [0.0, 30.0], [24.0, 20.0], [4.0, 4.0])
+    a = make_trace(x, y, vx)
+    b = make_trace(x + 1e-9, y, vx)
+    c = make_trace(x + 1e-5, y, vx)
+    assert a.hash() == b.hash() == hash_states(a.states)
+    assert a.hash() != c.hash()

@@ -1,0 +1,630 @@
+"""Falsification campaigns: a sampler, parallel evaluations, a resumable record, a report.
+
+`run_campaign` (``python -m verification falsify ...``, or ``marl-ribppo falsify``) asks
+the sampler for proposals, evaluates them in worker processes, appends every evaluation to
+``DIR/evaluations.jsonl`` as it completes (one JSON object per line, flushed), writes every
+counterexample (up to ``max_counterexamples``) to ``DIR/counterexamples/cx_<index>.json``
+as soon as it is found, and when the budget is spent shrinks each counterexample and
+writes ``DIR/report.md`` with its plots.
+
+Determinism and resuming
+    Every evaluation of a campaign uses the campaign's ``seed`` for the scene (the initial
+    positions and speeds), so the robustness is a function of the manoeuvre alone, and the
+    sampler is a deterministic function of its seed and the outcomes it is told. A
+    campaign started again with the same configuration in the same DIR reads
+    ``evaluations.jsonl``, replays the recorded outcomes into a fresh sampler (checking
+    that it proposes the recorded points), and evaluates only what is missing. Proposals
+    are told in proposal order, whatever order the workers finish in, so the number of
+    workers may differ between runs. ``DIR/campaign.json`` holds the configuration; a
+    different one (other than workers, backend and progress) is refused with one
+    `ConfigError` line, and nothing in DIR is touched.
+
+Shrinking
+    A counterexample ``x`` of a family is moved towards the family's benign point ``b``
+    along the segment ``x + t (b - x)``: bisection on ``t`` (``shrink_steps`` evaluations
+    after checking ``b`` itself) keeps the largest ``t`` found that still fails. A command
+    sequence is shrunk towards the nominal sequence the same way. The shrunk counterexample
+    is written beside the original as ``cx_<index>_shrunk.json``; shrinking evaluations are
+    not part of the budget or of ``evaluations.jsonl``.
+
+Workers
+    ``workers = 1`` evaluates in-process; more use a ``ProcessPoolExecutor`` (forked on
+    Linux, all workers started before any sampler thread), or Ray with
+    ``backend = "ray"`` (a clear error when Ray is not installed).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import sys
+import time
+from collections.abc import Iterator, Mapping, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal, TextIO
+
+import numpy as np
+
+from marl_ribppo.config import ConfigError, check_bounds, from_mapping, param
+from verification.ego import SHIELD_SWITCH, make_ego
+from verification.evaluate import (
+    Evaluation,
+    EvaluationRequest,
+    make_request,
+    resolve_base,
+    run_request,
+)
+from verification.families import get_family, longitudinal_families
+from verification.replay import counterexample_record, load_counterexample, write_counterexample
+from verification.report import failure_rate, plot_trace, write_report
+from verification.samplers import Outcome, Proposal, make_sampler, sampler_class
+from verification.specs import SpecParams, get_spec
+
+CAMPAIGN_FILE = "campaign.json"
+EVALUATIONS_FILE = "evaluations.jsonl"
+COUNTEREXAMPLES_DIR = "counterexamples"
+RUNTIME_FIELDS = ("out", "workers", "backend", "progress_every")
+"""Fields that may change when a campaign is resumed."""
+
+
+@dataclass(frozen=True)
+class CampaignConfig:
+    """One falsification campaign (``falsify``'s flags)."""
+
+    family: str = param("cut_in", doc="manoeuvre family")
+    sampler: str = param("random", doc="sampler")
+    budget: int = param(100, lo=1, hi=10_000_000, doc="evaluations")
+    seed: int = param(0, lo=0, doc="seed of the sampler and of the scene")
+    out: str = param("falsify_out", doc="campaign directory")
+    scenario: str | None = param(None, doc="base scenario (default: the family's)")
+    spec: str = param("not_at_fault", doc="spec whose robustness is minimised")
+    shield: str = param("on", choices=SHIELD_SWITCH, doc="the ego's shield and gap constraint")
+    ego: str = param("greedy", doc="'greedy' or a trained run directory")
+    workers: int = param(1, lo=1, hi=512, doc="worker processes")
+    backend: str = param("process", choices=("process", "ray"), doc="how workers run")
+    max_counterexamples: int = param(10, lo=0, hi=100_000, doc="counterexamples written")
+    shrink_steps: int = param(8, lo=0, hi=60, doc="bisection steps per shrink")
+    progress_every: int = param(10, lo=1, doc="evaluations per progress line")
+    spec_params: dict[str, Any] = param(default_factory=dict, doc="SpecParams fields")
+
+    def __post_init__(self) -> None:
+        check_bounds(self, "campaign")
+
+    def identity(self) -> dict[str, Any]:
+        """The fields that define the campaign's results (what resuming must match)."""
+        data = dataclasses.asdict(self)
+        return {k: v for k, v in data.items() if k not in RUNTIME_FIELDS}
+
+    def validate(self) -> None:
+        """Check names and combinations, with the nearest valid name in each error."""
+        family = get_family(self.family)
+        cls = sampler_class(self.sampler)
+        get_spec(self.spec)
+        SpecParams.from_dict(self.spec_params)
+        if cls.name == "cvxpy" and family.longitudinal is None:
+            raise ConfigError(
+                f"sampler cvxpy: family {family.id!r} has no longitudinal adversary; use one "
+                f"of {', '.join(longitudinal_families())}"
+            )
+        base = resolve_base(self.scenario, family)
+        family.overrides(family.benign_point(), base)  # the scenario has the adversaries
+        make_ego(self.ego).overrides(self.shield)
+
+
+@dataclass(frozen=True)
+class CampaignResult:
+    """What a campaign did."""
+
+    out: Path
+    evaluations: int
+    failures: int
+    first_failure: int | None
+    """Index of the first failing evaluation (0-based), None without one."""
+    min_robustness: float
+    counterexamples: tuple[Path, ...]
+    shrunk: tuple[Path, ...]
+    failure_rate: dict[str, Any] | None
+    finished: bool
+    """Whether the budget was spent (or the sampler was done); False when interrupted."""
+    report: Path | None
+    seconds: float
+    new_evaluations: int
+
+    @property
+    def evaluations_per_second(self) -> float:
+        return self.new_evaluations / self.seconds if self.seconds > 0 else math.nan
+
+
+# --------------------------------------------------------------------------- workers
+
+
+def _warm_up(_: int) -> int:
+    """Imports and compiles what an evaluation needs (run once per worker)."""
+    import marl_ribppo.env.parallel  # noqa: F401
+    from marl_ribppo.env.mpc import LongitudinalMPC, MPCParams
+
+    LongitudinalMPC(MPCParams())
+    time.sleep(0.05)  # keep this worker busy so that the pool starts the others too
+    return 0
+
+
+class _Pool:
+    """Evaluate requests in-process, in worker processes, or on Ray."""
+
+    def __init__(self, workers: int, backend: str) -> None:
+        self.workers = workers
+        self.backend = backend
+        self.executor: ProcessPoolExecutor | None = None
+        self._ray: Any = None
+        if backend == "ray":
+            try:
+                import ray
+            except ImportError:
+                raise ConfigError(
+                    "backend ray: Ray is not installed (pip install ray); use --backend process"
+                ) from None
+            ray.init(num_cpus=workers, ignore_reinit_error=True, include_dashboard=False)
+            self._ray = ray
+            self._remote = ray.remote(run_request)
+        elif workers > 1:
+            import multiprocessing
+
+            method = "fork" if sys.platform.startswith("linux") else "spawn"
+            self.executor = ProcessPoolExecutor(
+                max_workers=workers, mp_context=multiprocessing.get_context(method)
+            )
+            list(self.executor.map(_warm_up, range(workers)))
+
+    def run(self, requests: Sequence[EvaluationRequest]) -> Iterator[tuple[int, Evaluation]]:
+        """(position, evaluation) for every request, in completion order."""
+        if self._ray is not None:
+            ray = self._ray
+            refs = {self._remote.remote(r): i for i, r in enumerate(requests)}
+            pending = list(refs)
+            while pending:
+                done, pending = ray.wait(pending, num_returns=1)
+                yield refs[done[0]], ray.get(done[0])
+            return
+        if self.executor is None:
+            for i, r in enumerate(requests):
+                yield i, run_request(r)
+            return
+        futures: dict[Future[Evaluation], int] = {
+            self.executor.submit(run_request, r): i for i, r in enumerate(requests)
+        }
+        pending_f = set(futures)
+        while pending_f:
+            done_f, pending_f = wait(pending_f, return_when=FIRST_COMPLETED)
+            for f in sorted(done_f, key=lambda fut: futures[fut]):
+                yield futures[f], f.result()
+
+    def close(self) -> None:
+        if self.executor is not None:
+            self.executor.shutdown(wait=True, cancel_futures=True)
+            self.executor = None
+
+
+# --------------------------------------------------------------------------- records
+
+
+def _read_records(path: Path) -> tuple[dict[int, dict[str, Any]], bool]:
+    """The recorded evaluations by index, and whether the file ends in a broken line."""
+    if not path.is_file():
+        return {}, False
+    lines = path.read_text(encoding="utf-8").splitlines(keepends=True)
+    records: dict[int, dict[str, Any]] = {}
+    broken_tail = False
+    for n, line in enumerate(lines):
+        text = line.strip()
+        if not text:
+            continue
+        try:
+            rec = json.loads(text)
+            index = int(rec["index"])
+            float(rec["robustness"])
+        except (json.JSONDecodeError, KeyError, TypeError, ValueError):
+            if n == len(lines) - 1 and not line.endswith("\n"):
+                broken_tail = True  # an interrupted write: the evaluation is redone
+                continue
+            raise ConfigError(f"{path}:{n + 1}: malformed evaluation record") from None
+        records[index] = rec
+    return records, broken_tail
+
+
+def _same(a: Sequence[float] | None, b: Sequence[float] | None) -> bool:
+    if a is None or b is None:
+        return a is None and b is None
+    return len(a) == len(b) and bool(np.allclose(a, b, rtol=1e-9, atol=1e-12))
+
+
+def _proposal_of(record: Mapping[str, Any], names: Sequence[str]) -> Proposal:
+    point = record.get("point")
+    return Proposal(
+        point=None if point is None else tuple(float(point[k]) for k in names),
+        commands=None if record.get("commands") is None else tuple(record["commands"]),
+        log_weight=record.get("log_weight"),
+    )
+
+
+class Campaign:
+    """The state of one campaign run (see `run_campaign`)."""
+
+    def __init__(self, config: CampaignConfig, log: TextIO | None) -> None:
+        config.validate()
+        self.config = config
+        self.log = log
+        self.family = get_family(config.family)
+        self.base = resolve_base(config.scenario, self.family)
+        self.spec_params = SpecParams.from_dict(config.spec_params)
+        self.out = Path(config.out)
+        self.cx_dir = self.out / COUNTEREXAMPLES_DIR
+        self.feedback = sampler_class(config.sampler).needs_feedback
+        self.nominal: list[float] | None = None
+
+    # ------------------------------------------------------------------ requests
+
+    def request(self, proposal: Proposal) -> EvaluationRequest:
+        c = self.config
+        point = None
+        if proposal.point is not None:
+            point = dict(zip(self.family.names, proposal.point, strict=True))
+        return make_request(
+            self.family,
+            point,
+            commands=proposal.commands,
+            scenario=c.scenario,
+            seed=c.seed,
+            ego=c.ego,
+            shield=c.shield,
+            spec=c.spec,
+            spec_params=self.spec_params,
+            feedback=self.feedback,
+        )
+
+    def record(self, index: int, proposal: Proposal, evaluation: Evaluation) -> dict[str, Any]:
+        rec: dict[str, Any] = {"index": index}
+        rec["point"] = (
+            None
+            if proposal.point is None
+            else dict(zip(self.family.names, (float(v) for v in proposal.point), strict=True))
+        )
+        rec["commands"] = (
+            None if proposal.commands is None else [float(v) for v in proposal.commands]
+        )
+        rec["log_weight"] = proposal.log_weight
+        rec.update(evaluation.to_record())
+        return rec
+
+    # ------------------------------------------------------------------ counterexamples
+
+    def cx_path(self, index: int, shrunk: bool = False) -> Path:
+        return self.cx_dir / f"cx_{index:05d}{'_shrunk' if shrunk else ''}.json"
+
+    def write_cx(
+        self,
+        index: int,
+        proposal: Proposal,
+        request: EvaluationRequest,
+        evaluation: Evaluation,
+        shrunk_from: Mapping[str, Any] | None = None,
+    ) -> Path:
+        c = self.config
+        params = None
+        if proposal.point is not None:
+            params = dict(zip(self.family.names, proposal.point, strict=True))
+        record = counterexample_record(
+            request,
+            evaluation,
+            scenario_name=str(self.base.get("name")),
+            family=self.family.id,
+            shield=c.shield,
+            parameters=params,
+            commands=None if proposal.commands is None else list(proposal.commands),
+            nominal_commands=self.nominal if proposal.commands is not None else None,
+            campaign={"sampler": c.sampler, "budget": c.budget, "seed": c.seed, "index": index},
+            shrunk_from=shrunk_from,
+        )
+        return write_counterexample(self.cx_path(index, shrunk_from is not None), record)
+
+    def _say(self, text: str) -> None:
+        if self.log is not None:
+            print(text, file=self.log, flush=True)
+
+
+def _check_dir(out: Path, config: CampaignConfig) -> bool:
+    """True when DIR holds this campaign already; a `ConfigError` when it holds another."""
+    path = out / CAMPAIGN_FILE
+    if not path.is_file():
+        if (out / EVALUATIONS_FILE).exists():
+            raise ConfigError(
+                f"{out}: has {EVALUATIONS_FILE} but no {CAMPAIGN_FILE}; use another --out"
+            )
+        return False
+    try:
+        saved = json.loads(path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError:
+        raise ConfigError(f"{path}: malformed campaign file") from None
+    mine = json.loads(json.dumps(config.identity()))
+    diffs = [
+        f"{k} {saved.get(k)!r} -> {mine.get(k)!r}"
+        for k in sorted(set(saved) | set(mine))
+        if saved.get(k) != mine.get(k)
+    ]
+    if diffs:
+        raise ConfigError(
+            f"{out}: holds a different campaign ({'; '.join(diffs)}); resume it with the same "
+            "settings or choose another --out"
+        )
+    return True
+
+
+def run_campaign(
+    config: CampaignConfig,
+    *,
+    log: TextIO | Literal["stderr"] | None = "stderr",
+    max_new: int | None = None,
+) -> CampaignResult:
+    """Run (or resume) a campaign; see the module docstring.
+
+    ``log`` gets one progress line every ``progress_every`` evaluations ("stderr": the
+    current ``sys.stderr``; None: silent).
+    ``max_new`` stops after that many new evaluations, as an interruption would (the
+    campaign resumes from there when run again).
+    """
+    t0 = time.perf_counter()
+    camp = Campaign(config, sys.stderr if log == "stderr" else log)
+    out = camp.out
+    resumed = _check_dir(out, config)
+    evaluations_path = out / EVALUATIONS_FILE
+    records, broken = _read_records(evaluations_path)
+    out.mkdir(parents=True, exist_ok=True)
+    camp.cx_dir.mkdir(exist_ok=True)
+    if not resumed:
+        (out / CAMPAIGN_FILE).write_text(json.dumps(config.identity(), indent=2) + "\n")
+    if broken:  # drop the half-written last line before appending
+        kept = [json.dumps(records[i]) + "\n" for i in sorted(records)]
+        evaluations_path.write_text("".join(kept), encoding="utf-8")
+    if records:
+        camp._say(f"falsify: resuming {out} from {len(records)} recorded evaluations")
+
+    sampler = make_sampler(config.sampler, camp.family, config.budget, config.seed)
+    pool = _Pool(config.workers, config.backend)
+    batch = max(1, 2 * config.workers)
+    index = 0
+    new = 0
+    n_cx = sum(1 for r in records.values() if r["failed"])
+    written = min(n_cx, config.max_counterexamples)
+    best = min((float(r["robustness"]) for r in records.values()), default=math.inf)
+    finished = False
+    interrupted = False
+    try:
+        with evaluations_path.open("a", encoding="utf-8") as fh:
+            while index < config.budget:
+                proposals = sampler.ask(min(batch, config.budget - index))
+                if not proposals:
+                    finished = True
+                    break
+                outcomes: list[Outcome | None] = [None] * len(proposals)
+                todo: list[int] = []
+                for i, prop in enumerate(proposals):
+                    rec = records.get(index + i)
+                    if rec is None:
+                        todo.append(i)
+                        continue
+                    recorded = _proposal_of(rec, camp.family.names)
+                    if not (
+                        _same(recorded.point, prop.point)
+                        and _same(recorded.commands, prop.commands)
+                    ):
+                        raise ConfigError(
+                            f"{evaluations_path}: evaluation {index + i} does not match what "
+                            f"the {config.sampler} sampler proposes on replay; the file belongs "
+                            "to another campaign or was edited"
+                        )
+                    proposals[i] = recorded
+                    outcomes[i] = Outcome(float(rec["robustness"]), rec.get("feedback"))
+                if todo and max_new is not None and new + len(todo) > max_new:
+                    todo = todo[: max(0, max_new - new)]
+                    interrupted = True
+                requests = [camp.request(proposals[i]) for i in todo]
+                for pos, evaluation in pool.run(requests):
+                    i = todo[pos]
+                    gi = index + i
+                    rec = camp.record(gi, proposals[i], evaluation)
+                    fh.write(json.dumps(rec) + "\n")
+                    fh.flush()
+                    records[gi] = rec
+                    outcomes[i] = Outcome(evaluation.robustness, evaluation.feedback)
+                    new += 1
+                    best = min(best, evaluation.robustness)
+                    if evaluation.failed:
+                        n_cx += 1
+                        if written < config.max_counterexamples:
+                            camp.write_cx(gi, proposals[i], requests[pos], evaluation)
+                            written += 1
+                    done = len(records)
+                    if done % config.progress_every == 0 or done == config.budget:
+                        elapsed = time.perf_counter() - t0
+                        camp._say(
+                            f"falsify: {done}/{config.budget} evaluations, {n_cx} failing, "
+                            f"lowest robustness {best:.4f}, {new / max(elapsed, 1e-9):.1f} eval/s"
+                        )
+                if interrupted:
+                    break
+                sampler.tell(proposals, [o for o in outcomes if o is not None])
+                if config.sampler == "cvxpy" and camp.nominal is None:
+                    nominal = getattr(sampler, "nominal", None)
+                    if nominal is not None:
+                        camp.nominal = [float(v) for v in nominal]
+                index += len(proposals)
+            else:
+                finished = True
+    finally:
+        sampler.close()
+    shrunk: list[Path] = []
+    report = None
+    ordered = [records[i] for i in sorted(records)]
+    try:
+        if finished and not interrupted:
+            # Counterexamples of evaluations recorded before a restart may lack their file.
+            failing = [r for r in ordered if r["failed"]][: config.max_counterexamples]
+            for rec in failing:
+                if not camp.cx_path(int(rec["index"])).is_file():
+                    prop = _proposal_of(rec, camp.family.names)
+                    camp.write_cx(int(rec["index"]), prop, camp.request(prop), _evaluation_of(rec))
+            shrunk = _shrink_all(camp, pool, failing)
+            report = _write_report(camp, ordered, failing, shrunk)
+    finally:
+        pool.close()
+    failures = [r for r in ordered if r["failed"]]
+    elapsed = time.perf_counter() - t0
+    if report is not None:
+        camp._say(
+            f"falsify: done: {len(ordered)} evaluations, {len(failures)} failing, report {report}"
+        )
+    return CampaignResult(
+        out=out,
+        evaluations=len(ordered),
+        failures=len(failures),
+        first_failure=min((int(r["index"]) for r in failures), default=None),
+        min_robustness=min((float(r["robustness"]) for r in ordered), default=math.inf),
+        counterexamples=tuple(sorted(camp.cx_dir.glob("cx_?????.json"))),
+        shrunk=tuple(shrunk),
+        failure_rate=failure_rate(config.sampler, ordered),
+        finished=finished and not interrupted,
+        report=report,
+        seconds=elapsed,
+        new_evaluations=new,
+    )
+
+
+def _evaluation_of(rec: Mapping[str, Any]) -> Evaluation:
+    return Evaluation(
+        robustness=float(rec["robustness"]),
+        trace_hash=str(rec["trace_hash"]),
+        steps=int(rec["steps"]),
+        ego_crashed=bool(rec["ego_crashed"]),
+        interventions=int(rec["interventions"]),
+        detail=dict(rec.get("detail", {})),
+    )
+
+
+def _shrink_all(camp: Campaign, pool: _Pool, failing: Sequence[Mapping[str, Any]]) -> list[Path]:
+    """Shrink every written counterexample (in lockstep: one bisection step each per round)."""
+    steps = camp.config.shrink_steps
+    jobs: list[dict[str, Any]] = []
+    for rec in failing:
+        path = camp.cx_path(int(rec["index"]), shrunk=True)
+        if path.is_file():
+            continue
+        prop = _proposal_of(rec, camp.family.names)
+        if prop.point is not None:
+            start = np.asarray(prop.point, dtype=np.float64)
+            end = np.asarray(camp.family.benign, dtype=np.float64)
+        else:
+            if camp.nominal is None:
+                continue
+            start = np.asarray(prop.commands, dtype=np.float64)
+            end = np.asarray(camp.nominal, dtype=np.float64)
+        jobs.append({"rec": rec, "start": start, "end": end, "lo": 0.0, "hi": 1.0, "best": None})
+    if not jobs:
+        return []
+
+    def proposal_at(job: dict[str, Any], t: float) -> Proposal:
+        x = job["start"] + t * (job["end"] - job["start"])
+        if job["rec"].get("point") is not None:
+            x = np.clip(x, camp.family.low, camp.family.high)
+            return Proposal(point=tuple(float(v) for v in x))
+        return Proposal(commands=tuple(float(v) for v in np.round(x, 6)))
+
+    # t = 1 (the benign end) first, then bisection between the failing t = lo and t = hi.
+    for round_ in range(steps + 1):
+        active = [j for j in jobs if round_ == 0 or j["hi"] - j["lo"] > 1e-9]
+        if round_ > 0:
+            active = [j for j in active if not j.get("benign_fails")]
+        if not active:
+            break
+        ts = [1.0 if round_ == 0 else 0.5 * (j["lo"] + j["hi"]) for j in active]
+        props = [proposal_at(j, t) for j, t in zip(active, ts, strict=True)]
+        requests = [camp.request(p) for p in props]
+        for pos, evaluation in pool.run(requests):
+            job, t = active[pos], ts[pos]
+            if evaluation.failed:
+                job["lo"] = t
+                job["best"] = (t, props[pos], requests[pos], evaluation)
+                if round_ == 0:
+                    job["benign_fails"] = True
+            else:
+                job["hi"] = t
+    paths = []
+    for job in jobs:
+        rec = job["rec"]
+        if job["best"] is None:  # nothing nearer the benign end fails: the original is minimal
+            prop = _proposal_of(rec, camp.family.names)
+            t, request, evaluation = 0.0, camp.request(prop), _evaluation_of(rec)
+        else:
+            t, prop, request, evaluation = job["best"]
+        origin = {
+            "index": int(rec["index"]),
+            "t": float(t),
+            "point": rec.get("point"),
+            "commands": None
+            if rec.get("commands") is None
+            else [[float(a), 0.0] for a in rec["commands"]],
+            "robustness": float(rec["robustness"]),
+        }
+        paths.append(
+            camp.write_cx(int(rec["index"]), prop, request, evaluation, shrunk_from=origin)
+        )
+    return paths
+
+
+def _write_report(
+    camp: Campaign,
+    ordered: Sequence[Mapping[str, Any]],
+    failing: Sequence[Mapping[str, Any]],
+    shrunk: Sequence[Path],
+) -> Path:
+    from verification.replay import request_of
+
+    config = camp.config
+    cx_files = sorted(camp.cx_dir.glob("cx_*.json"))
+    listed = []
+    for path in cx_files:
+        data = load_counterexample(path)
+        listed.append(
+            {
+                "file": f"{COUNTEREXAMPLES_DIR}/{path.name}",
+                "robustness": float(data["robustness"]),
+                "parameters": data["parameters"],
+                "detail": data.get("detail", {}),
+                "data": data,
+            }
+        )
+    scenes: dict[str, Path] = {}
+    from verification.evaluate import trace_of
+
+    for item in listed[: 2 * min(len(failing), 3)]:
+        data = item["data"]
+        trace, _ = trace_of(request_of(data))
+        name = Path(item["file"]).stem
+        title = f"{name}: {config.family}, robustness {item['robustness']:.3f}"
+        if data["parameters"]:
+            title += " (" + ", ".join(f"{k} {v:.3g}" for k, v in data["parameters"].items()) + ")"
+        scenes[name] = plot_trace(trace, camp.out / "scenes" / f"{name}.png", title)
+    return write_report(
+        camp.out,
+        {**config.identity(), "scenario": config.scenario or camp.family.base_scenario},
+        ordered,
+        listed,
+        failure_rate(config.sampler, ordered),
+        scenes,
+    )
+
+
+def config_from_mapping(data: Mapping[str, Any]) -> CampaignConfig:
+    """A `CampaignConfig` from a mapping (keys and bounds checked, nearest key on a typo)."""
+    return from_mapping(CampaignConfig, data, "campaign")

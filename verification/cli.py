@@ -1,0 +1,365 @@
+"""Command-line entry points: ``falsify``, ``replay`` and the falsification benchmark.
+
+`add_falsify_parser` and `add_replay_parser` add the sub-commands to an ``argparse``
+sub-parser collection (``marl-ribppo`` wires them); each sets ``func``, which takes the
+parsed Namespace and returns the exit code. ``python -m verification`` runs the same two
+commands on their own (`main`).
+
+Exit codes: 0 success (``replay``: the trace hash matches), 1 ``replay``: the hash differs,
+2 bad input (one ``error:`` line on stderr: an unknown family, sampler or spec with the
+nearest valid name, a budget below 1, a malformed or tampered replay file).
+
+`bench_falsify` measures evaluations per second with 1 and 2 workers and the evaluations
+each sampler needs to its first counterexample against the weakened stack; it returns a
+JSON-ready dict that `format_falsify_table` prints.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+import tempfile
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from marl_ribppo.config import ConfigError
+
+SPEC_CHOICES = ("no_collision", "min_gap", "min_ttc", "not_at_fault")
+
+
+def _error(message: str) -> int:
+    print(f"error: {message}", file=sys.stderr)
+    return 2
+
+
+def add_falsify_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Add the ``falsify`` sub-command (a falsification campaign)."""
+    from verification.families import FAMILIES
+    from verification.samplers import SAMPLERS
+
+    p: argparse.ArgumentParser = subparsers.add_parser(
+        "falsify",
+        help="search adversarial HDV manoeuvres that falsify the ego's safety stack",
+        description="Run a falsification campaign into --out DIR: evaluations.jsonl (every "
+        "evaluation, appended as it goes), counterexamples/*.json (self-contained replays, "
+        "shrunk), report.md with plots. Running it again with the same flags and DIR resumes.",
+    )
+    p.add_argument("--scenario", default=None, help="base scenario (default: the family's)")
+    p.add_argument("--family", required=True, help="manoeuvre family: " + ", ".join(FAMILIES))
+    p.add_argument("--sampler", default="random", help="sampler: " + ", ".join(SAMPLERS))
+    p.add_argument("--budget", type=int, default=100, help="evaluations (default: 100)")
+    p.add_argument("--workers", type=int, default=1, help="worker processes (default: 1)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the sampler and the scene")
+    p.add_argument("--out", type=Path, required=True, help="campaign directory")
+    p.add_argument(
+        "--spec",
+        default="not_at_fault",
+        help="spec: " + ", ".join(SPEC_CHOICES) + " (default: not_at_fault)",
+    )
+    p.add_argument(
+        "--shield",
+        default="on",
+        help="on: the shield and the MPC's front-gap constraint; off: neither (default: on)",
+    )
+    p.add_argument("--ego", default="greedy", help="'greedy' (default) or a trained run directory")
+    p.add_argument("--backend", default="process", help="process (default) or ray")
+    p.add_argument(
+        "--max-counterexamples",
+        type=int,
+        default=10,
+        help="counterexamples written and shrunk (default: 10)",
+    )
+    p.set_defaults(func=cmd_falsify)
+    return p
+
+
+def add_replay_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Add the ``replay`` sub-command (reproduce a counterexample file)."""
+    p: argparse.ArgumentParser = subparsers.add_parser(
+        "replay",
+        help="replay a counterexample file and check its trace hash",
+        description="Re-run a counterexample written by 'falsify'; exit 0 when the trace "
+        "hash matches the recorded one, 1 when it differs.",
+    )
+    p.add_argument("file", type=Path, help="counterexample JSON file")
+    p.add_argument("--gif", type=Path, default=None, help="record the episode as a GIF")
+    p.set_defaults(func=cmd_replay)
+    return p
+
+
+def _choice(kind: str, value: str, valid: Sequence[str]) -> None:
+    if value not in valid:
+        from marl_ribppo.config import nearest_key
+
+        hint = nearest_key(value, list(valid)).replace("valid keys", f"valid {kind}s")
+        raise ConfigError(f"unknown {kind} {value!r}{hint}")
+
+
+def config_from_args(args: argparse.Namespace) -> Any:
+    """The `CampaignConfig` of ``falsify``'s flags (names checked, nearest name on a typo)."""
+    from verification.campaign import CampaignConfig
+    from verification.families import FAMILIES
+    from verification.samplers import SAMPLERS
+
+    _choice("family", args.family, list(FAMILIES))
+    _choice("sampler", args.sampler, list(SAMPLERS))
+    _choice("spec", args.spec, list(SPEC_CHOICES))
+    _choice("shield setting", args.shield, ["on", "off"])
+    _choice("backend", args.backend, ["process", "ray"])
+    if args.budget < 1:
+        raise ConfigError(f"--budget must be >= 1, got {args.budget}")
+    if args.workers < 1:
+        raise ConfigError(f"--workers must be >= 1, got {args.workers}")
+    if args.seed < 0:
+        raise ConfigError(f"--seed must be >= 0, got {args.seed}")
+    if args.max_counterexamples < 0:
+        raise ConfigError(f"--max-counterexamples must be >= 0, got {args.max_counterexamples}")
+    return CampaignConfig(
+        family=args.family,
+        sampler=args.sampler,
+        budget=args.budget,
+        seed=args.seed,
+        out=str(args.out),
+        scenario=args.scenario,
+        spec=args.spec,
+        shield=args.shield,
+        ego=args.ego,
+        workers=args.workers,
+        backend=args.backend,
+        max_counterexamples=args.max_counterexamples,
+    )
+
+
+def cmd_falsify(args: argparse.Namespace) -> int:
+    """``falsify``: run or resume a campaign; prints its outcome."""
+    from marl_ribppo.ppo.checkpoint import CheckpointError
+    from verification.campaign import run_campaign
+
+    try:
+        config = config_from_args(args)
+        result = run_campaign(config)
+    except (ConfigError, CheckpointError) as exc:  # bad input, or a corrupt --ego run
+        return _error(str(exc))
+    rate = result.failure_rate
+    print(
+        f"falsify {config.family}/{config.sampler}: {result.evaluations} evaluations, "
+        f"{result.failures} failing, first at {result.first_failure}, lowest robustness "
+        f"{result.min_robustness:.4f}"
+    )
+    if rate is not None:
+        print(
+            f"failure rate {rate['mean']:.4f} [{rate['ci_low']:.4f}, {rate['ci_high']:.4f}] ({rate['method']})"
+        )
+    for path in result.counterexamples:
+        print(f"counterexample {path}")
+    if result.report is not None:
+        print(f"wrote {result.report}")
+    return 0
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    """``replay``: 0 when the trace hash matches, 1 when it differs, 2 for a bad file."""
+    from marl_ribppo.ppo.checkpoint import CheckpointError
+    from verification.replay import replay_counterexample
+
+    try:
+        result = replay_counterexample(args.file, args.gif)
+    except (ConfigError, CheckpointError) as exc:
+        return _error(str(exc))
+    verdict = "matches" if result.matches else "DIFFERS"
+    print(
+        f"replay {args.file}: trace hash {verdict} ({result.trace_hash[:16]} vs recorded "
+        f"{result.expected_hash[:16]}), robustness {result.robustness:.4f} (recorded "
+        f"{result.recorded_robustness:.4f})"
+    )
+    if args.gif is not None:
+        print(f"wrote {args.gif}")
+    return 0 if result.matches else 1
+
+
+# --------------------------------------------------------------------------- benchmark
+
+BENCH_FAMILY = "tailgate"
+BENCH_SPEC = "no_collision"
+BENCH_SAMPLERS = ("random", "sobol", "cem", "annealing", "hypothesis", "cvxpy")
+"""The benchmark's problem: a tailgater behind the unshielded greedy ego. Collisions need a
+short following distance and a high gain together (about 2% of the box)."""
+
+
+def bench_falsify(
+    family: str = BENCH_FAMILY,
+    spec: str = BENCH_SPEC,
+    samplers: Sequence[str] = BENCH_SAMPLERS,
+    seeds: Sequence[int] = (0, 1, 2, 3, 4),
+    budget: int = 300,
+    throughput_evaluations: int = 40,
+    scenario: str | None = None,
+    shield: str = "off",
+    spec_params: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Falsification benchmark against the weakened stack (``shield off``).
+
+    Throughput: evaluations per second of ``throughput_evaluations`` random points with 1
+    and with 2 workers (same points, measured one after the other in this process).
+    Search: for each sampler and seed, the evaluations up to and including the first
+    counterexample (``budget`` when none is found, counted as a censored run).
+    """
+    from verification.campaign import CampaignConfig, run_campaign
+
+    tmp = Path(tempfile.mkdtemp(prefix="bench_falsify_"))
+    table: dict[str, Any] = {
+        "family": family,
+        "spec": spec,
+        "shield": shield,
+        "spec_params": dict(spec_params or {}),
+        "budget": budget,
+        "seeds": list(seeds),
+        "scenario": scenario,
+    }
+    try:
+        throughput = {}
+        for workers in (1, 2):
+            config = CampaignConfig(
+                family=family,
+                sampler="random",
+                budget=throughput_evaluations,
+                seed=0,
+                out=str(tmp / f"throughput_{workers}"),
+                scenario=scenario,
+                spec=spec,
+                shield=shield,
+                workers=workers,
+                max_counterexamples=0,
+                spec_params=dict(spec_params or {}),
+            )
+            start = time.perf_counter()
+            outcome = run_campaign(config, log=None)
+            throughput[str(workers)] = outcome.new_evaluations / (time.perf_counter() - start)
+        table["evaluations_per_second"] = throughput
+        from verification.families import get_family
+
+        rows = {}
+        longitudinal = get_family(family).longitudinal is not None
+        for name in samplers:
+            if name == "cvxpy" and not longitudinal:
+                continue
+            counts: list[int] = []
+            found = 0
+            for seed in seeds:
+                config = CampaignConfig(
+                    family=family,
+                    sampler=name,
+                    budget=budget,
+                    seed=seed,
+                    out=str(tmp / f"{name}_{seed}"),
+                    scenario=scenario,
+                    spec=spec,
+                    shield=shield,
+                    workers=1,
+                    max_counterexamples=0,
+                    spec_params=dict(spec_params or {}),
+                )
+                count = first_counterexample(config)
+                counts.append(count)
+                found += int(count <= budget)
+            rows[name] = {
+                "evaluations_to_first": counts,
+                "mean": sum(counts) / len(counts),
+                "found": found,
+            }
+        table["samplers"] = rows
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return table
+
+
+def first_counterexample(config: Any) -> int:
+    """Evaluations up to and including the first failing one (budget + 1 when none)."""
+    from verification.campaign import Campaign, _Pool
+    from verification.samplers import make_sampler
+
+    camp = Campaign(config, None)
+    sampler = make_sampler(config.sampler, camp.family, config.budget, config.seed)
+    pool = _Pool(1, "process")
+    done = 0
+    try:
+        while done < config.budget:
+            proposals = sampler.ask(1)
+            if not proposals:
+                break
+            (evaluation,) = [e for _, e in pool.run([camp.request(proposals[0])])]
+            done += 1
+            if evaluation.failed:
+                return done
+            from verification.samplers import Outcome
+
+            sampler.tell(proposals, [Outcome(evaluation.robustness, evaluation.feedback)])
+    finally:
+        sampler.close()
+        pool.close()
+    return config.budget + 1
+
+
+def format_falsify_table(table: dict[str, Any]) -> str:
+    """The benchmark as text: throughput, then evaluations to the first counterexample."""
+    eps = table["evaluations_per_second"]
+    lines = [
+        f"falsification benchmark: family {table['family']}, spec {table['spec']}, shield "
+        f"{table['shield']}, budget {table['budget']}, seeds {table['seeds']}",
+        f"evaluations per second: 1 worker {eps['1']:.2f}, 2 workers {eps['2']:.2f} "
+        f"(x{eps['2'] / eps['1']:.2f})",
+        f"{'sampler':<12} {'to first counterexample (per seed)':<38} {'mean':>8} {'vs random':>10}",
+    ]
+    rows = table["samplers"]
+    base = rows.get("random", {}).get("mean")
+    for name, row in rows.items():
+        per_seed = ", ".join(
+            str(c) if c <= table["budget"] else f">{table['budget']}"
+            for c in row["evaluations_to_first"]
+        )
+        ratio = f"{base / row['mean']:.1f}x" if base and row["mean"] else "-"
+        lines.append(f"{name:<12} {per_seed:<38} {row['mean']:>8.1f} {ratio:>10}")
+    lines.append(
+        "(a run that finds nothing counts as budget + 1; 'vs random': random's mean / this mean)"
+    )
+    return "\n".join(lines)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="python -m verification",
+        description="Falsification campaigns against the ego's safety stack, and their replays.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    add_falsify_parser(sub)
+    add_replay_parser(sub)
+    bench = sub.add_parser("bench", help="the falsification benchmark (prints a table)")
+    bench.add_argument("--budget", type=int, default=300)
+    bench.add_argument("--seeds", type=int, default=5, help="seeds 0..N-1 (default: 5)")
+    bench.add_argument("--json", type=Path, default=None, help="also write the table as JSON")
+    bench.set_defaults(func=cmd_bench)
+    return parser
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    if args.budget < 1 or args.seeds < 1:
+        return _error("--budget and --seeds must be >= 1")
+    table = bench_falsify(seeds=tuple(range(args.seeds)), budget=args.budget)
+    print(format_falsify_table(table))
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(table, indent=2))
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args))
+    except ConfigError as exc:
+        return _error(str(exc))

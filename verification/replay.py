@@ -1,0 +1,242 @@
+"""Counterexample files: self-contained JSON replays, and `replay` to reproduce one.
+
+A counterexample file (``DIR/counterexamples/cx_<index>.json``) holds everything needed to
+re-run the episode without the campaign: the full resolved scenario dict (manoeuvre and
+the ego's stack included), the seed, the family and its parameters or the explicit command
+sequence, the ego and shield settings, the spec and the robustness found, the expected
+trace hash (states rounded to 1e-6), the package versions of the run, and a checksum of
+all of it. Fields (``FORMAT`` = ``marl-ribppo-counterexample/1``)::
+
+    format, scenario_name, scenario, seed, family, parameters | null, commands | null,
+    nominal_commands | null, adversaries, ego, shield, spec, spec_params, robustness,
+    trace_hash, steps, detail, campaign {sampler, budget, seed, index}, shrunk_from | null,
+    versions {python, numpy, highway-env, cvxpy, torch, marl-ribppo}, checksum
+
+``commands`` are replay-policy entries ``[acceleration m/s^2, 0.0]``, one per policy step,
+for the family's first adversary. ``checksum`` is the sha256 of the canonical JSON of every
+other field (sorted keys): an edited file is refused as tampered.
+
+`replay` rebuilds the env from the stored scenario dict, runs the ego, and compares the
+trace hash; it returns True when it matches (the CLI exits 1 otherwise).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import platform
+from collections.abc import Mapping
+from dataclasses import dataclass
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from marl_ribppo.config import ConfigError
+from verification.evaluate import Evaluation, EvaluationRequest, evaluate_trace, trace_of
+from verification.families import get_family
+from verification.specs import SpecParams, get_spec
+from verification.trace import Trace
+
+FORMAT = "marl-ribppo-counterexample/1"
+REQUIRED = (
+    "format",
+    "scenario_name",
+    "scenario",
+    "seed",
+    "family",
+    "parameters",
+    "commands",
+    "adversaries",
+    "ego",
+    "shield",
+    "spec",
+    "spec_params",
+    "robustness",
+    "trace_hash",
+    "versions",
+    "checksum",
+)
+
+
+def package_versions() -> dict[str, str]:
+    """Versions of the packages a replay depends on (and of the interpreter)."""
+    out = {"python": platform.python_version()}
+    for dist in ("numpy", "highway-env", "cvxpy", "torch", "marl-ribppo", "scipy"):
+        try:
+            out[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            out[dist] = "not installed"
+    return out
+
+
+def _canonical(data: Mapping[str, Any]) -> bytes:
+    return json.dumps(data, sort_keys=True, separators=(",", ":")).encode("utf-8")
+
+
+def checksum(record: Mapping[str, Any]) -> str:
+    """sha256 of the canonical JSON of every field but ``checksum``."""
+    return hashlib.sha256(
+        _canonical({k: v for k, v in record.items() if k != "checksum"})
+    ).hexdigest()
+
+
+def counterexample_record(
+    request: EvaluationRequest,
+    evaluation: Evaluation,
+    *,
+    scenario_name: str,
+    family: str,
+    shield: str,
+    parameters: Mapping[str, float] | None = None,
+    commands: list[float] | None = None,
+    nominal_commands: list[float] | None = None,
+    campaign: Mapping[str, Any] | None = None,
+    shrunk_from: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
+    """The JSON-ready replay record of one failing evaluation (see the module docstring)."""
+    record: dict[str, Any] = {
+        "format": FORMAT,
+        "scenario_name": scenario_name,
+        "scenario": request.scenario,
+        "seed": request.seed,
+        "family": family,
+        "parameters": None if parameters is None else {k: float(v) for k, v in parameters.items()},
+        "commands": None if commands is None else [[float(a), 0.0] for a in commands],
+        "nominal_commands": None
+        if nominal_commands is None
+        else [[float(a), 0.0] for a in nominal_commands],
+        "adversaries": list(request.adversaries),
+        "ego": request.ego,
+        "shield": shield,
+        "spec": request.spec,
+        "spec_params": request.spec_params,
+        "robustness": evaluation.robustness,
+        "trace_hash": evaluation.trace_hash,
+        "steps": evaluation.steps,
+        "detail": evaluation.detail,
+        "campaign": dict(campaign or {}),
+        "shrunk_from": None if shrunk_from is None else dict(shrunk_from),
+        "versions": package_versions(),
+    }
+    record["checksum"] = checksum(record)
+    return record
+
+
+def write_counterexample(path: Path, record: Mapping[str, Any]) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(record, indent=1, sort_keys=True) + "\n", encoding="utf-8")
+    tmp.replace(path)  # atomic: an interrupted write never leaves half a file
+    return path
+
+
+def load_counterexample(path: str | Path) -> dict[str, Any]:
+    """Read and validate a counterexample file; a `ConfigError` names what is wrong."""
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: counterexample file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: cannot read counterexample file: {exc}") from None
+    except json.JSONDecodeError as exc:
+        raise ConfigError(f"{path}: malformed counterexample file (not JSON: {exc})") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: malformed counterexample file (not a JSON object)")
+    missing = [k for k in REQUIRED if k not in data]
+    if missing:
+        raise ConfigError(f"{path}: malformed counterexample file: missing {', '.join(missing)}")
+    if data["format"] != FORMAT:
+        raise ConfigError(f"{path}: unsupported format {data['format']!r}; expected {FORMAT!r}")
+    if data["checksum"] != checksum(data):
+        raise ConfigError(
+            f"{path}: checksum mismatch: the file was edited after it was written (tampered)"
+        )
+    try:
+        family = get_family(str(data["family"]))
+        if data["parameters"] is not None:
+            family.point(data["parameters"])
+        if data["commands"] is not None:
+            for i, entry in enumerate(data["commands"]):
+                if not (
+                    isinstance(entry, list) and len(entry) == 2 and math.isfinite(float(entry[0]))
+                ):
+                    raise ConfigError(
+                        f"commands[{i}]: expected [acceleration, steering], got {entry!r}"
+                    )
+        get_spec(str(data["spec"]))
+        SpecParams.from_dict(data["spec_params"])
+        if not isinstance(data["scenario"], dict):
+            raise ConfigError("scenario: must be a table")
+        int(data["seed"])
+    except (ConfigError, TypeError, ValueError) as exc:
+        raise ConfigError(f"{path}: malformed counterexample file: {exc}") from None
+    return data
+
+
+def request_of(record: Mapping[str, Any]) -> EvaluationRequest:
+    """The evaluation request a counterexample record describes."""
+    return EvaluationRequest(
+        scenario=dict(record["scenario"]),
+        seed=int(record["seed"]),
+        ego=str(record["ego"]),
+        spec=str(record["spec"]),
+        spec_params=dict(record["spec_params"]),
+        adversaries=tuple(int(i) for i in record["adversaries"]),
+    )
+
+
+@dataclass(frozen=True)
+class ReplayResult:
+    """The outcome of replaying one counterexample file."""
+
+    path: Path
+    matches: bool
+    """Whether the trace hash equals the recorded one."""
+    trace_hash: str
+    expected_hash: str
+    robustness: float
+    recorded_robustness: float
+    trace: Trace
+
+    @property
+    def same_verdict(self) -> bool:
+        """Whether the replayed robustness has the recorded sign (still a counterexample)."""
+        return (self.robustness < 0.0) == (self.recorded_robustness < 0.0)
+
+
+def replay_counterexample(path: str | Path, gif: str | Path | None = None) -> ReplayResult:
+    """Re-run a counterexample file (optionally recording a GIF) and compare its hash."""
+    path = Path(path)
+    record = load_counterexample(path)
+    request = request_of(record)
+    from marl_ribppo.scenario import ScenarioError
+
+    try:
+        trace, frames = trace_of(request, render=gif is not None)
+    except ScenarioError as exc:
+        raise ConfigError(f"{path}: malformed counterexample file: {exc}") from None
+    evaluation = evaluate_trace(trace, request.spec, SpecParams.from_dict(request.spec_params))
+    if gif is not None:
+        import imageio.v2 as imageio
+
+        gif = Path(gif)
+        gif.parent.mkdir(parents=True, exist_ok=True)
+        imageio.mimsave(gif, [np.asarray(f) for f in frames], duration=500, loop=0)
+    return ReplayResult(
+        path=path,
+        matches=evaluation.trace_hash == record["trace_hash"],
+        trace_hash=evaluation.trace_hash,
+        expected_hash=str(record["trace_hash"]),
+        robustness=evaluation.robustness,
+        recorded_robustness=float(record["robustness"]),
+        trace=trace,
+    )
+
+
+def replay(file: str | Path, gif: str | Path | None = None) -> bool:
+    """Reproduce a counterexample; True when the trace hash matches the recorded one."""
+    return replay_counterexample(file, gif).matches

@@ -1,0 +1,240 @@
+"""Failure-rate estimates, plots, and the campaign's ``report.md``.
+
+Failure rate of the family's box (the probability that a uniformly drawn point fails):
+
+- ``random`` / ``sobol``: failures / evaluations with the exact Clopper-Pearson interval
+  (for Sobol' points the interval is the i.i.d. one, conservative for a low-discrepancy
+  design);
+- ``cem``: the importance-sampling estimate ``(1/N) sum_i w_i 1[r_i < 0]`` with
+  ``w_i = 1 / q_g(u_i)`` (uniform over the proposal density of the point's generation),
+  with a normal 95% interval from the weighted indicators' standard error (without any
+  failure: ``[0, 1 - 0.025^(1/ESS)]``, the exact upper end for no failure in the effective
+  sample size ``ESS = (sum w)^2 / sum w^2``, a heuristic);
+- the optimisers (``annealing``, ``hypothesis``, ``cvxpy``) are no sampling design: no
+  estimate, only the counts.
+
+matplotlib is imported inside the plotting functions.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from verification.trace import Trace
+
+Z95 = 1.959963984540054
+
+
+def clopper_pearson(failures: int, trials: int, level: float = 0.95) -> dict[str, float]:
+    """Failure fraction with its exact (Clopper-Pearson) interval."""
+    from scipy import stats
+
+    if trials < 1:
+        return {"mean": math.nan, "ci_low": 0.0, "ci_high": 1.0}
+    alpha = 1.0 - level
+    low = (
+        0.0 if failures == 0 else float(stats.beta.ppf(alpha / 2, failures, trials - failures + 1))
+    )
+    high = (
+        1.0
+        if failures == trials
+        else float(stats.beta.ppf(1 - alpha / 2, failures + 1, trials - failures))
+    )
+    return {"mean": failures / trials, "ci_low": low, "ci_high": high}
+
+
+def importance_estimate(failed: Sequence[bool], log_weights: Sequence[float]) -> dict[str, float]:
+    """Importance-sampling failure rate with a normal 95% interval."""
+    f = np.asarray(failed, dtype=np.float64)
+    w = np.exp(np.asarray(log_weights, dtype=np.float64))
+    n = f.size
+    if n < 1:
+        return {"mean": math.nan, "ci_low": 0.0, "ci_high": 1.0}
+    terms = w * f
+    mean = float(terms.mean())
+    se = float(terms.std(ddof=1) / math.sqrt(n)) if n > 1 else math.inf
+    ess = float(w.sum() ** 2 / max((w * w).sum(), 1e-300))
+    high = min(1.0, mean + Z95 * se)
+    if not f.any():
+        # No failure: the normal interval collapses to a point; use the exact
+        # Clopper-Pearson upper end of 0 failures in the effective sample size instead.
+        high = 1.0 - 0.025 ** (1.0 / max(ess, 1.0))
+    return {
+        "mean": mean,
+        "ci_low": max(0.0, mean - Z95 * se),
+        "ci_high": high,
+        "effective_samples": ess,
+    }
+
+
+def failure_rate(sampler: str, records: Sequence[Mapping[str, Any]]) -> dict[str, Any] | None:
+    """The failure-rate estimate the sampler supports (module docstring), or None."""
+    failed = [bool(r["failed"]) for r in records]
+    if sampler in ("random", "sobol"):
+        return {"method": "clopper-pearson", **clopper_pearson(sum(failed), len(failed))}
+    if sampler == "cem":
+        lw = [float(r.get("log_weight") or 0.0) for r in records]
+        return {"method": "importance-sampling", **importance_estimate(failed, lw)}
+    return None
+
+
+def plot_robustness(records: Sequence[Mapping[str, Any]], out: Path, title: str = "") -> Path:
+    """Robustness of every evaluation in order, failures in red, with the running minimum."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    r = np.array([float(rec["robustness"]) for rec in records])
+    idx = np.arange(r.size)
+    fig, ax = plt.subplots(figsize=(7.5, 3.2), constrained_layout=True)
+    ok = r >= 0
+    ax.scatter(idx[ok], r[ok], s=9, color="tab:blue", label="satisfied")
+    ax.scatter(idx[~ok], r[~ok], s=14, color="tab:red", label="counterexample")
+    if r.size:
+        ax.plot(idx, np.minimum.accumulate(r), color="black", lw=1.0, label="running minimum")
+    ax.axhline(0.0, color="grey", lw=0.8, ls="--")
+    ax.set_xlabel("evaluation")
+    ax.set_ylabel("robustness")
+    ax.set_title(title or "robustness over evaluations")
+    ax.legend(loc="upper right", fontsize=8)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def plot_trace(trace: Trace, out: Path, title: str = "") -> Path:
+    """Top-down view of a trace: every vehicle's path, boxes every 2 s and at the end.
+
+    The ego is orange, the adversaries red, other HDVs blue; the last state (the crash,
+    for a counterexample that ends in one) is drawn opaque.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Rectangle
+
+    st = trace.stacked
+    n = st.x.shape[1]
+    colors = ["tab:orange"] + [
+        "tab:red" if row in trace.adversaries else "tab:blue" for row in range(1, n)
+    ]
+    state0 = trace.states[0]
+    lanes, width = state0.lane_count, state0.lane_width
+    fig, ax = plt.subplots(figsize=(11.0, 2.8), constrained_layout=True)
+    x_lo, x_hi = float(st.x.min()) - 10.0, float(st.x.max()) + 10.0
+    for i in range(lanes + 1):
+        y = (i - 0.5) * width
+        ax.plot(
+            [x_lo, x_hi],
+            [y, y],
+            color="grey",
+            lw=1.2 if i in (0, lanes) else 0.6,
+            ls="-" if i in (0, lanes) else "--",
+        )
+    every = max(1, round(2.0 / trace.policy_period))
+    snapshots = sorted(set(range(0, trace.steps + 1, every)) | {trace.steps})
+    for row in range(n):
+        ax.plot(st.x[:, row], st.y[:, row], color=colors[row], lw=1.0, alpha=0.8)
+        for k in snapshots:
+            last = k == trace.steps
+            ax.add_patch(
+                Rectangle(
+                    (st.x[k, row] - 0.5 * st.length[k, row], st.y[k, row] - 0.5 * st.width[k, row]),
+                    st.length[k, row],
+                    st.width[k, row],
+                    facecolor=colors[row],
+                    edgecolor="black" if st.crashed[k, row] else colors[row],
+                    alpha=1.0 if last else 0.25,
+                    lw=1.5 if st.crashed[k, row] else 0.5,
+                )
+            )
+    ax.set_xlim(x_lo, x_hi)
+    ax.set_ylim((lanes - 0.5) * width + 0.5, -0.5 * width - 0.5)  # lane 0 on top, as rendered
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(title or "trace", fontsize=9)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def _fmt_rate(rate: Mapping[str, Any] | None) -> str:
+    if rate is None:
+        return "no estimate (the sampler is an optimiser, not a sampling design)"
+    return (
+        f"{rate['mean']:.4f} (95% interval [{rate['ci_low']:.4f}, {rate['ci_high']:.4f}], "
+        f"{rate['method']})"
+    )
+
+
+def write_report(
+    out: Path,
+    config: Mapping[str, Any],
+    records: Sequence[Mapping[str, Any]],
+    counterexamples: Sequence[Mapping[str, Any]],
+    rate: Mapping[str, Any] | None,
+    scenes: Mapping[str, Path],
+) -> Path:
+    """``report.md`` in ``out``: configuration, outcome, failure rate, plots, counterexamples."""
+    robustness_png = plot_robustness(
+        records,
+        out / "robustness.png",
+        f"{config['family']} / {config['sampler']} / shield {config['shield']} / {config['spec']}",
+    )
+    failures = [r for r in records if r["failed"]]
+    first = min((int(r["index"]) for r in failures), default=None)
+    lines = [
+        f"# Falsification campaign: {config['family']} on {config.get('scenario') or 'its base scenario'}",
+        "",
+        "| setting | value |",
+        "|---|---|",
+    ]
+    for key in ("family", "scenario", "sampler", "budget", "seed", "spec", "shield", "ego"):
+        lines.append(f"| {key} | `{config.get(key)}` |")
+    lines += [
+        "",
+        "## Outcome",
+        "",
+        f"- evaluations: {len(records)} of a budget of {config['budget']}",
+        f"- failing evaluations: {len(failures)}",
+        f"- first counterexample at evaluation: {first if first is not None else 'none'}",
+        f"- lowest robustness: {min((float(r['robustness']) for r in records), default=math.nan):.4f}",
+        f"- failure rate of the box: {_fmt_rate(rate)}",
+        "",
+        f"![robustness over evaluations]({robustness_png.name})",
+        "",
+    ]
+    if counterexamples:
+        lines += [
+            "## Counterexamples",
+            "",
+            "| file | robustness | what | replay |",
+            "|---|---|---|---|",
+        ]
+        for cx in counterexamples:
+            what = cx["parameters"] if cx["parameters"] is not None else "command sequence"
+            if isinstance(what, dict):
+                what = ", ".join(f"{k} {v:.3g}" for k, v in what.items())
+            detail = cx.get("detail", {})
+            rule = detail.get("rule") or detail.get("kind") or ""
+            lines.append(
+                f"| `{cx['file']}` | {cx['robustness']:.4f} | {what} {rule} | "
+                f"`python -m verification replay {cx['file']}` |"
+            )
+        lines.append("")
+        for name, png in scenes.items():
+            lines += [f"### {name}", "", f"![{name}]({png.relative_to(out).as_posix()})", ""]
+    else:
+        lines += ["No counterexample within the budget.", ""]
+    path = out / "report.md"
+    path.write_text("\n".join(lines), encoding="utf-8")
+    return path

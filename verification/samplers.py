@@ -1,0 +1,650 @@
+"""Samplers: where to evaluate next, behind one ask/tell interface.
+
+A sampler proposes manoeuvres (`Proposal`: a family point, or for ``cvxpy`` a command
+sequence), the campaign evaluates them and tells the sampler the outcomes (`Outcome`:
+the robustness, and the closed-loop trajectories for ``cvxpy``). Samplers are deterministic
+functions of their seed and of the outcomes told so far, which is what lets a campaign
+resume: it replays the recorded outcomes into a fresh sampler and gets the same proposals.
+
+=============  =============================================================================
+id             what it does
+=============  =============================================================================
+``random``     uniform over the family's box (numpy ``default_rng(seed)``)
+``sobol``      scrambled Sobol' sequence over the box (``scipy.stats.qmc.Sobol``, seeded)
+``cem``        cross-entropy method: a truncated Gaussian per dimension, refitted each
+               generation to the elite (lowest robustness) fraction with smoothing;
+               importance weights (uniform / proposal density) kept for the failure rate
+``annealing``  ``scipy.optimize.dual_annealing`` on the robustness, ``maxfun`` = budget
+``hypothesis`` Hypothesis as a search engine: ``@given`` over the box (``st.floats``),
+               ``target(-robustness)``, generate + target + shrink phases, no database
+``cvxpy``      worst-case longitudinal acceleration sequence of the adversary, a convex
+               program re-solved against the ego's latest closed-loop trajectory
+=============  =============================================================================
+
+``annealing`` and ``hypothesis`` run their optimiser in a helper thread that blocks on
+every evaluation it asks for, so that they fit ask/tell (one proposal at a time).
+"""
+
+from __future__ import annotations
+
+import math
+import queue
+import threading
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import numpy as np
+from numpy.typing import NDArray
+
+from marl_ribppo.config import ConfigError, check_bounds, nearest_key, param
+from verification.families import ManoeuvreFamily, longitudinal_families
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Proposal:
+    """One manoeuvre to evaluate."""
+
+    point: tuple[float, ...] | None = None
+    """Family parameters, in the family's dimension order."""
+    commands: tuple[float, ...] | None = None
+    """The first adversary's acceleration per policy step [m/s^2] (``cvxpy``)."""
+    log_weight: float | None = None
+    """log(uniform density / proposal density) of the point (``cem``), for estimates."""
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """What the campaign tells a sampler about one evaluated proposal."""
+
+    robustness: float
+    feedback: dict[str, list[float]] | None = None
+
+
+class Sampler(ABC):
+    """Ask for proposals, tell their outcomes (see the module docstring)."""
+
+    name: ClassVar[str]
+    needs_feedback: ClassVar[bool] = False
+    """Whether `tell` needs the closed-loop trajectories of each evaluation."""
+    uniform: ClassVar[bool] = False
+    """Whether proposals are uniform over the box (a Clopper-Pearson failure rate holds)."""
+
+    def __init__(self, family: ManoeuvreFamily, budget: int, seed: int) -> None:
+        self.family = family
+        self.budget = int(budget)
+        self.seed = int(seed)
+        self.low = family.low
+        self.high = family.high
+
+    def _to_point(self, u: FloatArray) -> tuple[float, ...]:
+        x = self.low + np.clip(u, 0.0, 1.0) * (self.high - self.low)
+        return tuple(float(v) for v in x)
+
+    @abstractmethod
+    def ask(self, n: int) -> list[Proposal]:
+        """Up to ``n`` proposals (fewer when the sampler works one at a time; [] when done)."""
+
+    @abstractmethod
+    def tell(self, proposals: Sequence[Proposal], outcomes: Sequence[Outcome]) -> None:
+        """The outcomes of the proposals of the last `ask`, in order."""
+
+    def close(self) -> None:  # noqa: B027 - optional hook
+        """Release helper threads (called when the budget is spent)."""
+
+
+# --------------------------------------------------------------------------- uniform
+
+
+class RandomSampler(Sampler):
+    """Uniform over the box."""
+
+    name = "random"
+    uniform = True
+
+    def __init__(self, family: ManoeuvreFamily, budget: int, seed: int) -> None:
+        super().__init__(family, budget, seed)
+        self.rng = np.random.default_rng(seed)
+
+    def ask(self, n: int) -> list[Proposal]:
+        u = self.rng.random((n, self.family.ndim))
+        return [Proposal(point=self._to_point(row)) for row in u]
+
+    def tell(self, proposals: Sequence[Proposal], outcomes: Sequence[Outcome]) -> None:
+        pass
+
+
+class SobolSampler(Sampler):
+    """Scrambled Sobol' points over the box (scipy.stats.qmc), drawn in sequence order."""
+
+    name = "sobol"
+    uniform = True
+
+    def __init__(self, family: ManoeuvreFamily, budget: int, seed: int) -> None:
+        super().__init__(family, budget, seed)
+        from scipy.stats import qmc
+
+        self.engine = qmc.Sobol(d=family.ndim, scramble=True, seed=seed)
+
+    def ask(self, n: int) -> list[Proposal]:
+        import warnings
+
+        with warnings.catch_warnings():
+            # Balance properties need powers of 2; the sequence order is what matters here.
+            warnings.simplefilter("ignore", UserWarning)
+            u = self.engine.random(n)
+        return [Proposal(point=self._to_point(row)) for row in u]
+
+    def tell(self, proposals: Sequence[Proposal], outcomes: Sequence[Outcome]) -> None:
+        pass
+
+
+# --------------------------------------------------------------------------- CEM
+
+
+@dataclass(frozen=True)
+class CEMParams:
+    """Cross-entropy method settings (in the unit cube of the box)."""
+
+    population: int = param(20, lo=2, hi=10_000)
+    """Points per generation."""
+    elite_fraction: float = param(0.2, lo=0.01, hi=1.0)
+    """Fraction of a generation (the lowest robustness) the next one is fitted to."""
+    smoothing: float = param(0.7, lo=0.0, lo_open=True, hi=1.0)
+    """Weight of the elite fit in the update (1 - smoothing stays on the old one)."""
+    init_std: float = param(0.5, lo=0.01, hi=10.0)
+    """Initial standard deviation per dimension (unit cube; the mean starts at the centre)."""
+    min_std: float = param(0.03, lo=1e-6, hi=1.0)
+    """Floor on the standard deviation (keeps exploring)."""
+
+    def __post_init__(self) -> None:
+        check_bounds(self, "cem")
+
+
+class CEMSampler(Sampler):
+    """Cross-entropy method with a truncated Gaussian per dimension.
+
+    Generation ``g`` draws ``population`` points from ``prod_d N(mu_d, sigma_d)`` truncated
+    to [0, 1]; the elite is the ``elite_fraction`` with the lowest robustness, or every
+    failing point once there are more failures than that (the level has reached 0, as in
+    the rare-event CEM). Then ``mu <- s * mean(elite) + (1 - s) * mu`` and likewise for
+    sigma (floored at ``min_std``). Each point carries ``log_weight = -log q(u)``, the log of
+    uniform over proposal density, for the importance-sampling failure rate.
+    """
+
+    name = "cem"
+
+    def __init__(
+        self, family: ManoeuvreFamily, budget: int, seed: int, params: CEMParams | None = None
+    ) -> None:
+        super().__init__(family, budget, seed)
+        self.params = params or CEMParams()
+        self.rng = np.random.default_rng(seed)
+        d = family.ndim
+        self.mean = np.full(d, 0.5)
+        self.std = np.full(d, self.params.init_std)
+        self._pending: list[tuple[FloatArray, float]] = []  # the current generation's draws
+        self._results: list[tuple[FloatArray, float]] = []  # and their robustness
+        self._generation: list[tuple[FloatArray, float]] = []
+        self.generations = 0
+
+    def _draw_generation(self) -> None:
+        from scipy.stats import truncnorm
+
+        n, d = self.params.population, self.family.ndim
+        a = (0.0 - self.mean) / self.std
+        b = (1.0 - self.mean) / self.std
+        u = truncnorm.rvs(a, b, loc=self.mean, scale=self.std, size=(n, d), random_state=self.rng)
+        log_q = truncnorm.logpdf(u, a, b, loc=self.mean, scale=self.std).sum(axis=1)
+        self._generation = [(u[i], float(-log_q[i])) for i in range(n)]
+
+    def ask(self, n: int) -> list[Proposal]:
+        if not self._pending and not self._results:
+            self._draw_generation()
+            self._pending = list(self._generation)
+        batch, self._pending = self._pending[:n], self._pending[n:]
+        return [Proposal(point=self._to_point(u), log_weight=lw) for u, lw in batch]
+
+    def tell(self, proposals: Sequence[Proposal], outcomes: Sequence[Outcome]) -> None:
+        for prop, out in zip(proposals, outcomes, strict=True):
+            assert prop.point is not None
+            u = (np.asarray(prop.point) - self.low) / (self.high - self.low)
+            self._results.append((u, out.robustness))
+        if self._pending or len(self._results) < len(self._generation):
+            return
+        p = self.params
+        r = np.array([rb for _, rb in self._results])
+        us = np.stack([u for u, _ in self._results])
+        n_elite = max(1, math.ceil(p.elite_fraction * len(r)))
+        order = np.argsort(r, kind="stable")
+        failing = int(np.sum(r < 0.0))
+        elite = us[order[: max(n_elite, failing)]]
+        s = p.smoothing
+        self.mean = s * elite.mean(axis=0) + (1.0 - s) * self.mean
+        self.std = np.maximum(s * elite.std(axis=0) + (1.0 - s) * self.std, p.min_std)
+        self._results = []
+        self.generations += 1
+
+
+# --------------------------------------------------------------------------- threaded
+
+
+class _Stopped(BaseException):
+    """Raised inside the helper thread's objective when the campaign stops it.
+
+    A BaseException, so that Hypothesis does not take it for a failing example.
+    """
+
+
+_DONE = object()
+
+
+class _ThreadedSampler(Sampler):
+    """A blocking optimiser run in a helper thread, seen from outside as ask/tell.
+
+    The optimiser calls ``self._objective(x)`` (x a point of the box); each call posts the
+    point to the campaign and waits for its robustness. When the optimiser returns (or the
+    budget is spent, or `close` is called) the sampler is done.
+    """
+
+    def __init__(self, family: ManoeuvreFamily, budget: int, seed: int) -> None:
+        super().__init__(family, budget, seed)
+        self._requests: queue.Queue[Any] = queue.Queue()
+        self._replies: queue.Queue[Any] = queue.Queue()
+        self._thread: threading.Thread | None = None
+        self._asked = 0
+        self._waiting = False
+        self._done = False
+        self._stop = False
+        self.error: BaseException | None = None
+
+    @abstractmethod
+    def _optimise(self) -> None:
+        """Run the optimiser (in the helper thread), calling ``self._objective``."""
+
+    def _objective(self, x: tuple[float, ...]) -> float:
+        if self._stop or self._asked >= self.budget:
+            raise _Stopped
+        self._asked += 1
+        self._requests.put(tuple(float(v) for v in x))
+        reply = self._replies.get()
+        if reply is _DONE:
+            self._stop = True
+            raise _Stopped
+        return float(reply)
+
+    def _main(self) -> None:
+        try:
+            self._optimise()
+        except _Stopped:
+            pass
+        except BaseException as exc:  # surfaced to the campaign by `ask`
+            self.error = exc
+        finally:
+            self._requests.put(_DONE)
+
+    def ask(self, n: int) -> list[Proposal]:
+        if self._done:
+            return []
+        if self._waiting:
+            raise RuntimeError(f"{self.name}: ask() called again before tell()")
+        if self._thread is None:
+            self._thread = threading.Thread(
+                target=self._main, name=f"sampler-{self.name}", daemon=True
+            )
+            self._thread.start()
+        item = self._requests.get()
+        if item is _DONE:
+            self._done = True
+            self._thread.join()
+            if self.error is not None:
+                raise RuntimeError(f"sampler {self.name} failed: {self.error!r}") from self.error
+            return []
+        self._waiting = True
+        return [Proposal(point=item)]
+
+    def tell(self, proposals: Sequence[Proposal], outcomes: Sequence[Outcome]) -> None:
+        if not self._waiting:
+            raise RuntimeError(f"{self.name}: tell() without a pending ask()")
+        (outcome,) = outcomes
+        self._waiting = False
+        self._replies.put(outcome.robustness)
+
+    def close(self) -> None:
+        self._stop = True
+        if self._thread is not None and self._thread.is_alive():
+            self._waiting = False
+            self._replies.put(_DONE)
+            self._thread.join(timeout=30)
+        self._done = True
+
+
+class AnnealingSampler(_ThreadedSampler):
+    """``scipy.optimize.dual_annealing`` on the robustness over the unit cube.
+
+    ``maxfun`` is the budget; the seed seeds the annealer. Its local search (L-BFGS-B with
+    finite differences) counts towards the budget like every other evaluation.
+    """
+
+    name = "annealing"
+
+    def _optimise(self) -> None:
+        from scipy.optimize import dual_annealing
+
+        d = self.family.ndim
+        dual_annealing(
+            lambda u: self._objective(self._to_point(np.asarray(u))),
+            bounds=[(0.0, 1.0)] * d,
+            maxfun=self.budget,
+            rng=np.random.default_rng(self.seed),
+        )
+
+
+class HypothesisSampler(_ThreadedSampler):
+    """Hypothesis as a search engine over the family's box.
+
+    ``@given`` draws ``st.floats(low, high)`` per dimension; the test body asks for the
+    evaluation, calls ``hypothesis.target(-robustness)`` (so Hypothesis's targeted phase
+    drives towards failures) and fails when the robustness is negative, after which
+    Hypothesis shrinks the failure. ``max_examples`` is the budget; no example database,
+    seeded (``hypothesis.seed``), no deadline and no health checks, so the search is a
+    deterministic function of the seed and the outcomes. The campaign records every failing
+    evaluation as a counterexample, the shrunk ones included.
+    """
+
+    name = "hypothesis"
+
+    def _optimise(self) -> None:
+        import hypothesis
+        from hypothesis import HealthCheck, Phase, given, settings
+        from hypothesis import strategies as st
+
+        dims = self.family.dimensions
+
+        @settings(
+            max_examples=self.budget,
+            database=None,
+            deadline=None,
+            derandomize=False,
+            phases=[Phase.generate, Phase.target, Phase.shrink],
+            suppress_health_check=list(HealthCheck),
+            report_multiple_bugs=False,
+            print_blob=False,
+            verbosity=hypothesis.Verbosity.quiet,
+        )
+        @hypothesis.seed(self.seed)
+        @given(st.tuples(*(st.floats(d.low, d.high, allow_nan=False) for d in dims)))
+        def probe(x: tuple[float, ...]) -> None:
+            r = self._objective(x)
+            hypothesis.target(-r, label="-robustness")
+            assert r >= 0.0, f"counterexample with robustness {r}"
+
+        try:
+            probe()
+        except Exception:  # the shrunk failure ends the search (every failure is recorded)
+            pass
+
+
+# --------------------------------------------------------------------------- cvxpy
+
+
+@dataclass(frozen=True)
+class WorstCaseParams:
+    """The worst-case acceleration program of `CvxpySampler`."""
+
+    accel_min: float = param(-8.0, lo=-10.0, hi=0.0, unit="m/s^2")
+    """Hardest braking of the adversary [m/s^2] (RSS's brake_max)."""
+    accel_max: float = param(3.0, lo=0.0, hi=10.0, unit="m/s^2")
+    jerk_max: float = param(10.0, lo=0.1, hi=100.0, unit="m/s^3")
+    """|a_k - a_{k-1}| <= jerk_max * dt."""
+    plausibility: float = param(1.0, lo=1e-6, hi=100.0, unit="1/(m/s^2)")
+    """Initial weight w of ||w (a - a_nom)||^2 (halved every round)."""
+    min_plausibility: float = param(0.05, lo=1e-6, hi=100.0, unit="1/(m/s^2)")
+    """The rounds stop when w falls below this."""
+    softmin: float = param(2.0, lo=0.01, hi=100.0, unit="m")
+    """Temperature of the soft-min weights over the predicted gaps [m]."""
+    tolerance: float = param(0.05, lo=1e-6, hi=10.0, unit="m/s^2")
+    """The iteration of a round stops when no command moves more than this."""
+    max_iterations: int = param(6, lo=1, hi=100)
+    """Iteration cap per round."""
+
+    def __post_init__(self) -> None:
+        check_bounds(self, "cvxpy")
+
+
+class WorstCaseProgram:
+    """The convex program behind `CvxpySampler`, built once with cvxpy Parameters (DPP).
+
+    Variables: the adversary's accelerations ``a_0..a_{H-1}``, each held over one policy
+    step of ``dt``. Double-integrator prediction from its initial speed ``v0``:
+    ``v_k = v0 + dt sum_{j<k} a_j`` and positions ``x_k = x0 + v0 k dt + (S a)_k`` with
+    ``S[k, j] = dt^2 (k - j - 1/2)`` for ``j < k``. The predicted gap to the ego along its
+    latest closed-loop positions ``e_k`` is ``g_k = sign (x_k - e_k) - L`` (sign +1 for
+    an adversary ahead, -1 behind); it is affine in ``a``::
+
+        minimise    c^T g(a) + ||w a - b||^2          b = w a_nom (computed in numpy)
+        subject to  accel_min <= a_k <= accel_max
+                    |a_k - a_{k-1}| <= jerk_max dt      a_{-1} = a_init
+                    0 <= v_k <= 40
+
+    ``c`` are soft-min weights of the last closed-loop gaps (``exp(-(g_k - min g) / T)``,
+    normalised), so the linear term pulls the closest approach closer. Only ``q = sign S^T
+    c`` enters (the constant part of ``c^T g`` does not move the minimiser), so every
+    Parameter enters affinely or multiplies the variable alone: ``problem.is_dpp()`` holds
+    and cvxpy compiles the program once.
+    """
+
+    def __init__(self, horizon: int, dt: float, params: WorstCaseParams) -> None:
+        import cvxpy as cp
+
+        self.horizon, self.dt, self.params = horizon, dt, params
+        h = horizon
+        k = np.arange(1, h + 1)[:, None]
+        j = np.arange(h)[None, :]
+        self.S = np.where(j < k, dt * dt * (k - j - 0.5), 0.0)  # (H, H): x_k, k = 1..H
+        cumsum = np.tril(np.ones((h, h)))
+        self.a = cp.Variable(h, name="a")
+        self.q = cp.Parameter(h, name="q")
+        self.w = cp.Parameter(nonneg=True, name="w")
+        self.b = cp.Parameter(h, name="b")
+        self.v0 = cp.Parameter(name="v0")
+        self.a_init = cp.Parameter(name="a_init")
+        speed = self.v0 + dt * (cumsum @ self.a)
+        jerk = params.jerk_max * dt
+        constraints = [
+            self.a >= params.accel_min,
+            self.a <= params.accel_max,
+            self.a[1:] - self.a[:-1] <= jerk,
+            self.a[:-1] - self.a[1:] <= jerk,
+            self.a[0] - self.a_init <= jerk,
+            self.a_init - self.a[0] <= jerk,
+            speed >= 0.0,
+            speed <= 40.0,
+        ]
+        objective = cp.Minimize(self.q @ self.a + cp.sum_squares(self.w * self.a - self.b))
+        self.problem = cp.Problem(objective, constraints)
+        if not self.problem.is_dpp():  # pragma: no cover - guards the formulation
+            raise RuntimeError("the worst-case program is not DPP")
+
+    def solve(
+        self,
+        weights: FloatArray,
+        sign: float,
+        a_nom: FloatArray,
+        w: float,
+        v0: float,
+        a_init: float,
+    ) -> FloatArray:
+        """The minimiser for soft-min ``weights`` over steps 1..H (see the class docstring)."""
+        import cvxpy as cp
+
+        p = self.params
+        self.q.value = sign * (self.S.T @ weights)
+        self.w.value = float(w)
+        self.b.value = float(w) * np.asarray(a_nom, dtype=np.float64)
+        self.v0.value = float(max(v0, 0.0))
+        self.a_init.value = float(np.clip(a_init, p.accel_min, p.accel_max))
+        try:
+            self.problem.solve(solver=cp.CLARABEL)
+        except cp.error.SolverError:  # pragma: no cover - Clarabel is robust on this QP
+            self.problem.solve(solver=cp.OSQP, eps_abs=1e-7, eps_rel=1e-7)
+        if self.a.value is None:  # pragma: no cover
+            raise RuntimeError(f"the worst-case program ended {self.problem.status}")
+        # Rounded, so that the sequence (and the replay file) does not depend on the last
+        # bits of the solver's arithmetic.
+        return np.round(np.clip(self.a.value, p.accel_min, p.accel_max), 6)
+
+
+class CvxpySampler(Sampler):
+    """Worst-case acceleration sequences of the adversary, by iterated convex programs.
+
+    1. Evaluate the family's benign point; the adversary's realised accelerations in that
+       closed-loop trace are the nominal sequence ``a_nom`` (IDM-like), its initial speed
+       and acceleration the program's ``v0`` and ``a_init``.
+    2. A round with plausibility weight ``w``: solve `WorstCaseProgram` against the ego's
+       latest closed-loop positions, replay the solution in the closed loop, and repeat
+       until no command moves by more than ``tolerance`` or ``max_iterations``.
+    3. Halve ``w`` (more aggressive, less plausible) and start the next round from the
+       last trajectory, until ``w < min_plausibility``; then the sampler is done.
+
+    Every replay is one evaluation; its counterexamples are explicit command sequences.
+    """
+
+    name = "cvxpy"
+    needs_feedback = True
+
+    def __init__(
+        self,
+        family: ManoeuvreFamily,
+        budget: int,
+        seed: int,
+        params: WorstCaseParams | None = None,
+        horizon: int | None = None,
+        dt: float = 0.5,
+    ) -> None:
+        if family.longitudinal is None:
+            raise ConfigError(
+                f"sampler cvxpy: family {family.id!r} has no longitudinal adversary; use one "
+                f"of {', '.join(longitudinal_families())}"
+            )
+        super().__init__(family, budget, seed)
+        self.params = params or WorstCaseParams()
+        self.dt = dt
+        self.horizon = horizon or round(family.duration / dt)
+        self.sign = 1.0 if family.longitudinal == "ahead" else -1.0
+        self.program: WorstCaseProgram | None = None
+        self.w = self.params.plausibility
+        self.iteration = 0
+        self.nominal: FloatArray | None = None
+        self.current: FloatArray | None = None
+        self._feedback: dict[str, list[float]] | None = None
+        self._v0 = 0.0
+        self._a0 = 0.0
+        self._started = False
+        self._next: FloatArray | None = None
+        self._done = False
+        self.rounds: list[int] = []
+        """Iterations each finished round took."""
+
+    def ask(self, n: int) -> list[Proposal]:
+        if self._done:
+            return []
+        if not self._started:
+            self._started = True
+            return [Proposal(point=self.family.benign)]
+        assert self._next is not None
+        return [Proposal(commands=tuple(float(v) for v in self._next))]
+
+    def _weights(self, fb: dict[str, list[float]]) -> FloatArray:
+        ego = np.asarray(fb["ego_x"])[1:]
+        hdv = np.asarray(fb["hdv_x"])[1:]
+        length = 0.5 * sum(fb["length"])
+        gaps = self.sign * (hdv - ego) - length
+        c = np.zeros(self.horizon)
+        m = min(gaps.size, self.horizon)
+        g = gaps[:m]
+        c[:m] = np.exp(-(g - g.min()) / self.params.softmin)
+        return np.asarray(c / c.sum())
+
+    def _solve(self) -> FloatArray:
+        if self.program is None:
+            self.program = WorstCaseProgram(self.horizon, self.dt, self.params)
+        assert self._feedback is not None and self.nominal is not None
+        return self.program.solve(
+            self._weights(self._feedback), self.sign, self.nominal, self.w, self._v0, self._a0
+        )
+
+    def tell(self, proposals: Sequence[Proposal], outcomes: Sequence[Outcome]) -> None:
+        (prop,), (out,) = proposals, outcomes
+        if out.feedback is None:
+            raise RuntimeError(
+                "the cvxpy sampler needs the closed-loop feedback of each evaluation"
+            )
+        self._feedback = out.feedback
+        if prop.commands is None:
+            # The benign run: its realised accelerations are the nominal sequence.
+            ax = np.asarray(out.feedback["hdv_ax"])[1:]
+            nominal = np.zeros(self.horizon)
+            nominal[: min(ax.size, self.horizon)] = ax[: self.horizon]
+            lo, hi = self.params.accel_min, self.params.accel_max
+            self.nominal = np.asarray(np.round(np.clip(nominal, lo, hi), 6), dtype=np.float64)
+            self._v0 = float(out.feedback["hdv_v"][0])
+            self._a0 = float(out.feedback["hdv_ax"][0])
+            self.current = self.nominal
+            self.iteration = 0
+            self._next = self._solve()
+            return
+        self.current = np.asarray(prop.commands)
+        self.iteration += 1
+        new = self._solve()
+        moved = float(np.max(np.abs(new - self.current)))
+        if moved <= self.params.tolerance or self.iteration >= self.params.max_iterations:
+            self.rounds.append(self.iteration)
+            self.w *= 0.5
+            self.iteration = 0
+            if self.w < self.params.min_plausibility:
+                self._done = True
+                return
+            new = self._solve()
+        self._next = new
+
+
+# --------------------------------------------------------------------------- registry
+
+SamplerFactory = Callable[[ManoeuvreFamily, int, int], Sampler]
+SAMPLERS: dict[str, type[Sampler]] = {
+    cls.name: cls
+    for cls in (
+        RandomSampler,
+        SobolSampler,
+        CEMSampler,
+        AnnealingSampler,
+        HypothesisSampler,
+        CvxpySampler,
+    )
+}
+"""Every sampler by id."""
+
+
+def sampler_class(name: str) -> type[Sampler]:
+    try:
+        return SAMPLERS[name]
+    except KeyError:
+        hint = nearest_key(str(name), list(SAMPLERS)).replace("valid keys", "samplers")
+        raise ConfigError(f"unknown sampler {name!r}{hint}") from None
+
+
+def make_sampler(name: str, family: ManoeuvreFamily, budget: int, seed: int) -> Sampler:
+    """A fresh sampler ``name`` for ``family``'s box."""
+    return sampler_class(name)(family, budget, seed)
+
+
+@dataclass
+class History:
+    """Proposals and outcomes in evaluation order (what a campaign records)."""
+
+    proposals: list[Proposal] = field(default_factory=list)
+    outcomes: list[Outcome] = field(default_factory=list)
