@@ -13,7 +13,7 @@ import gymnasium as gym
 import numpy as np
 
 from marl_ribppo.env.parallel import EGO, HDVPolicySpec, HighwayParallelEnv
-from marl_ribppo.scenario import ScenarioConfig
+from marl_ribppo.scenario import ScenarioConfig, load_scenario
 
 
 class EgoHighwayEnv(gym.Env[np.ndarray, Any]):
@@ -38,26 +38,22 @@ class EgoHighwayEnv(gym.Env[np.ndarray, Any]):
             raise ValueError(
                 "gym_env drives every HDV with a script; hdv_policy='external' needs parallel_env"
             )
+        config = load_scenario(scenario, **overrides)
+        if hdv_policy is None and config.external_hdvs:
+            # The scenario's agent HDVs follow IDM/MOBIL here (a given hdv_policy already
+            # replaces every HDV's policy).
+            config = config.with_hdv_policy_for(config.external_hdvs, "idm")
         par = HighwayParallelEnv(
-            scenario,
+            config,
             hdv_policy=hdv_policy,
             seed=seed,
             max_cycles=max_cycles,
             render_mode=render_mode,
-            **overrides,
         )
-        if par.config.external_hdvs:
-            par = HighwayParallelEnv(
-                par.config.with_hdv_policy_for(par.config.external_hdvs, "idm"),
-                seed=seed,
-                max_cycles=max_cycles,
-                render_mode=render_mode,
-            )
         self.par_env = par
         self.render_mode = render_mode
         self.observation_space = par.observation_space(EGO)
         self.action_space = par.action_space(EGO)
-        self._seed = seed
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None

@@ -58,7 +58,7 @@ from marl_ribppo.env.policies import (
     policy_names,
 )
 from marl_ribppo.reward import components_array, reward_components
-from marl_ribppo.risk import ego_risk
+from marl_ribppo.risk import vehicle_risks
 from marl_ribppo.scenario import ScenarioConfig, ScenarioError, load_scenario
 from marl_ribppo.selection import NO_VEHICLE, neighbours, select_surrounding
 from marl_ribppo.shield import SafetyShield, ShieldReason
@@ -260,12 +260,8 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
             "shield": dict.fromkeys((r.value for r in SHIELD_REASONS[1:]), 0),
         }
         self._shield_reason = ShieldReason.OK
-        self._risk = ego_risk(state, cfg.risk)
-        self._n_surrounding = int(select_surrounding(state).size)
         self._lane_change_started = False
-        self._rewards = reward_components(
-            float(state.vx[0]), self._desired_speed, False, False, self._risk, cfg.reward
-        )
+        self._measure_ego(state)
         observations = {a: self._observe(a, reset=True) for a in self.agents}
         infos = {a: self._info(a, state, goal=False) for a in self.agents}
         return observations, infos
@@ -329,16 +325,7 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
             if self.is_continuous(EGO):
                 self._lane_change_started = True
         stats["collisions"] += int(new.crashed[0] and not state.crashed[0])
-        self._risk = ego_risk(new, self.config.risk)
-        self._n_surrounding = int(select_surrounding(new).size)
-        self._rewards = reward_components(
-            float(new.vx[0]),
-            self._desired_speed,
-            bool(new.crashed[0]),
-            self._lane_change_started,
-            self._risk,
-            self.config.reward,
-        )
+        self._measure_ego(new)
         if self._risk > self.config.risk_threshold:
             stats["risky_time"] += 1.0 / self.config.policy_frequency
 
@@ -361,6 +348,24 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         if self.render_mode == "human":
             self.render()
         return observations, rewards, terminations, truncations, infos
+
+    def _measure_ego(self, state: TrafficState) -> None:
+        """The ego's risk, surrounding count and reward components of ``state``.
+
+        One run of the selection rule serves the risk (summed over the kept HDVs) and the
+        count the balanced reward reads.
+        """
+        kept = select_surrounding(state)
+        self._n_surrounding = int(kept.size)
+        self._risk = float(vehicle_risks(state, self.config.risk, kept=kept).sum())
+        self._rewards = reward_components(
+            float(state.vx[0]),
+            self._desired_speed,
+            bool(state.crashed[0]),
+            self._lane_change_started,
+            self._risk,
+            self.config.reward,
+        )
 
     def _ego_command(self, state: TrafficState, action: Any) -> Command:
         ego = self._backend.vehicles[0]

@@ -32,7 +32,6 @@ import numpy as np
 
 from marl_ribppo.actions import Action
 from marl_ribppo.config import ConfigError, check_bounds, from_mapping, param
-from marl_ribppo.selection import NO_VEHICLE, neighbours
 from marl_ribppo.state import TrafficState
 
 MAX_SPEED = 40.0  # [m/s] highway-env's Vehicle.MAX_SPEED
@@ -587,15 +586,8 @@ class CheckpointPolicy(HDVPolicy):
         return Meta(Action.parse(self.driver.act(state, row)))
 
 
-def front_vehicle(state: TrafficState, row: int) -> int:
-    """Row of the vehicle ahead of ``row`` in its lane, or `NO_VEHICLE`."""
-    front, _ = neighbours(state, int(state.lane[row]), row)
-    return front
-
-
 __all__ = [
     "EXTERNAL",
-    "NO_VEHICLE",
     "Accelerate",
     "BrakeCheckPolicy",
     "Command",

@@ -243,13 +243,17 @@ def vehicle_risks(
     state: TrafficState,
     params: RiskParams = DEFAULT_RISK,
     selection: SelectionParams = DEFAULT_SELECTION,
+    kept: NDArray[np.int64] | None = None,
 ) -> FloatArray:
     """Each vehicle's hybrid field at the ego, shape ``(n_vehicles,)``, indexed by state row.
 
     Entry 0 (the ego itself) and the entries of HDVs that `select_surrounding` drops are 0.
+    ``kept`` is the selection's result when the caller already has it (then ``selection``
+    is not used).
     """
     out = np.zeros(state.n_vehicles)
-    kept = select_surrounding(state, selection)
+    if kept is None:
+        kept = select_surrounding(state, selection)
     if kept.size:
         out[kept] = hybrid_risk(
             state.x[0] - state.x[kept],
