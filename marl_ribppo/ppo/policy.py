@@ -88,6 +88,7 @@ class ViewpointDriver:
     """A trained run's greedy policy acting for any vehicle, from that vehicle's seat."""
 
     def __init__(self, run: str | Path) -> None:
+        from marl_ribppo.env.observations import KinematicsObservation
         from marl_ribppo.ppo.evaluate import load_run_config
         from marl_ribppo.scenario import load_scenario
 
@@ -101,20 +102,21 @@ class ViewpointDriver:
         scenario = load_scenario(self.config.scenario, **self.config.env_overrides())
         self.observation = scenario.ego.observation
         self._scenario = scenario
+        self._kinematics = KinematicsObservation(
+            scenario.observation, scenario.lane_count, scenario.lane_width
+        )
         self._stacks: dict[int, Any] = {}
 
     def reset(self, row: int) -> None:
         self._stacks.pop(row, None)
 
     def observe(self, state: Any, row: int) -> np.ndarray:
-        from marl_ribppo.env.observations import ImageObservation, KinematicsObservation
+        from marl_ribppo.env.observations import ImageObservation
 
         view = state.viewed_from(row)
         cfg = self._scenario
         if self.observation == "kinematics":
-            return KinematicsObservation(cfg.observation, view.lane_count, view.lane_width).observe(
-                view, 0
-            )
+            return self._kinematics.observe(view, 0)
         stack = self._stacks.get(row)
         if stack is None:
             stack = ImageObservation(cfg.ego_raster, cfg.risk, view.lane_count, view.lane_width)
