@@ -189,7 +189,7 @@ def bench_risk(
     import highway_env  # noqa: F401
 
     from marl_ribppo.env.parallel import HighwayParallelEnv
-    from marl_ribppo.env.raster import RasterConfig, image_shape, pixel_centers, rasterize
+    from marl_ribppo.observations.raster import RasterConfig, image_shape, pixel_centers, rasterize
     from marl_ribppo.risk import risk_map
     from marl_ribppo.selection import select_surrounding
 

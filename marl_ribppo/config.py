@@ -8,13 +8,17 @@ valid key), a value of the wrong type, or a value out of range.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import difflib
+import functools
 import math
 import types
 import typing
 from collections.abc import Mapping
 from typing import Any, TypeVar, Union, get_args, get_origin
+
+import numpy as np
 
 T = TypeVar("T")
 
@@ -29,22 +33,27 @@ def param(
     lo: float | None = None,
     hi: float | None = None,
     lo_open: bool = False,
+    hi_open: bool = False,
     choices: tuple[Any, ...] | None = None,
     unit: str = "",
     default_factory: Any = dataclasses.MISSING,
     doc: str = "",
+    allow_inf: bool = False,
 ) -> Any:
-    """A dataclass field with bounds checked by `check_bounds` (and by `from_mapping`).
+    """A dataclass field with its type, bounds and unit checked by `check_bounds`.
 
     ``doc`` is the one-line help that command lines built from the dataclass show.
+    Numbers must be finite unless ``allow_inf`` (NaN is never allowed).
     """
     metadata = {
         "lo": lo,
         "hi": hi,
         "lo_open": lo_open,
+        "hi_open": hi_open,
         "choices": choices,
         "unit": unit,
         "doc": doc,
+        "allow_inf": allow_inf,
     }
     if default_factory is not dataclasses.MISSING:
         return dataclasses.field(default_factory=default_factory, metadata=metadata)
@@ -56,42 +65,123 @@ def _range_text(meta: Mapping[str, Any]) -> str:
     unit = f" {meta['unit']}" if meta.get("unit") else ""
     if lo is not None and hi is not None:
         left = "(" if meta.get("lo_open") else "["
-        return f"in {left}{lo}, {hi}]{unit}"
+        right = ")" if meta.get("hi_open") else "]"
+        return f"in {left}{lo}, {hi}{right}{unit}"
     if lo is not None:
         return f"{'>' if meta.get('lo_open') else '>='} {lo}{unit}"
-    return f"<= {hi}{unit}"
+    return f"{'<' if meta.get('hi_open') else '<='} {hi}{unit}"
 
 
 def _check_number(where: str, value: float, meta: Mapping[str, Any]) -> None:
+    """Range and finiteness of a number (printed as given: an int field's value as an int)."""
+    if math.isnan(value) or (math.isinf(value) and not meta.get("allow_inf")):
+        raise ConfigError(f"{where}: must be a finite number, got {value}")
     lo, hi = meta.get("lo"), meta.get("hi")
-    if lo is None and hi is None:
-        if isinstance(value, float) and not math.isfinite(value):
-            raise ConfigError(f"{where}: must be a finite number, got {value}")
-        return
-    bad = math.isnan(value)
+    bad = False
     if lo is not None:
-        bad = bad or (value <= lo if meta.get("lo_open") else value < lo)
+        bad = value <= lo if meta.get("lo_open") else value < lo
     if hi is not None:
-        bad = bad or value > hi
+        bad = bad or (value >= hi if meta.get("hi_open") else value > hi)
     if bad:
         raise ConfigError(f"{where}: must be {_range_text(meta)}, got {value}")
 
 
+@functools.cache
+def _hints(cls: type) -> dict[str, Any]:
+    return typing.get_type_hints(cls)
+
+
+def _coerce(where: str, value: Any, tp: Any, meta: Mapping[str, Any]) -> Any:
+    """``value`` checked against the annotation ``tp`` (numbers normalised to int / float)."""
+    origin = get_origin(tp)
+    if origin in (Union, types.UnionType):
+        if value is None and type(None) in get_args(tp):
+            return None
+        members = [a for a in get_args(tp) if a is not type(None)]
+        errors = []
+        for arg in members:
+            try:
+                return _coerce(where, value, arg, meta)
+            except ConfigError as exc:
+                errors.append(str(exc))
+        raise ConfigError(errors[0])
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+            raise ConfigError(f"{where}: must be a number, got {type(value).__name__} {value!r}")
+        number = float(value)
+        _check_number(where, number, meta)
+        return number
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int | np.integer):
+            raise ConfigError(f"{where}: must be an integer, got {type(value).__name__} {value!r}")
+        _check_number(where, int(value), meta)
+        return int(value)
+    if tp is bool:
+        if not isinstance(value, bool | np.bool_):
+            raise ConfigError(
+                f"{where}: must be true or false, got {type(value).__name__} {value!r}"
+            )
+        return bool(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where}: must be a string, got {type(value).__name__} {value!r}")
+        return value
+    if origin is tuple:
+        args = get_args(tp)
+        if not isinstance(value, tuple | list):
+            raise ConfigError(f"{where}: must be a list, got {type(value).__name__} {value!r}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_coerce(f"{where}[{i}]", v, args[0], meta) for i, v in enumerate(value))
+        if len(value) != len(args):
+            raise ConfigError(f"{where}: must have {len(args)} entries, got {len(value)}")
+        return tuple(
+            _coerce(f"{where}[{i}]", v, a, meta)
+            for i, (v, a) in enumerate(zip(value, args, strict=True))
+        )
+    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
+        if not isinstance(value, tp):
+            raise ConfigError(f"{where}: must be a {tp.__name__}, got {type(value).__name__}")
+        return value
+    return value
+
+
 def check_bounds(obj: Any, where: str | None = None) -> None:
-    """Check every bounded field of a dataclass instance (call it from ``__post_init__``)."""
+    """Check (and normalise) every field of a frozen dataclass instance against its
+    annotation and its `param` metadata; call it from ``__post_init__``.
+
+    Numbers must be numbers (not bools), integers integers, within the field's bounds and
+    finite unless the field allows infinity; strings must be among the field's choices.
+    Values are normalised in place: ints to ``float`` for float fields, numpy scalars to
+    Python numbers, lists to tuples. The first problem raises one `ConfigError` naming
+    ``where.field``.
+    """
     prefix = where or type(obj).__name__
+    hints = _hints(type(obj))  # type: ignore[arg-type]
     for f in dataclasses.fields(obj):
         meta = f.metadata
         value = getattr(obj, f.name)
-        if meta.get("choices") is not None and value not in meta["choices"]:
+        here = f"{prefix}.{f.name}"
+        tp = hints.get(f.name, Any)
+        checked = _coerce(here, value, tp, meta)
+        if meta.get("choices") is not None and checked not in meta["choices"]:
             options = ", ".join(repr(c) for c in meta["choices"])
-            raise ConfigError(f"{prefix}.{f.name}: must be one of {options}, got {value!r}")
-        if meta.get("lo") is None and meta.get("hi") is None:
-            continue
-        values = value if isinstance(value, tuple) else (value,)
-        for v in values:
-            if isinstance(v, int | float) and not isinstance(v, bool):
-                _check_number(f"{prefix}.{f.name}", float(v), meta)
+            raise ConfigError(f"{here}: must be one of {options}, got {checked!r}")
+        if checked is not value:
+            object.__setattr__(obj, f.name, checked)
+
+
+def deep_merge(base: Mapping[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:
+    """A copy of ``base`` with ``overrides`` merged in, tables key by key (lists replaced).
+
+    Neither argument is modified; the result shares no mutable value with either.
+    """
+    out = copy.deepcopy(dict(base))
+    for key, value in overrides.items():
+        if isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
+            out[key] = deep_merge(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
 
 
 def nearest_key(key: str, valid: list[str]) -> str:
@@ -170,7 +260,7 @@ def _convert(where: str, value: Any, tp: Any, meta: Mapping[str, Any]) -> Any:
                 raise ConfigError(
                     f"{where}: must be an integer, got {type(value).__name__} {value!r}"
                 )
-        _check_number(where, float(value), meta)
+        _check_number(where, int(value), meta)
         return int(value)
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, int | float):

@@ -26,7 +26,6 @@ surfaces when the scenario is loaded (so when the env is built, never at reset).
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import os
 import tomllib
@@ -36,10 +35,18 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from marl_ribppo.config import ConfigError, check_bounds, from_mapping, param, to_mapping
-from marl_ribppo.env.mpc import MPCParams
-from marl_ribppo.env.policies import IDMParams, policy_names, validate_policy_params
-from marl_ribppo.env.raster import CHANNELS, RasterConfig
+from marl_ribppo.config import (
+    ConfigError,
+    check_bounds,
+    deep_merge,
+    from_mapping,
+    nearest_key,
+    param,
+    to_mapping,
+)
+from marl_ribppo.hdv import IDMParams, policy_names, validate_policy_params
+from marl_ribppo.mpc.params import MPCParams
+from marl_ribppo.observations import CHANNELS, ObservationConfig, RasterConfig
 from marl_ribppo.reward import RewardWeights
 from marl_ribppo.risk import RiskParams
 from marl_ribppo.shield import ShieldParams
@@ -97,29 +104,11 @@ class HDVConfig:
         check_bounds(self, "hdv")
         names = policy_names()
         if self.policy not in names:
-            from marl_ribppo.config import nearest_key
-
             raise ScenarioError(
                 f"policy: unknown HDV policy {self.policy!r}"
                 f"{nearest_key(self.policy, names).replace('keys', 'policies')}"
             )
         object.__setattr__(self, "params", validate_policy_params(self.policy, self.params))
-
-
-@dataclass(frozen=True)
-class ObservationConfig:
-    """Kinematics observation (a flat float32 vector per agent)."""
-
-    vehicles_count: int = param(5, lo=1, hi=50)
-    """K: how many nearest other vehicles each agent observes."""
-    perception_range: float = param(150.0, lo=1.0, unit="m")
-    """Vehicles farther than this (Euclidean) are not observed [m]."""
-    x_scale: float = param(100.0, lo=1.0, lo_open=True, unit="m")
-    """Normalisation of longitudinal offsets [m]."""
-    v_scale: float = param(40.0, lo=1.0, unit="m/s")
-    """Normalisation of speeds [m/s]."""
-    hdv: str = param("kinematics", choices=("kinematics",))
-    """Observation of HDV agents."""
 
 
 SHIELD_MODES = ("off", "replace", "mask")
@@ -292,6 +281,20 @@ class ScenarioConfig:
         return dataclasses.replace(self, hdv=hdvs)
 
 
+def safety_overrides(shield: str, front_gap: bool) -> dict[str, Any]:
+    """Scenario overrides of the ego's safety stack, its two layers set separately.
+
+    ``shield`` is the shield's mode (one of `SHIELD_MODES`); ``front_gap`` switches the
+    MPC's front-gap constraint. Every command that switches the safety stack (simulate,
+    train, evaluate, falsify) builds its overrides here.
+    """
+    if shield not in SHIELD_MODES:
+        raise ScenarioError(
+            f"shield: must be one of {', '.join(repr(m) for m in SHIELD_MODES)}, got {shield!r}"
+        )
+    return {"shield": {"mode": shield}, "ego": {"front_gap_constraint": bool(front_gap)}}
+
+
 def _scenario_dirs() -> list[Path]:
     """Where shipped scenarios live: inside the wheel, or the checkout's ``scenarios/``."""
     dirs = []
@@ -314,16 +317,6 @@ def list_scenarios() -> dict[str, Path]:
         for path in sorted(d.glob("*.toml")):
             found.setdefault(path.stem, path)
     return dict(sorted(found.items()))
-
-
-def _deep_merge(base: dict[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:
-    out = copy.deepcopy(base)
-    for key, value in overrides.items():
-        if isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
-            out[key] = _deep_merge(out[key], value)
-        else:
-            out[key] = copy.deepcopy(value) if isinstance(value, dict | list) else value
-    return out
 
 
 def scenario_from_dict(data: Mapping[str, Any], source: str = "scenario") -> ScenarioConfig:
@@ -367,9 +360,9 @@ def load_scenario(
     if isinstance(scenario, ScenarioConfig):
         if not overrides:
             return scenario
-        return scenario_from_dict(_deep_merge(scenario.to_dict(), overrides), scenario.name)
+        return scenario_from_dict(deep_merge(scenario.to_dict(), overrides), scenario.name)
     if isinstance(scenario, Mapping):
-        return scenario_from_dict(_deep_merge(dict(scenario), overrides), "scenario")
+        return scenario_from_dict(deep_merge(dict(scenario), overrides), "scenario")
     text = os.fspath(scenario)
     if text.endswith(".toml") or os.sep in text or "/" in text:
         path = Path(text)
@@ -379,8 +372,6 @@ def load_scenario(
     else:
         shipped = list_scenarios()
         if text not in shipped:
-            from marl_ribppo.config import nearest_key
-
             hint = nearest_key(text, list(shipped)).replace("valid keys", "shipped scenarios")
             raise ScenarioError(f"unknown scenario {text!r}{hint}")
         path = shipped[text]
@@ -392,4 +383,4 @@ def load_scenario(
     except (OSError, UnicodeDecodeError) as exc:
         raise ScenarioError(f"{source}: cannot read scenario file: {exc}") from None
     raw.setdefault("name", path.stem)
-    return scenario_from_dict(_deep_merge(raw, overrides), source)
+    return scenario_from_dict(deep_merge(raw, overrides), source)

@@ -33,6 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from marl_ribppo.config import check_bounds, param
 from marl_ribppo.state import TrafficState
 
 IntArray = NDArray[np.int64]
@@ -44,20 +45,13 @@ NO_VEHICLE = -1
 class SelectionParams:
     """Parameters of the selection rule."""
 
-    gap_threshold: float = 20.0
+    gap_threshold: float = param(20.0, lo=0.0, unit="m")
     """Combined own-lane front + rear gap above which the adjacent lanes are open [m]."""
-    longitudinal_range: float = 30.0
+    longitudinal_range: float = param(30.0, lo=0.0, unit="m")
     """Bumper-to-bumper longitudinal distance within which an adjacent vehicle counts [m]."""
 
     def __post_init__(self) -> None:
-        if not self.gap_threshold >= 0:
-            raise ValueError(
-                f"SelectionParams.gap_threshold must be >= 0, got {self.gap_threshold}"
-            )
-        if not self.longitudinal_range >= 0:
-            raise ValueError(
-                f"SelectionParams.longitudinal_range must be >= 0, got {self.longitudinal_range}"
-            )
+        check_bounds(self, "SelectionParams")
 
 
 DEFAULT_SELECTION = SelectionParams()

@@ -144,7 +144,7 @@ class CampaignResult:
 def _warm_up(_: int) -> int:
     """Imports and compiles what an evaluation needs (run once per worker)."""
     import marl_ribppo.env.parallel  # noqa: F401
-    from marl_ribppo.env.mpc import LongitudinalMPC, MPCParams
+    from marl_ribppo.mpc import LongitudinalMPC, MPCParams
 
     LongitudinalMPC(MPCParams())
     time.sleep(0.05)  # keep this worker busy so that the pool starts the others too

@@ -81,7 +81,7 @@ class ManoeuvreFamily:
     base_scenario: str
     """Shipped scenario used when no other is given."""
     policy: str
-    """HDV policy (`marl_ribppo.env.policies`) that performs the manoeuvre."""
+    """HDV policy (`marl_ribppo.hdv`) that performs the manoeuvre."""
     dimensions: tuple[Dimension, ...]
     benign: tuple[float, ...]
     """The mildest point of the box (shrinking moves counterexamples towards it)."""

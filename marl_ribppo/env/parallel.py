@@ -14,7 +14,7 @@ Actions
     highway-env's lane controller; a continuous ego action bypasses the MPC.
 
 Observations
-    A flat float32 kinematics vector per agent (see `marl_ribppo.env.observations`).
+    A flat float32 kinematics vector per agent (see `marl_ribppo.observations`).
 
 Rewards, terminations, truncations
     The ego's reward is R_t = r_s + r_st + r_e + r_a (`marl_ribppo.reward`), its components in
@@ -41,10 +41,10 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from marl_ribppo.actions import Action
-from marl_ribppo.env.backend import AGENT_HDV_COLOR, HighwayBackend, Spawn
-from marl_ribppo.env.mpc import LongitudinalMPC
-from marl_ribppo.env.observations import ImageObservation, KinematicsObservation
-from marl_ribppo.env.policies import (
+from marl_ribppo.env.backend import Backend, Spawn
+from marl_ribppo.env.highway import HighwayBackend
+from marl_ribppo.env.stats import EpisodeStats
+from marl_ribppo.hdv import (
     EXTERNAL,
     Accelerate,
     Command,
@@ -57,6 +57,8 @@ from marl_ribppo.env.policies import (
     make_policy,
     policy_names,
 )
+from marl_ribppo.mpc import LongitudinalMPC
+from marl_ribppo.observations import ImageObservation, KinematicsObservation
 from marl_ribppo.reward import components_array, reward_components
 from marl_ribppo.risk import vehicle_risks
 from marl_ribppo.scenario import ScenarioConfig, ScenarioError, load_scenario
@@ -164,7 +166,7 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         n = 1 + len(config.hdv)
         self.state_space = spaces.Box(-1e6, 1e6, shape=(n * STATE_FIELDS,), dtype=np.float32)
 
-        self._backend = HighwayBackend(
+        self._backend: Backend = HighwayBackend(
             config.lane_count,
             config.lane_width,
             config.road_length,
@@ -181,7 +183,7 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         self._state: TrafficState | None = None
         self._context: PolicyContext | None = None
         self._cycles = 0
-        self._stats: dict[str, Any] = {}
+        self._stats = EpisodeStats()
 
     # ------------------------------------------------------------------ spaces
 
@@ -225,16 +227,13 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         rng = self._rng
         cfg = self.config
         ego = cfg.ego
-        spawns = [Spawn(ego.x, ego.lane, float(rng.uniform(*ego.speed)), _EGO_IDM)]
-        for hdv in cfg.hdv:
+        spawns = [Spawn(ego.x, ego.lane, float(rng.uniform(*ego.speed)), _EGO_IDM, "ego")]
+        agent_rows = {row for name, row in self._row.items() if name != EGO}
+        for i, hdv in enumerate(cfg.hdv):
             x = ego.x + float(rng.uniform(*hdv.x))
-            spawns.append(Spawn(x, hdv.lane, float(rng.uniform(*hdv.speed)), hdv.idm))
+            role = "agent" if i + 1 in agent_rows else "hdv"
+            spawns.append(Spawn(x, hdv.lane, float(rng.uniform(*hdv.speed)), hdv.idm, role))
         state = self._backend.reset(spawns, seed=int(rng.integers(2**31 - 1)))
-        for name, row in self._row.items():
-            if name != EGO:
-                self._backend.vehicles[row].color = AGENT_HDV_COLOR
-        ego_vehicle = self._backend.vehicles[0]
-        ego_vehicle.mode = "accel"
         self._desired_speed = float(rng.uniform(*ego.desired_speed))
         self._target_speed = self._desired_speed
         self._prev_accel = 0.0
@@ -249,16 +248,7 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         self.agents = list(self.possible_agents)
         self._cycles = 0
         self._start_x = float(state.x[0])
-        self._stats = {
-            "steps": 0,
-            "speed_sum": 0.0,
-            "collisions": 0,
-            "lane_changes": 0,
-            "goal_reached": False,
-            "mpc_fallbacks": 0,
-            "risky_time": 0.0,
-            "shield": dict.fromkeys((r.value for r in SHIELD_REASONS[1:]), 0),
-        }
+        self._stats = EpisodeStats()
         self._shield_reason = ShieldReason.OK
         self._lane_change_started = False
         self._measure_ego(state)
@@ -277,6 +267,7 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         dict[str, bool],
         dict[str, dict[str, Any]],
     ]:
+        """One policy step: validate, command, simulate, measure, observe (see the module doc)."""
         if self._state is None:
             raise RuntimeError("the episode has not started: call reset() first")
         if not self.agents:
@@ -288,6 +279,17 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
                     f"the episode is over; agents {sorted(actions)} have left: call reset()"
                 )
             return {}, {}, {}, {}, {}
+        self._validate_actions(actions)
+        previous = self._state
+        commands = self._commands(previous, actions)
+        new = self._simulate(commands)
+        self._measure(previous, new)
+        outputs = self._outputs(new)
+        if self.render_mode == "human":
+            self.render()
+        return outputs
+
+    def _validate_actions(self, actions: Mapping[str, Any]) -> None:
         for name in actions:
             if name not in self._row:
                 raise ValueError(
@@ -298,7 +300,10 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
             raise ValueError(
                 f"missing actions for live agents {missing}; every agent in env.agents acts each step"
             )
-        state = self._state
+
+    def _commands(self, state: TrafficState, actions: Mapping[str, Any]) -> list[Command | None]:
+        """Every row's command: the agents' actions (the ego's through its stack), then the
+        scripted and learned policies'."""
         self._lane_change_started = False
         self._shield_reason = ShieldReason.OK
         commands: list[Command | None] = [None] * state.n_vehicles
@@ -311,28 +316,46 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         assert self._context is not None
         for row, policy in self._policies.items():
             commands[row] = policy.command(state, row, self._context)
+        return commands
+
+    def _simulate(self, commands: list[Command | None]) -> TrafficState:
         self._backend.apply(commands)
         self._backend.step_frames(self.config.frames_per_step)
         new = self._backend.traffic_state()
         self._state = new
         self._cycles += 1
+        return new
 
+    def _measure(self, previous: TrafficState, new: TrafficState) -> None:
+        """The episode statistics and the ego's risk and rewards after a step."""
         stats = self._stats
-        stats["steps"] += 1
-        stats["speed_sum"] += float(new.vx[0])
-        if new.lane[0] != state.lane[0]:
-            stats["lane_changes"] += 1
+        stats.steps += 1
+        stats.speed_sum += float(new.vx[0])
+        if new.lane[0] != previous.lane[0]:
+            stats.lane_changes += 1
             if self.is_continuous(EGO):
                 self._lane_change_started = True
-        stats["collisions"] += int(new.crashed[0] and not state.crashed[0])
+        stats.collisions += int(new.crashed[0] and not previous.crashed[0])
         self._measure_ego(new)
         if self._risk > self.config.risk_threshold:
-            stats["risky_time"] += 1.0 / self.config.policy_frequency
-
-        live = list(self.agents)
+            stats.risky_time += 1.0 / self.config.policy_frequency
         distance = float(new.x[0]) - self._start_x
         goal = self.config.goal_distance > 0 and distance >= self.config.goal_distance
-        stats["goal_reached"] = bool(goal)
+        stats.goal_reached = bool(goal)
+
+    def _outputs(
+        self, new: TrafficState
+    ) -> tuple[
+        dict[str, np.ndarray],
+        dict[str, float],
+        dict[str, bool],
+        dict[str, bool],
+        dict[str, dict[str, Any]],
+    ]:
+        """Observations, rewards, terminations, truncations and infos of the live agents;
+        the agents that are done leave."""
+        live = list(self.agents)
+        goal = self._stats.goal_reached
         terminations = {a: bool(new.crashed[self._row[a]]) for a in live}
         if EGO in live and goal:
             terminations[EGO] = True
@@ -345,8 +368,6 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         rewards = {a: self._reward(new, self._row[a]) for a in live}
         infos = {a: self._info(a, new, goal=goal) for a in live}
         self.agents = [a for a in live if not (terminations[a] or truncations[a])]
-        if self.render_mode == "human":
-            self.render()
         return observations, rewards, terminations, truncations, infos
 
     def _measure_ego(self, state: TrafficState) -> None:
@@ -368,16 +389,16 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         )
 
     def _ego_command(self, state: TrafficState, action: Any) -> Command:
-        ego = self._backend.vehicles[0]
         if self.is_continuous(EGO):
             a = self._continuous(action, EGO)
             return Control(ACCEL_RANGE * a[0], STEER_RANGE * a[1])
         meta = self._discrete(action, EGO)
+        target_lane = self._backend.target_lane(0)
         if self._shield is not None:
-            decision = self._shield.check(state, meta, target_lane=ego.target_lane)
+            decision = self._shield.check(state, meta, target_lane=target_lane)
             self._shield_reason = decision.reason
             if not decision.allowed:
-                self._stats["shield"][decision.reason.value] += 1
+                self._stats.shield[decision.reason.value] += 1
             meta = decision.action
         cfg = self.config.ego
         if meta is Action.FASTER:
@@ -385,10 +406,12 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         elif meta is Action.SLOWER:
             self._target_speed = max(self._target_speed - cfg.speed_step, 0.0)
         elif meta.is_lane_change:
-            self._lane_change_started = ego.set_target_lane(ego.target_lane + meta.lane_delta)
-        gap, front_speed = self._ego_front(state, ego.target_lane)
+            wanted = min(max(target_lane + meta.lane_delta, 0), self.config.lane_count - 1)
+            self._lane_change_started = wanted != target_lane
+            target_lane = wanted
+        gap, front_speed = self._ego_front(state, target_lane)
         result = self._mpc.solve(
-            speed=float(ego.speed),
+            speed=self._backend.speed(0),
             prev_acceleration=self._prev_accel,
             target_speed=self._target_speed,
             front_gap=gap,
@@ -396,8 +419,8 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         )
         self._prev_accel = result.acceleration
         self._mpc_fallback = result.used_fallback
-        self._stats["mpc_fallbacks"] += int(result.used_fallback)
-        return Accelerate(result.acceleration, ego.target_lane)
+        self._stats.mpc_fallbacks += int(result.used_fallback)
+        return Accelerate(result.acceleration, target_lane)
 
     @staticmethod
     def _ego_front(state: TrafficState, target_lane: int) -> tuple[float, float]:
@@ -496,14 +519,14 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
                 shield_reason=SHIELD_REASONS.index(self._shield_reason),
             )
             if self.config.shield.mode == "mask" and self._shield is not None:
-                target = self._backend.vehicles[0].target_lane
+                target = self._backend.target_lane(0)
                 info["action_mask"] = self._shield.mask(state, target_lane=target).astype(np.int8)
         return info
 
     def ego_target_lane(self) -> int:
         """The lane the ego's lane controller is heading for (the shield checks against it);
         it differs from ``traffic_state().lane[0]`` while a lane change is under way."""
-        return int(self._backend.vehicles[0].target_lane)
+        return self._backend.target_lane(0)
 
     def traffic_state(self) -> TrafficState:
         """The current `TrafficState` (row 0 the ego, rows i + 1 the scenario's HDVs)."""
@@ -517,23 +540,10 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
 
     def episode_summary(self) -> dict[str, Any]:
         """Metrics of the episode so far (distance, speeds, collisions, lane changes)."""
-        s = self._stats
-        steps = max(int(s.get("steps", 0)), 1)
         state = self.traffic_state()
-        return {
-            "steps": int(s.get("steps", 0)),
-            "time_s": float(state.time),
-            "distance_m": float(state.x[0]) - self._start_x,
-            "mean_speed": float(s.get("speed_sum", 0.0)) / steps,
-            "collisions": int(s.get("collisions", 0)),
-            "lane_changes": int(s.get("lane_changes", 0)),
-            "goal_reached": bool(s.get("goal_reached", False)),
-            "mpc_fallbacks": int(s.get("mpc_fallbacks", 0)),
-            "risky_time_s": float(s.get("risky_time", 0.0)),
-            "risky_time_fraction": float(s.get("risky_time", 0.0)) / max(float(state.time), 1e-9),
-            "shield_interventions": int(sum(s.get("shield", {}).values())),
-            "shield_interventions_by_reason": dict(s.get("shield", {})),
-        }
+        return self._stats.summary(
+            time=float(state.time), distance=float(state.x[0]) - self._start_x
+        )
 
     def render(self) -> np.ndarray | None:
         if self.render_mode is None:
@@ -549,7 +559,7 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
             from marl_ribppo.env.render import Renderer
 
             self._renderer = Renderer(self.render_mode)
-        frame = self._renderer.draw(self._backend)
+        frame = self._renderer.draw(self._backend)  # the renderer belongs to the backend
         return frame if self.render_mode == "rgb_array" else None
 
     def close(self) -> None:

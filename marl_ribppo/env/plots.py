@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from marl_ribppo.env.raster import RasterConfig
+from marl_ribppo.observations.raster import RasterConfig
 
 
 def plot_observation(

@@ -17,7 +17,7 @@ os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
 import pygame
 from highway_env.road.graphics import RoadGraphics, WorldSurface
 
-from marl_ribppo.env.backend import HighwayBackend
+from marl_ribppo.env.highway import HighwayBackend
 
 
 class Renderer:

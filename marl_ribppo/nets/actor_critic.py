@@ -18,7 +18,7 @@ Two architectures with one interface (`ActorCritic`):
     convolution's input channels, and the stack still lets the net see motion.
 
 Observations are ``(B, k * C, H, W)`` float tensors with values in [0, 1], frames oldest
-first, exactly what `marl_ribppo.env.raster` draws. Masks are ``(B, n_actions)`` bool (or 0/1
+first, exactly what `marl_ribppo.observations.raster` draws. Masks are ``(B, n_actions)`` bool (or 0/1
 integer) tensors, True where an action is allowed; every row needs one allowed action.
 Masked logits are replaced by `MASKED_LOGIT`, so masked actions get probability exactly 0.
 

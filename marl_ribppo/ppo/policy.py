@@ -8,6 +8,7 @@ from typing import Any, Protocol
 import numpy as np
 import torch
 
+from marl_ribppo.ppo.agent import build_agent
 from marl_ribppo.ppo.checkpoint import CHECKPOINT, CheckpointError, load_checkpoint
 from marl_ribppo.ppo.config import TrainConfig
 
@@ -24,8 +25,6 @@ class TorchPolicy:
     """Our PPO variants: the most likely action allowed by the shield's mask (if any)."""
 
     def __init__(self, run_dir: Path, config: TrainConfig) -> None:
-        from marl_ribppo.ppo.trainer import build_agent
-
         data = load_checkpoint(run_dir / CHECKPOINT, config.algo)
         self.obs_shape = tuple(int(v) for v in data["obs_shape"])
         self.agent = build_agent(config, self.obs_shape, int(data["n_actions"]), data.get("net"))
@@ -88,7 +87,7 @@ class ViewpointDriver:
     """A trained run's greedy policy acting for any vehicle, from that vehicle's seat."""
 
     def __init__(self, run: str | Path) -> None:
-        from marl_ribppo.env.observations import KinematicsObservation
+        from marl_ribppo.observations import KinematicsObservation
         from marl_ribppo.ppo.evaluate import load_run_config
         from marl_ribppo.scenario import load_scenario
 
@@ -111,7 +110,7 @@ class ViewpointDriver:
         self._stacks.pop(row, None)
 
     def observe(self, state: Any, row: int) -> np.ndarray:
-        from marl_ribppo.env.observations import ImageObservation
+        from marl_ribppo.observations import ImageObservation
 
         view = state.viewed_from(row)
         cfg = self._scenario

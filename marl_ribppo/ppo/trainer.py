@@ -1,18 +1,19 @@
 """PPO with GAE for the ego (Algorithm 1), the five variants, in one readable loop.
 
-The loop follows CleanRL's ``ppo_atari.py``: collect ``num_steps`` steps from ``num_envs``
-environments stepped in worker processes, bootstrap, compute GAE, then ``update_epochs``
-epochs of minibatch updates of the clipped surrogate with a clipped value loss, an entropy
-bonus and gradient clipping, the learning rate annealed linearly. With the shield on
-(``ppo-s``, ``ribppo-s``) the env publishes the shield's action mask in
-``infos["action_mask"]`` and the policy samples only allowed actions; the same masks are
-stored and reused in the update. The balanced-reward variants train on the balanced
-reward; every variant also logs the raw return.
+`train` follows CleanRL's ``ppo_atari.py``, top to bottom: set up, then for every update
+collect ``num_steps`` steps from ``num_envs`` environments stepped in worker processes
+(`collect_rollout`), bootstrap and compute GAE (`advantages`), run ``update_epochs`` epochs
+of minibatch updates of the clipped surrogate with a clipped value loss, an entropy bonus
+and gradient clipping (`update_policy`), and log (`log_update`); the learning rate is
+annealed linearly. With the shield on (``ppo-s``, ``ribppo-s``) the env publishes the
+shield's action mask in ``infos["action_mask"]`` and the policy samples only allowed
+actions; the same masks are stored and reused in the update. The balanced-reward variants
+train on the balanced reward; every variant also logs the raw return.
 
 Checkpoints are written atomically every ``checkpoint_every`` updates and at the end;
 Ctrl-C writes one and stops. ``resume`` continues the step counter, the optimiser state
 and the learning-rate schedule from the last checkpoint (the environments restart from
-fresh, seeded episodes).
+fresh, seeded episodes). The environments are closed on every way out of `train`.
 """
 
 from __future__ import annotations
@@ -28,11 +29,17 @@ from typing import Any
 import numpy as np
 import torch
 
-from marl_ribppo.config import to_mapping
+from marl_ribppo.config import deep_merge, to_mapping
 from marl_ribppo.nets import ActorCritic
-from marl_ribppo.ppo.checkpoint import CHECKPOINT, load_checkpoint, save_checkpoint
+from marl_ribppo.ppo.agent import build_agent
+from marl_ribppo.ppo.checkpoint import (
+    CHECKPOINT,
+    CheckpointError,
+    load_checkpoint,
+    save_checkpoint,
+)
 from marl_ribppo.ppo.config import TrainConfig
-from marl_ribppo.ppo.core import compute_gae, ppo_loss
+from marl_ribppo.ppo.core import PPOLoss, compute_gae, ppo_loss
 from marl_ribppo.ppo.envs import make_vector_env
 from marl_ribppo.ppo.logging import MetricsLogger, Progress
 
@@ -79,21 +86,84 @@ def action_masks(infos: dict[str, Any], num_envs: int, n_actions: int) -> torch.
     return torch.as_tensor(mask)
 
 
-def build_agent(
-    config: TrainConfig,
-    obs_shape: tuple[int, ...],
-    n_actions: int,
-    net: dict[str, Any] | None = None,
-) -> ActorCritic:
-    """The variant's actor-critic; ``net`` is a saved `NetConfig` mapping (default sizes if None)."""
-    from marl_ribppo.config import from_mapping
-    from marl_ribppo.nets import DEFAULT_NET, NetConfig, build_actor_critic
+# --------------------------------------------------------------------------- state
 
-    sizes = DEFAULT_NET if net is None else from_mapping(NetConfig, net, "net")
-    channels_per_frame = obs_shape[0] // config.frame_stack
-    return build_actor_critic(
-        config.variant.network, obs_shape, n_actions, channels_per_frame, sizes
-    )
+
+@dataclass
+class Rollout:
+    """One update's storage, ``(num_steps, num_envs, ...)`` (CleanRL's buffers)."""
+
+    obs: torch.Tensor
+    actions: torch.Tensor
+    logprobs: torch.Tensor
+    rewards: torch.Tensor
+    dones: torch.Tensor
+    values: torch.Tensor
+    masks: torch.Tensor
+
+    @classmethod
+    def allocate(cls, steps: int, envs: int, obs_shape: tuple[int, ...], n_actions: int) -> Rollout:
+        return cls(
+            obs=torch.zeros((steps, envs, *obs_shape)),
+            actions=torch.zeros((steps, envs), dtype=torch.long),
+            logprobs=torch.zeros((steps, envs)),
+            rewards=torch.zeros((steps, envs)),
+            dones=torch.zeros((steps, envs)),
+            values=torch.zeros((steps, envs)),
+            masks=torch.ones((steps, envs, n_actions), dtype=torch.bool),
+        )
+
+
+@dataclass
+class LoopState:
+    """What carries over from one update to the next."""
+
+    next_obs: torch.Tensor
+    next_mask: torch.Tensor | None
+    next_done: torch.Tensor
+    global_step: int
+    update: int
+    episodes: int
+    recent: deque[dict[str, float]]
+    """The last `EPISODE_WINDOW` finished episodes' records."""
+
+
+@dataclass
+class Learner:
+    """The pieces `train` wires together."""
+
+    config: TrainConfig
+    run_dir: Path
+    envs: Any
+    agent: ActorCritic
+    optimizer: torch.optim.Optimizer
+    obs_shape: tuple[int, ...]
+    n_actions: int
+    logger: MetricsLogger | None = None
+
+    def save(self, update: int, state: LoopState) -> None:
+        """Write the checkpoint of the last whole update (atomically)."""
+        save_checkpoint(
+            self.run_dir / CHECKPOINT,
+            {
+                "algo": self.config.algo,
+                "model": self.agent.state_dict(),
+                "optimizer": self.optimizer.state_dict(),
+                "global_step": state.global_step,
+                "update": update,
+                "episodes": state.episodes,
+                "obs_shape": list(self.obs_shape),
+                "n_actions": self.n_actions,
+                "net": to_mapping(self.agent.config),
+                "config": self.config.to_dict(),
+                "torch_rng": torch.get_rng_state(),
+            },
+        )
+        if self.logger is not None:
+            self.logger.flush()
+
+
+# --------------------------------------------------------------------------- the loop
 
 
 def train(
@@ -116,217 +186,263 @@ def train(
     seed_everything(config.seed)
     checkpoint = load_checkpoint(run_dir / CHECKPOINT, config.algo) if resume else None
     start_update = int(checkpoint["update"]) + 1 if checkpoint else 1
-    global_step = int(checkpoint["global_step"]) if checkpoint else 0
-
-    overrides = config.env_overrides()
-    for key, value in (extra_overrides or {}).items():
-        overrides[key] = {**overrides.get(key, {}), **value} if isinstance(value, dict) else value
+    env_seed = config.seed * 10_007 + start_update
     envs = make_vector_env(
         config.scenario,
-        overrides,
+        deep_merge(config.env_overrides(), extra_overrides or {}),
         balanced=config.variant.balanced,
         num_envs=config.num_envs,
-        seed=config.seed * 10_007 + start_update,
+        seed=env_seed,
         max_cycles=config.max_cycles or None,
     )
+    progress: Progress | None = None
+    learner: Learner | None = None
+    try:
+        learner = _build_learner(config, run_dir, envs, checkpoint)
+        learner.logger = MetricsLogger(run_dir)
+        state = _start(learner, checkpoint, env_seed)
+        progress = Progress(config.total_steps, start=state.global_step)
+        rollout = Rollout.allocate(
+            config.num_steps, config.num_envs, learner.obs_shape, learner.n_actions
+        )
+        completed, completed_step = start_update - 1, state.global_step
+        try:
+            # Until the budget is spent; a fresh run always makes at least one update.
+            while state.global_step < config.total_steps or state.update == 0:
+                state.update += 1
+                started = time.perf_counter()
+                # A budget that ends inside this rollout shortens it (at least one step).
+                remaining = config.total_steps - state.global_step
+                steps = max(1, min(config.num_steps, math.ceil(remaining / config.num_envs)))
+                lr = _anneal(learner, state.global_step)
+                collect_rollout(learner, rollout, state, steps)
+                adv, returns = advantages(learner, rollout, state, steps)
+                loss, clipfrac = update_policy(learner, rollout, adv, returns, steps, state.update)
+                log_update(learner, rollout, returns, state, loss, clipfrac, lr, steps, started)
+                progress.update(state.global_step, *_window(state))
+                completed, completed_step = state.update, state.global_step
+                due = state.update % config.checkpoint_every == 0
+                if due or state.global_step >= config.total_steps:
+                    learner.save(state.update, state)
+        except KeyboardInterrupt:
+            # The interrupted rollout is dropped: resume restarts from the last whole update.
+            state.global_step = completed_step
+            learner.save(completed, state)
+            raise TrainingInterrupted(state.global_step) from None
+        return TrainResult(run_dir, state.global_step, completed, state.episodes)
+    finally:
+        if progress is not None:
+            progress.close()
+        if learner is not None and learner.logger is not None:
+            learner.logger.close()
+        _close_quietly(envs)
+
+
+def _build_learner(
+    config: TrainConfig, run_dir: Path, envs: Any, checkpoint: dict[str, Any] | None
+) -> Learner:
+    """The agent and optimiser, restored from ``checkpoint`` when resuming."""
     obs_shape = tuple(envs.single_observation_space.shape or ())
-    n_actions = int(envs.single_action_space.n)  # type: ignore[attr-defined]
-    agent = build_agent(config, obs_shape, n_actions, checkpoint.get("net") if checkpoint else None)
+    n_actions = int(envs.single_action_space.n)
+    net = checkpoint.get("net") if checkpoint else None
+    agent = build_agent(config, obs_shape, n_actions, net)
     optimizer = torch.optim.Adam(agent.parameters(), lr=config.learning_rate, eps=1e-5)
     if checkpoint:
         if (
             list(checkpoint["obs_shape"]) != list(obs_shape)
             or int(checkpoint["n_actions"]) != n_actions
         ):
-            envs.close()
-            from marl_ribppo.ppo.checkpoint import CheckpointError
-
             raise CheckpointError(
-                f"{run_dir / CHECKPOINT}: checkpoint was built for observations {checkpoint['obs_shape']} "
-                f"and {checkpoint['n_actions']} actions, the environment gives {list(obs_shape)} and {n_actions}"
+                f"{run_dir / CHECKPOINT}: checkpoint was built for observations "
+                f"{checkpoint['obs_shape']} and {checkpoint['n_actions']} actions, the "
+                f"environment gives {list(obs_shape)} and {n_actions}"
             )
         agent.load_state_dict(checkpoint["model"])
         optimizer.load_state_dict(checkpoint["optimizer"])
         torch.set_rng_state(checkpoint["torch_rng"])
+    return Learner(config, run_dir, envs, agent, optimizer, obs_shape, n_actions)
 
-    logger = MetricsLogger(run_dir)
-    progress = Progress(config.total_steps, start=global_step)
-    recent: deque[dict[str, float]] = deque(maxlen=EPISODE_WINDOW)
-    episodes = int(checkpoint.get("episodes", 0)) if checkpoint else 0
-    n, t_max = config.num_envs, config.num_steps
 
-    obs = torch.zeros((t_max, n, *obs_shape))
-    actions = torch.zeros((t_max, n), dtype=torch.long)
-    logprobs = torch.zeros((t_max, n))
-    rewards = torch.zeros((t_max, n))
-    dones = torch.zeros((t_max, n))
-    values = torch.zeros((t_max, n))
-    masks = torch.ones((t_max, n, n_actions), dtype=torch.bool)
+def _start(learner: Learner, checkpoint: dict[str, Any] | None, env_seed: int) -> LoopState:
+    """The loop's state at the first update: the counters, and the envs' first observation."""
+    obs, infos = learner.envs.reset(seed=env_seed)
+    update = int(checkpoint["update"]) if checkpoint else 0
+    return LoopState(
+        next_obs=torch.as_tensor(obs, dtype=torch.float32),
+        next_mask=action_masks(infos, learner.config.num_envs, learner.n_actions),
+        next_done=torch.zeros(learner.config.num_envs),
+        global_step=int(checkpoint["global_step"]) if checkpoint else 0,
+        update=update,
+        episodes=int(checkpoint.get("episodes", 0)) if checkpoint else 0,
+        recent=deque(maxlen=EPISODE_WINDOW),
+    )
 
-    def save(update: int, step: int) -> None:
-        save_checkpoint(
-            run_dir / CHECKPOINT,
-            {
-                "algo": config.algo,
-                "model": agent.state_dict(),
-                "optimizer": optimizer.state_dict(),
-                "global_step": step,
-                "update": update,
-                "episodes": episodes,
-                "obs_shape": list(obs_shape),
-                "n_actions": n_actions,
-                "net": to_mapping(agent.config),
-                "config": config.to_dict(),
-                "torch_rng": torch.get_rng_state(),
-            },
+
+def _anneal(learner: Learner, global_step: int) -> float:
+    """Set and return this update's learning rate.
+
+    Annealed by the share of the budget spent, so a resumed run with a larger
+    ``--total-steps`` continues the schedule smoothly.
+    """
+    config = learner.config
+    lr = config.learning_rate
+    if config.anneal_lr:
+        lr *= 1.0 - global_step / config.total_steps
+    for group in learner.optimizer.param_groups:
+        group["lr"] = lr
+    return lr
+
+
+def collect_rollout(learner: Learner, rollout: Rollout, state: LoopState, steps: int) -> None:
+    """Step the envs ``steps`` times with the current policy, filling ``rollout``."""
+    n = learner.config.num_envs
+    for step in range(steps):
+        state.global_step += n
+        rollout.obs[step] = state.next_obs
+        rollout.dones[step] = state.next_done
+        if state.next_mask is not None:
+            rollout.masks[step] = state.next_mask
+        with torch.no_grad():
+            action, logprob, _, value = learner.agent.get_action_and_value(
+                state.next_obs, mask=state.next_mask
+            )
+        rollout.actions[step] = action
+        rollout.logprobs[step] = logprob
+        rollout.values[step] = value.flatten()
+        obs, reward, terminated, truncated, infos = learner.envs.step(action.numpy())
+        state.next_obs = torch.as_tensor(obs, dtype=torch.float32)
+        state.next_done = torch.as_tensor(np.logical_or(terminated, truncated), dtype=torch.float32)
+        rollout.rewards[step] = torch.as_tensor(reward, dtype=torch.float32)
+        state.next_mask = action_masks(infos, n, learner.n_actions)
+        for record in episode_records(infos):
+            state.episodes += 1
+            state.recent.append(record)
+            assert learner.logger is not None
+            learner.logger.log_episode(state.global_step, record)
+
+
+def advantages(
+    learner: Learner, rollout: Rollout, state: LoopState, steps: int
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """GAE advantages and returns of the rollout, bootstrapped from the next observation."""
+    config = learner.config
+    with torch.no_grad():
+        next_value = learner.agent.get_value(state.next_obs, mask=state.next_mask).flatten()
+        return compute_gae(
+            rollout.rewards[:steps],
+            rollout.values[:steps],
+            rollout.dones[:steps],
+            next_value,
+            state.next_done,
+            config.gamma,
+            config.gae_lambda,
         )
-        logger.flush()
 
-    next_obs_np, infos = envs.reset(seed=config.seed * 10_007 + start_update)
-    next_obs = torch.as_tensor(next_obs_np, dtype=torch.float32)
-    next_mask = action_masks(infos, n, n_actions)
-    next_done = torch.zeros(n)
-    completed_update, completed_step = start_update - 1, global_step
+
+def update_policy(
+    learner: Learner,
+    rollout: Rollout,
+    adv: torch.Tensor,
+    returns: torch.Tensor,
+    steps: int,
+    update: int,
+) -> tuple[PPOLoss, float]:
+    """``update_epochs`` epochs of minibatch PPO updates; the last loss and the clip fraction."""
+    config, agent = learner.config, learner.agent
+    b_obs = rollout.obs[:steps].reshape((-1, *learner.obs_shape))
+    b_actions = rollout.actions[:steps].reshape(-1)
+    b_logprobs = rollout.logprobs[:steps].reshape(-1)
+    b_advantages = adv.reshape(-1)
+    b_returns = returns.reshape(-1)
+    b_values = rollout.values[:steps].reshape(-1)
+    masked = learner.config.variant.shield
+    b_masks = rollout.masks[:steps].reshape(-1, learner.n_actions) if masked else None
+    batch = b_obs.shape[0]
+    minibatch = max(1, batch // config.num_minibatches)
+    order = np.arange(batch)
+    clipfracs: list[float] = []
+    # Minibatch order from a generator keyed by (seed, update): resumable as it is.
+    shuffler = np.random.default_rng([config.seed, update])
+    loss: PPOLoss | None = None
+    for _epoch in range(config.update_epochs):
+        shuffler.shuffle(order)
+        for start in range(0, batch, minibatch):
+            idx = torch.as_tensor(order[start : start + minibatch])
+            mb_mask = b_masks[idx] if b_masks is not None else None
+            _, new_logprob, entropy, new_value = agent.get_action_and_value(
+                b_obs[idx], b_actions[idx], mask=mb_mask
+            )
+            loss = ppo_loss(
+                new_logprob,
+                b_logprobs[idx],
+                b_advantages[idx],
+                new_value.flatten(),
+                b_values[idx],
+                b_returns[idx],
+                entropy,
+                config.clip_coef,
+                config.vf_coef,
+                config.ent_coef,
+                clip_vloss=config.clip_vloss,
+                norm_adv=config.norm_adv,
+            )
+            learner.optimizer.zero_grad()
+            loss.total.backward()
+            torch.nn.utils.clip_grad_norm_(agent.parameters(), config.max_grad_norm)
+            learner.optimizer.step()
+            clipfracs.append(float(loss.clipfrac))
+        if config.target_kl > 0 and loss is not None and float(loss.approx_kl) > config.target_kl:
+            break
+    assert loss is not None
+    return loss, float(np.mean(clipfracs))
+
+
+def log_update(
+    learner: Learner,
+    rollout: Rollout,
+    returns: torch.Tensor,
+    state: LoopState,
+    loss: PPOLoss,
+    clipfrac: float,
+    lr: float,
+    steps: int,
+    started: float,
+) -> None:
+    """CleanRL's charts and losses of one update."""
+    y_pred = rollout.values[:steps].reshape(-1).numpy()
+    y_true = returns.reshape(-1).numpy()
+    var_y = float(np.var(y_true))
+    explained = math.nan if var_y == 0 else 1.0 - float(np.var(y_true - y_pred)) / var_y
+    _, collision_rate = _window(state)
+    elapsed = max(time.perf_counter() - started, 1e-9)
+    values = {
+        "charts/learning_rate": lr,
+        "charts/SPS": steps * learner.config.num_envs / elapsed,
+        "losses/policy_loss": loss.policy.item(),
+        "losses/value_loss": loss.value.item(),
+        "losses/entropy": loss.entropy.item(),
+        "losses/approx_kl": float(loss.approx_kl),
+        "losses/clipfrac": clipfrac,
+    }
+    if not math.isnan(explained):
+        values["losses/explained_variance"] = explained
+    if collision_rate is not None:
+        values["safety/collision_rate"] = collision_rate
+    assert learner.logger is not None
+    learner.logger.log_many(state.global_step, values)
+
+
+def _window(state: LoopState) -> tuple[float | None, float | None]:
+    """Mean raw return and collision rate of the recent episodes (None before the first)."""
+    if not state.recent:
+        return None, None
+    returns = [r["return_raw"] for r in state.recent]
+    collisions = [r["collision"] for r in state.recent]
+    return float(np.mean(returns)), float(np.mean(collisions))
+
+
+def _close_quietly(envs: Any) -> None:
     try:
-        update = start_update - 1
-        # Until the budget is spent; a fresh run always makes at least one update.
-        while global_step < config.total_steps or update == 0:
-            update += 1
-            started = time.perf_counter()
-            # A budget that ends inside this rollout shortens it (at least one step).
-            steps = max(1, min(t_max, math.ceil((config.total_steps - global_step) / n)))
-            # Annealed by the share of the budget spent, so a resumed run with a larger
-            # --total-steps continues the schedule smoothly.
-            lr = (
-                config.learning_rate * (1.0 - global_step / config.total_steps)
-                if config.anneal_lr
-                else config.learning_rate
-            )
-            for group in optimizer.param_groups:
-                group["lr"] = lr
-
-            # ---- rollout
-            for step in range(steps):
-                global_step += n
-                obs[step] = next_obs
-                dones[step] = next_done
-                if next_mask is not None:
-                    masks[step] = next_mask
-                with torch.no_grad():
-                    action, logprob, _, value = agent.get_action_and_value(next_obs, mask=next_mask)
-                actions[step] = action
-                logprobs[step] = logprob
-                values[step] = value.flatten()
-                next_obs_np, reward, terminated, truncated, infos = envs.step(action.numpy())
-                next_obs = torch.as_tensor(next_obs_np, dtype=torch.float32)
-                next_done = torch.as_tensor(
-                    np.logical_or(terminated, truncated), dtype=torch.float32
-                )
-                rewards[step] = torch.as_tensor(reward, dtype=torch.float32)
-                next_mask = action_masks(infos, n, n_actions)
-                for record in episode_records(infos):
-                    episodes += 1
-                    recent.append(record)
-                    logger.log_episode(global_step, record)
-
-            # ---- advantages
-            with torch.no_grad():
-                next_value = agent.get_value(next_obs, mask=next_mask).flatten()
-                advantages, returns = compute_gae(
-                    rewards[:steps],
-                    values[:steps],
-                    dones[:steps],
-                    next_value,
-                    next_done,
-                    config.gamma,
-                    config.gae_lambda,
-                )
-
-            # ---- update
-            b_obs = obs[:steps].reshape((-1, *obs_shape))
-            b_actions = actions[:steps].reshape(-1)
-            b_logprobs = logprobs[:steps].reshape(-1)
-            b_advantages = advantages.reshape(-1)
-            b_returns = returns.reshape(-1)
-            b_values = values[:steps].reshape(-1)
-            b_masks = masks[:steps].reshape(-1, n_actions) if next_mask is not None else None
-            batch = b_obs.shape[0]
-            minibatch = max(1, batch // config.num_minibatches)
-            order = np.arange(batch)
-            clipfracs: list[float] = []
-            # Minibatch order from a generator keyed by (seed, update): resumable as it is.
-            shuffler = np.random.default_rng([config.seed, update])
-            for _epoch in range(config.update_epochs):
-                shuffler.shuffle(order)
-                for start in range(0, batch, minibatch):
-                    idx = torch.as_tensor(order[start : start + minibatch])
-                    mb_mask = b_masks[idx] if b_masks is not None else None
-                    _, new_logprob, entropy, new_value = agent.get_action_and_value(
-                        b_obs[idx], b_actions[idx], mask=mb_mask
-                    )
-                    loss = ppo_loss(
-                        new_logprob,
-                        b_logprobs[idx],
-                        b_advantages[idx],
-                        new_value.flatten(),
-                        b_values[idx],
-                        b_returns[idx],
-                        entropy,
-                        config.clip_coef,
-                        config.vf_coef,
-                        config.ent_coef,
-                        clip_vloss=config.clip_vloss,
-                        norm_adv=config.norm_adv,
-                    )
-                    optimizer.zero_grad()
-                    loss.total.backward()
-                    torch.nn.utils.clip_grad_norm_(agent.parameters(), config.max_grad_norm)
-                    optimizer.step()
-                    clipfracs.append(float(loss.clipfrac))
-                if config.target_kl > 0 and float(loss.approx_kl) > config.target_kl:
-                    break
-
-            y_pred, y_true = b_values.numpy(), b_returns.numpy()
-            var_y = float(np.var(y_true))
-            explained = float("nan") if var_y == 0 else 1.0 - float(np.var(y_true - y_pred)) / var_y
-            window_collisions = [r["collision"] for r in recent]
-            logger.log_many(
-                global_step,
-                {
-                    "charts/learning_rate": lr,
-                    "charts/SPS": steps * n / max(time.perf_counter() - started, 1e-9),
-                    "losses/policy_loss": loss.policy.item(),
-                    "losses/value_loss": loss.value.item(),
-                    "losses/entropy": loss.entropy.item(),
-                    "losses/approx_kl": float(loss.approx_kl),
-                    "losses/clipfrac": float(np.mean(clipfracs)),
-                    **({} if math.isnan(explained) else {"losses/explained_variance": explained}),
-                    **(
-                        {"safety/collision_rate": float(np.mean(window_collisions))}
-                        if recent
-                        else {}
-                    ),
-                },
-            )
-            progress.update(
-                global_step,
-                float(np.mean([r["return_raw"] for r in recent])) if recent else None,
-                float(np.mean(window_collisions)) if recent else None,
-            )
-            completed_update, completed_step = update, global_step
-            if update % config.checkpoint_every == 0 or global_step >= config.total_steps:
-                save(update, global_step)
-    except KeyboardInterrupt:
-        # The interrupted rollout is dropped: resume restarts from the last whole update.
-        save(completed_update, completed_step)
-        progress.close()
-        logger.close()
-        try:
-            envs.close()
-        except Exception:  # workers may already have received the same Ctrl-C
-            pass
-        raise TrainingInterrupted(completed_step) from None
-    progress.close()
-    logger.close()
-    envs.close()
-    return TrainResult(run_dir, global_step, completed_update, episodes)
+        envs.close()
+    except Exception:  # workers may already have received the same Ctrl-C
+        pass

@@ -44,19 +44,16 @@ product. See ``docs/risk_field.md`` for the choice of defaults.
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from marl_ribppo.config import check_bounds, param
 from marl_ribppo.selection import DEFAULT_SELECTION, SelectionParams, select_surrounding
 from marl_ribppo.state import TrafficState
 
 FloatArray = NDArray[np.float64]
-
-_POSITIVE = ("eps_obs", "eps_hdv", "xi_x", "xi_y", "xi_v0", "rho", "lam", "vehicle_length")
-_NON_NEGATIVE = ("sigma", "k_v", "w_s", "w_d")
 
 
 @dataclass(frozen=True)
@@ -71,47 +68,33 @@ class RiskParams:
     distances from about 9 m (equal speeds) to about 29 m (closing at 10 m/s).
     """
 
-    eps_obs: float = 1.0
+    eps_obs: float = param(1.0, lo=0.0, lo_open=True, unit="risk")
     """Peak of the static field, ``varepsilon_obs`` [risk units]: R_s at dx = dy = 0."""
-    eps_hdv: float = 1.0
+    eps_hdv: float = param(1.0, lo=0.0, lo_open=True, unit="risk")
     """Peak of the dynamic field, ``varepsilon_HDV`` [risk units], before the sigmoid."""
-    xi_x: float = 10.0
+    xi_x: float = param(10.0, lo=0.0, lo_open=True, unit="m")
     """Longitudinal reach of the static field [m]: R_s falls to eps_obs/e at |dx| = xi_x."""
-    xi_y: float = 2.5
+    xi_y: float = param(2.5, lo=0.0, lo_open=True, unit="m")
     """Lateral reach of both fields [m]: they fall by a factor e at |dy| = xi_y."""
-    xi_v0: float = 10.0
+    xi_v0: float = param(10.0, lo=0.0, lo_open=True, unit="m")
     """Longitudinal reach of the dynamic field at zero speed difference [m]."""
-    k_v: float = 1.0
+    k_v: float = param(1.0, lo=0.0, unit="s")
     """Growth of the dynamic reach with |dv| [s]: xi_v = xi_v0 + k_v |dv| (0: the paper's)."""
-    rho: float = 1.0
+    rho: float = param(1.0, lo=0.0, lo_open=True)
     """Shape exponent of the static field [-]: 1 is Gaussian, larger is flatter-topped."""
-    lam: float = 1.0
+    lam: float = param(1.0, lo=0.0, lo_open=True)
     """Shape exponent of the dynamic field, the paper's lambda [-] (not GAE's lambda)."""
-    sigma: float = 0.5
+    sigma: float = param(0.5, lo=0.0)
     """Weight of the vehicle length in the sigmoid's shift [-]: midpoint at dx = sigma l v_rel."""
-    vehicle_length: float = 5.0
+    vehicle_length: float = param(5.0, lo=0.0, lo_open=True, unit="m")
     """Vehicle length l in the sigmoid's shift [m] (highway-env's default car length)."""
-    w_s: float = 1.0
+    w_s: float = param(1.0, lo=0.0)
     """Weight of the static field in the hybrid field and in Eq. (15) [-]."""
-    w_d: float = 1.0
+    w_d: float = param(1.0, lo=0.0)
     """Weight of the dynamic field in the hybrid field and in Eq. (15) [-]."""
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            name = f.name
-            raw = getattr(self, name)
-            if isinstance(raw, bool) or not isinstance(raw, int | float | np.floating | np.integer):
-                raise ValueError(
-                    f"RiskParams.{name} must be a real number, got {raw!r} ({type(raw).__name__})"
-                )
-            value = float(raw)
-            if name in _POSITIVE:
-                ok, allowed = math.isfinite(value) and value > 0, "a finite number > 0"
-            else:
-                ok, allowed = math.isfinite(value) and value >= 0, "a finite number >= 0"
-            if not ok:
-                raise ValueError(f"RiskParams.{name} must be {allowed}, got {raw!r}")
-            object.__setattr__(self, name, value)
+        check_bounds(self, "RiskParams")
 
     @property
     def peak(self) -> float:

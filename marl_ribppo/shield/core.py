@@ -161,7 +161,7 @@ class ShieldParams:
     """Number N of sample points along the lane change (Eq. (15))."""
     prediction: str = param("constant_velocity", choices=PREDICTIONS)
     """How HDVs are predicted: constant velocity, or constant acceleration (TrafficState.ax)."""
-    r_safe: float = param(2.5, lo=0.0, unit="risk")
+    r_safe: float = param(2.5, lo=0.0, unit="risk", allow_inf=True)
     """Threshold R_safe of Eq. (16) on R_total (inf disables the risk check)."""
     risk: RiskParams = param(default_factory=RiskParams)
     """The risk fields (weights w_s and w_d included) summed in Eq. (15)."""
@@ -183,18 +183,7 @@ class ShieldParams:
     """RSS rule: largest braking the front car may apply [m/s^2]."""
 
     def __post_init__(self) -> None:
-        for name in _REAL_FIELDS:
-            _require_real(self, name)
-        if isinstance(self.n_samples, bool) or not isinstance(self.n_samples, int | np.integer):
-            raise ConfigError(f"ShieldParams.n_samples: must be an integer, got {self.n_samples!r}")
-        object.__setattr__(self, "n_samples", int(self.n_samples))
-        if not isinstance(self.risk, RiskParams):
-            raise ConfigError(f"ShieldParams.risk: must be a RiskParams, got {self.risk!r}")
-        if not isinstance(self.selection, SelectionParams):
-            raise ConfigError(
-                f"ShieldParams.selection: must be a SelectionParams, got {self.selection!r}"
-            )
-        check_bounds(self)
+        check_bounds(self, "ShieldParams")
         if self.rss_brake_max < self.rss_brake_min:
             raise ConfigError(
                 f"ShieldParams.rss_brake_max: must be >= rss_brake_min ({self.rss_brake_min}), "
@@ -221,25 +210,6 @@ class ShieldParams:
             self.rss_brake_min,
             self.rss_brake_max,
         )
-
-
-_REAL_FIELDS = (
-    "duration",
-    "r_safe",
-    "min_gap",
-    "time_headway",
-    "response_time",
-    "rss_accel_max",
-    "rss_brake_min",
-    "rss_brake_max",
-)
-
-
-def _require_real(obj: ShieldParams, name: str) -> None:
-    value = getattr(obj, name)
-    if isinstance(value, bool) or not isinstance(value, int | float | np.floating | np.integer):
-        raise ConfigError(f"ShieldParams.{name}: must be a number, got {value!r}")
-    object.__setattr__(obj, name, float(value))
 
 
 @dataclass(frozen=True, slots=True)
@@ -654,8 +624,6 @@ class _Layout(NamedTuple):
     """Rows of lane_col checked for lane keeping: the own lane and the lane under way."""
     adjacent: list[int]
     """Rows of the ego's adjacent lanes that exist (the selection rule's lanes)."""
-    adjacent_span: tuple[int, int]
-    """The same rows as a slice (they are consecutive)."""
     lat_end: FloatArray
     """Centre of the target lane times the smooth-step s(u_i), left then right, (2N, 1)."""
     target_rows: tuple[int, int]
@@ -686,7 +654,6 @@ def _make_layout(
         keep_col=keep_col,
         keep_rows=tuple(row[ln] for ln in keep_lanes),
         adjacent=adjacent,
-        adjacent_span=(min(adjacent, default=0), max(adjacent, default=-1) + 1),
         lat_end=np.concatenate(((base - 1) * lane_width * step, (base + 1) * lane_width * step))[
             :, None
         ],

@@ -7,7 +7,7 @@ from pettingzoo.test import parallel_api_test
 
 import marl_ribppo
 from marl_ribppo import parallel_env
-from marl_ribppo.env.raster import rasterize
+from marl_ribppo.observations.raster import rasterize
 from marl_ribppo.risk import ego_risk, hybrid_risk
 
 

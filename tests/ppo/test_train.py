@@ -290,7 +290,7 @@ def test_a_trained_run_drives_an_hdv_from_its_own_seat(tmp_path, algo):
         env.step({"ego_0": 1})
     assert applied == expected and len(applied) == 6
     assert env._backend.vehicles[1].mode == "track"  # driven by meta-actions, not IDM
-    with pytest.raises(ConfigError, match="not a run directory"):
+    with pytest.raises(ConfigError, match="params.run: run directory .* not found"):
         parallel_env("normal", hdv=[{**hdv, "params": {"run": str(tmp_path / "missing")}}])
 
 

@@ -8,6 +8,8 @@ import warnings
 
 import numpy as np
 import pytest
+
+from marl_ribppo.config import ConfigError
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
@@ -376,6 +378,8 @@ def test_risk_map_rejects_non_1d_axes() -> None:
 
 # --- parameter validation -----------------------------------------------------------------
 
+INF = float("inf")
+
 POSITIVE = ["eps_obs", "eps_hdv", "xi_x", "xi_y", "xi_v0", "rho", "lam", "vehicle_length"]
 NON_NEGATIVE = ["sigma", "k_v", "w_s", "w_d"]
 
@@ -383,21 +387,23 @@ NON_NEGATIVE = ["sigma", "k_v", "w_s", "w_d"]
 @pytest.mark.parametrize("name", POSITIVE)
 @pytest.mark.parametrize("bad", [0.0, -1.0, float("nan"), float("inf")])
 def test_positive_fields_are_checked(name: str, bad: float) -> None:
-    with pytest.raises(ValueError, match=rf"RiskParams\.{name} must be a finite number > 0"):
+    message = "must be a finite number" if bad != bad or bad in (INF, -INF) else "must be > 0.0"
+    with pytest.raises(ConfigError, match=rf"RiskParams\.{name}: {message}"):
         RiskParams(**{name: bad})
 
 
 @pytest.mark.parametrize("name", NON_NEGATIVE)
 @pytest.mark.parametrize("bad", [-0.1, float("nan"), float("-inf")])
 def test_non_negative_fields_are_checked(name: str, bad: float) -> None:
-    with pytest.raises(ValueError, match=rf"RiskParams\.{name} must be a finite number >= 0"):
+    message = "must be a finite number" if bad != bad or bad in (INF, -INF) else "must be >= 0.0"
+    with pytest.raises(ConfigError, match=rf"RiskParams\.{name}: {message}"):
         RiskParams(**{name: bad})
 
 
 def test_non_numbers_are_rejected() -> None:
-    with pytest.raises(ValueError, match=r"RiskParams\.xi_x must be a real number"):
+    with pytest.raises(ConfigError, match=r"RiskParams\.xi_x: must be a number, got str '10'"):
         RiskParams(xi_x="10")  # type: ignore[arg-type]
-    with pytest.raises(ValueError, match=r"RiskParams\.w_s must be a real number"):
+    with pytest.raises(ConfigError, match=r"RiskParams\.w_s: must be a number, got bool True"):
         RiskParams(w_s=True)
 
 

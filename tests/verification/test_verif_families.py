@@ -6,8 +6,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from marl_ribppo import Action, parallel_env
+from marl_ribppo import hdv as policies
 from marl_ribppo.config import ConfigError
-from marl_ribppo.env import policies
 from marl_ribppo.scenario import load_scenario
 from verification.evaluate import build_scenario
 from verification.families import FAMILIES, get_family, longitudinal_families

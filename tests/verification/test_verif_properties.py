@@ -19,7 +19,7 @@ from hypothesis.stateful import RuleBasedStateMachine, initialize, invariant, pr
 
 from marl_ribppo import Action, TrafficState
 from marl_ribppo.env.parallel import SHIELD_REASONS, HighwayParallelEnv
-from marl_ribppo.env.policies import make_policy
+from marl_ribppo.hdv import make_policy
 from marl_ribppo.shield import SafetyShield, ShieldParams
 from verification.ego import greedy_action
 from verification.evaluate import build_scenario, ego_target_lane

@@ -6,13 +6,13 @@ from pathlib import Path
 
 import pytest
 
-from marl_ribppo.shield import SafetyShield, ShieldParams, ShieldReason
-from marl_ribppo.shield.calibration import (
+from marl_ribppo.calibration import (
     lane_change_risk_curve,
     lane_change_scene,
     measure_lane_change,
     veto_rates,
 )
+from marl_ribppo.shield import SafetyShield, ShieldParams, ShieldReason
 from marl_ribppo.shield.plot import fig7_scene, plot_shield
 
 

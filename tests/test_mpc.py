@@ -1,4 +1,4 @@
-"""Tests of the ego's longitudinal MPC (`marl_ribppo.env.mpc`).
+"""Tests of the ego's longitudinal MPC (`marl_ribppo.mpc`).
 
 Every behavioural test runs on both solve paths: the fast path (OSQP called directly on
 cvxpy's compiled data) and the reference path (cvxpy on every solve). The agreement of the
@@ -18,8 +18,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from marl_ribppo.env import mpc as mpc_module
-from marl_ribppo.env.mpc import FALLBACK_TAU, LongitudinalMPC, MPCParams, MPCResult
+from marl_ribppo.mpc import FALLBACK_TAU, LongitudinalMPC, MPCParams, MPCResult
+from marl_ribppo.mpc import params as mpc_module
 
 P = MPCParams()
 TOL = 1e-6

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from marl_ribppo import Action, parallel_env
+from marl_ribppo import hdv as policies
 from marl_ribppo.config import ConfigError
-from marl_ribppo.env import policies
-from marl_ribppo.env.policies import (
+from marl_ribppo.hdv import (
     Control,
     FollowIDM,
     HDVPolicy,
@@ -16,6 +16,7 @@ from marl_ribppo.env.policies import (
     parse_replay_entry,
     register_policy,
 )
+from marl_ribppo.hdv import base as hdv_base
 
 IDLE = int(Action.IDLE)
 
@@ -222,4 +223,4 @@ def test_a_new_policy_is_one_class():
         states = trace(env, 6.0)
         assert {int(s.lane[1]) for s in states} >= {0, 1}
     finally:
-        policies._REGISTRY.pop("test_weave")
+        hdv_base._REGISTRY.pop("test_weave")

@@ -1,11 +1,11 @@
-"""Tests of the top-down rasteriser (`marl_ribppo.env.raster`)."""
+"""Tests of the top-down rasteriser (`marl_ribppo.observations.raster`)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from marl_ribppo.env.raster import (
+from marl_ribppo.observations.raster import (
     CHANNELS,
     MARKING_VALUE,
     ROAD_VALUE,
@@ -182,17 +182,17 @@ def test_frame_stack_errors() -> None:
 @pytest.mark.parametrize(
     ("changes", "message"),
     [
-        ({"ahead": 0.0}, r"RasterConfig\.ahead must be a finite number > 0"),
-        ({"behind": -1.0}, r"RasterConfig\.behind must be a finite number >= 0"),
+        ({"ahead": 0.0}, r"RasterConfig\.ahead: must be in \(0.0, 1000.0\] m, got 0.0"),
+        ({"behind": -1.0}, r"RasterConfig\.behind: must be in \[0.0, 1000.0\] m, got -1.0"),
         ({"lateral_margin": float("nan")}, r"RasterConfig\.lateral_margin"),
-        ({"res_x": 0.0}, r"RasterConfig\.res_x must be a finite number > 0"),
+        ({"res_x": 0.0}, r"RasterConfig\.res_x: must be in \(0.0, 100.0\] m, got 0.0"),
         ({"res_y": -0.5}, r"RasterConfig\.res_y"),
         ({"risk_scale": 0.0}, r"RasterConfig\.risk_scale"),
-        ({"res_x": 0.7}, r"RasterConfig\.ahead .* whole number of pixels"),
-        ({"channels": ()}, r"RasterConfig\.channels must be a non-empty subset"),
+        ({"res_x": 0.7}, r"RasterConfig\.ahead: .* whole number of pixels"),
+        ({"channels": ()}, r"RasterConfig\.channels: must be a non-empty subset"),
         ({"channels": ("road", "lidar")}, r"RasterConfig\.channels"),
         ({"channels": ("ego", "ego")}, r"repeated"),
-        ({"frame_stack": 0}, r"RasterConfig\.frame_stack must be an integer >= 1"),
+        ({"frame_stack": 0}, r"RasterConfig\.frame_stack: must be in \[1, 16\], got 0"),
         ({"frame_stack": 2.0}, r"RasterConfig\.frame_stack"),
     ],
 )

@@ -1,6 +1,4 @@
-"""Observations in numpy: the kinematics vector of any agent, and the ego's images.
-
-Kinematics: a flat float32 vector per agent.
+"""The kinematics observation: a flat float32 vector per agent, in numpy.
 
 For the observing vehicle (row r) and its K nearest other vehicles within the perception
 range (Euclidean distance between centres; ties broken by row), one row of six features
@@ -17,15 +15,34 @@ The flat layout keeps RLlib and other consumers that reject 2-D Box spaces worki
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from gymnasium import spaces
 
-from marl_ribppo.env.raster import FrameStack, RasterConfig, image_shape, rasterize
-from marl_ribppo.risk import RiskParams
-from marl_ribppo.scenario import ObservationConfig
+from marl_ribppo.config import check_bounds, param
 from marl_ribppo.state import TrafficState
 
 FEATURES = ("presence", "x", "y", "vx", "vy", "lane")
+
+
+@dataclass(frozen=True)
+class ObservationConfig:
+    """Kinematics observation (a flat float32 vector per agent)."""
+
+    vehicles_count: int = param(5, lo=1, hi=50)
+    """K: how many nearest other vehicles each agent observes."""
+    perception_range: float = param(150.0, lo=1.0, unit="m")
+    """Vehicles farther than this (Euclidean) are not observed [m]."""
+    x_scale: float = param(100.0, lo=1.0, lo_open=True, unit="m")
+    """Normalisation of longitudinal offsets [m]."""
+    v_scale: float = param(40.0, lo=1.0, unit="m/s")
+    """Normalisation of speeds [m/s]."""
+    hdv: str = param("kinematics", choices=("kinematics",))
+    """Observation of HDV agents."""
+
+    def __post_init__(self) -> None:
+        check_bounds(self, "observation")
 
 
 class KinematicsObservation:
@@ -68,32 +85,3 @@ class KinematicsObservation:
             out[1 : m + 1, 5] = (state.lane[order] - state.lane[row]) / self.lane_norm
         np.clip(out, -1.0, 1.0, out=out)
         return out.reshape(-1).astype(np.float32)
-
-
-class ImageObservation:
-    """The ego's top-down image (risk-attention or scene-only), with an optional frame stack.
-
-    Frames come from `marl_ribppo.env.raster.rasterize` (float32 in [0, 1], shape (C, H, W));
-    with ``frame_stack = k`` the observation is the last k frames, oldest first, shape
-    (k * C, H, W), filled with copies of the first frame after a reset.
-    """
-
-    def __init__(
-        self, raster: RasterConfig, risk: RiskParams, lane_count: int, lane_width: float
-    ) -> None:
-        self.raster = raster
-        self.risk = risk
-        self.shape = image_shape(raster, lane_count, lane_width)
-        self._stack = FrameStack(raster.frame_stack)
-
-    def space(self) -> spaces.Box:
-        return spaces.Box(low=0.0, high=1.0, shape=self.shape, dtype=np.float32)
-
-    def frame(self, state: TrafficState) -> np.ndarray:
-        return rasterize(state, self.raster, self.risk)
-
-    def reset(self, state: TrafficState) -> np.ndarray:
-        return self._stack.reset(self.frame(state))
-
-    def push(self, state: TrafficState) -> np.ndarray:
-        return self._stack.push(self.frame(state))

@@ -10,12 +10,15 @@ from types import SimpleNamespace
 from typing import Any
 
 import cvxpy as cp
+import warnings
+
 import numpy as np
 import osqp
 import pytest
 
-from marl_ribppo.env import mpc as mpc_module
-from marl_ribppo.env.mpc import FALLBACK_TAU, LongitudinalMPC, MPCParams
+from marl_ribppo.mpc import FALLBACK_TAU, LongitudinalMPC, MPCParams
+from marl_ribppo.mpc import fast as mpc_fast
+from marl_ribppo.mpc import params as mpc_module
 
 P = MPCParams()
 
@@ -122,6 +125,22 @@ def test_primal_map_matches_the_cvxpy_solution() -> None:
     np.testing.assert_allclose(x[direct.speed_index], variables["speed"].value, atol=1e-4)
 
 
+def test_the_fast_path_builds_on_the_installed_cvxpy() -> None:
+    """Fails loudly (naming what changed) where a cvxpy release breaks the internals the
+    fast path reads; the controller itself would only warn and fall back to cvxpy."""
+    mpc = LongitudinalMPC(fast=False)
+    try:
+        direct = mpc_fast.DirectQP(
+            mpc._problem, mpc._parameters, mpc._a, mpc._v, mpc._p_idle.copy()
+        )
+    except mpc_fast.FastPathUnavailable as exc:  # pragma: no cover - a cvxpy change
+        pytest.fail(f"the MPC fast path no longer builds on this cvxpy: {exc}")
+    assert direct.M.shape == (direct.base.size, mpc._p.size)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no "fast path disabled" warning either
+        assert LongitudinalMPC().fast
+
+
 def test_problem_parameters_hold_the_last_fast_solve() -> None:
     mpc = LongitudinalMPC()
     mpc.solve(21.0, 0.5, 50.0, 33.0, 12.0)
@@ -136,7 +155,7 @@ def test_problem_parameters_hold_the_last_fast_solve() -> None:
 def test_fast_path_is_disabled_when_the_matrices_depend_on_the_parameters(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    monkeypatch.setattr(mpc_module, "_same_matrix", lambda first, second: False)
+    monkeypatch.setattr(mpc_fast, "_same_matrix", lambda first, second: False)
     with pytest.warns(RuntimeWarning, match="fast path disabled"):
         mpc = LongitudinalMPC()
     assert not mpc.fast
@@ -245,7 +264,7 @@ def test_controller_pickles_as_its_construction_arguments():
     """Vector-env libraries pickle environments; the copy solves exactly like a fresh one."""
     import pickle
 
-    from marl_ribppo.env.mpc import LongitudinalMPC, MPCParams
+    from marl_ribppo.mpc import LongitudinalMPC, MPCParams
 
     mpc = LongitudinalMPC(MPCParams(horizon=8), front_gap_constraint=False)
     mpc.solve(20.0, 0.0, 25.0)

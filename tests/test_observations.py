@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from marl_ribppo import TrafficState
-from marl_ribppo.env.observations import KinematicsObservation
+from marl_ribppo.observations import KinematicsObservation
 from marl_ribppo.scenario import ObservationConfig
 
 

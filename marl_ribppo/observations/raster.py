@@ -40,6 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from marl_ribppo.config import ConfigError, check_bounds, param
 from marl_ribppo.risk.fields import DEFAULT_RISK, RiskParams, risk_map
 from marl_ribppo.selection import DEFAULT_SELECTION, SelectionParams
 from marl_ribppo.state import TrafficState
@@ -54,14 +55,16 @@ ROAD_VALUE = 0.5
 MARKING_VALUE = 1.0
 """Road channel value on lane markings and road edges."""
 
+MAX_FRAME_STACK = 16
+"""Most frames an image observation may stack."""
 _WHOLE = 1e-9  # tolerance when checking that a length is a whole number of pixels
 
 
 def _whole_pixels(name: str, length: float, res: float, res_name: str) -> int:
     count = length / res
     if abs(count - round(count)) > _WHOLE * max(1.0, count):
-        raise ValueError(
-            f"RasterConfig.{name} ({length} m) must be a whole number of pixels of "
+        raise ConfigError(
+            f"RasterConfig.{name}: ({length} m) must be a whole number of pixels of "
             f"{res_name} = {res} m; got {count:g} pixels"
         )
     return round(count)
@@ -71,21 +74,21 @@ def _whole_pixels(name: str, length: float, res: float, res_name: str) -> int:
 class RasterConfig:
     """Size, resolution and content of the top-down observation."""
 
-    ahead: float = 60.0
+    ahead: float = param(60.0, lo=0.0, lo_open=True, hi=1000.0, unit="m")
     """Road shown ahead of the ego's centre [m] (> 0, a whole number of res_x)."""
-    behind: float = 30.0
+    behind: float = param(30.0, lo=0.0, hi=1000.0, unit="m")
     """Road shown behind the ego's centre [m] (>= 0, a whole number of res_x)."""
-    lateral_margin: float = 2.0
+    lateral_margin: float = param(2.0, lo=0.0, hi=100.0, unit="m")
     """Shoulder shown beyond each outer road edge [m] (>= 0)."""
-    res_x: float = 1.0
+    res_x: float = param(1.0, lo=0.0, lo_open=True, hi=100.0, unit="m")
     """Longitudinal pixel size [m per column] (> 0)."""
-    res_y: float = 0.5
+    res_y: float = param(0.5, lo=0.0, lo_open=True, hi=100.0, unit="m")
     """Lateral pixel size [m per row] (> 0); 0.5 m gives 8 rows per 4 m lane."""
     channels: tuple[str, ...] = CHANNELS
     """Channels to draw, in order: a non-empty subset of "road", "ego", "hdv", "risk"."""
-    frame_stack: int = 1
+    frame_stack: int = param(1, lo=1, hi=MAX_FRAME_STACK)
     """Number of consecutive frames an observation stacks (>= 1), see `FrameStack`."""
-    risk_scale: float = 2.0
+    risk_scale: float = param(2.0, lo=0.0, lo_open=True, unit="risk")
     """Hybrid risk value drawn as 1.0 (> 0); the risk channel is clip(risk / risk_scale, 0, 1).
 
     The default is ``RiskParams().peak`` (w_s eps_obs + w_d eps_hdv with default
@@ -94,39 +97,19 @@ class RasterConfig:
     """
 
     def __post_init__(self) -> None:
-        checks = (
-            ("ahead", self.ahead, lambda v: v > 0, "> 0"),
-            ("behind", self.behind, lambda v: v >= 0, ">= 0"),
-            ("lateral_margin", self.lateral_margin, lambda v: v >= 0, ">= 0"),
-            ("res_x", self.res_x, lambda v: v > 0, "> 0"),
-            ("res_y", self.res_y, lambda v: v > 0, "> 0"),
-            ("risk_scale", self.risk_scale, lambda v: v > 0, "> 0"),
-        )
-        for name, raw, ok, allowed in checks:
-            if isinstance(raw, bool) or not isinstance(raw, int | float | np.integer | np.floating):
-                raise ValueError(f"RasterConfig.{name} must be a real number, got {raw!r}")
-            value = float(raw)
-            if not (math.isfinite(value) and ok(value)):
-                raise ValueError(
-                    f"RasterConfig.{name} must be a finite number {allowed}, got {raw!r}"
-                )
-            object.__setattr__(self, name, value)
+        channels = (self.channels,) if isinstance(self.channels, str) else self.channels
+        object.__setattr__(self, "channels", channels)
+        check_bounds(self, "RasterConfig")
         _whole_pixels("ahead", self.ahead, self.res_x, "res_x")
         _whole_pixels("behind", self.behind, self.res_x, "res_x")
-        channels = (self.channels,) if isinstance(self.channels, str) else tuple(self.channels)
-        unknown = [c for c in channels if c not in CHANNELS]
-        if not channels or unknown:
-            raise ValueError(
-                f"RasterConfig.channels must be a non-empty subset of {CHANNELS}, "
+        unknown = [c for c in self.channels if c not in CHANNELS]
+        if not self.channels or unknown:
+            raise ConfigError(
+                f"RasterConfig.channels: must be a non-empty subset of {CHANNELS}, "
                 f"got {self.channels!r}"
             )
-        if len(set(channels)) != len(channels):
-            raise ValueError(f"RasterConfig.channels has a repeated name: {channels!r}")
-        object.__setattr__(self, "channels", channels)
-        fs = self.frame_stack
-        if isinstance(fs, bool) or not isinstance(fs, int | np.integer) or fs < 1:
-            raise ValueError(f"RasterConfig.frame_stack must be an integer >= 1, got {fs!r}")
-        object.__setattr__(self, "frame_stack", int(fs))
+        if len(set(self.channels)) != len(self.channels):
+            raise ConfigError(f"RasterConfig.channels: a name is repeated: {self.channels!r}")
 
     @property
     def ego_column(self) -> int:
