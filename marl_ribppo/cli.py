@@ -11,7 +11,6 @@ import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
 
 
 def _add_simulate(sub: argparse._SubParsersAction) -> None:
@@ -67,96 +66,22 @@ def _positive(name: str, value: int) -> None:
 
 def cmd_simulate(args: argparse.Namespace) -> int:
     _positive("--episodes", args.episodes)
-    import numpy as np
+    from marl_ribppo.simulate import format_simulate_table, simulate, write_outputs
 
-    from marl_ribppo.actions import Action
-    from marl_ribppo.env.parallel import EGO, HighwayParallelEnv
-
-    overrides: dict[str, Any] = {}
-    if args.shield is not None:
-        overrides = {
-            "shield": {"mode": args.shield},
-            "ego": {"front_gap_constraint": args.shield != "off"},
-        }
-    env = HighwayParallelEnv(
+    result = simulate(
         args.scenario,
+        episodes=args.episodes,
+        seed=args.seed,
+        ego=args.ego,
         hdv_policy=args.hdv_policy,
         max_cycles=args.max_cycles,
-        render_mode="rgb_array" if args.gif else None,
-        **overrides,
+        shield=args.shield,
+        record=args.gif is not None,
     )
-    rows: list[dict[str, Any]] = []
-    frames: list[Any] = []
-    header = (
-        f"{'episode':>7} {'seed':>5} {'steps':>5} {'time_s':>6} {'distance_m':>10} {'mean_speed':>10} "
-        f"{'collisions':>10} {'lane_changes':>12} {'risky_s':>7} {'risky_frac':>10} {'shield':>6} {'goal':>5}"
-    )
-    print(
-        f"scenario {env.config.name}: {len(env.config.hdv)} HDVs, agents {env.possible_agents}, ego {args.ego}"
-    )
-    print(header)
-    for k in range(args.episodes):
-        seed = args.seed + k
-        rng = np.random.default_rng(seed)
-        env.reset(seed=seed)
-        record = args.gif is not None and k == 0
-        if record:
-            frames.append(env.render())
-        while env.agents:
-            actions: dict[str, Any] = {}
-            for agent in env.agents:
-                if agent == EGO and args.ego == "idle" and not env.is_continuous(EGO):
-                    actions[agent] = int(Action.IDLE)
-                elif agent == EGO and args.ego == "idle":
-                    actions[agent] = np.zeros(2, dtype=np.float32)
-                else:
-                    space = env.action_space(agent)
-                    if hasattr(space, "n"):
-                        actions[agent] = int(rng.integers(space.n))
-                    else:
-                        actions[agent] = rng.uniform(-1, 1, size=2).astype(np.float32)
-            env.step(actions)
-            if record:
-                frames.append(env.render())
-        summary = env.episode_summary()
-        summary = {"episode": k, "seed": seed, **summary}
-        rows.append(summary)
-        print(
-            f"{k:>7} {seed:>5} {summary['steps']:>5} {summary['time_s']:>6.1f} {summary['distance_m']:>10.1f} "
-            f"{summary['mean_speed']:>10.2f} {summary['collisions']:>10} {summary['lane_changes']:>12} "
-            f"{summary['risky_time_s']:>7.1f} {summary['risky_time_fraction']:>10.3f} "
-            f"{summary['shield_interventions']:>6} {'yes' if summary['goal_reached'] else 'no':>5}"
-        )
-    n = len(rows)
-    mean = {
-        key: sum(float(r[key]) for r in rows) / n
-        for key in (
-            "distance_m",
-            "mean_speed",
-            "collisions",
-            "lane_changes",
-            "risky_time_s",
-            "risky_time_fraction",
-        )
-    }
-    print(
-        f"{'mean':>7} {'':>5} {'':>5} {'':>6} {mean['distance_m']:>10.1f} {mean['mean_speed']:>10.2f} "
-        f"{mean['collisions']:>10.2f} {mean['lane_changes']:>12.2f} {mean['risky_time_s']:>7.2f} "
-        f"{mean['risky_time_fraction']:>10.3f}"
-    )
-    if args.gif is not None:
-        import imageio.v2 as imageio
-
-        args.gif.parent.mkdir(parents=True, exist_ok=True)
-        imageio.mimsave(args.gif, frames, duration=1000 / env.metadata["render_fps"], loop=0)
-        print(f"wrote {args.gif} ({len(frames)} frames)")
-    if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(
-            json.dumps({"scenario": env.config.name, "episodes": rows, "mean": mean}, indent=2)
-        )
-        print(f"wrote {args.json}")
-    env.close()
+    print(format_simulate_table(result))
+    for path in write_outputs(result, args.gif, args.json):
+        extra = f" ({len(result.frames)} frames)" if path == args.gif else ""
+        print(f"wrote {path}{extra}")
     return 0
 
 
@@ -377,59 +302,30 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    import time as _time
-
-    from marl_ribppo.ppo.config import dump_toml, load_train_toml, resolve
+    from marl_ribppo.ppo.config import TrainConfig, load_train_toml, resolve
+    from marl_ribppo.ppo.runs import default_run_dir, resumed_config, train_run
+    from marl_ribppo.ppo.trainer import TrainingInterrupted
 
     if args.resume is not None:
         run_dir: Path = args.resume
-        from marl_ribppo.ppo.evaluate import load_run_config
-
-        saved = load_run_config(run_dir).to_dict()
-        given = {
-            k: v for k, v in vars(args).items() if v is not None and k in saved and saved[k] != v
-        }
-        allowed = {"total_steps", "checkpoint_every", "torch_threads"}
-        changed = sorted(set(given) - allowed)
-        if changed:
-            raise SystemExit(
-                f"marl-ribppo: error: --resume continues the saved config; these flags differ from it: {', '.join(changed)} "
-                f"(only {', '.join(sorted(allowed))} may change)"
-            )
-        config = resolve(args, saved)
-        resume = True
+        given = {k: v for k, v in vars(args).items() if v is not None}
+        changes = {k: given[k] for k in TrainConfig.__dataclass_fields__ if k in given}
+        config = resumed_config(run_dir, changes)
     else:
         base = load_train_toml(args.config) if args.config is not None else {}
         config = resolve(args, base)
-        stamp = _time.strftime("%Y%m%d-%H%M%S")
-        run_dir = (
-            args.out
-            or Path("runs") / f"{Path(config.scenario).stem}__{config.algo}__{config.seed}__{stamp}"
-        )
-        if (run_dir / "checkpoint.pt").exists() or (run_dir / "sb3_model.zip").exists():
-            raise SystemExit(
-                f"marl-ribppo: error: {run_dir} already holds a trained run; use --resume {run_dir} or another --out"
-            )
-        resume = False
-    # Validate the scenario (and the variant's overrides) before any worker starts.
-    from marl_ribppo.scenario import load_scenario
-
-    load_scenario(config.scenario, **config.env_overrides())
-    run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "config.toml").write_text(dump_toml(config.to_dict()))
-    print(
-        f"{'resuming' if resume else 'training'} {config.algo} on {config.scenario} for {config.total_steps} steps -> {run_dir}"
-    )
-    from marl_ribppo.ppo.trainer import TrainingInterrupted, train
-
+        run_dir = args.out or default_run_dir(config)
     try:
-        result = train(config, run_dir, resume=resume)
+        outcome = train_run(config, run_dir, resume=args.resume is not None)
     except TrainingInterrupted as exc:
         print(
-            f"interrupted at step {exc.global_step}; checkpoint saved; resume with: marl-ribppo train --resume {run_dir}"
+            f"interrupted at step {exc.global_step}; checkpoint saved; resume with: "
+            f"marl-ribppo train --resume {run_dir}"
         )
         return 130
-    print(f"done: {result.global_step} steps, {result.episodes} episodes, checkpoint in {run_dir}")
+    print(
+        f"done: {outcome.global_step} steps, {outcome.episodes} episodes, checkpoint in {run_dir}"
+    )
     return 0
 
 
@@ -495,29 +391,19 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
 def cmd_run(args: argparse.Namespace) -> int:
     _positive("--total-steps", args.total_steps)
     _positive("--episodes", args.episodes)
-    from marl_ribppo.ppo.report import write_report
+    from marl_ribppo.ppo.runs import main_job
+    from marl_ribppo.ppo.trainer import TrainingInterrupted
 
-    run_dir: Path = args.out
-    flags = ["train", "--algo", args.algo, "--scenario", args.scenario, "--seed", str(args.seed)]
-    if (run_dir / "checkpoint.pt").exists() or (run_dir / "sb3_model.zip").exists():
-        print(f"{run_dir} holds a run: resuming it up to {args.total_steps} steps")
-        flags = ["train", "--resume", str(run_dir)]
-    code = main(
-        [
-            *flags,
-            "--total-steps",
-            str(args.total_steps),
-            *(["--out", str(run_dir)] if "--resume" not in flags else []),
-        ]
-    )
-    if code != 0:
-        return code
-    from marl_ribppo.ppo.evaluate import evaluate, format_report, write_json
-
-    report = evaluate(run_dir, args.episodes, seed=10_000 + args.seed)
-    print(format_report(report))
-    write_json(report, run_dir / "eval.json")
-    path = write_report(run_dir, report)
+    try:
+        _, _, path = main_job(
+            args.algo, args.scenario, args.total_steps, args.seed, args.episodes, args.out
+        )
+    except TrainingInterrupted as exc:
+        print(
+            f"interrupted at step {exc.global_step}; checkpoint saved; run the same command "
+            "again to resume"
+        )
+        return 130
     print(f"wrote {path}")
     return 0
 

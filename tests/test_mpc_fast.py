@@ -6,12 +6,11 @@ The reference is the same controller solving through cvxpy (``fast=False``).
 from __future__ import annotations
 
 import math
+import warnings
 from types import SimpleNamespace
 from typing import Any
 
 import cvxpy as cp
-import warnings
-
 import numpy as np
 import osqp
 import pytest

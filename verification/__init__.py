@@ -27,8 +27,8 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
+    from marl_ribppo.egos import GreedyEgo, greedy_action, make_ego
     from verification.campaign import CampaignConfig, CampaignResult, run_campaign
-    from verification.ego import GreedyEgo, greedy_action, make_ego
     from verification.evaluate import Evaluation, evaluate_commands, evaluate_point
     from verification.families import FAMILIES, Dimension, ManoeuvreFamily, get_family
     from verification.pytest_plugin import counterexample_tests
@@ -48,9 +48,9 @@ _LAZY = {
     "CampaignConfig": "verification.campaign",
     "CampaignResult": "verification.campaign",
     "run_campaign": "verification.campaign",
-    "GreedyEgo": "verification.ego",
-    "greedy_action": "verification.ego",
-    "make_ego": "verification.ego",
+    "GreedyEgo": "marl_ribppo.egos",
+    "greedy_action": "marl_ribppo.egos",
+    "make_ego": "marl_ribppo.egos",
     "Evaluation": "verification.evaluate",
     "evaluate_commands": "verification.evaluate",
     "evaluate_point": "verification.evaluate",

@@ -47,9 +47,10 @@ from pathlib import Path
 from typing import Any, Literal, TextIO
 
 import numpy as np
+from numpy.typing import NDArray
 
 from marl_ribppo.config import ConfigError, check_bounds, from_mapping, param
-from verification.ego import SHIELD_SWITCH, make_ego
+from marl_ribppo.egos import SHIELD_SWITCH, make_ego
 from verification.evaluate import (
     Evaluation,
     EvaluationRequest,
@@ -57,12 +58,20 @@ from verification.evaluate import (
     resolve_base,
     run_request,
 )
-from verification.families import get_family, longitudinal_families
+from verification.families import ManoeuvreFamily, get_family, longitudinal_families
 from verification.replay import counterexample_record, load_counterexample, write_counterexample
 from verification.report import failure_rate, plot_trace, write_report
-from verification.samplers import Outcome, Proposal, make_sampler, sampler_class
+from verification.samplers import (
+    Outcome,
+    Proposal,
+    Sampler,
+    make_sampler,
+    sampler_class,
+    sampler_params,
+)
 from verification.specs import SpecParams, get_spec
 
+FloatArray = NDArray[np.float64]
 CAMPAIGN_FILE = "campaign.json"
 EVALUATIONS_FILE = "evaluations.jsonl"
 COUNTEREXAMPLES_DIR = "counterexamples"
@@ -89,6 +98,9 @@ class CampaignConfig:
     shrink_steps: int = param(8, lo=0, hi=60, doc="bisection steps per shrink")
     progress_every: int = param(10, lo=1, doc="evaluations per progress line")
     spec_params: dict[str, Any] = param(default_factory=dict, doc="SpecParams fields")
+    sampler_params: dict[str, Any] = param(
+        default_factory=dict, doc="the sampler's parameters (--sampler-param NAME=VALUE)"
+    )
 
     def __post_init__(self) -> None:
         check_bounds(self, "campaign")
@@ -96,6 +108,8 @@ class CampaignConfig:
     def identity(self) -> dict[str, Any]:
         """The fields that define the campaign's results (what resuming must match)."""
         data = dataclasses.asdict(self)
+        if not data["sampler_params"]:
+            del data["sampler_params"]  # the record of a campaign with the defaults
         return {k: v for k, v in data.items() if k not in RUNTIME_FIELDS}
 
     def validate(self) -> None:
@@ -104,6 +118,7 @@ class CampaignConfig:
         cls = sampler_class(self.sampler)
         get_spec(self.spec)
         SpecParams.from_dict(self.spec_params)
+        sampler_params(cls.name, self.sampler_params)
         if cls.name == "cvxpy" and family.longitudinal is None:
             raise ConfigError(
                 f"sampler cvxpy: family {family.id!r} has no longitudinal adversary; use one "
@@ -263,6 +278,13 @@ class Campaign:
         self.cx_dir = self.out / COUNTEREXAMPLES_DIR
         self.feedback = sampler_class(config.sampler).needs_feedback
         self.nominal: list[float] | None = None
+        """The nominal command sequence of a command-proposing sampler, once it has one."""
+
+    def make_sampler(self) -> Sampler:
+        """A fresh sampler, with the campaign's parameters and the scenario's policy period."""
+        c = self.config
+        period = 1.0 / float(self.base.get("policy_frequency", 2))
+        return make_sampler(c.sampler, self.family, c.budget, c.seed, c.sampler_params, period)
 
     # ------------------------------------------------------------------ requests
 
@@ -376,117 +398,32 @@ def run_campaign(
     """
     t0 = time.perf_counter()
     camp = Campaign(config, sys.stderr if log == "stderr" else log)
-    out = camp.out
-    resumed = _check_dir(out, config)
-    evaluations_path = out / EVALUATIONS_FILE
-    records, broken = _read_records(evaluations_path)
-    out.mkdir(parents=True, exist_ok=True)
-    camp.cx_dir.mkdir(exist_ok=True)
-    if not resumed:
-        (out / CAMPAIGN_FILE).write_text(json.dumps(config.identity(), indent=2) + "\n")
-    if broken:  # drop the half-written last line before appending
-        kept = [json.dumps(records[i]) + "\n" for i in sorted(records)]
-        evaluations_path.write_text("".join(kept), encoding="utf-8")
-    if records:
-        camp._say(f"falsify: resuming {out} from {len(records)} recorded evaluations")
-
-    sampler = make_sampler(config.sampler, camp.family, config.budget, config.seed)
+    records = _open_record(camp)
+    sampler = camp.make_sampler()
     pool = _Pool(config.workers, config.backend)
-    batch = max(1, 2 * config.workers)
-    index = 0
-    new = 0
-    n_cx = sum(1 for r in records.values() if r["failed"])
-    written = min(n_cx, config.max_counterexamples)
-    best = min((float(r["robustness"]) for r in records.values()), default=math.inf)
-    finished = False
-    interrupted = False
-    try:
-        with evaluations_path.open("a", encoding="utf-8") as fh:
-            while index < config.budget:
-                proposals = sampler.ask(min(batch, config.budget - index))
-                if not proposals:
-                    finished = True
-                    break
-                outcomes: list[Outcome | None] = [None] * len(proposals)
-                todo: list[int] = []
-                for i, prop in enumerate(proposals):
-                    rec = records.get(index + i)
-                    if rec is None:
-                        todo.append(i)
-                        continue
-                    recorded = _proposal_of(rec, camp.family.names)
-                    if not (
-                        _same(recorded.point, prop.point)
-                        and _same(recorded.commands, prop.commands)
-                    ):
-                        raise ConfigError(
-                            f"{evaluations_path}: evaluation {index + i} does not match what "
-                            f"the {config.sampler} sampler proposes on replay; the file belongs "
-                            "to another campaign or was edited"
-                        )
-                    proposals[i] = recorded
-                    outcomes[i] = Outcome(float(rec["robustness"]), rec.get("feedback"))
-                if todo and max_new is not None and new + len(todo) > max_new:
-                    todo = todo[: max(0, max_new - new)]
-                    interrupted = True
-                requests = [camp.request(proposals[i]) for i in todo]
-                for pos, evaluation in pool.run(requests):
-                    i = todo[pos]
-                    gi = index + i
-                    rec = camp.record(gi, proposals[i], evaluation)
-                    fh.write(json.dumps(rec) + "\n")
-                    fh.flush()
-                    records[gi] = rec
-                    outcomes[i] = Outcome(evaluation.robustness, evaluation.feedback)
-                    new += 1
-                    best = min(best, evaluation.robustness)
-                    if evaluation.failed:
-                        n_cx += 1
-                        if written < config.max_counterexamples:
-                            camp.write_cx(gi, proposals[i], requests[pos], evaluation)
-                            written += 1
-                    done = len(records)
-                    if done % config.progress_every == 0 or done == config.budget:
-                        elapsed = time.perf_counter() - t0
-                        camp._say(
-                            f"falsify: {done}/{config.budget} evaluations, {n_cx} failing, "
-                            f"lowest robustness {best:.4f}, {new / max(elapsed, 1e-9):.1f} eval/s"
-                        )
-                if interrupted:
-                    break
-                sampler.tell(proposals, [o for o in outcomes if o is not None])
-                if config.sampler == "cvxpy" and camp.nominal is None:
-                    nominal = getattr(sampler, "nominal", None)
-                    if nominal is not None:
-                        camp.nominal = [float(v) for v in nominal]
-                index += len(proposals)
-            else:
-                finished = True
-    finally:
-        sampler.close()
     shrunk: list[Path] = []
     report = None
-    ordered = [records[i] for i in sorted(records)]
     try:
-        if finished and not interrupted:
-            # Counterexamples of evaluations recorded before a restart may lack their file.
+        search = _Search(camp, records, t0)
+        try:
+            search.run(sampler, pool, max_new)
+        finally:
+            sampler.close()
+        ordered = [records[i] for i in sorted(records)]
+        if search.finished:
             failing = [r for r in ordered if r["failed"]][: config.max_counterexamples]
-            for rec in failing:
-                if not camp.cx_path(int(rec["index"])).is_file():
-                    prop = _proposal_of(rec, camp.family.names)
-                    camp.write_cx(int(rec["index"]), prop, camp.request(prop), _evaluation_of(rec))
+            _write_missing_counterexamples(camp, failing)
             shrunk = _shrink_all(camp, pool, failing)
             report = _write_report(camp, ordered, failing, shrunk)
     finally:
         pool.close()
     failures = [r for r in ordered if r["failed"]]
-    elapsed = time.perf_counter() - t0
     if report is not None:
         camp._say(
             f"falsify: done: {len(ordered)} evaluations, {len(failures)} failing, report {report}"
         )
     return CampaignResult(
-        out=out,
+        out=camp.out,
         evaluations=len(ordered),
         failures=len(failures),
         first_failure=min((int(r["index"]) for r in failures), default=None),
@@ -494,11 +431,140 @@ def run_campaign(
         counterexamples=tuple(sorted(camp.cx_dir.glob("cx_?????.json"))),
         shrunk=tuple(shrunk),
         failure_rate=failure_rate(config.sampler, ordered),
-        finished=finished and not interrupted,
+        finished=search.finished,
         report=report,
-        seconds=elapsed,
-        new_evaluations=new,
+        seconds=time.perf_counter() - t0,
+        new_evaluations=search.new,
     )
+
+
+def _open_record(camp: Campaign) -> dict[int, dict[str, Any]]:
+    """The campaign directory, checked and ready to append to; the recorded evaluations."""
+    out, config = camp.out, camp.config
+    resumed = _check_dir(out, config)
+    path = out / EVALUATIONS_FILE
+    records, broken = _read_records(path)
+    out.mkdir(parents=True, exist_ok=True)
+    camp.cx_dir.mkdir(exist_ok=True)
+    if not resumed:
+        (out / CAMPAIGN_FILE).write_text(json.dumps(config.identity(), indent=2) + "\n")
+    if broken:  # drop the half-written last line before appending
+        kept = [json.dumps(records[i]) + "\n" for i in sorted(records)]
+        path.write_text("".join(kept), encoding="utf-8")
+    if records:
+        camp._say(f"falsify: resuming {out} from {len(records)} recorded evaluations")
+    return records
+
+
+class _Search:
+    """The ask / evaluate / tell loop over the budget, appending to the record as it goes.
+
+    Proposals come in batches of ``2 * workers``. A recorded proposal is replayed (checked
+    against what the sampler proposes again), the others are evaluated; each result is
+    appended as it completes. Counterexample files are written once the batch is done, in
+    index order, so that the first ``max_counterexamples`` failures by index get files
+    whatever order the workers finished in. Then the sampler is told the batch's outcomes
+    in proposal order.
+    """
+
+    def __init__(self, camp: Campaign, records: dict[int, dict[str, Any]], t0: float) -> None:
+        self.camp = camp
+        self.records = records
+        self.t0 = t0
+        self.new = 0
+        self.finished = False
+        self.failing = sum(1 for r in records.values() if r["failed"])
+        self.written = min(self.failing, camp.config.max_counterexamples)
+        self.best = min((float(r["robustness"]) for r in records.values()), default=math.inf)
+
+    def run(self, sampler: Sampler, pool: _Pool, max_new: int | None) -> None:
+        config = self.camp.config
+        path = self.camp.out / EVALUATIONS_FILE
+        batch = max(1, 2 * config.workers)
+        index = 0
+        with path.open("a", encoding="utf-8") as handle:
+            while index < config.budget:
+                proposals = sampler.ask(min(batch, config.budget - index))
+                if not proposals:
+                    break
+                outcomes = self._replayed(index, proposals)
+                todo = [i for i, o in enumerate(outcomes) if o is None]
+                cut = max_new is not None and self.new + len(todo) > max_new
+                if cut:
+                    todo = todo[: max(0, max_new - self.new)]  # type: ignore[operator]
+                self._evaluate(index, proposals, outcomes, todo, pool, handle)
+                if cut:
+                    return  # as an interruption: the campaign resumes from here
+                sampler.tell(proposals, [o for o in outcomes if o is not None])
+                self.camp.nominal = sampler.nominal_commands
+                index += len(proposals)
+        self.finished = True
+
+    def _replayed(self, index: int, proposals: list[Proposal]) -> list[Outcome | None]:
+        """The recorded outcome of each proposal of the batch (None: still to evaluate)."""
+        outcomes: list[Outcome | None] = [None] * len(proposals)
+        names = self.camp.family.names
+        for i, proposal in enumerate(proposals):
+            rec = self.records.get(index + i)
+            if rec is None:
+                continue
+            recorded = _proposal_of(rec, names)
+            if not (
+                _same(recorded.point, proposal.point)
+                and _same(recorded.commands, proposal.commands)
+            ):
+                raise ConfigError(
+                    f"{self.camp.out / EVALUATIONS_FILE}: evaluation {index + i} does not "
+                    f"match what the {self.camp.config.sampler} sampler proposes on replay; "
+                    "the file belongs to another campaign or was edited"
+                )
+            proposals[i] = recorded
+            outcomes[i] = Outcome(float(rec["robustness"]), rec.get("feedback"))
+        return outcomes
+
+    def _evaluate(
+        self,
+        index: int,
+        proposals: list[Proposal],
+        outcomes: list[Outcome | None],
+        todo: list[int],
+        pool: _Pool,
+        handle: TextIO,
+    ) -> None:
+        camp, config = self.camp, self.camp.config
+        requests = [camp.request(proposals[i]) for i in todo]
+        failed: list[tuple[int, int, Evaluation]] = []
+        for pos, evaluation in pool.run(requests):
+            i = todo[pos]
+            rec = camp.record(index + i, proposals[i], evaluation)
+            handle.write(json.dumps(rec) + "\n")
+            handle.flush()
+            self.records[index + i] = rec
+            outcomes[i] = Outcome(evaluation.robustness, evaluation.feedback)
+            self.new += 1
+            self.best = min(self.best, evaluation.robustness)
+            if evaluation.failed:
+                self.failing += 1
+                failed.append((i, pos, evaluation))
+            done = len(self.records)
+            if done % config.progress_every == 0 or done == config.budget:
+                rate = self.new / max(time.perf_counter() - self.t0, 1e-9)
+                camp._say(
+                    f"falsify: {done}/{config.budget} evaluations, {self.failing} failing, "
+                    f"lowest robustness {self.best:.4f}, {rate:.1f} eval/s"
+                )
+        for i, pos, evaluation in sorted(failed, key=lambda item: item[0]):
+            if self.written < config.max_counterexamples:
+                camp.write_cx(index + i, proposals[i], requests[pos], evaluation)
+                self.written += 1
+
+
+def _write_missing_counterexamples(camp: Campaign, failing: Sequence[Mapping[str, Any]]) -> None:
+    """Counterexamples of evaluations recorded before an interruption may lack their file."""
+    for rec in failing:
+        if not camp.cx_path(int(rec["index"])).is_file():
+            prop = _proposal_of(rec, camp.family.names)
+            camp.write_cx(int(rec["index"]), prop, camp.request(prop), _evaluation_of(rec))
 
 
 def _evaluation_of(rec: Mapping[str, Any]) -> Evaluation:
@@ -512,73 +578,98 @@ def _evaluation_of(rec: Mapping[str, Any]) -> Evaluation:
     )
 
 
-def _shrink_all(camp: Campaign, pool: _Pool, failing: Sequence[Mapping[str, Any]]) -> list[Path]:
-    """Shrink every written counterexample (in lockstep: one bisection step each per round)."""
-    steps = camp.config.shrink_steps
-    jobs: list[dict[str, Any]] = []
+@dataclass
+class _ShrinkJob:
+    """The bisection of one counterexample towards the benign end (see the module doc)."""
+
+    record: Mapping[str, Any]
+    start: FloatArray
+    """The counterexample: a family point, or a command sequence."""
+    end: FloatArray
+    """The benign point, or the nominal command sequence."""
+    is_point: bool
+    lo: float = 0.0
+    """Largest t known to fail."""
+    hi: float = 1.0
+    """Smallest t known to pass."""
+    best: tuple[float, Proposal, EvaluationRequest, Evaluation] | None = None
+    """The failing evaluation nearest the benign end found so far."""
+    benign_fails: bool = False
+    """The benign end itself fails: nothing to bisect."""
+
+    def proposal_at(self, t: float, family: ManoeuvreFamily) -> Proposal:
+        x = self.start + t * (self.end - self.start)
+        if self.is_point:
+            x = np.clip(x, family.low, family.high)
+            return Proposal(point=tuple(float(v) for v in x))
+        return Proposal(commands=tuple(float(v) for v in np.round(x, 6)))
+
+    def origin(self) -> dict[str, Any]:
+        """The ``shrunk_from`` entry of the shrunk file."""
+        rec = self.record
+        t = 0.0 if self.best is None else self.best[0]
+        commands = rec.get("commands")
+        return {
+            "index": int(rec["index"]),
+            "t": float(t),
+            "point": rec.get("point"),
+            "commands": None if commands is None else [[float(a), 0.0] for a in commands],
+            "robustness": float(rec["robustness"]),
+        }
+
+
+def _shrink_jobs(camp: Campaign, failing: Sequence[Mapping[str, Any]]) -> list[_ShrinkJob]:
+    jobs = []
     for rec in failing:
-        path = camp.cx_path(int(rec["index"]), shrunk=True)
-        if path.is_file():
+        if camp.cx_path(int(rec["index"]), shrunk=True).is_file():
             continue
         prop = _proposal_of(rec, camp.family.names)
         if prop.point is not None:
             start = np.asarray(prop.point, dtype=np.float64)
             end = np.asarray(camp.family.benign, dtype=np.float64)
-        else:
-            if camp.nominal is None:
-                continue
+        elif camp.nominal is not None:
             start = np.asarray(prop.commands, dtype=np.float64)
             end = np.asarray(camp.nominal, dtype=np.float64)
-        jobs.append({"rec": rec, "start": start, "end": end, "lo": 0.0, "hi": 1.0, "best": None})
-    if not jobs:
-        return []
+        else:
+            continue
+        jobs.append(_ShrinkJob(rec, start, end, is_point=prop.point is not None))
+    return jobs
 
-    def proposal_at(job: dict[str, Any], t: float) -> Proposal:
-        x = job["start"] + t * (job["end"] - job["start"])
-        if job["rec"].get("point") is not None:
-            x = np.clip(x, camp.family.low, camp.family.high)
-            return Proposal(point=tuple(float(v) for v in x))
-        return Proposal(commands=tuple(float(v) for v in np.round(x, 6)))
 
-    # t = 1 (the benign end) first, then bisection between the failing t = lo and t = hi.
-    for round_ in range(steps + 1):
-        active = [j for j in jobs if round_ == 0 or j["hi"] - j["lo"] > 1e-9]
-        if round_ > 0:
-            active = [j for j in active if not j.get("benign_fails")]
+def _shrink_all(camp: Campaign, pool: _Pool, failing: Sequence[Mapping[str, Any]]) -> list[Path]:
+    """Shrink every written counterexample (in lockstep: one bisection step each per round).
+
+    ``t = 1`` (the benign end) first, then bisection between the failing ``t = lo`` and the
+    passing ``t = hi``.
+    """
+    jobs = _shrink_jobs(camp, failing)
+    for round_ in range(camp.config.shrink_steps + 1):
+        if round_ == 0:
+            active = jobs
+        else:
+            active = [j for j in jobs if j.hi - j.lo > 1e-9 and not j.benign_fails]
         if not active:
             break
-        ts = [1.0 if round_ == 0 else 0.5 * (j["lo"] + j["hi"]) for j in active]
-        props = [proposal_at(j, t) for j, t in zip(active, ts, strict=True)]
+        ts = [1.0 if round_ == 0 else 0.5 * (j.lo + j.hi) for j in active]
+        props = [j.proposal_at(t, camp.family) for j, t in zip(active, ts, strict=True)]
         requests = [camp.request(p) for p in props]
         for pos, evaluation in pool.run(requests):
             job, t = active[pos], ts[pos]
             if evaluation.failed:
-                job["lo"] = t
-                job["best"] = (t, props[pos], requests[pos], evaluation)
-                if round_ == 0:
-                    job["benign_fails"] = True
+                job.lo = t
+                job.best = (t, props[pos], requests[pos], evaluation)
+                job.benign_fails = job.benign_fails or round_ == 0
             else:
-                job["hi"] = t
+                job.hi = t
     paths = []
     for job in jobs:
-        rec = job["rec"]
-        if job["best"] is None:  # nothing nearer the benign end fails: the original is minimal
-            prop = _proposal_of(rec, camp.family.names)
-            t, request, evaluation = 0.0, camp.request(prop), _evaluation_of(rec)
+        index = int(job.record["index"])
+        if job.best is None:  # nothing nearer the benign end fails: the original is minimal
+            prop = _proposal_of(job.record, camp.family.names)
+            request, evaluation = camp.request(prop), _evaluation_of(job.record)
         else:
-            t, prop, request, evaluation = job["best"]
-        origin = {
-            "index": int(rec["index"]),
-            "t": float(t),
-            "point": rec.get("point"),
-            "commands": None
-            if rec.get("commands") is None
-            else [[float(a), 0.0] for a in rec["commands"]],
-            "robustness": float(rec["robustness"]),
-        }
-        paths.append(
-            camp.write_cx(int(rec["index"]), prop, request, evaluation, shrunk_from=origin)
-        )
+            _, prop, request, evaluation = job.best
+        paths.append(camp.write_cx(index, prop, request, evaluation, shrunk_from=job.origin()))
     return paths
 
 

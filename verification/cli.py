@@ -73,6 +73,15 @@ def add_falsify_parser(subparsers: Any) -> argparse.ArgumentParser:
         default=10,
         help="counterexamples written and shrunk (default: 10)",
     )
+    p.add_argument(
+        "--sampler-param",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="a parameter of the sampler (cem: population, elite_fraction, smoothing, "
+        "init_std, min_std; cvxpy: accel_min, accel_max, jerk_max, plausibility, "
+        "min_plausibility, softmin, tolerance, max_iterations); repeatable",
+    )
     p.set_defaults(func=cmd_falsify)
     return p
 
@@ -131,7 +140,27 @@ def config_from_args(args: argparse.Namespace) -> Any:
         workers=args.workers,
         backend=args.backend,
         max_counterexamples=args.max_counterexamples,
+        sampler_params=parse_assignments(args.sampler_param, "--sampler-param"),
     )
+
+
+def parse_assignments(items: Sequence[str], flag: str) -> dict[str, Any]:
+    """``NAME=VALUE`` flags as a dict; each value is read as a TOML value (a number, true or
+    false, or a quoted string; a bare word is taken as a string)."""
+    import tomllib
+
+    out: dict[str, Any] = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        name = name.strip()
+        if not sep or not name or not text.strip():
+            raise ConfigError(f"{flag}: expected NAME=VALUE, got {item!r}")
+        try:
+            value = tomllib.loads(f"v = {text.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = text.strip()
+        out[name] = value
+    return out
 
 
 def cmd_falsify(args: argparse.Namespace) -> int:
@@ -280,10 +309,9 @@ def bench_falsify(
 def first_counterexample(config: Any) -> int:
     """Evaluations up to and including the first failing one (budget + 1 when none)."""
     from verification.campaign import Campaign, _Pool
-    from verification.samplers import make_sampler
 
     camp = Campaign(config, None)
-    sampler = make_sampler(config.sampler, camp.family, config.budget, config.seed)
+    sampler = camp.make_sampler()
     pool = _Pool(1, "process")
     done = 0
     try:

@@ -21,8 +21,8 @@ from typing import Any
 import numpy as np
 
 from marl_ribppo.config import ConfigError
+from marl_ribppo.egos import EgoDriver, make_ego
 from marl_ribppo.scenario import ScenarioConfig, load_scenario
-from verification.ego import EgoDriver, make_ego
 from verification.families import ManoeuvreFamily, base_scenario_dict, get_family
 from verification.specs import SpecParams, check_spec, get_spec
 from verification.trace import Trace

@@ -32,8 +32,6 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from marl_ribppo.config import ConfigError
 from verification.evaluate import Evaluation, EvaluationRequest, evaluate_trace, trace_of
 from verification.families import get_family
@@ -221,11 +219,9 @@ def replay_counterexample(path: str | Path, gif: str | Path | None = None) -> Re
         raise ConfigError(f"{path}: malformed counterexample file: {exc}") from None
     evaluation = evaluate_trace(trace, request.spec, SpecParams.from_dict(request.spec_params))
     if gif is not None:
-        import imageio.v2 as imageio
+        from marl_ribppo.gif import save_gif
 
-        gif = Path(gif)
-        gif.parent.mkdir(parents=True, exist_ok=True)
-        imageio.mimsave(gif, [np.asarray(f) for f in frames], duration=500, loop=0)
+        save_gif(gif, frames, 1.0 / trace.policy_period)
     return ReplayResult(
         path=path,
         matches=evaluation.trace_hash == record["trace_hash"],

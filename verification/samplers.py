@@ -31,14 +31,15 @@ import math
 import queue
 import threading
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
 
-from marl_ribppo.config import ConfigError, check_bounds, nearest_key, param
+from marl_ribppo.config import ConfigError, check_bounds, from_mapping, nearest_key, param
+from marl_ribppo.vehicle import MAX_SPEED
 from verification.families import ManoeuvreFamily, longitudinal_families
 
 FloatArray = NDArray[np.float64]
@@ -68,17 +69,36 @@ class Sampler(ABC):
     """Ask for proposals, tell their outcomes (see the module docstring)."""
 
     name: ClassVar[str]
+    Params: ClassVar[type | None] = None
+    """The sampler's parameter dataclass (``--sampler-param NAME=VALUE``), None without any."""
     needs_feedback: ClassVar[bool] = False
     """Whether `tell` needs the closed-loop trajectories of each evaluation."""
     uniform: ClassVar[bool] = False
     """Whether proposals are uniform over the box (a Clopper-Pearson failure rate holds)."""
 
-    def __init__(self, family: ManoeuvreFamily, budget: int, seed: int) -> None:
+    def __init__(
+        self,
+        family: ManoeuvreFamily,
+        budget: int,
+        seed: int,
+        params: Any = None,
+        policy_period: float = 0.5,
+    ) -> None:
         self.family = family
         self.budget = int(budget)
         self.seed = int(seed)
         self.low = family.low
         self.high = family.high
+        self.policy_period = float(policy_period)
+        """Seconds per policy step of the scenario under test."""
+        if self.Params is not None:
+            self.params = params if params is not None else self.Params()
+
+    @property
+    def nominal_commands(self) -> list[float] | None:
+        """The nominal command sequence that command proposals shrink towards (None: the
+        sampler proposes family points, which shrink towards the family's benign point)."""
+        return None
 
     def _to_point(self, u: FloatArray) -> tuple[float, ...]:
         x = self.low + np.clip(u, 0.0, 1.0) * (self.high - self.low)
@@ -105,8 +125,15 @@ class RandomSampler(Sampler):
     name = "random"
     uniform = True
 
-    def __init__(self, family: ManoeuvreFamily, budget: int, seed: int) -> None:
-        super().__init__(family, budget, seed)
+    def __init__(
+        self,
+        family: ManoeuvreFamily,
+        budget: int,
+        seed: int,
+        params: Any = None,
+        policy_period: float = 0.5,
+    ) -> None:
+        super().__init__(family, budget, seed, params, policy_period)
         self.rng = np.random.default_rng(seed)
 
     def ask(self, n: int) -> list[Proposal]:
@@ -123,8 +150,15 @@ class SobolSampler(Sampler):
     name = "sobol"
     uniform = True
 
-    def __init__(self, family: ManoeuvreFamily, budget: int, seed: int) -> None:
-        super().__init__(family, budget, seed)
+    def __init__(
+        self,
+        family: ManoeuvreFamily,
+        budget: int,
+        seed: int,
+        params: Any = None,
+        policy_period: float = 0.5,
+    ) -> None:
+        super().__init__(family, budget, seed, params, policy_period)
         from scipy.stats import qmc
 
         self.engine = qmc.Sobol(d=family.ndim, scramble=True, seed=seed)
@@ -176,12 +210,18 @@ class CEMSampler(Sampler):
     """
 
     name = "cem"
+    Params = CEMParams
+    params: CEMParams
 
     def __init__(
-        self, family: ManoeuvreFamily, budget: int, seed: int, params: CEMParams | None = None
+        self,
+        family: ManoeuvreFamily,
+        budget: int,
+        seed: int,
+        params: CEMParams | None = None,
+        policy_period: float = 0.5,
     ) -> None:
-        super().__init__(family, budget, seed)
-        self.params = params or CEMParams()
+        super().__init__(family, budget, seed, params, policy_period)
         self.rng = np.random.default_rng(seed)
         d = family.ndim
         self.mean = np.full(d, 0.5)
@@ -250,8 +290,15 @@ class _ThreadedSampler(Sampler):
     budget is spent, or `close` is called) the sampler is done.
     """
 
-    def __init__(self, family: ManoeuvreFamily, budget: int, seed: int) -> None:
-        super().__init__(family, budget, seed)
+    def __init__(
+        self,
+        family: ManoeuvreFamily,
+        budget: int,
+        seed: int,
+        params: Any = None,
+        policy_period: float = 0.5,
+    ) -> None:
+        super().__init__(family, budget, seed, params, policy_period)
         self._requests: queue.Queue[Any] = queue.Queue()
         self._replies: queue.Queue[Any] = queue.Queue()
         self._thread: threading.Thread | None = None
@@ -428,7 +475,7 @@ class WorstCaseProgram:
         minimise    c^T g(a) + ||w a - b||^2          b = w a_nom (computed in numpy)
         subject to  accel_min <= a_k <= accel_max
                     |a_k - a_{k-1}| <= jerk_max dt      a_{-1} = a_init
-                    0 <= v_k <= 40
+                    0 <= v_k <= MAX_SPEED
 
     ``c`` are soft-min weights of the last closed-loop gaps (``exp(-(g_k - min g) / T)``,
     normalised), so the linear term pulls the closest approach closer. Only ``q = sign S^T
@@ -462,7 +509,7 @@ class WorstCaseProgram:
             self.a[0] - self.a_init <= jerk,
             self.a_init - self.a[0] <= jerk,
             speed >= 0.0,
-            speed <= 40.0,
+            speed <= MAX_SPEED,
         ]
         objective = cp.Minimize(self.q @ self.a + cp.sum_squares(self.w * self.a - self.b))
         self.problem = cp.Problem(objective, constraints)
@@ -514,6 +561,8 @@ class CvxpySampler(Sampler):
     """
 
     name = "cvxpy"
+    Params = WorstCaseParams
+    params: WorstCaseParams
     needs_feedback = True
 
     def __init__(
@@ -522,18 +571,16 @@ class CvxpySampler(Sampler):
         budget: int,
         seed: int,
         params: WorstCaseParams | None = None,
-        horizon: int | None = None,
-        dt: float = 0.5,
+        policy_period: float = 0.5,
     ) -> None:
         if family.longitudinal is None:
             raise ConfigError(
                 f"sampler cvxpy: family {family.id!r} has no longitudinal adversary; use one "
                 f"of {', '.join(longitudinal_families())}"
             )
-        super().__init__(family, budget, seed)
-        self.params = params or WorstCaseParams()
-        self.dt = dt
-        self.horizon = horizon or round(family.duration / dt)
+        super().__init__(family, budget, seed, params, policy_period)
+        self.dt = self.policy_period
+        self.horizon = round(family.duration / self.dt)
         self.sign = 1.0 if family.longitudinal == "ahead" else -1.0
         self.program: WorstCaseProgram | None = None
         self.w = self.params.plausibility
@@ -548,6 +595,10 @@ class CvxpySampler(Sampler):
         self._done = False
         self.rounds: list[int] = []
         """Iterations each finished round took."""
+
+    @property
+    def nominal_commands(self) -> list[float] | None:
+        return None if self.nominal is None else [float(v) for v in self.nominal]
 
     def ask(self, n: int) -> list[Proposal]:
         if self._done:
@@ -614,7 +665,6 @@ class CvxpySampler(Sampler):
 
 # --------------------------------------------------------------------------- registry
 
-SamplerFactory = Callable[[ManoeuvreFamily, int, int], Sampler]
 SAMPLERS: dict[str, type[Sampler]] = {
     cls.name: cls
     for cls in (
@@ -637,14 +687,31 @@ def sampler_class(name: str) -> type[Sampler]:
         raise ConfigError(f"unknown sampler {name!r}{hint}") from None
 
 
-def make_sampler(name: str, family: ManoeuvreFamily, budget: int, seed: int) -> Sampler:
-    """A fresh sampler ``name`` for ``family``'s box."""
-    return sampler_class(name)(family, budget, seed)
+def sampler_params(name: str, values: Mapping[str, Any] | None) -> Any:
+    """The parameter dataclass of sampler ``name`` from ``values`` (None without parameters).
+
+    A `ConfigError` names an unknown or out-of-range key, or a sampler that takes none.
+    """
+    cls = sampler_class(name)
+    if cls.Params is None:
+        if values:
+            raise ConfigError(
+                f"sampler_params: sampler {name!r} takes no parameters, got {', '.join(values)}"
+            )
+        return None
+    return from_mapping(cls.Params, dict(values or {}), "sampler_params")
 
 
-@dataclass
-class History:
-    """Proposals and outcomes in evaluation order (what a campaign records)."""
-
-    proposals: list[Proposal] = field(default_factory=list)
-    outcomes: list[Outcome] = field(default_factory=list)
+def make_sampler(
+    name: str,
+    family: ManoeuvreFamily,
+    budget: int,
+    seed: int,
+    params: Mapping[str, Any] | None = None,
+    policy_period: float = 0.5,
+) -> Sampler:
+    """A fresh sampler ``name`` for ``family``'s box, with its parameters and the scenario's
+    policy period [s]."""
+    return sampler_class(name)(
+        family, budget, seed, sampler_params(name, params), policy_period=policy_period
+    )

@@ -17,11 +17,11 @@ from __future__ import annotations
 import hashlib
 from dataclasses import dataclass
 from functools import cached_property
-from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
 
+from marl_ribppo.responsibility import Stacked, stack_states
 from marl_ribppo.state import TrafficState
 
 FloatArray = NDArray[np.float64]
@@ -42,22 +42,6 @@ def hash_states(states: tuple[TrafficState, ...] | list[TrafficState]) -> str:
     for state in states:
         digest.update(state_digest_bytes(state))
     return digest.hexdigest()
-
-
-class Stacked(NamedTuple):
-    """Per-vehicle fields of every state of a trace, each of shape (T, n)."""
-
-    t: FloatArray
-    """Time of each state [s], shape (T,)."""
-    x: FloatArray
-    y: FloatArray
-    vx: FloatArray
-    vy: FloatArray
-    ax: FloatArray
-    length: FloatArray
-    width: FloatArray
-    lane: NDArray[np.int64]
-    crashed: NDArray[np.bool_]
 
 
 @dataclass(frozen=True, eq=False)
@@ -97,19 +81,7 @@ class Trace:
     @cached_property
     def stacked(self) -> Stacked:
         """The states' fields stacked over time (computed once)."""
-        s = self.states
-        return Stacked(
-            t=np.array([st.time for st in s]),
-            x=np.stack([st.x for st in s]),
-            y=np.stack([st.y for st in s]),
-            vx=np.stack([st.vx for st in s]),
-            vy=np.stack([st.vy for st in s]),
-            ax=np.stack([st.ax for st in s]),
-            length=np.stack([st.length for st in s]),
-            width=np.stack([st.width for st in s]),
-            lane=np.stack([st.lane for st in s]),
-            crashed=np.stack([st.crashed for st in s]),
-        )
+        return stack_states(self.states)
 
     @property
     def crashed(self) -> NDArray[np.bool_]:

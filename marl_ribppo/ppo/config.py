@@ -98,11 +98,13 @@ class TrainConfig:
 
     def env_overrides(self) -> dict[str, Any]:
         """Scenario overrides that realise this run's variant."""
+        from marl_ribppo.scenario import safety_overrides
+
         v = self.variant
-        ego: dict[str, Any] = {"observation": v.observation, "front_gap_constraint": v.shield}
+        overrides = safety_overrides("mask" if v.shield else "off", front_gap=v.shield)
+        overrides["ego"]["observation"] = v.observation
         if v.continuous:
-            ego["action"] = "continuous"
-        overrides: dict[str, Any] = {"ego": ego, "shield": {"mode": "mask" if v.shield else "off"}}
+            overrides["ego"]["action"] = "continuous"
         if v.observation != "kinematics":
             overrides["image"] = {"frame_stack": self.frame_stack}
         return overrides

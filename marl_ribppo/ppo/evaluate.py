@@ -115,18 +115,20 @@ def summarise(records: list[dict[str, float]], seed: int) -> dict[str, dict[str,
 
 
 def eval_overrides(config: TrainConfig, shield: str | None) -> dict[str, Any]:
-    """The run's env overrides with the shield switched as asked (on, off, or as trained)."""
+    """The run's env overrides with the shield switched as asked (on, off, or as trained).
+
+    ``on`` masks for our PPO variants (their policies read the mask) and replaces for the
+    Stable-Baselines3 baselines; both with the MPC's front-gap constraint.
+    """
+    from marl_ribppo.config import deep_merge
+    from marl_ribppo.scenario import safety_overrides
+
     overrides = config.env_overrides()
     if shield is None:
         return overrides
     on = shield == "on"
-    overrides["ego"]["front_gap_constraint"] = on
-    if not on:
-        mode = "off"
-    else:
-        mode = "mask" if config.variant.network != "sb3" else "replace"
-    overrides["shield"] = {"mode": mode}
-    return overrides
+    mode = "off" if not on else "mask" if config.variant.network != "sb3" else "replace"
+    return deep_merge(overrides, safety_overrides(mode, front_gap=on))
 
 
 def evaluate(
@@ -170,10 +172,9 @@ def evaluate(
                 break
     env.close()
     if gif is not None:
-        import imageio.v2 as imageio
+        from marl_ribppo.gif import save_gif
 
-        gif.parent.mkdir(parents=True, exist_ok=True)
-        imageio.mimsave(gif, frames, duration=500, loop=0)
+        save_gif(gif, frames, base.par_env.config.policy_frequency)
     report: dict[str, Any] = summarise(records, seed)
     report.update(episodes=episodes, algo=config.algo, scenario=str(name), seed=seed)
     return report

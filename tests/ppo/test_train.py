@@ -178,10 +178,11 @@ def test_resume_refuses_a_changed_config_and_training_refuses_to_overwrite(tmp_p
     run = tmp_path / "r"
     assert main(["train", "--algo", "ppo", "--out", str(run), *TINY]) == 0
     before = (run / "checkpoint.pt").read_bytes()
-    with pytest.raises(SystemExit, match="these flags differ from it: algo"):
-        main(["train", "--resume", str(run), "--algo", "rppo"])
-    with pytest.raises(SystemExit, match="already holds a trained run"):
-        main(["train", "--algo", "ppo", "--out", str(run), *TINY])
+    capsys.readouterr()
+    assert main(["train", "--resume", str(run), "--algo", "rppo"]) == 2
+    assert "these settings differ from it: algo" in capsys.readouterr().err
+    assert main(["train", "--algo", "ppo", "--out", str(run), *TINY]) == 2
+    assert "already holds a trained run" in capsys.readouterr().err
     assert (run / "checkpoint.pt").read_bytes() == before
 
 

@@ -8,11 +8,10 @@ import warnings
 
 import numpy as np
 import pytest
-
-from marl_ribppo.config import ConfigError
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
+from marl_ribppo.config import ConfigError
 from marl_ribppo.risk import (
     RiskParams,
     dynamic_risk,

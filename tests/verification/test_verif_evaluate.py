@@ -8,8 +8,8 @@ import pytest
 from marl_ribppo import Action, TrafficState
 from marl_ribppo.cli import main as marl_main
 from marl_ribppo.config import ConfigError
+from marl_ribppo.egos import GreedyParams, greedy_action, lane_value, make_ego
 from marl_ribppo.shield import SafetyShield
-from verification.ego import GreedyParams, greedy_action, lane_value, make_ego
 from verification.evaluate import build_scenario, evaluate_point, make_request, trace_of
 from verification.families import get_family
 

@@ -18,10 +18,10 @@ from hypothesis import strategies as st
 from hypothesis.stateful import RuleBasedStateMachine, initialize, invariant, precondition, rule
 
 from marl_ribppo import Action, TrafficState
+from marl_ribppo.egos import greedy_action
 from marl_ribppo.env.parallel import SHIELD_REASONS, HighwayParallelEnv
 from marl_ribppo.hdv import make_policy
 from marl_ribppo.shield import SafetyShield, ShieldParams
-from verification.ego import greedy_action
 from verification.evaluate import build_scenario, ego_target_lane
 from verification.families import FAMILIES
 from verification.strategies import family_points, traffic_states

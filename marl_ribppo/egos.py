@@ -1,4 +1,6 @@
-"""The ego under test: the scripted greedy ego, or a trained run's greedy policy.
+"""The egos other components drive: the scripted greedy ego, or a trained run's greedy policy.
+
+Falsification campaigns test them, and the learned adversary trains against them.
 
 ``greedy`` (the default) asks for FASTER at every step and for a lane change whenever an
 adjacent lane looks better, so that every check of the shield is exercised: lane keeping
@@ -32,10 +34,10 @@ from marl_ribppo.actions import Action
 from marl_ribppo.config import ConfigError, check_bounds, param
 from marl_ribppo.selection import NO_VEHICLE, neighbours
 from marl_ribppo.state import TrafficState
+from marl_ribppo.vehicle import MAX_SPEED
 
 GREEDY = "greedy"
 SHIELD_SWITCH = ("on", "off")
-TOP_SPEED = 40.0  # [m/s] the value of an empty lane assumes traffic could go this fast
 
 
 @dataclass(frozen=True)
@@ -59,10 +61,10 @@ def lane_value(state: TrafficState, lane: int, params: GreedyParams | None = Non
     front, _ = neighbours(state, lane, 0)
     v0 = float(state.vx[0])
     if front == NO_VEHICLE:
-        return p.horizon + p.speed_weight * (TOP_SPEED - v0)
+        return p.horizon + p.speed_weight * (MAX_SPEED - v0)
     gap = float(state.x[front] - state.x[0] - 0.5 * (state.length[front] + state.length[0]))
     if gap >= p.horizon:
-        return p.horizon + p.speed_weight * (TOP_SPEED - v0)
+        return p.horizon + p.speed_weight * (MAX_SPEED - v0)
     return gap + p.speed_weight * (float(state.vx[front]) - v0)
 
 
@@ -108,8 +110,10 @@ def _check_shield(shield: str) -> bool:
 
 def shield_overrides(shield: str, mode_on: str = "replace") -> dict[str, Any]:
     """The shield mode and the MPC's front-gap constraint for ``shield`` = on / off."""
+    from marl_ribppo.scenario import safety_overrides
+
     on = _check_shield(shield)
-    return {"ego": {"front_gap_constraint": on}, "shield": {"mode": mode_on if on else "off"}}
+    return safety_overrides(mode_on if on else "off", front_gap=on)
 
 
 class GreedyEgo:

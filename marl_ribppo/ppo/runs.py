@@ -1,0 +1,118 @@
+"""Run directories: start a training run, resume one, and the main job (train, evaluate,
+report). The Python API behind ``marl-ribppo train`` and ``marl-ribppo run``.
+
+A run directory holds ``config.toml`` (the resolved `TrainConfig`), the checkpoint
+(``checkpoint.pt``, or ``sb3_model.zip`` for a baseline), ``metrics.csv`` and
+``tensorboard/``; the main job adds ``eval.json``, ``curves.png`` and ``report.md``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from marl_ribppo.config import ConfigError
+from marl_ribppo.ppo.config import TrainConfig, dump_toml
+
+RESUMABLE = ("total_steps", "checkpoint_every", "torch_threads")
+"""The settings a resumed run may change."""
+TRAINED_FILES = ("checkpoint.pt", "sb3_model.zip")
+
+
+def holds_run(run_dir: Path) -> bool:
+    """Whether ``run_dir`` already holds a trained model."""
+    return any((run_dir / name).exists() for name in TRAINED_FILES)
+
+
+def default_run_dir(config: TrainConfig) -> Path:
+    """CleanRL's run name: ``runs/{scenario}__{algo}__{seed}__{time}``."""
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    return Path("runs") / f"{Path(config.scenario).stem}__{config.algo}__{config.seed}__{stamp}"
+
+
+def resumed_config(run_dir: Path, changes: dict[str, Any]) -> TrainConfig:
+    """The saved config of ``run_dir`` with ``changes`` applied (only `RESUMABLE` keys)."""
+    from marl_ribppo.config import from_mapping
+    from marl_ribppo.ppo.evaluate import load_run_config
+
+    saved = load_run_config(run_dir).to_dict()
+    differ = sorted(k for k, v in changes.items() if k in saved and saved[k] != v)
+    refused = [k for k in differ if k not in RESUMABLE]
+    if refused:
+        raise ConfigError(
+            f"--resume continues the saved config; these settings differ from it: "
+            f"{', '.join(refused)} (only {', '.join(RESUMABLE)} may change)"
+        )
+    return from_mapping(TrainConfig, {**saved, **changes}, "train")
+
+
+@dataclass
+class RunOutcome:
+    run_dir: Path
+    config: TrainConfig
+    global_step: int
+    episodes: int
+    resumed: bool
+
+
+def train_run(
+    config: TrainConfig, run_dir: Path, resume: bool = False, quiet: bool = False
+) -> RunOutcome:
+    """Train ``config`` into ``run_dir`` (resuming its checkpoint when ``resume``).
+
+    A new run refuses a directory that already holds one. The scenario and the variant's
+    overrides are validated before any worker starts.
+    """
+    from marl_ribppo.ppo.trainer import train
+    from marl_ribppo.scenario import load_scenario
+
+    if not resume and holds_run(run_dir):
+        raise ConfigError(
+            f"{run_dir} already holds a trained run; use --resume {run_dir} or another --out"
+        )
+    load_scenario(config.scenario, **config.env_overrides())
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "config.toml").write_text(dump_toml(config.to_dict()))
+    if not quiet:
+        verb = "resuming" if resume else "training"
+        print(
+            f"{verb} {config.algo} on {config.scenario} for {config.total_steps} steps -> {run_dir}"
+        )
+    result = train(config, run_dir, resume=resume)
+    return RunOutcome(run_dir, config, result.global_step, result.episodes, resume)
+
+
+def main_job(
+    algo: str = "ribppo-s",
+    scenario: str = "normal",
+    total_steps: int = 48_000,
+    seed: int = 0,
+    episodes: int = 20,
+    out: Path = Path("runs/main"),
+) -> tuple[RunOutcome, dict[str, Any], Path]:
+    """Train (or resume ``out`` up to ``total_steps``), evaluate, and write ``report.md``.
+
+    Returns the training outcome, the evaluation report and the report's path.
+    """
+    from marl_ribppo.config import from_mapping
+    from marl_ribppo.ppo.evaluate import evaluate, format_report, write_json
+    from marl_ribppo.ppo.report import write_report
+
+    if holds_run(out):
+        print(f"{out} holds a run: resuming it up to {total_steps} steps")
+        config = resumed_config(out, {"total_steps": total_steps})
+        outcome = train_run(config, out, resume=True)
+    else:
+        config = from_mapping(
+            TrainConfig,
+            {"algo": algo, "scenario": scenario, "total_steps": total_steps, "seed": seed},
+            "train",
+        )
+        outcome = train_run(config, out)
+    print(f"done: {outcome.global_step} steps, {outcome.episodes} episodes, checkpoint in {out}")
+    report = evaluate(out, episodes, seed=10_000 + seed)
+    print(format_report(report))
+    write_json(report, out / "eval.json")
+    return outcome, report, write_report(out, report)
