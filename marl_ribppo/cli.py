@@ -129,7 +129,9 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
         description="Benchmarks print ratios against a reference measured in the same run.",
     )
     p.add_argument(
-        "target", choices=("env", "risk", "shield", "train", "falsify"), help="what to benchmark"
+        "target",
+        choices=("env", "risk", "shield", "mpc", "train", "falsify"),
+        help="what to benchmark",
     )
     p.add_argument(
         "--steps", type=int, default=400, help="policy steps per measurement (default: 400)"
@@ -165,6 +167,11 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
         table = bench_shield(repeats=max(args.steps, 100))
         print(format_shield_table(table))
+    elif args.target == "mpc":
+        from marl_ribppo.mpc.benchmark import bench_mpc, format_mpc_table
+
+        table = bench_mpc(solves=args.steps)
+        print(format_mpc_table(table))
     elif args.target == "risk":
         table = bench.bench_risk(args.scenario, calls=args.steps, repeats=args.repeats)
         print(bench.format_risk_table(table))

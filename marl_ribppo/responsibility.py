@@ -321,9 +321,7 @@ def _lateral(st: Stacked, k: int, j: int, dt: float, rp: ResponsibilityParams) -
     return -(TINY + moved_ego), "simultaneous"
 
 
-def responsibility(
-    record: Recorded, params: ResponsibilityParams | None = None
-) -> Responsibility:
+def responsibility(record: Recorded, params: ResponsibilityParams | None = None) -> Responsibility:
     """Responsibility for the ego's first collision, by RSS-style rules.
 
     Rear-end contact (front vehicle ``f``, rear vehicle ``r``), in this order:

@@ -22,7 +22,7 @@ def test_default_duration_is_the_least_squares_fit_to_the_controller() -> None:
     assert m["progress"][0] == 0.0 and m["progress"][-1] == pytest.approx(1.0, abs=0.01)
     assert 0.0 < m["t50"] < m["t90"] < m["t95"] < m["t99"]
     assert round(m["least_squares"] / 0.05) * 0.05 == pytest.approx(ShieldParams().duration)
-    assert 1.1 < m["t95"] < 1.7  # DESIGN.md: the controller completes in about 1.2-1.7 s
+    assert 1.1 < m["t95"] < 1.7  # docs/architecture.md: the controller completes in about 1.2-1.7 s
 
 
 def test_calibration_points() -> None:

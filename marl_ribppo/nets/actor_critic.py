@@ -38,7 +38,7 @@ import torch
 from torch import Tensor, nn
 from torch.distributions import Categorical
 
-from marl_ribppo.config import check_bounds, param
+from marl_ribppo.config import ConfigError, check_bounds, param
 from marl_ribppo.nets.attention import ChannelAttention, SpatialAttention, layer_init
 
 ARCHITECTURES = ("attention", "cnn")
@@ -68,22 +68,10 @@ class NetConfig:
     """Channels between the two spatial-attention convolutions."""
 
     def __post_init__(self) -> None:
-        for name in ("conv_channels", "conv_kernels", "conv_strides"):
-            value = getattr(self, name)
-            if not (
-                isinstance(value, tuple)
-                and len(value) == 2
-                and all(isinstance(v, int) and not isinstance(v, bool) for v in value)
-            ):
-                raise ValueError(f"NetConfig.{name} must be a pair of integers, got {value!r}")
-        for name in ("hidden", "reduction", "spatial_kernel", "spatial_channels"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool):
-                raise ValueError(f"NetConfig.{name} must be an integer, got {value!r}")
-        check_bounds(self)
+        check_bounds(self, "NetConfig")
         if self.spatial_kernel % 2 == 0:
-            raise ValueError(
-                f"NetConfig.spatial_kernel must be odd (padding keeps h, w), "
+            raise ConfigError(
+                f"NetConfig.spatial_kernel: must be odd (padding keeps h, w), "
                 f"got {self.spatial_kernel}"
             )
 

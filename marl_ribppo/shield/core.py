@@ -4,7 +4,7 @@ Every policy step the ego proposes a meta-action; `SafetyShield.check` lets it t
 replaces it before it reaches the actuator.
 
 Lane change (Section VI.A, Eqs. (10)-(16))
-    The ego's path is the smooth cubic of ``DESIGN.md`` section 3 (the paper's printed
+    The ego's path is the smooth cubic of docs/architecture.md, correction 1 (the paper's printed
     Eq. (10) has a typo): the lateral offset from where the ego is now to the centre of the
     target lane follows the smooth-step ``s(u) = 3 u^2 - 2 u^3``, ``u = t / T``, which is
     the corrected cubic ``y(x) = -w/2 + (3w/4)(x/x_r)^2 - (w/4)(x/x_r)^3`` rescaled from a
@@ -100,7 +100,7 @@ def smooth_step(u: ArrayLike) -> FloatArray:
     """``s(u) = 3 u^2 - 2 u^3``: the corrected lane-change cubic, normalised.
 
     ``s(0) = 0``, ``s(1) = 1``, ``s'(0) = s'(1) = 0``, ``s(1/2) = 1/2``. With
-    ``u = x / (2 x_r)`` and a lateral distance ``w``, ``-w/2 + w s(u)`` is ``DESIGN.md``'s
+    ``u = x / (2 x_r)`` and a lateral distance ``w``, ``-w/2 + w s(u)`` is the corrected cubic
     ``y(x) = -w/2 + (3w/4)(x/x_r)^2 - (w/4)(x/x_r)^3``. Not clipped outside [0, 1].
     """
     u = np.asarray(u, dtype=np.float64)

@@ -41,7 +41,7 @@ def reference_trajectory(
     for i in range(1, n + 1):
         t = duration * i / n
         u = t / duration
-        # Corrected cubic of DESIGN.md section 3, rescaled to the lateral distance left.
+        # The corrected cubic (docs/architecture.md, correction 1), rescaled to the lateral distance left.
         samples.append((t, x0 + v0 * t, y0 + (y_end - y0) * (3.0 * u * u - 2.0 * u**3)))
     return samples
 

@@ -298,7 +298,7 @@ def test_bad_inputs_give_clear_errors() -> None:
         AttentionActorCritic((10, *SMALL_HW), N_ACTIONS, 4)
     with pytest.raises(ValueError, match="unknown network kind"):
         build_actor_critic("transformer", obs_shape, N_ACTIONS, 4)
-    with pytest.raises(ValueError, match="spatial_kernel must be odd"):
+    with pytest.raises(ValueError, match="spatial_kernel: must be odd"):
         NetConfig(spatial_kernel=4)
     with pytest.raises(ValueError, match="hidden"):
         NetConfig(hidden=0)
