@@ -43,7 +43,7 @@ class Action(IntEnum):
         else:
             try:
                 as_int = int(value)  # type: ignore[call-overload]
-            except (TypeError, ValueError):
+            except (TypeError, ValueError, OverflowError):
                 as_int = None
             if as_int is not None and as_int == value and 0 <= as_int < len(cls):
                 return cls(as_int)

@@ -60,12 +60,34 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
 
 
 def _positive(name: str, value: int) -> None:
+    from marl_ribppo.config import ConfigError
+
     if value < 1:
-        raise SystemExit(f"marl-ribppo: error: {name} must be >= 1, got {value}")
+        raise ConfigError(f"{name} must be >= 1, got {value}")
+
+
+def _non_negative(name: str, value: int) -> None:
+    from marl_ribppo.config import ConfigError
+
+    if value < 0:
+        raise ConfigError(f"{name} must be >= 0, got {value}")
+
+
+def _usage(message: str) -> None:
+    from marl_ribppo.config import ConfigError
+
+    raise ConfigError(message)
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
+    from marl_ribppo.rundir import check_output_file
+
     _positive("--episodes", args.episodes)
+    _non_negative("--seed", args.seed)
+    if args.max_cycles is not None:
+        _positive("--max-cycles", args.max_cycles)
+    check_output_file(args.gif, "--gif")
+    check_output_file(args.json, "--json")
     from marl_ribppo.simulate import format_simulate_table, simulate, write_outputs
 
     result = simulate(
@@ -150,8 +172,11 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
+    from marl_ribppo.rundir import check_output_file
+
     _positive("--steps", args.steps)
     _positive("--repeats", args.repeats)
+    check_output_file(args.json, "--json")
     from marl_ribppo import bench
 
     if args.target == "env":
@@ -200,16 +225,19 @@ def _add_plot(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
+    from marl_ribppo.rundir import check_output_file
+
     out = args.out or Path(f"{args.figure.replace('-', '_')}.png")
+    check_output_file(out, "--out")
+    if args.figure == "curves" and not args.runs:
+        _usage("'plot curves' needs one or more run directories")
+    if args.figure != "curves" and args.runs:
+        _usage(f"'plot {args.figure}' takes no run directories")
     out.parent.mkdir(parents=True, exist_ok=True)
     if args.figure == "curves":
-        if not args.runs:
-            raise SystemExit("marl-ribppo: error: 'plot curves' needs one or more run directories")
         from marl_ribppo.ppo.plots import plot_curves
 
         path = plot_curves(args.runs, out)
-    elif args.runs:
-        raise SystemExit(f"marl-ribppo: error: 'plot {args.figure}' takes no run directories")
     elif args.figure == "shield":
         from marl_ribppo.shield.plot import plot_shield
 
@@ -245,8 +273,11 @@ def _add_render_obs(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_render_obs(args: argparse.Namespace) -> int:
-    if args.step < 0:
-        raise SystemExit(f"marl-ribppo: error: --step must be >= 0, got {args.step}")
+    from marl_ribppo.rundir import check_output_file
+
+    _non_negative("--step", args.step)
+    _non_negative("--seed", args.seed)
+    check_output_file(args.out, "--out")
     from marl_ribppo.actions import Action
     from marl_ribppo.env.parallel import EGO, HighwayParallelEnv
     from marl_ribppo.env.plots import plot_observation
@@ -260,9 +291,9 @@ def cmd_render_obs(args: argparse.Namespace) -> int:
     obs, infos = env.reset(seed=args.seed)
     for done in range(args.step):
         if not env.agents:
-            raise SystemExit(
-                f"marl-ribppo: error: the episode ended before --step {args.step} "
-                f"(after {done} steps); choose a smaller step"
+            _usage(
+                f"the episode ended before --step {args.step} (after {done} steps); choose "
+                "a smaller step"
             )
         obs, _, _, _, infos = env.step({EGO: int(Action.IDLE)})
     args.out.parent.mkdir(parents=True, exist_ok=True)
@@ -312,9 +343,13 @@ def cmd_train(args: argparse.Namespace) -> int:
     from marl_ribppo.ppo.config import TrainConfig, load_train_toml, resolve
     from marl_ribppo.ppo.runs import default_run_dir, resumed_config, train_run
     from marl_ribppo.ppo.trainer import TrainingInterrupted
+    from marl_ribppo.rundir import check_output_dir
 
+    check_output_dir(args.out, "--out")
     if args.resume is not None:
         run_dir: Path = args.resume
+        if not run_dir.is_dir():
+            _usage(f"--resume: {run_dir} is not a run directory")
         given = {k: v for k, v in vars(args).items() if v is not None}
         changes = {k: given[k] for k in TrainConfig.__dataclass_fields__ if k in given}
         config = resumed_config(run_dir, changes)
@@ -360,7 +395,12 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
+    from marl_ribppo.rundir import check_output_file
+
     _positive("--episodes", args.episodes)
+    _non_negative("--seed", args.seed)
+    check_output_file(args.json, "--json")
+    check_output_file(args.gif, "--gif")
     from marl_ribppo.ppo.evaluate import evaluate, format_report, write_json
 
     report = evaluate(args.run_dir, args.episodes, args.scenario, args.seed, args.shield, args.gif)
@@ -398,6 +438,7 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
 def cmd_run(args: argparse.Namespace) -> int:
     _positive("--total-steps", args.total_steps)
     _positive("--episodes", args.episodes)
+    _non_negative("--seed", args.seed)
     from marl_ribppo.ppo.runs import main_job
     from marl_ribppo.ppo.trainer import TrainingInterrupted
 
@@ -441,26 +482,31 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+EXIT_OK, EXIT_NEGATIVE, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+"""The exit codes of every command (README, "Exit codes"): success; a negative verdict
+(a replay that differs, an invalid file under ``scenarios validate``, a failed study or
+robust-training run); bad input or usage; interrupted."""
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    commands = set(parser._subparsers._group_actions[0].choices)  # type: ignore[union-attr]
+    if argv and argv[0].startswith("-") and argv[0] not in ("-h", "--help", "--version"):
+        if not any(a in commands for a in argv):
+            parser.error(f"unrecognized arguments: {' '.join(argv)} (give a COMMAND first)")
     args = parser.parse_args(argv)
     from marl_ribppo.config import ConfigError
+    from marl_ribppo.ppo.checkpoint import CheckpointError
 
     try:
         return int(args.func(args))
-    except ConfigError as exc:
+    except (ConfigError, CheckpointError) as exc:
         print(f"marl-ribppo: error: {exc}", file=sys.stderr)
-        return 2
-    except RuntimeError as exc:
-        from marl_ribppo.ppo.checkpoint import CheckpointError
-
-        if not isinstance(exc, CheckpointError):
-            raise
-        print(f"marl-ribppo: error: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_USAGE
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -58,6 +58,13 @@ class ScenarioError(ConfigError):
     """A scenario file or override is invalid; the message is one line naming the problem."""
 
 
+MAX_HDVS = 64
+"""Most HDVs a scenario may hold (the collision checks are pairwise)."""
+MAX_IMAGE_PIXELS = 16_384
+"""Most pixels of one image frame (H x W): with the 16-frame stack and 4 channels an
+observation stays within 4 MB of float32 (the default image is 32 x 90)."""
+
+
 @dataclass(frozen=True)
 class EgoConfig:
     """The ego vehicle (row 0) and its longitudinal MPC."""
@@ -149,6 +156,7 @@ class ScenarioConfig:
     """Actions of HDV agents: meta-actions, or normalised (acceleration, steering)."""
     ego: EgoConfig = param(default_factory=EgoConfig)
     hdv: tuple[HDVConfig, ...] = ()
+    """The HDVs (at most `MAX_HDVS`); HDV ``i`` is row ``i + 1`` of the TrafficState."""
     observation: ObservationConfig = param(default_factory=ObservationConfig)
     reward: RewardWeights = param(default_factory=RewardWeights)
     """Weights of the ego's step reward components (see marl_ribppo.reward)."""
@@ -170,6 +178,19 @@ class ScenarioConfig:
             raise ScenarioError(
                 f"policy_frequency ({self.policy_frequency} Hz) must divide "
                 f"simulation_frequency ({self.simulation_frequency} Hz)"
+            )
+        if len(self.hdv) > MAX_HDVS:
+            raise ScenarioError(f"hdv: at most {MAX_HDVS} HDVs, got {len(self.hdv)}")
+        if self.ego.x >= self.road_length:
+            raise ScenarioError(
+                f"ego.x: the ego starts at {self.ego.x:g} m, beyond the {self.road_length:g} m "
+                "road (road_length)"
+            )
+        height = self.image.height_px(self.lane_count, self.lane_width)
+        if height * self.image.width_px > MAX_IMAGE_PIXELS:
+            raise ScenarioError(
+                f"image: a frame of {height} x {self.image.width_px} pixels exceeds "
+                f"{MAX_IMAGE_PIXELS} (make ahead / behind shorter or res_x / res_y coarser)"
             )
         if self.ego.lane >= self.lane_count:
             raise ScenarioError(
@@ -357,6 +378,11 @@ def load_scenario(
     is the name of a shipped scenario. Overrides are scenario keys (nested tables as dicts,
     merged into the file's), validated exactly like the file.
     """
+    if not isinstance(scenario, str | os.PathLike | ScenarioConfig | Mapping):
+        raise ScenarioError(
+            f"scenario: must be a shipped scenario name, a TOML path, a mapping or a "
+            f"ScenarioConfig, got {type(scenario).__name__} {scenario!r}"
+        )
     if isinstance(scenario, ScenarioConfig):
         if not overrides:
             return scenario

@@ -17,14 +17,28 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from marl_ribppo.vehicle import DEFAULT_LENGTH, DEFAULT_WIDTH
+
 FloatArray = NDArray[np.float64]
 
-DEFAULT_LENGTH = 5.0  # [m]
-DEFAULT_WIDTH = 2.0  # [m]
+
+def _as_array(name: str, value: ArrayLike, dtype: type) -> NDArray[Any]:
+    """``value`` as a fresh 1-D array of ``dtype`` (a scalar is one entry)."""
+    try:
+        arr: NDArray[Any] = np.array(value, dtype=dtype, copy=True)
+    except (TypeError, ValueError, OverflowError):
+        raise ValueError(
+            f"TrafficState.{name} must be numbers, got {type(value).__name__} {value!r}"
+        ) from None
+    if arr.ndim > 1:
+        raise ValueError(
+            f"TrafficState.{name} must be 1-D (one entry per vehicle), got shape {arr.shape}"
+        )
+    return arr.reshape(-1)
 
 
 def _as_float(name: str, value: ArrayLike, n: int | None) -> FloatArray:
-    arr = np.array(value, dtype=np.float64, copy=True).reshape(-1)
+    arr = _as_array(name, value, np.float64)
     if n is not None and arr.shape[0] != n:
         if arr.shape[0] == 1:
             arr = np.full(n, arr[0])
@@ -97,14 +111,10 @@ class TrafficState:
         n = x.shape[0]
         if n < 1:
             raise ValueError("TrafficState needs at least one vehicle (row 0 is the ego)")
-        if int(self.lane_count) < 1:
-            raise ValueError(f"TrafficState.lane_count must be >= 1, got {self.lane_count}")
-        if not float(self.lane_width) > 0:
-            raise ValueError(f"TrafficState.lane_width must be > 0, got {self.lane_width}")
         set_ = object.__setattr__
-        set_(self, "lane_count", int(self.lane_count))
-        set_(self, "lane_width", float(self.lane_width))
-        set_(self, "time", float(self.time))
+        set_(self, "lane_count", _whole("lane_count", self.lane_count, 1))
+        set_(self, "lane_width", _positive("lane_width", self.lane_width))
+        set_(self, "time", _finite("time", self.time))
         set_(self, "x", x)
         set_(self, "y", _as_float("y", self.y, n))
         set_(self, "vx", _as_float("vx", self.vx, n))
@@ -123,21 +133,29 @@ class TrafficState:
         if self.lane is None:
             lane = self.lane_of(self.y)
         else:
-            lane = np.array(self.lane, dtype=np.int64, copy=True).reshape(-1)
-            if lane.shape[0] == 1 and n > 1:
-                lane = np.full(n, lane[0], dtype=np.int64)
-            if lane.shape[0] != n:
-                raise ValueError(f"TrafficState.lane has {lane.shape[0]} entries, expected {n}")
+            lane = self._checked_lanes(n)
         lane.setflags(write=False)
         set_(self, "lane", lane)
         crashed = np.zeros(n, dtype=bool) if self.crashed is None else self.crashed
-        crashed = np.array(crashed, dtype=bool, copy=True).reshape(-1)
+        crashed = _as_array("crashed", crashed, bool)
         if crashed.shape[0] == 1 and n > 1:
             crashed = np.full(n, bool(crashed[0]))
         if crashed.shape[0] != n:
             raise ValueError(f"TrafficState.crashed has {crashed.shape[0]} entries, expected {n}")
         crashed.setflags(write=False)
         set_(self, "crashed", crashed)
+
+    def _checked_lanes(self, n: int) -> NDArray[np.int64]:
+        """Given lane labels: whole numbers in [0, lane_count), one per vehicle."""
+        raw = _as_float("lane", self.lane, n)
+        if not np.array_equal(raw, np.round(raw)):
+            raise ValueError(f"TrafficState.lane must be whole lane indices, got {raw.tolist()}")
+        if raw.min() < 0 or raw.max() >= self.lane_count:
+            raise ValueError(
+                f"TrafficState.lane must be in [0, {self.lane_count - 1}] for "
+                f"{self.lane_count} lanes, got {raw.astype(np.int64).tolist()}"
+            )
+        return raw.astype(np.int64)
 
     @property
     def n_vehicles(self) -> int:
@@ -230,3 +248,27 @@ class TrafficState:
             f"x={np.round(self.x, 2).tolist()}, y={np.round(self.y, 2).tolist()}, "
             f"vx={np.round(self.vx, 2).tolist()})"
         )
+
+
+def _whole(name: str, value: Any, low: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int | np.integer | float | np.floating):
+        raise ValueError(f"TrafficState.{name} must be an integer, got {value!r}")
+    if not float(value).is_integer() or value < low:
+        raise ValueError(f"TrafficState.{name} must be an integer >= {low}, got {value!r}")
+    return int(value)
+
+
+def _finite(name: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | np.integer | float | np.floating):
+        raise ValueError(f"TrafficState.{name} must be a number, got {value!r}")
+    number = float(value)
+    if not np.isfinite(number):
+        raise ValueError(f"TrafficState.{name} must be finite, got {value!r}")
+    return number
+
+
+def _positive(name: str, value: Any) -> float:
+    number = _finite(name, value)
+    if number <= 0:
+        raise ValueError(f"TrafficState.{name} must be > 0, got {value!r}")
+    return number

@@ -39,9 +39,21 @@ def gap_ahead(state, row):
     return state.x[row] - state.x[0] - 0.5 * (state.length[row] + state.length[0])
 
 
+def cut_in_env(after):
+    """The shipped cut_in scenario with the adversary's ``after`` parameter set."""
+    import dataclasses
+
+    from marl_ribppo.scenario import load_scenario
+
+    config = load_scenario("cut_in")
+    hdvs = list(config.hdv)
+    hdvs[0] = dataclasses.replace(hdvs[0], params={**hdvs[0].params, "after": after})
+    return parallel_env(dataclasses.replace(config, hdv=tuple(hdvs)))
+
+
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_cut_in_ends_in_the_ego_lane_ahead_within_the_stated_time(seed):
-    env = parallel_env("cut_in")
+    env = cut_in_env("track")
     params = env.config.hdv[0].params
     states = trace(env, params["trigger_time"] + 3.0, seed)
     before = [s for s in states if s.time < params["trigger_time"]]
@@ -54,6 +66,21 @@ def test_cut_in_ends_in_the_ego_lane_ahead_within_the_stated_time(seed):
     assert 0.0 < gap_ahead(end, 1) < params["gap"] + 3.0
     half_s_in = next(s for s in states if s.time >= params["trigger_time"] + 0.5 - 1e-9)
     assert half_s_in.vx[1] < half_s_in.vx[0]  # slowing to speed_diff = -2 m/s below the ego
+
+
+def test_after_the_cut_the_shipped_cut_in_drives_on_with_idm():
+    """With ``after = "idm"`` (the shipped scenario) the HDV stays in the ego's lane at its
+    own IDM speed instead of pinning the ego's speed minus 2 m/s: the ego keeps moving."""
+    speeds = {}
+    for after in ("track", "idm"):
+        env = cut_in_env(after)
+        env.reset(seed=0)
+        while env.agents:
+            env.step({"ego_0": IDLE})
+        speeds[after] = env.episode_summary()["mean_speed"]
+        assert env.traffic_state().lane[1] == 1  # it cut in and stayed
+    assert speeds["track"] < 12.0 < 18.0 < speeds["idm"]
+    assert parallel_env("cut_in").config.hdv[0].params["after"] == "idm"
 
 
 def test_cut_in_commands_by_phase():

@@ -51,6 +51,7 @@ from numpy.typing import NDArray
 
 from marl_ribppo.config import ConfigError, check_bounds, from_mapping, param
 from marl_ribppo.egos import SHIELD_SWITCH, make_ego
+from marl_ribppo.rundir import check_output_dir, die_with_parent, locked, record_provenance
 from verification.evaluate import (
     Evaluation,
     EvaluationRequest,
@@ -189,7 +190,9 @@ class _Pool:
 
             method = "fork" if sys.platform.startswith("linux") else "spawn"
             self.executor = ProcessPoolExecutor(
-                max_workers=workers, mp_context=multiprocessing.get_context(method)
+                max_workers=workers,
+                mp_context=multiprocessing.get_context(method),
+                initializer=die_with_parent,
             )
             list(self.executor.map(_warm_up, range(workers)))
 
@@ -398,6 +401,16 @@ def run_campaign(
     """
     t0 = time.perf_counter()
     camp = Campaign(config, sys.stderr if log == "stderr" else log)
+    check_output_dir(camp.out, "--out")
+    _check_dir(camp.out, config)  # read-only checks first: bad input changes nothing
+    _read_records(camp.out / EVALUATIONS_FILE)
+    with locked(camp.out, "campaign"):
+        record_provenance(camp.out, "campaign")
+        return _run_locked(camp, t0, max_new)
+
+
+def _run_locked(camp: Campaign, t0: float, max_new: int | None) -> CampaignResult:
+    config = camp.config
     records = _open_record(camp)
     sampler = camp.make_sampler()
     pool = _Pool(config.workers, config.backend)

@@ -17,12 +17,13 @@ JSON-ready dict that `format_falsify_table` prints.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import shutil
 import sys
 import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -32,8 +33,27 @@ SPEC_CHOICES = ("no_collision", "min_gap", "min_ttc", "not_at_fault")
 
 
 def _error(message: str) -> int:
-    print(f"error: {message}", file=sys.stderr)
+    print(f"marl-ribppo: error: {message}", file=sys.stderr)
     return 2
+
+
+PLURALS = {"family": "families"}
+
+
+def _one_line_errors(command: Callable[[argparse.Namespace], int]) -> Callable[..., int]:
+    """A command whose bad input (or corrupt --ego run) is one error line and exit code 2,
+    whichever parser hosts it."""
+
+    @functools.wraps(command)
+    def run(args: argparse.Namespace) -> int:
+        from marl_ribppo.ppo.checkpoint import CheckpointError
+
+        try:
+            return command(args)
+        except (ConfigError, CheckpointError) as exc:
+            return _error(str(exc))
+
+    return run
 
 
 def add_falsify_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -104,7 +124,8 @@ def _choice(kind: str, value: str, valid: Sequence[str]) -> None:
     if value not in valid:
         from marl_ribppo.config import nearest_key
 
-        hint = nearest_key(value, list(valid)).replace("valid keys", f"valid {kind}s")
+        plural = PLURALS.get(kind, f"{kind}s")
+        hint = nearest_key(value, list(valid)).replace("valid keys", f"valid {plural}")
         raise ConfigError(f"unknown {kind} {value!r}{hint}")
 
 
@@ -125,6 +146,9 @@ def config_from_args(args: argparse.Namespace) -> Any:
         raise ConfigError(f"--workers must be >= 1, got {args.workers}")
     if args.seed < 0:
         raise ConfigError(f"--seed must be >= 0, got {args.seed}")
+    from marl_ribppo.rundir import check_output_dir
+
+    check_output_dir(args.out, "--out")
     if args.max_counterexamples < 0:
         raise ConfigError(f"--max-counterexamples must be >= 0, got {args.max_counterexamples}")
     return CampaignConfig(
@@ -163,16 +187,13 @@ def parse_assignments(items: Sequence[str], flag: str) -> dict[str, Any]:
     return out
 
 
+@_one_line_errors
 def cmd_falsify(args: argparse.Namespace) -> int:
     """``falsify``: run or resume a campaign; prints its outcome."""
-    from marl_ribppo.ppo.checkpoint import CheckpointError
     from verification.campaign import run_campaign
 
-    try:
-        config = config_from_args(args)
-        result = run_campaign(config)
-    except (ConfigError, CheckpointError) as exc:  # bad input, or a corrupt --ego run
-        return _error(str(exc))
+    config = config_from_args(args)
+    result = run_campaign(config)
     rate = result.failure_rate
     print(
         f"falsify {config.family}/{config.sampler}: {result.evaluations} evaluations, "
@@ -190,15 +211,14 @@ def cmd_falsify(args: argparse.Namespace) -> int:
     return 0
 
 
+@_one_line_errors
 def cmd_replay(args: argparse.Namespace) -> int:
     """``replay``: 0 when the trace hash matches, 1 when it differs, 2 for a bad file."""
-    from marl_ribppo.ppo.checkpoint import CheckpointError
+    from marl_ribppo.rundir import check_output_file
     from verification.replay import replay_counterexample
 
-    try:
-        result = replay_counterexample(args.file, args.gif)
-    except (ConfigError, CheckpointError) as exc:
-        return _error(str(exc))
+    check_output_file(args.gif, "--gif")
+    result = replay_counterexample(args.file, args.gif)
     verdict = "matches" if result.matches else "DIFFERS"
     print(
         f"replay {args.file}: trace hash {verdict} ({result.trace_hash[:16]} vs recorded "
@@ -385,9 +405,14 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    from marl_ribppo.ppo.checkpoint import CheckpointError
+
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return int(args.func(args))
-    except ConfigError as exc:
+    except (ConfigError, CheckpointError) as exc:  # bad input, or a corrupt --ego run
         return _error(str(exc))
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130

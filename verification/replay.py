@@ -25,14 +25,13 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import platform
 from collections.abc import Mapping
 from dataclasses import dataclass
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
 from marl_ribppo.config import ConfigError
+from marl_ribppo.rundir import package_versions
 from verification.evaluate import Evaluation, EvaluationRequest, evaluate_trace, trace_of
 from verification.families import get_family
 from verification.specs import SpecParams, get_spec
@@ -57,17 +56,6 @@ REQUIRED = (
     "versions",
     "checksum",
 )
-
-
-def package_versions() -> dict[str, str]:
-    """Versions of the packages a replay depends on (and of the interpreter)."""
-    out = {"python": platform.python_version()}
-    for dist in ("numpy", "highway-env", "cvxpy", "torch", "marl-ribppo", "scipy"):
-        try:
-            out[dist] = metadata.version(dist)
-        except metadata.PackageNotFoundError:
-            out[dist] = "not installed"
-    return out
 
 
 def _canonical(data: Mapping[str, Any]) -> bytes:
@@ -154,25 +142,102 @@ def load_counterexample(path: str | Path) -> dict[str, Any]:
             f"{path}: checksum mismatch: the file was edited after it was written (tampered)"
         )
     try:
-        family = get_family(str(data["family"]))
-        if data["parameters"] is not None:
-            family.point(data["parameters"])
-        if data["commands"] is not None:
-            for i, entry in enumerate(data["commands"]):
-                if not (
-                    isinstance(entry, list) and len(entry) == 2 and math.isfinite(float(entry[0]))
-                ):
-                    raise ConfigError(
-                        f"commands[{i}]: expected [acceleration, steering], got {entry!r}"
-                    )
-        get_spec(str(data["spec"]))
-        SpecParams.from_dict(data["spec_params"])
-        if not isinstance(data["scenario"], dict):
-            raise ConfigError("scenario: must be a table")
-        int(data["seed"])
-    except (ConfigError, TypeError, ValueError) as exc:
+        _check_fields(data)
+        _check_scene(data)
+    except (ConfigError, TypeError, ValueError, KeyError, IndexError) as exc:
         raise ConfigError(f"{path}: malformed counterexample file: {exc}") from None
     return data
+
+
+def _number(data: Mapping[str, Any], key: str) -> float:
+    value = data[key]
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise ConfigError(f"{key}: must be a finite number, got {value!r}")
+    return float(value)
+
+
+def _check_fields(data: Mapping[str, Any]) -> None:
+    """The type and range of every field `replay` reads."""
+    seed = data["seed"]
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ConfigError(f"seed: must be a non-negative integer, got {seed!r}")
+    _number(data, "robustness")
+    for key in ("ego", "spec", "trace_hash", "family", "scenario_name"):
+        if not isinstance(data[key], str):
+            raise ConfigError(f"{key}: must be a string, got {data[key]!r}")
+    if data["shield"] not in ("on", "off"):
+        raise ConfigError(f"shield: must be 'on' or 'off', got {data['shield']!r}")
+    if not isinstance(data["scenario"], dict):
+        raise ConfigError(f"scenario: must be a table, got {type(data['scenario']).__name__}")
+    adversaries = data["adversaries"]
+    if not (
+        isinstance(adversaries, list)
+        and adversaries
+        and all(isinstance(i, int) and not isinstance(i, bool) and i >= 0 for i in adversaries)
+    ):
+        raise ConfigError(f"adversaries: must be a list of HDV indices, got {adversaries!r}")
+    if (data["parameters"] is None) == (data["commands"] is None):
+        raise ConfigError("exactly one of parameters and commands must be given")
+    if data["parameters"] is not None and not isinstance(data["parameters"], dict):
+        raise ConfigError(f"parameters: must be a table, got {data['parameters']!r}")
+    if data["commands"] is not None:
+        if not isinstance(data["commands"], list):
+            raise ConfigError(f"commands: must be a list, got {data['commands']!r}")
+        for i, entry in enumerate(data["commands"]):
+            if not (
+                isinstance(entry, list)
+                and len(entry) == 2
+                and all(isinstance(v, int | float) and not isinstance(v, bool) for v in entry)
+                and math.isfinite(float(entry[0]))
+            ):
+                raise ConfigError(
+                    f"commands[{i}]: expected [acceleration, steering], got {entry!r}"
+                )
+    get_spec(data["spec"])
+    SpecParams.from_dict(data["spec_params"])
+
+
+def _check_scene(data: Mapping[str, Any]) -> None:
+    """The embedded scene does what ``family``, ``parameters`` (or ``commands``) and
+    ``adversaries`` claim: the adversaries are the family's HDVs, configured at the point."""
+    import copy
+
+    from marl_ribppo.scenario import ScenarioError, load_scenario
+
+    family = get_family(data["family"])
+    try:
+        load_scenario(data["scenario"])
+    except ScenarioError as exc:
+        raise ConfigError(f"scenario: {exc}") from None
+    hdvs = data["scenario"].get("hdv", [])
+    adversaries = list(data["adversaries"])
+    if len(adversaries) != family.n_adversaries or max(adversaries) >= len(hdvs):
+        raise ConfigError(
+            f"adversaries: {adversaries} are not the {family.n_adversaries} adversaries of "
+            f"family {family.id!r} in a scene of {len(hdvs)} HDVs"
+        )
+    if data["parameters"] is not None:
+        point = family.point(data["parameters"])
+    else:
+        point = family.benign_point()
+        first = hdvs[adversaries[0]]
+        recorded = [[float(a), 0.0] for a, _ in data["commands"]]
+        replayed = first.get("params", {}).get("commands")
+        if first.get("policy") != "replay" or replayed != recorded:
+            raise ConfigError(
+                f"commands: the scene's adversary hdv[{adversaries[0]}] does not replay the "
+                "recorded commands"
+            )
+    for k, index in enumerate(adversaries):
+        table = hdvs[index]
+        if data["commands"] is not None and k == 0:
+            continue
+        expected = family.configure(copy.deepcopy(table), point, k)
+        if table.get("policy") != family.policy or table != expected:
+            raise ConfigError(
+                f"parameters: the scene's hdv[{index}] is not family {family.id!r}'s adversary "
+                f"at {dict(point)} (the file was edited)"
+            )
 
 
 def request_of(record: Mapping[str, Any]) -> EvaluationRequest:

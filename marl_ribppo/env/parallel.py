@@ -77,6 +77,17 @@ tensor-based consumers can stack infos."""
 HDVPolicySpec = str | Callable[[np.ndarray], Any] | LearnedPolicy | None
 
 
+def check_seed(seed: Any) -> int | None:
+    """A seed: None or a non-negative integer (numpy integers too; not bools or floats)."""
+    if seed is None:
+        return None
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer):
+        raise TypeError(f"seed must be a non-negative integer or None, got {seed!r}")
+    if seed < 0:
+        raise ValueError(f"seed must be a non-negative integer or None, got {seed}")
+    return int(seed)
+
+
 def hdv_agent_name(index: int) -> str:
     """Agent name of HDV ``index`` of the scenario (row ``index + 1``)."""
     return f"hdv_{index}"
@@ -125,10 +136,11 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
             raise ValueError(
                 f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}"
             )
-        if max_cycles is not None and (not isinstance(max_cycles, int) or max_cycles < 1):
+        if max_cycles is not None and (
+            isinstance(max_cycles, bool) or not isinstance(max_cycles, int) or max_cycles < 1
+        ):
             raise ValueError(f"max_cycles must be a positive integer or None, got {max_cycles!r}")
-        if seed is not None and not isinstance(seed, int | np.integer):
-            raise TypeError(f"seed must be an integer or None, got {seed!r}")
+        seed = check_seed(seed)
 
         self.config = config
         self.render_mode = render_mode
@@ -220,8 +232,9 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         self, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
         """Start an episode. ``options`` is accepted for the API; unknown keys are ignored."""
+        seed = check_seed(seed)
         if seed is not None:
-            self._rng = np.random.default_rng(int(seed))
+            self._rng = np.random.default_rng(seed)
         elif self._rng is None:
             self._rng = np.random.default_rng(self._initial_seed)
         rng = self._rng
@@ -274,6 +287,10 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
             # A finished episode steps as a no-op with no agents, as PettingZoo envs do
             # (SuperSuit's black_death_v3 relies on it to detect the end); acting for an
             # agent that has left is still an error.
+            if not isinstance(actions, Mapping):
+                raise TypeError(
+                    f"step(actions): actions must be a dict, got {type(actions).__name__}"
+                )
             if any(self._row.get(name) is not None for name in actions):
                 raise RuntimeError(
                     f"the episode is over; agents {sorted(actions)} have left: call reset()"
@@ -290,16 +307,34 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         return outputs
 
     def _validate_actions(self, actions: Mapping[str, Any]) -> None:
+        if not isinstance(actions, Mapping):
+            raise TypeError(
+                f"step(actions): actions must be a dict from agent name to action, got "
+                f"{type(actions).__name__}; e.g. {{'ego_0': 1}}"
+            )
         for name in actions:
             if name not in self._row:
                 raise ValueError(
                     f"action given for unknown agent {name!r}; possible agents: {self.possible_agents}"
                 )
+            if name not in self.agents:
+                # Consumers that keep fixed-size batches (TorchRL's PettingZooWrapper) pass an
+                # action for every agent: a departed agent's is checked, then ignored.
+                self._check_departed_action(name, actions[name])
         missing = [a for a in self.agents if a not in actions]
         if missing:
             raise ValueError(
                 f"missing actions for live agents {missing}; every agent in env.agents acts each step"
             )
+
+    def _check_departed_action(self, agent: str, action: Any) -> None:
+        try:
+            if self.is_continuous(agent):
+                self._continuous(action, agent)
+            else:
+                self._discrete(action, agent)
+        except ValueError as exc:
+            raise ValueError(f"{exc} (the agent has left the episode: crashed or done)") from None
 
     def _commands(self, state: TrafficState, actions: Mapping[str, Any]) -> list[Command | None]:
         """Every row's command: the agents' actions (the ego's through its stack), then the

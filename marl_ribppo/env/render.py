@@ -8,16 +8,35 @@ a display exists and otherwise falls back to drawing offscreen, with one warning
 from __future__ import annotations
 
 import os
+import tempfile
 import warnings
+from pathlib import Path
 
 import numpy as np
 
+
+def _runtime_dir() -> None:
+    """Give SDL a private runtime directory where the machine has none.
+
+    On a headless machine without ``XDG_RUNTIME_DIR`` SDL prints "XDG_RUNTIME_DIR is
+    invalid or not set" on every drawing session; a user-owned 0700 directory under the
+    temporary folder is what the variable is for.
+    """
+    current = os.environ.get("XDG_RUNTIME_DIR")
+    if current and os.path.isdir(current) and os.access(current, os.W_OK):
+        return
+    path = Path(tempfile.gettempdir()) / f"marl-ribppo-runtime-{os.getuid()}"
+    path.mkdir(mode=0o700, exist_ok=True)
+    os.environ["XDG_RUNTIME_DIR"] = str(path)
+
+
 os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
+_runtime_dir()
 
-import pygame
-from highway_env.road.graphics import RoadGraphics, WorldSurface
+import pygame  # noqa: E402 (after the runtime directory is set)
+from highway_env.road.graphics import RoadGraphics, WorldSurface  # noqa: E402
 
-from marl_ribppo.env.highway import HighwayBackend
+from marl_ribppo.env.highway import HighwayBackend  # noqa: E402
 
 
 class Renderer:

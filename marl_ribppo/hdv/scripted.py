@@ -51,9 +51,16 @@ class CutInParams:
     """Time at which the lane change into the ego's lane starts [s]."""
     align_gain: float = param(0.5, lo=0.0, lo_open=True, hi=5.0, unit="1/s")
     """Gain of the longitudinal alignment before the cut [1/s]."""
+    after: str = param("track", choices=("track", "idm"))
+    """After the cut: keep tracking the ego's speed plus ``speed_diff`` (``track``), or, once
+    settled in the ego's lane, drive on with IDM/MOBIL (``idm``)."""
 
     def __post_init__(self) -> None:
         check_bounds(self, "params")
+
+
+SETTLED = 0.5
+"""Distance [m] from the lane centre within which a cut-in counts as complete."""
 
 
 @register_policy
@@ -63,16 +70,32 @@ class CutInPolicy(HDVPolicy):
     Before ``trigger_time`` the HDV stays in its lane and adjusts its speed so that its rear
     bumper sits ``gap`` metres ahead of the ego's front bumper. From ``trigger_time`` on it
     steers into the ego's (current) lane, one lane at a time, at the ego's speed plus
-    ``speed_diff``.
+    ``speed_diff``. With ``after = "idm"`` it follows IDM/MOBIL from the first step at which
+    it is in the ego's lane within `SETTLED` of its centre (the cut is done); with
+    ``"track"`` it keeps the ego's speed plus ``speed_diff``, so a slower cut-in keeps
+    braking the ego (the falsification family's manoeuvre).
     """
 
     name = "cut_in"
     Params = CutInParams
     benign: ClassVar[dict[str, float]] = {"gap": 60.0, "speed_diff": 15.0, "trigger_time": 300.0}
 
+    def __init__(self, params: Any = None) -> None:
+        super().__init__(params)
+        self._done = False
+
+    def reset(self, state: TrafficState, row: int, ctx: PolicyContext) -> None:
+        self._done = False
+
     def command(self, state: TrafficState, row: int, ctx: PolicyContext) -> Command:
         p: CutInParams = self.params
         ego_v = float(state.vx[0])
+        if p.after == "idm" and not self._done and state.time + 1e-9 >= p.trigger_time:
+            lane = int(state.lane[row])
+            centred = abs(float(state.y[row]) - lane * state.lane_width) < SETTLED
+            self._done = lane == int(state.lane[0]) and centred
+        if self._done:
+            return FollowIDM()
         if state.time + 1e-9 < p.trigger_time:
             wanted_dx = p.gap + 0.5 * (state.length[0] + state.length[row])
             error = wanted_dx - (state.x[row] - state.x[0])

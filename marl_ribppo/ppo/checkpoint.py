@@ -14,7 +14,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-import torch
+# torch loads in the functions, so that the CLI can name CheckpointError without it.
 
 FORMAT_VERSION = 1
 CHECKPOINT = "checkpoint.pt"
@@ -36,6 +36,8 @@ class CheckpointError(RuntimeError):
 
 def save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
     """Write ``payload`` to ``path`` atomically (temporary file + rename)."""
+    import torch
+
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=".checkpoint-", suffix=".tmp", dir=path.parent)
     try:
@@ -51,6 +53,8 @@ def save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
 
 def load_checkpoint(path: Path, algo: str | None = None) -> dict[str, Any]:
     """Read a checkpoint safely; raise `CheckpointError` with the reason on any problem."""
+    import torch
+
     if not path.is_file():
         raise CheckpointError(
             f"{path}: no checkpoint (was the run started? is this a run directory?)"
@@ -76,4 +80,27 @@ def load_checkpoint(path: Path, algo: str | None = None) -> dict[str, Any]:
         raise CheckpointError(
             f"{path}: checkpoint is for algo {data['algo']!r}, the run is {algo!r}"
         )
+    bad = non_finite_tensors(data["model"]) + non_finite_tensors(data["optimizer"], "optimizer.")
+    if bad:
+        raise CheckpointError(
+            f"{path}: corrupt checkpoint: {', '.join(bad[:3])}{' ...' if len(bad) > 3 else ''} "
+            "hold NaN or infinite values"
+        )
     return data
+
+
+def non_finite_tensors(tree: Any, prefix: str = "") -> list[str]:
+    """Names of the floating-point tensors in a (nested) state dict that are not finite."""
+    import torch
+
+    out: list[str] = []
+    if isinstance(tree, torch.Tensor):
+        if tree.is_floating_point() and not bool(torch.isfinite(tree).all()):
+            out.append(prefix.rstrip(".") or "tensor")
+    elif isinstance(tree, dict):
+        for key, value in tree.items():
+            out += non_finite_tensors(value, f"{prefix}{key}.")
+    elif isinstance(tree, list | tuple):
+        for i, value in enumerate(tree):
+            out += non_finite_tensors(value, f"{prefix}{i}.")
+    return out

@@ -84,7 +84,9 @@ def make_env_fn(
 
     def thunk() -> gym.Env[np.ndarray, Any]:
         from marl_ribppo.env.gym_env import gym_env
+        from marl_ribppo.rundir import die_with_parent
 
+        die_with_parent()  # a worker process ends with the trainer, however it ends
         env = gym_env(scenario, seed=seed, max_cycles=max_cycles, **overrides)
         return EpisodeMetrics(env, balanced=balanced)
 

@@ -9,7 +9,12 @@ import numpy as np
 import torch
 
 from marl_ribppo.ppo.agent import build_agent
-from marl_ribppo.ppo.checkpoint import CHECKPOINT, CheckpointError, load_checkpoint
+from marl_ribppo.ppo.checkpoint import (
+    CHECKPOINT,
+    CheckpointError,
+    load_checkpoint,
+    non_finite_tensors,
+)
 from marl_ribppo.ppo.config import TrainConfig
 
 SB3_MODEL = "sb3_model.zip"
@@ -68,6 +73,11 @@ class SB3Policy:
             raise CheckpointError(
                 f"{path}: corrupt or unreadable Stable-Baselines3 model ({type(exc).__name__}: {exc})"
             ) from None
+        bad = non_finite_tensors(self.model.policy.state_dict())
+        if bad:
+            raise CheckpointError(
+                f"{path}: corrupt model: {', '.join(bad[:3])} hold NaN or infinite values"
+            )
 
     def reset(self) -> None:
         pass

@@ -66,22 +66,60 @@ def train_run(
     overrides are validated before any worker starts.
     """
     from marl_ribppo.ppo.trainer import train
+    from marl_ribppo.rundir import check_output_dir, locked, record_provenance
     from marl_ribppo.scenario import load_scenario
 
+    check_output_dir(run_dir, "--out")
     if not resume and holds_run(run_dir):
         raise ConfigError(
             f"{run_dir} already holds a trained run; use --resume {run_dir} or another --out"
         )
     load_scenario(config.scenario, **config.env_overrides())
-    run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "config.toml").write_text(dump_toml(config.to_dict()))
-    if not quiet:
-        verb = "resuming" if resume else "training"
-        print(
-            f"{verb} {config.algo} on {config.scenario} for {config.total_steps} steps -> {run_dir}"
-        )
-    result = train(config, run_dir, resume=resume)
+    if resume:
+        done = completed_steps(run_dir, config)  # the checkpoint is readable and finite
+        if config.total_steps < done:
+            raise ConfigError(
+                f"--total-steps: the run in {run_dir} has done {done} steps already; give at "
+                f"least {done}"
+            )
+    with locked(run_dir, "training run"):
+        record_provenance(run_dir, "train")
+        (run_dir / "config.toml").write_text(dump_toml(config.to_dict()))
+        if not quiet:
+            verb = "resuming" if resume else "training"
+            print(
+                f"{verb} {config.algo} on {config.scenario} for {config.total_steps} steps "
+                f"-> {run_dir}"
+            )
+        result = train(config, run_dir, resume=resume)
     return RunOutcome(run_dir, config, result.global_step, result.episodes, resume)
+
+
+def completed_steps(run_dir: Path, config: TrainConfig) -> int:
+    """Environment steps the run's checkpoint holds (a `CheckpointError` if it is unusable)."""
+    if config.variant.network == "sb3":
+        return _sb3_steps(run_dir / "sb3_model.zip")
+    from marl_ribppo.ppo.checkpoint import CHECKPOINT, load_checkpoint
+
+    return int(load_checkpoint(run_dir / CHECKPOINT, config.algo)["global_step"])
+
+
+def _sb3_steps(path: Path) -> int:
+    import json
+    import zipfile
+
+    from marl_ribppo.ppo.checkpoint import CheckpointError
+
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no Stable-Baselines3 model to resume from")
+    try:
+        with zipfile.ZipFile(path) as archive:
+            data = json.loads(archive.read("data"))
+        return int(data["num_timesteps"])
+    except (OSError, KeyError, ValueError, TypeError, zipfile.BadZipFile) as exc:
+        raise CheckpointError(
+            f"{path}: corrupt or unreadable Stable-Baselines3 model ({type(exc).__name__}: {exc})"
+        ) from None
 
 
 def main_job(
@@ -99,20 +137,25 @@ def main_job(
     from marl_ribppo.config import from_mapping
     from marl_ribppo.ppo.evaluate import evaluate, format_report, write_json
     from marl_ribppo.ppo.report import write_report
+    from marl_ribppo.rundir import check_output_dir, locked
 
+    check_output_dir(out, "--out")
     if holds_run(out):
         print(f"{out} holds a run: resuming it up to {total_steps} steps")
         config = resumed_config(out, {"total_steps": total_steps})
-        outcome = train_run(config, out, resume=True)
     else:
         config = from_mapping(
             TrainConfig,
             {"algo": algo, "scenario": scenario, "total_steps": total_steps, "seed": seed},
             "train",
         )
-        outcome = train_run(config, out)
-    print(f"done: {outcome.global_step} steps, {outcome.episodes} episodes, checkpoint in {out}")
-    report = evaluate(out, episodes, seed=10_000 + seed)
-    print(format_report(report))
-    write_json(report, out / "eval.json")
-    return outcome, report, write_report(out, report)
+    resume = holds_run(out)
+    with locked(out, "run"):  # train_run takes it again (re-entrant): one holder throughout
+        outcome = train_run(config, out, resume=resume)
+        print(
+            f"done: {outcome.global_step} steps, {outcome.episodes} episodes, checkpoint in {out}"
+        )
+        report = evaluate(out, episodes, seed=10_000 + seed)
+        print(format_report(report))
+        write_json(report, out / "eval.json")
+        return outcome, report, write_report(out, report)

@@ -299,7 +299,13 @@ class SafetyShield:
     def check(
         self, state: TrafficState, action: Action | int, *, target_lane: int | None = None
     ) -> ShieldDecision:
-        """Check the ego's proposed meta-action; see the module docstring for the rules."""
+        """Check the ego's proposed meta-action; see the module docstring for the rules.
+
+        Raises ``TypeError`` when ``state`` is not a `TrafficState` and ``ValueError`` for an
+        unknown action or a target lane off the road. A state whose numbers are not finite
+        (altered after its validation) fails closed: every check it touches vetoes.
+        """
+        _check_call("SafetyShield.check", state, target_lane)
         a = Action.parse(action)
         if a is not Action.LANE_LEFT and a is not Action.LANE_RIGHT:
             lk = self._lane_keeping_margin(state, target_lane)
@@ -315,6 +321,7 @@ class SafetyShield:
         ``mask(state)[a] == check(state, a).allowed`` for every action: both read the same
         scan, which evaluates the two lane changes together.
         """
+        _check_call("SafetyShield.mask", state, target_lane)
         scan = self._scan(state, target_lane)
         lk_ok = scan.lk_margin >= 0.0
         out = np.empty(5, dtype=bool)
@@ -329,6 +336,7 @@ class SafetyShield:
         self, state: TrafficState, *, target_lane: int | None = None
     ) -> tuple[ShieldDecision, ...]:
         """`check` of all five actions from one scan, indexed by `Action` value."""
+        _check_call("SafetyShield.decide", state, target_lane)
         scan = self._scan(state, target_lane)
         lk = scan.lk_margin
         keep_ok = lk >= 0.0
@@ -418,6 +426,7 @@ class SafetyShield:
     # ------------------------------------------------------------------ decisions
 
     def _lane_change_ok(self, scan: _Scan, k: int) -> bool:
+        # Written so that a NaN risk or margin (a state whose numbers are not finite) fails.
         return (
             scan.on_road[k] and scan.target_margin[k] >= 0.0 and scan.risk[k] <= self.params.r_safe
         )
@@ -428,9 +437,10 @@ class SafetyShield:
         if not scan.on_road[k]:
             return ShieldDecision(fallback, False, ShieldReason.OFF_ROAD, _NAN, scan.lk_margin)
         risk, margin = scan.risk[k], scan.target_margin[k]
-        if margin < 0.0:
+        # "not >=" and "not <=" so that NaN (a state whose numbers are not finite) fails closed.
+        if not margin >= 0.0:
             return ShieldDecision(fallback, False, ShieldReason.TARGET_GAP, risk, margin)
-        if risk > self.params.r_safe:
+        if not risk <= self.params.r_safe:
             return ShieldDecision(fallback, False, ShieldReason.LANE_CHANGE_RISK, risk, margin)
         return ShieldDecision(a, True, ShieldReason.OK, risk, margin)
 
@@ -661,6 +671,34 @@ def _make_layout(
         on_road=(0 <= base - 1 < lane_count, 0 <= base + 1 < lane_count),
         band=((ego_lane - 0.5) * lane_width, (ego_lane + 0.5) * lane_width),
     )
+
+
+_FINITE_FIELDS = ("x", "y", "vx", "vy", "ax", "length", "width")
+
+
+def _check_call(where: str, state: object, target_lane: int | None) -> None:
+    """The arguments every public check takes: a `TrafficState` and an on-road lane."""
+    if not isinstance(state, TrafficState):
+        raise TypeError(f"{where}: state must be a TrafficState, got {type(state).__name__}")
+    # A validated state is finite; one altered afterwards is refused rather than judged (a
+    # NaN neighbour would drop out of every comparison). Python sums: ~1 us for 6 vehicles.
+    fields = (state.x, state.y, state.vx, state.vy, state.ax, state.length, state.width)
+    if not math.isfinite(sum(sum(a.tolist()) for a in fields)):  # else all are finite
+        bad = [n for n, a in zip(_FINITE_FIELDS, fields, strict=True) if not np.isfinite(a).all()]
+    else:
+        bad = []
+    if bad:
+        raise ValueError(
+            f"{where}: the state's {', '.join(bad)} hold NaN or infinite values (a state "
+            "altered after its validation); the shield refuses to judge it"
+        )
+    if target_lane is not None:
+        if isinstance(target_lane, bool) or not isinstance(target_lane, int | np.integer):
+            raise TypeError(f"{where}: target_lane must be a lane index, got {target_lane!r}")
+        if not 0 <= target_lane < state.lane_count:
+            raise ValueError(
+                f"{where}: target_lane must be in [0, {state.lane_count - 1}], got {target_lane}"
+            )
 
 
 def _direction_index(direction: int) -> int:

@@ -64,7 +64,7 @@ def test_bad_input_is_one_error_line_and_exit_2(tmp_path, capsys, flags, message
     out = tmp_path / "bad"
     assert call(["falsify", *flags, "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("error: ") and message in err[0]
+    assert len(err) == 1 and err[0].startswith("marl-ribppo: error: ") and message in err[0]
     assert not out.exists()
 
 

@@ -1,0 +1,221 @@
+"""Run, campaign, study and adversary directories: one writer at a time, and where each
+directory's contents came from.
+
+`locked(DIR)` is held by whatever writes into a directory (training, a falsification
+campaign, a study, adversary training). It takes an exclusive ``flock`` on ``DIR/.lock``,
+which holds the holder's pid and command line: a second process gets one `DirectoryLocked`
+error naming that pid. The kernel drops the lock when its holder dies, however it dies, so
+a lock left by a killed process is simply taken over (the file stays, with the last holder's
+pid). The lock is re-entrant within a process (``run`` holds it around ``train``); worker
+processes forked while it is held share it and die with their parent (`die_with_parent`).
+
+`record_provenance(DIR, kind)` appends one entry per invocation to ``DIR/provenance.json``:
+the command line, the working directory, the time, the host, the package versions, and the
+git commit of the source tree when it is a git checkout.
+
+`check_output_file` and `check_output_dir` reject, before any work starts, an output path
+that cannot be written (a file where a directory is wanted, or the other way round).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import platform
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+from marl_ribppo.config import ConfigError
+
+LOCK_FILE = ".lock"
+PROVENANCE_FILE = "provenance.json"
+PACKAGES = (
+    "marl-ribppo",
+    "numpy",
+    "scipy",
+    "torch",
+    "highway-env",
+    "pettingzoo",
+    "gymnasium",
+    "cvxpy",
+)
+
+
+class DirectoryLocked(ConfigError):
+    """Another process holds the directory (the message names its pid)."""
+
+
+_HELD: dict[Path, tuple[int, int, int]] = {}
+"""Locked directories of this process: path -> (pid, file descriptor, depth)."""
+
+
+def _holder(path: Path) -> str:
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+        return f"process {data['pid']} ({' '.join(data.get('command', []))})"
+    except (OSError, ValueError, KeyError, TypeError):
+        return "another process"
+
+
+@contextlib.contextmanager
+def locked(directory: Path, what: str = "run") -> Iterator[Path]:
+    """Hold the exclusive lock of ``directory`` (created if missing) for the block."""
+    import fcntl
+
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    key = directory.resolve()
+    held = _HELD.get(key)
+    if held is not None and held[0] == os.getpid():
+        _HELD[key] = (held[0], held[1], held[2] + 1)
+        try:
+            yield directory
+        finally:
+            pid, fd, depth = _HELD[key]
+            _HELD[key] = (pid, fd, depth - 1)
+        return
+    path = key / LOCK_FILE
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        raise DirectoryLocked(
+            f"{directory}: in use by {_holder(path)}; wait until it finishes, or use another "
+            f"directory for this {what}"
+        ) from None
+    os.ftruncate(fd, 0)
+    os.write(fd, json.dumps({"pid": os.getpid(), "command": sys.argv, "what": what}).encode())
+    _HELD[key] = (os.getpid(), fd, 1)
+    try:
+        yield directory
+    finally:
+        pid, fd, depth = _HELD[key]
+        if depth > 1:
+            _HELD[key] = (pid, fd, depth - 1)
+        else:
+            del _HELD[key]
+            fcntl.flock(fd, fcntl.LOCK_UN)
+            os.close(fd)
+
+
+def git_commit(start: Path | None = None) -> str | None:
+    """The commit of the git checkout holding ``start`` (this package), with ``+dirty`` when
+    the tree has changes; None outside a checkout or without git."""
+    where = start or Path(__file__).resolve().parent
+    try:
+        top = subprocess.run(
+            ["git", "-C", str(where), "rev-parse", "--show-toplevel", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+        )
+        if top.returncode != 0:
+            return None
+        root, commit = top.stdout.split()
+        status = subprocess.run(
+            ["git", "-C", root, "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+        )
+    except (OSError, subprocess.SubprocessError, ValueError):
+        return None
+    return commit + ("+dirty" if status.stdout.strip() else "")
+
+
+def package_versions() -> dict[str, str]:
+    """Versions of the interpreter and of the packages results depend on."""
+    out = {"python": platform.python_version()}
+    for name in PACKAGES:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+def provenance(kind: str) -> dict[str, Any]:
+    """One provenance entry for an invocation writing a ``kind`` directory."""
+    return {
+        "kind": kind,
+        "command": list(sys.argv),
+        "cwd": os.getcwd(),
+        "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "host": socket.gethostname(),
+        "pid": os.getpid(),
+        "versions": package_versions(),
+        "git_commit": git_commit(),
+    }
+
+
+def record_provenance(directory: Path, kind: str) -> Path:
+    """Append this invocation's entry to ``DIR/provenance.json`` (written atomically)."""
+    path = Path(directory) / PROVENANCE_FILE
+    entries: list[Any] = []
+    if path.is_file():
+        try:
+            loaded = json.loads(path.read_text(encoding="utf-8"))
+            entries = loaded if isinstance(loaded, list) else [loaded]
+        except ValueError:
+            entries = []  # a torn file from an older crash: start the record again
+    entries.append(provenance(kind))
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(entries, indent=1) + "\n", encoding="utf-8")
+    tmp.replace(path)
+    return path
+
+
+def check_output_file(path: Path | None, flag: str) -> None:
+    """A file to write: not a directory, and its parent not a file."""
+    if path is None:
+        return
+    if path.is_dir():
+        raise ConfigError(f"{flag}: {path} is a directory; give a file name")
+    for parent in path.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise ConfigError(f"{flag}: {parent} is a file, so {path} cannot be written")
+            break
+
+
+def check_output_dir(path: Path | None, flag: str) -> None:
+    """A directory to write into: not an existing file (nor under one)."""
+    if path is None:
+        return
+    for candidate in (path, *path.parents):
+        if candidate.exists():
+            if not candidate.is_dir():
+                raise ConfigError(f"{flag}: {candidate} is a file, not a directory")
+            break
+
+
+def die_with_parent() -> None:
+    """Ask the kernel to end this (worker) process when its parent dies (Linux only).
+
+    Called first thing in every worker process: a killed campaign or training run leaves
+    no orphans behind, and they exit without tracebacks (SIGTERM's default action). In a
+    process that is not a multiprocessing child it does nothing.
+    """
+    import multiprocessing
+
+    if not sys.platform.startswith("linux") or multiprocessing.parent_process() is None:
+        return  # the main process keeps its own fate
+    import ctypes
+    import signal
+
+    try:
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+    except OSError:
+        return
+    pr_set_pdeathsig = 1
+    libc.prctl(pr_set_pdeathsig, int(signal.SIGTERM), 0, 0, 0)
+    if os.getppid() == 1:  # the parent died before the call: do not outlive it
+        os._exit(0)
