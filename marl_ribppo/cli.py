@@ -11,6 +11,14 @@ import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import NoReturn
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse with one-line usage errors (exit code 2), like every other bad input."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
 def _add_simulate(sub: argparse._SubParsersAction) -> None:
@@ -457,7 +465,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="marl-ribppo",
         description="Safe multi-agent highway driving: simulate scenarios, draw the risk field, "
         "inspect observations, benchmark.",
@@ -482,6 +490,18 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+COMMANDS = (
+    "simulate",
+    "scenarios",
+    "bench",
+    "plot",
+    "render-obs",
+    "train",
+    "evaluate",
+    "run",
+    "falsify",
+    "replay",
+)
 EXIT_OK, EXIT_NEGATIVE, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 """The exit codes of every command (README, "Exit codes"): success; a negative verdict
 (a replay that differs, an invalid file under ``scenarios validate``, a failed study or
@@ -491,9 +511,8 @@ robust-training run); bad input or usage; interrupted."""
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     argv = list(sys.argv[1:] if argv is None else argv)
-    commands = set(parser._subparsers._group_actions[0].choices)  # type: ignore[union-attr]
     if argv and argv[0].startswith("-") and argv[0] not in ("-h", "--help", "--version"):
-        if not any(a in commands for a in argv):
+        if not any(a in COMMANDS for a in argv):
             parser.error(f"unrecognized arguments: {' '.join(argv)} (give a COMMAND first)")
     args = parser.parse_args(argv)
     from marl_ribppo.config import ConfigError

@@ -403,7 +403,8 @@ def run_campaign(
     camp = Campaign(config, sys.stderr if log == "stderr" else log)
     check_output_dir(camp.out, "--out")
     _check_dir(camp.out, config)  # read-only checks first: bad input changes nothing
-    _read_records(camp.out / EVALUATIONS_FILE)
+    records, _ = _read_records(camp.out / EVALUATIONS_FILE)
+    _verify_record(camp, records)
     with locked(camp.out, "campaign"):
         record_provenance(camp.out, "campaign")
         return _run_locked(camp, t0, max_new)
@@ -449,6 +450,29 @@ def _run_locked(camp: Campaign, t0: float, max_new: int | None) -> CampaignResul
         seconds=time.perf_counter() - t0,
         new_evaluations=search.new,
     )
+
+
+def _verify_record(camp: Campaign, records: dict[int, dict[str, Any]]) -> None:
+    """Replay the recorded outcomes into a fresh sampler, evaluating nothing: a record that
+    the sampler would not propose again is refused before anything is written."""
+    if not records:
+        return
+    sampler = camp.make_sampler()
+    search = _Search(camp, dict(records), time.perf_counter())
+    batch = max(1, 2 * camp.config.workers)
+    index = 0
+    try:
+        while index < camp.config.budget and index in records:
+            proposals = sampler.ask(min(batch, camp.config.budget - index))
+            if not proposals:
+                return
+            outcomes = search._replayed(index, proposals)
+            if any(o is None for o in outcomes):
+                return  # the recorded prefix ends inside this batch
+            sampler.tell(proposals, [o for o in outcomes if o is not None])
+            index += len(proposals)
+    finally:
+        sampler.close()
 
 
 def _open_record(camp: Campaign) -> dict[int, dict[str, Any]]:

@@ -378,7 +378,9 @@ def format_falsify_table(table: dict[str, Any]) -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    from marl_ribppo.cli import Parser
+
+    parser = Parser(
         prog="python -m verification",
         description="Falsification campaigns against the ego's safety stack, and their replays.",
     )

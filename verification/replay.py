@@ -211,10 +211,14 @@ def _check_scene(data: Mapping[str, Any]) -> None:
         raise ConfigError(f"scenario: {exc}") from None
     hdvs = data["scenario"].get("hdv", [])
     adversaries = list(data["adversaries"])
-    if len(adversaries) != family.n_adversaries or max(adversaries) >= len(hdvs):
+    policies = [h.get("policy") for h in hdvs]
+    expected = [i for i, policy in enumerate(policies) if policy == family.policy]
+    if data["commands"] is not None:  # the first adversary replays the commands
+        expected = sorted([*[i for i, p in enumerate(policies) if p == "replay"][:1], *expected])
+    if adversaries != expected[: family.n_adversaries] or len(adversaries) != family.n_adversaries:
         raise ConfigError(
-            f"adversaries: {adversaries} are not the {family.n_adversaries} adversaries of "
-            f"family {family.id!r} in a scene of {len(hdvs)} HDVs"
+            f"adversaries: {adversaries} are not the scene's {family.n_adversaries} HDV(s) "
+            f"driven by family {family.id!r} ({expected[: family.n_adversaries]})"
         )
     if data["parameters"] is not None:
         point = family.point(data["parameters"])
@@ -232,8 +236,8 @@ def _check_scene(data: Mapping[str, Any]) -> None:
         table = hdvs[index]
         if data["commands"] is not None and k == 0:
             continue
-        expected = family.configure(copy.deepcopy(table), point, k)
-        if table.get("policy") != family.policy or table != expected:
+        configured = family.configure(copy.deepcopy(table), point, k)
+        if table.get("policy") != family.policy or table != configured:
             raise ConfigError(
                 f"parameters: the scene's hdv[{index}] is not family {family.id!r}'s adversary "
                 f"at {dict(point)} (the file was edited)"

@@ -36,8 +36,10 @@ class TorchPolicy:
         try:
             self.agent.load_state_dict(data["model"])
         except (RuntimeError, KeyError) as exc:
+            detail = " ".join(str(exc).split())  # torch's message spans several lines
             raise CheckpointError(
-                f"{run_dir / CHECKPOINT}: weights do not match the {config.algo} network: {exc}"
+                f"{run_dir / CHECKPOINT}: weights do not match the {config.algo} network: "
+                f"{detail[:300]}"
             ) from None
         self.agent.eval()
         self.global_step = int(data["global_step"])

@@ -252,6 +252,9 @@ def test_worker_processes_and_ctrl_c_saves_a_resumable_checkpoint(tmp_path):
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        # SIGINT may be ignored in this process (a suite started from a background job);
+        # an ignored disposition is inherited, so give the child the default one.
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     deadline = time.time() + 120
     while time.time() < deadline:

@@ -57,6 +57,22 @@ def test_a_campaign_writes_its_record_counterexamples_and_report(finished):
     assert rate is not None and rate["mean"] == pytest.approx(len(failing) / 12)
 
 
+def test_counterexamples_are_the_first_failures_by_index_whatever_the_workers(finished, tmp_path):
+    """With 2 workers evaluations complete in any order; the files kept are still the first
+    ``max_counterexamples`` failing indices, as with 1 worker."""
+    config = dataclasses.replace(BASE, seed=4, shrink_steps=0)  # 3 failures in 12 (seed 4)
+    names = {}
+    for workers in (1, 2):
+        out = tmp_path / f"w{workers}"
+        run_campaign(dataclasses.replace(config, out=str(out), workers=workers), log=None)
+        failing = sorted(i for i, r in records(out).items() if r["failed"])
+        assert len(failing) > config.max_counterexamples  # the choice is a real one
+        expected = [f"cx_{i:05d}.json" for i in failing[: config.max_counterexamples]]
+        names[workers] = sorted(p.name for p in (out / "counterexamples").glob("cx_?????.json"))
+        assert names[workers] == expected
+    assert names[1] == names[2]
+
+
 def test_every_counterexample_replays_with_the_same_hash(finished, tmp_path):
     out, result = finished
     files = sorted((out / "counterexamples").glob("*.json"))

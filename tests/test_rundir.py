@@ -1,0 +1,138 @@
+"""Directory locks, provenance records, and worker processes that die with their parent."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from marl_ribppo.config import ConfigError
+from marl_ribppo.rundir import (
+    check_output_dir,
+    check_output_file,
+    locked,
+    record_provenance,
+)
+
+
+def _default_signals() -> None:
+    """The child starts with default dispositions, whatever this process inherited."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+def test_the_lock_is_reentrant_within_a_process(tmp_path: Path) -> None:
+    with locked(tmp_path / "d") as first, locked(tmp_path / "d") as second:
+        assert first == second
+        data = json.loads((tmp_path / "d" / ".lock").read_text())
+        assert data["pid"] == os.getpid()
+    with locked(tmp_path / "d"):  # released after the outer block: taken again at once
+        pass
+
+
+def test_a_second_process_is_refused_with_the_holders_pid(tmp_path: Path) -> None:
+    code = (
+        "import sys; from pathlib import Path; from marl_ribppo.rundir import locked\n"
+        "try:\n"
+        "    with locked(Path(sys.argv[1])):\n"
+        "        print('took it')\n"
+        "except Exception as exc:\n"
+        "    print(type(exc).__name__, exc)\n"
+    )
+    with locked(tmp_path / "d"):
+        out = subprocess.run(
+            [sys.executable, "-c", code, str(tmp_path / "d")],
+            capture_output=True,
+            text=True,
+            preexec_fn=_default_signals,
+        )
+    assert out.stdout.startswith("DirectoryLocked"), out.stdout + out.stderr
+    assert f"in use by process {os.getpid()}" in out.stdout
+
+
+def test_provenance_appends_one_entry_per_invocation(tmp_path: Path) -> None:
+    record_provenance(tmp_path, "run")
+    record_provenance(tmp_path, "run")
+    entries = json.loads((tmp_path / "provenance.json").read_text())
+    assert len(entries) == 2
+    assert entries[0]["kind"] == "run" and entries[0]["command"] == sys.argv
+    assert entries[0]["versions"]["marl-ribppo"] != "not installed"
+    commit = entries[0]["git_commit"]
+    assert commit is None or len(commit.split("+")[0]) == 40
+
+
+def test_output_paths_are_checked_before_any_work(tmp_path: Path) -> None:
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(ConfigError, match="is a file"):
+        check_output_dir(tmp_path / "file", "--out")
+    with pytest.raises(ConfigError, match="is a directory"):
+        check_output_file(tmp_path, "--json")
+    check_output_dir(tmp_path / "new" / "dir", "--out")
+    check_output_file(tmp_path / "new.json", "--json")
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[1]) == pid:
+                out.append(int(entry.name))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = (Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def _wait_for(condition, seconds: float = 120.0) -> bool:
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        time.sleep(0.2)
+    return False
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
+@pytest.mark.parametrize("job", ["falsify", "train"])
+def test_workers_die_with_a_killed_parent(job: str, tmp_path: Path) -> None:
+    if job == "falsify":
+        args = ["falsify", "--family", "cut_in", "--budget", "100000", "--workers", "2"]
+        args += ["--out", str(tmp_path / "c"), "--shield", "off"]
+    else:
+        args = ["train", "--algo", "ppo", "--total-steps", "1000000", "--num-envs", "2"]
+        args += ["--out", str(tmp_path / "r"), "--num-steps", "8", "--update-epochs", "1"]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "marl_ribppo.cli", *args],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=_default_signals,
+    )
+    try:
+        assert _wait_for(lambda: len(_children(proc.pid)) >= 2), "the workers never started"
+        workers = _children(proc.pid)
+        assert _wait_for(lambda: (tmp_path / ("c" if job == "falsify" else "r")).exists())
+        time.sleep(1.0)  # let the workers get busy
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        assert _wait_for(lambda: not any(_alive(w) for w in workers), 60.0), workers
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.stderr is not None
+    assert "Traceback" not in proc.stderr.read()
