@@ -224,10 +224,15 @@ def _add_plot(sub: argparse._SubParsersAction) -> None:
         description="risk-field: the static, dynamic and hybrid fields of the paper's Fig. 3 "
         "scene. shield: the Fig. 7 lane-change check (risk surface, trajectory, cumulative risk "
         "against R_safe). curves RUN_DIR...: return, speed and collision rate over training "
-        "(Fig. 8).",
+        "(Fig. 8). study DIR: Figs. 8-13 of an experiment directory (into --out, default "
+        "DIR/figures).",
     )
-    p.add_argument("figure", choices=("risk-field", "shield", "curves"), help="which figure")
-    p.add_argument("runs", nargs="*", type=Path, help="run directories (for 'curves')")
+    p.add_argument(
+        "figure", choices=("risk-field", "shield", "curves", "study"), help="which figure"
+    )
+    p.add_argument(
+        "runs", nargs="*", type=Path, help="run directories ('curves'), a study directory ('study')"
+    )
     p.add_argument("--out", type=Path, default=None, help="output PNG (default: <figure>.png)")
     p.set_defaults(func=cmd_plot)
 
@@ -235,6 +240,8 @@ def _add_plot(sub: argparse._SubParsersAction) -> None:
 def cmd_plot(args: argparse.Namespace) -> int:
     from marl_ribppo.rundir import check_output_file
 
+    if args.figure == "study":
+        return _plot_study(args)
     out = args.out or Path(f"{args.figure.replace('-', '_')}.png")
     check_output_file(out, "--out")
     if args.figure == "curves" and not args.runs:
@@ -256,6 +263,53 @@ def cmd_plot(args: argparse.Namespace) -> int:
         path = plot_risk_field(out)
     print(f"wrote {path}")
     return 0
+
+
+def _plot_study(args: argparse.Namespace) -> int:
+    from marl_ribppo.rundir import check_output_dir
+    from marl_ribppo.study.plots import plot_study
+
+    if len(args.runs) != 1 or not args.runs[0].is_dir():
+        _usage("'plot study' needs one study directory (marl-ribppo experiment --out DIR)")
+    check_output_dir(args.out, "--out")
+    written, skipped = plot_study(args.runs[0], args.out)
+    for path in written:
+        print(f"wrote {path}")
+    for reason in skipped:
+        print(f"skipped {reason}")
+    return 0
+
+
+def _add_experiment(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "experiment",
+        help="run a study: algorithms x scenarios x seeds, resumable, with an aggregate",
+        description="Train and evaluate every run of SPEC (a TOML file, or a shipped spec: "
+        "paper) into DIR/runs/<scenario>/<algo>/seed_<k>/, then write DIR/results.json and "
+        "DIR/results.md. Run it again to resume: finished runs are skipped, a killed run "
+        "resumes from its checkpoint, a failed one (DIR/.../error.txt) is retried. Exits 1 "
+        "when a run failed.",
+    )
+    p.add_argument("spec", help="study spec: a TOML file or a shipped name (paper)")
+    p.add_argument("--out", type=Path, required=True, help="study directory")
+    p.add_argument("--workers", type=int, default=1, help="runs at a time (default: 1)")
+    p.set_defaults(func=cmd_experiment)
+
+
+def cmd_experiment(args: argparse.Namespace) -> int:
+    from marl_ribppo.study.runner import run_study
+    from marl_ribppo.study.spec import load_spec
+
+    _positive("--workers", args.workers)
+    spec = load_spec(args.spec)
+    result = run_study(spec, args.out, workers=args.workers)
+    print(
+        f"experiment {spec.name}: {result.done}/{result.runs} runs done, "
+        f"{len(result.failed)} failed, results in {result.results}"
+    )
+    for name in result.failed:
+        print(f"failed: {name} (see {args.out / 'runs' / name / 'error.txt'})")
+    return EXIT_NEGATIVE if result.failed else 0
 
 
 def _add_render_obs(sub: argparse._SubParsersAction) -> None:
@@ -397,6 +451,12 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
         default=None,
         help="shield and MPC gap constraint (default: as trained)",
     )
+    p.add_argument(
+        "--front-gap",
+        choices=("on", "off"),
+        default=None,
+        help="the MPC's front-gap constraint alone (default: as --shield, or as trained)",
+    )
     p.add_argument("--json", type=Path, default=None, help="write the report as JSON")
     p.add_argument("--gif", type=Path, default=None, help="record the first episode as a GIF")
     p.set_defaults(func=cmd_evaluate)
@@ -411,7 +471,9 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     check_output_file(args.gif, "--gif")
     from marl_ribppo.ppo.evaluate import evaluate, format_report, write_json
 
-    report = evaluate(args.run_dir, args.episodes, args.scenario, args.seed, args.shield, args.gif)
+    report = evaluate(
+        args.run_dir, args.episodes, args.scenario, args.seed, args.shield, args.gif, args.front_gap
+    )
     print(format_report(report))
     if args.json is not None:
         write_json(report, args.json)
@@ -482,6 +544,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_train(sub)
     _add_evaluate(sub)
     _add_run(sub)
+    _add_experiment(sub)
     # The verification package plugs in its own commands (it imports nothing heavy here).
     from verification.cli import add_falsify_parser, add_replay_parser
 
@@ -499,6 +562,7 @@ COMMANDS = (
     "train",
     "evaluate",
     "run",
+    "experiment",
     "falsify",
     "replay",
 )

@@ -91,8 +91,9 @@ class EgoDriver(Protocol):
 
     name: str
 
-    def overrides(self, shield: str) -> dict[str, Any]:
-        """Scenario overrides that set up this ego's stack with the shield on or off."""
+    def overrides(self, shield: str, front_gap: str | None = None) -> dict[str, Any]:
+        """Scenario overrides that set up this ego's stack with the shield on or off (and
+        the MPC's front-gap constraint with it, unless ``front_gap`` says otherwise)."""
         ...
 
     def reset(self) -> None: ...
@@ -102,18 +103,22 @@ class EgoDriver(Protocol):
         ...
 
 
-def _check_shield(shield: str) -> bool:
+def _check_shield(shield: str, name: str = "shield") -> bool:
     if shield not in SHIELD_SWITCH:
-        raise ConfigError(f"shield: must be 'on' or 'off', got {shield!r}")
+        raise ConfigError(f"{name}: must be 'on' or 'off', got {shield!r}")
     return shield == "on"
 
 
-def shield_overrides(shield: str, mode_on: str = "replace") -> dict[str, Any]:
-    """The shield mode and the MPC's front-gap constraint for ``shield`` = on / off."""
+def shield_overrides(
+    shield: str, mode_on: str = "replace", front_gap: str | None = None
+) -> dict[str, Any]:
+    """The shield mode and the MPC's front-gap constraint for ``shield`` = on / off; the
+    gap constraint follows the shield unless ``front_gap`` (on / off) is given."""
     from marl_ribppo.scenario import safety_overrides
 
     on = _check_shield(shield)
-    return safety_overrides(mode_on if on else "off", front_gap=on)
+    gap = on if front_gap is None else _check_shield(front_gap, "front_gap")
+    return safety_overrides(mode_on if on else "off", front_gap=gap)
 
 
 class GreedyEgo:
@@ -124,8 +129,8 @@ class GreedyEgo:
     def __init__(self, params: GreedyParams | None = None) -> None:
         self.params = params or GreedyParams()
 
-    def overrides(self, shield: str) -> dict[str, Any]:
-        return shield_overrides(shield, "replace")
+    def overrides(self, shield: str, front_gap: str | None = None) -> dict[str, Any]:
+        return shield_overrides(shield, "replace", front_gap)
 
     def reset(self) -> None:
         pass
@@ -150,16 +155,18 @@ class RunEgo:
     def continuous(self) -> bool:
         return bool(self.config.variant.continuous)
 
-    def overrides(self, shield: str) -> dict[str, Any]:
+    def overrides(self, shield: str, front_gap: str | None = None) -> dict[str, Any]:
         from marl_ribppo.ppo.evaluate import eval_overrides
 
         on = _check_shield(shield)
+        if front_gap is not None:
+            _check_shield(front_gap, "front_gap")
         if on and self.continuous:
             raise ConfigError(
                 f"ego {self.name}: a continuous-action policy ({self.config.algo}) cannot run "
                 "with the shield, which checks meta-actions; use --shield off"
             )
-        return eval_overrides(self.config, shield)
+        return eval_overrides(self.config, shield, front_gap)
 
     def reset(self) -> None:
         self.policy.reset()

@@ -5,8 +5,12 @@ Step reward of the ego, R_t = r_s + r_st + r_e + r_a, with weights in `RewardWei
 - safety     r_s  = -collision * crashed - risk * min(R_ego, risk_cap)
                    (a collision penalty and a penalty on the hybrid risk at the ego)
 - stability  r_st = -lane_change * [a lane change started this step]
-- efficiency r_e  = efficiency * max(0, 1 - |v - v_desired| / speed_tolerance)
-                   (1 at the desired speed, falling linearly to 0 at speed_tolerance away)
+- efficiency r_e  = efficiency * clip((v - v_low) / (v_high - v_low), 0, 1)
+                   with [v_low, v_high] = speed_range (default [20, 30] m/s, highway-env's
+                   reward_speed_range): higher speeds earn more, as in the paper's r_e
+                   (efficiency_shape = "speed", the default); with efficiency_shape =
+                   "desired", efficiency * max(0, 1 - |v - v_desired| / speed_tolerance)
+                   instead (1 at the desired speed, 0 at speed_tolerance away)
 - constant   r_a  = constant
 
 The balanced reward (`BalancedReward`) blends the current step reward with the mean of the
@@ -34,7 +38,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from marl_ribppo.config import check_bounds, param
+from marl_ribppo.config import ConfigError, check_bounds, param
 
 
 @dataclass(frozen=True)
@@ -51,13 +55,22 @@ class RewardWeights:
     """Penalty per lane change started (r_st)."""
     efficiency: float = param(1.0, lo=0.0)
     """Weight of the speed term (r_e)."""
+    efficiency_shape: str = param("speed", choices=("speed", "desired"))
+    """r_e rewards higher speeds over ``speed_range`` ("speed", the paper's), or closeness to
+    the MPC's desired speed ("desired")."""
+    speed_range: tuple[float, float] = param((20.0, 30.0), lo=0.0, hi=60.0, unit="m/s")
+    """"speed" shape: r_e rises linearly from 0 at the low end to ``efficiency`` at the high
+    end [m/s]."""
     speed_tolerance: float = param(10.0, lo=0.0, lo_open=True, unit="m/s")
-    """Speed error at which r_e reaches 0 [m/s]."""
+    """"desired" shape: speed error at which r_e reaches 0 [m/s]."""
     constant: float = param(0.1, lo=-10.0, hi=10.0)
     """Constant reward per step (r_a)."""
 
     def __post_init__(self) -> None:
         check_bounds(self, "reward")
+        low, high = self.speed_range
+        if not low < high:
+            raise ConfigError(f"reward.speed_range: low must be below high, got {[low, high]}")
 
 
 DEFAULT_REWARD = RewardWeights()
@@ -87,7 +100,11 @@ def reward_components(
     w = weights
     safety = -w.collision * float(crashed) - w.risk * min(max(risk, 0.0), w.risk_cap)
     stability = -w.lane_change * float(lane_change_started)
-    efficiency = w.efficiency * max(0.0, 1.0 - abs(speed - desired_speed) / w.speed_tolerance)
+    if w.efficiency_shape == "speed":
+        low, high = w.speed_range
+        efficiency = w.efficiency * min(max((speed - low) / (high - low), 0.0), 1.0)
+    else:
+        efficiency = w.efficiency * max(0.0, 1.0 - abs(speed - desired_speed) / w.speed_tolerance)
     constant = w.constant
     return {
         "safety": safety,
@@ -118,8 +135,9 @@ class BalanceParams:
     def __post_init__(self) -> None:
         check_bounds(self, "balance")
         if self.min_balance > self.max_balance:
-            raise ValueError(
-                f"balance.min_balance ({self.min_balance}) must not exceed max_balance ({self.max_balance})"
+            raise ConfigError(
+                f"balance.min_balance: ({self.min_balance}) must not exceed max_balance "
+                f"({self.max_balance})"
             )
 
 

@@ -23,6 +23,7 @@ def test_components_hand_values():
         risk_cap=2.0,
         lane_change=0.1,
         efficiency=1.0,
+        efficiency_shape="desired",
         speed_tolerance=10.0,
         constant=0.1,
     )
@@ -38,6 +39,20 @@ def test_components_hand_values():
     assert crash["safety"] == pytest.approx(-3.0 - 0.2 * 2.0)  # risk capped at 2
     assert crash["efficiency"] == pytest.approx(0.4)
     assert reward_components(50.0, 24.0, False, False, 0.0, w)["efficiency"] == 0.0
+
+
+def test_the_default_efficiency_rewards_higher_speed_as_the_paper_does():
+    """r_e = clip((v - 20) / (30 - 20), 0, 1): the desired speed does not enter."""
+    w = RewardWeights()
+    assert w.efficiency_shape == "speed" and w.speed_range == (20.0, 30.0)
+    values = [
+        reward_components(v, 24.0, False, False, 0.0, w)["efficiency"]
+        for v in (15, 20, 22.5, 27, 30, 35)
+    ]
+    assert values == pytest.approx([0.0, 0.0, 0.25, 0.7, 1.0, 1.0])
+    assert reward_components(27.0, 0.0, False, False, 0.0, w)["efficiency"] == pytest.approx(0.7)
+    with pytest.raises(ValueError, match="reward.speed_range"):
+        RewardWeights(speed_range=(30.0, 20.0))
 
 
 def test_balance_weight_bounds_and_monotonicity():
@@ -80,7 +95,7 @@ def test_env_reports_components_that_sum_to_the_reward():
         assert rewards["ego_0"] == pytest.approx(float(np.sum(info["rewards"])))
         assert info["reward_raw"] == rewards["ego_0"]
         efficiency = info["rewards"][REWARD_COMPONENTS.index("efficiency")]
-        expected = max(0.0, 1.0 - abs(info["speed"] - info["desired_speed"]) / 10.0)
+        expected = min(max((info["speed"] - 20.0) / 10.0, 0.0), 1.0)
         assert efficiency == pytest.approx(expected)
         if not env.agents:
             break

@@ -92,6 +92,9 @@ class CampaignConfig:
     scenario: str | None = param(None, doc="base scenario (default: the family's)")
     spec: str = param("not_at_fault", doc="spec whose robustness is minimised")
     shield: str = param("on", choices=SHIELD_SWITCH, doc="the ego's shield and gap constraint")
+    front_gap: str | None = param(
+        None, choices=(None, *SHIELD_SWITCH), doc="the MPC's gap constraint alone (None: as shield)"
+    )
     ego: str = param("greedy", doc="'greedy' or a trained run directory")
     workers: int = param(1, lo=1, hi=512, doc="worker processes")
     backend: str = param("process", choices=("process", "ray"), doc="how workers run")
@@ -109,8 +112,9 @@ class CampaignConfig:
     def identity(self) -> dict[str, Any]:
         """The fields that define the campaign's results (what resuming must match)."""
         data = dataclasses.asdict(self)
-        if not data["sampler_params"]:
-            del data["sampler_params"]  # the record of a campaign with the defaults
+        for key, default in (("sampler_params", {}), ("front_gap", None)):
+            if data[key] == default:
+                del data[key]  # a campaign with the defaults keeps its old record
         return {k: v for k, v in data.items() if k not in RUNTIME_FIELDS}
 
     def validate(self) -> None:
@@ -127,7 +131,7 @@ class CampaignConfig:
             )
         base = resolve_base(self.scenario, family)
         family.overrides(family.benign_point(), base)  # the scenario has the adversaries
-        make_ego(self.ego).overrides(self.shield)
+        make_ego(self.ego).overrides(self.shield, self.front_gap)
 
 
 @dataclass(frozen=True)
@@ -307,6 +311,7 @@ class Campaign:
             spec=c.spec,
             spec_params=self.spec_params,
             feedback=self.feedback,
+            front_gap=c.front_gap,
         )
 
     def record(self, index: int, proposal: Proposal, evaluation: Evaluation) -> dict[str, Any]:

@@ -85,6 +85,11 @@ def add_falsify_parser(subparsers: Any) -> argparse.ArgumentParser:
         default="on",
         help="on: the shield and the MPC's front-gap constraint; off: neither (default: on)",
     )
+    p.add_argument(
+        "--front-gap",
+        default=None,
+        help="on / off: the MPC's front-gap constraint on its own (default: as --shield)",
+    )
     p.add_argument("--ego", default="greedy", help="'greedy' (default) or a trained run directory")
     p.add_argument("--backend", default="process", help="process (default) or ray")
     p.add_argument(
@@ -139,6 +144,8 @@ def config_from_args(args: argparse.Namespace) -> Any:
     _choice("sampler", args.sampler, list(SAMPLERS))
     _choice("spec", args.spec, list(SPEC_CHOICES))
     _choice("shield setting", args.shield, ["on", "off"])
+    if args.front_gap is not None:
+        _choice("front-gap setting", args.front_gap, ["on", "off"])
     _choice("backend", args.backend, ["process", "ray"])
     if args.budget < 1:
         raise ConfigError(f"--budget must be >= 1, got {args.budget}")
@@ -160,6 +167,7 @@ def config_from_args(args: argparse.Namespace) -> Any:
         scenario=args.scenario,
         spec=args.spec,
         shield=args.shield,
+        front_gap=args.front_gap,
         ego=args.ego,
         workers=args.workers,
         backend=args.backend,

@@ -56,6 +56,7 @@ def build_scenario(
     scenario: str | None = None,
     ego: str = "greedy",
     shield: str = "on",
+    front_gap: str | None = None,
 ) -> ScenarioConfig:
     """The scenario of one evaluation: base + manoeuvre + the ego's stack.
 
@@ -71,7 +72,7 @@ def build_scenario(
     else:
         assert point is not None
         manoeuvre = fam.overrides(fam.point(point), base)
-    merged = deep_merge(deep_merge(base, manoeuvre), make_ego(ego).overrides(shield))
+    merged = deep_merge(deep_merge(base, manoeuvre), make_ego(ego).overrides(shield, front_gap))
     return load_scenario(merged)
 
 
@@ -265,12 +266,19 @@ def make_request(
     spec: str = "not_at_fault",
     spec_params: SpecParams | None = None,
     feedback: bool = False,
+    front_gap: str | None = None,
 ) -> EvaluationRequest:
     """The request of one evaluation (validates every input first)."""
     fam = get_family(family)
     get_spec(spec)
     config = build_scenario(
-        fam, point, commands=commands, scenario=scenario, ego=ego, shield=shield
+        fam,
+        point,
+        commands=commands,
+        scenario=scenario,
+        ego=ego,
+        shield=shield,
+        front_gap=front_gap,
     )
     base = resolve_base(scenario, fam)
     return EvaluationRequest(

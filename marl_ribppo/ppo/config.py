@@ -33,7 +33,8 @@ class Variant:
     balanced: bool
     """Train on the balanced reward."""
     shield: bool
-    """Safety shield (action masking) and the MPC's front-gap constraint."""
+    """Safety shield (action masking). The MPC's front-gap constraint is a setting of its own
+    (`TrainConfig.front_gap`), the same for every variant."""
     continuous: bool = False
     """Continuous ego action (DDPG)."""
 
@@ -84,6 +85,14 @@ class TrainConfig:
     )
     checkpoint_every: int = param(5, lo=1, doc="write a checkpoint every this many updates")
     torch_threads: int = param(1, lo=1, hi=64, doc="torch intra-op threads in the learner")
+    front_gap: str = param(
+        "on",
+        choices=("on", "off"),
+        doc="the MPC's front-gap constraint, independent of the algorithm",
+    )
+    norm_reward: bool = param(
+        True, doc="divide training rewards by a running std of the discounted return"
+    )
 
     def __post_init__(self) -> None:
         check_bounds(self, "train")
@@ -101,7 +110,7 @@ class TrainConfig:
         from marl_ribppo.scenario import safety_overrides
 
         v = self.variant
-        overrides = safety_overrides("mask" if v.shield else "off", front_gap=v.shield)
+        overrides = safety_overrides("mask" if v.shield else "off", self.front_gap == "on")
         overrides["ego"]["observation"] = v.observation
         if v.continuous:
             overrides["ego"]["action"] = "continuous"
@@ -114,23 +123,15 @@ class TrainConfig:
 
 
 def dump_toml(data: dict[str, Any]) -> str:
-    """A flat dict of scalars as TOML (all a TrainConfig needs)."""
-    lines = []
-    for key, value in data.items():
-        if isinstance(value, bool):
-            text = "true" if value else "false"
-        elif isinstance(value, int | float):
-            text = repr(value)
-        elif isinstance(value, str):
-            text = '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
-        else:
-            raise TypeError(f"cannot write {key}={value!r} as TOML")
-        lines.append(f"{key} = {text}")
-    return "\n".join(lines) + "\n"
+    """A config (nested tables allowed) as TOML text."""
+    import tomli_w
+
+    return tomli_w.dumps(data)
 
 
-def load_train_toml(path: str | Path) -> dict[str, Any]:
-    """Read a training TOML file (errors name the file)."""
+def load_train_toml(path: str | Path, legacy: bool = False) -> dict[str, Any]:
+    """Read a training TOML file (errors name the file). ``legacy``: a run's saved config,
+    completed with `legacy_defaults`."""
     path = Path(path)
     try:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
@@ -138,11 +139,24 @@ def load_train_toml(path: str | Path) -> dict[str, Any]:
         raise ConfigError(f"{path}: config file not found") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: malformed TOML: {exc}") from None
+    if legacy:
+        data = legacy_defaults(data)
     try:
         from_mapping(TrainConfig, data)
     except ConfigError as exc:
         raise ConfigError(f"{path}: {exc}") from None
     return data
+
+
+def legacy_defaults(data: dict[str, Any]) -> dict[str, Any]:
+    """A saved config from before ``front_gap`` and ``norm_reward`` existed, as it ran: the
+    gap constraint came with the shield, and rewards were not scaled."""
+    out = dict(data)
+    algo = out.get("algo", "ribppo-s")
+    if "front_gap" not in out and algo in VARIANTS:
+        out["front_gap"] = "on" if VARIANTS[algo].shield else "off"
+    out.setdefault("norm_reward", False)
+    return out
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

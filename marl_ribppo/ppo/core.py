@@ -5,7 +5,7 @@ Kept apart from the training loop so that each piece is checked against hand com
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import torch
 from torch import Tensor
@@ -95,3 +95,66 @@ def ppo_loss(
     entropy_mean = entropy.mean()
     total = policy_loss - ent_coef * entropy_mean + vf_coef * value_loss
     return PPOLoss(total, policy_loss, value_loss, entropy_mean, approx_kl, clipfrac)
+
+
+def bootstrap_truncations(
+    rewards: Tensor, truncated: Tensor, final_values: Tensor, gamma: float
+) -> Tensor:
+    """Rewards with ``gamma V(s_final)`` added where an episode was truncated, shape (N,).
+
+    GAE cuts the return at every episode end (``done = terminated or truncated``). A
+    termination is a real end, but a truncation (the time limit) is not: the episode would
+    have gone on, so its last reward gets the discounted value of the final observation,
+    which same-step autoreset reports in ``infos["final_obs"]`` (Pardo et al. 2018, "Time
+    Limits in Reinforcement Learning"; Stable-Baselines3 does the same). ``truncated`` is
+    True only for truncations that are not also terminations; ``final_values`` holds
+    V(s_final) there (any value elsewhere).
+    """
+    return rewards + gamma * final_values * truncated.to(rewards.dtype)
+
+
+class ReturnNormalizer:
+    """Training rewards divided by a running standard deviation of the discounted return.
+
+    Per environment, ``g <- gamma g + r`` (reset to 0 after an episode ends); the variance of
+    every ``g`` seen is tracked with Chan's parallel update, and the reward fed to PPO is
+    ``r / sqrt(var + eps)``. Returns then have unit scale whatever the reward weights, so
+    the value function's targets are O(1) and its clipped loss (``clip_coef`` on value
+    changes) can follow them; this is gymnasium's ``NormalizeReward`` and CleanRL's
+    continuous-control recipe. The statistics are part of the checkpoint.
+    """
+
+    def __init__(self, num_envs: int, gamma: float, epsilon: float = 1e-8) -> None:
+        import numpy as np
+
+        self.gamma = gamma
+        self.epsilon = epsilon
+        self.returns = np.zeros(num_envs)
+        self.mean = 0.0
+        self.var = 1.0
+        self.count = 1e-4
+
+    def __call__(self, rewards: Any, dones: Any) -> Any:
+        """Scale one step of rewards (N,); ``dones`` (N,) marks episodes that just ended."""
+        import numpy as np
+
+        rewards = np.asarray(rewards, dtype=np.float64)
+        self.returns = self.returns * self.gamma + rewards
+        self._update(self.returns)
+        self.returns[np.asarray(dones, dtype=bool)] = 0.0
+        return rewards / np.sqrt(self.var + self.epsilon)
+
+    def _update(self, x: Any) -> None:
+        batch_mean, batch_var, n = float(x.mean()), float(x.var()), x.size
+        delta = batch_mean - self.mean
+        total = self.count + n
+        self.mean += delta * n / total
+        m2 = self.var * self.count + batch_var * n + delta * delta * self.count * n / total
+        self.var = m2 / total
+        self.count = total
+
+    def state_dict(self) -> dict[str, float]:
+        return {"mean": self.mean, "var": self.var, "count": self.count}
+
+    def load_state_dict(self, state: dict[str, float]) -> None:
+        self.mean, self.var, self.count = (float(state[k]) for k in ("mean", "var", "count"))

@@ -4,16 +4,19 @@ Every algorithm is evaluated the same way: its greedy policy (the most likely al
 for our PPO variants, ``predict(deterministic=True)`` for Stable-Baselines3) drives the ego
 on the scenario it was trained on (or ``--scenario``) for ``episodes`` seeded episodes.
 ``--shield on`` puts the safety shield and the MPC's front-gap constraint in the ego's stack
-(masking for our variants, replacement for the baselines), ``--shield off`` removes both;
-by default the run's own setting is kept.
+(masking for our variants, replacement for the baselines), ``--shield off`` removes both,
+and ``--front-gap on|off`` sets the gap constraint on its own; by default the run's own
+stack is kept.
 
 Metrics (each ``{"mean", "ci_low", "ci_high"}``):
 
 - ``return_raw``: the undiscounted episode return of R_t (comparable across algorithms);
   ``return_train``: of the reward the algorithm trains on (balanced or raw);
-- ``mean_speed``, ``speed_std``: the ego's speed over the episode and its spread [m/s];
+- ``mean_speed``, ``speed_std``, ``speed_var``: the ego's speed over the episode, its
+  standard deviation [m/s] and its variance [(m/s)^2] (the paper reports the variance);
 - ``collision_rate``: fraction of episodes that end in a collision (Clopper-Pearson
-  interval); ``collisions_per_100``: collisions per 100 km driven (bootstrap interval);
+  interval); ``collisions_per_100_episodes``: the same per 100 episodes (the paper's
+  unit); ``collisions_per_100``: collisions per 100 km driven (bootstrap interval);
 - ``risky_time_s``, ``risky_time_fraction``: time in a risky area (see docs/risk_field.md);
 - ``lane_changes_per_km``: lane changes per km driven (bootstrap interval);
 - ``shield_interventions``: actions the shield replaced per episode (0 without a shield).
@@ -37,7 +40,9 @@ METRICS = (
     "return_train",
     "mean_speed",
     "speed_std",
+    "speed_var",
     "collision_rate",
+    "collisions_per_100_episodes",
     "collisions_per_100",
     "risky_time_s",
     "risky_time_fraction",
@@ -100,12 +105,15 @@ def summarise(records: list[dict[str, float]], seed: int) -> dict[str, dict[str,
     """The METRICS of a list of ``info["episode_metrics"]`` records."""
     col = {k: np.array([r[k] for r in records], dtype=np.float64) for k in records[0]}
     km = col["distance_m"] / 1000.0
+    rate = clopper_pearson(int(col["collision"].sum()), len(records))
     return {
         "return_raw": mean_interval(col["return_raw"]),
         "return_train": mean_interval(col["return_train"]),
         "mean_speed": mean_interval(col["mean_speed"]),
         "speed_std": mean_interval(col["speed_std"]),
-        "collision_rate": clopper_pearson(int(col["collision"].sum()), len(records)),
+        "speed_var": mean_interval(col["speed_std"] ** 2),
+        "collision_rate": rate,
+        "collisions_per_100_episodes": {k: 100.0 * v for k, v in rate.items()},
         "collisions_per_100": ratio_interval(col["collision"], km, 100.0, seed),
         "risky_time_s": mean_interval(col["risky_time_s"]),
         "risky_time_fraction": mean_interval(col["risky_time_fraction"]),
@@ -114,21 +122,31 @@ def summarise(records: list[dict[str, float]], seed: int) -> dict[str, dict[str,
     }
 
 
-def eval_overrides(config: TrainConfig, shield: str | None) -> dict[str, Any]:
-    """The run's env overrides with the shield switched as asked (on, off, or as trained).
+def eval_overrides(
+    config: TrainConfig, shield: str | None, front_gap: str | None = None
+) -> dict[str, Any]:
+    """The run's env overrides with the safety stack switched as asked.
 
-    ``on`` masks for our PPO variants (their policies read the mask) and replaces for the
-    Stable-Baselines3 baselines; both with the MPC's front-gap constraint.
+    ``shield`` on / off / None (as trained): ``on`` masks for our PPO variants (their
+    policies read the mask) and replaces for the Stable-Baselines3 baselines, and it turns
+    the MPC's front-gap constraint on with it (``off`` off), unless ``front_gap`` (on / off)
+    sets that on its own; both None keep the run's own stack.
     """
     from marl_ribppo.config import deep_merge
     from marl_ribppo.scenario import safety_overrides
 
     overrides = config.env_overrides()
-    if shield is None:
+    if shield is None and front_gap is None:
         return overrides
-    on = shield == "on"
-    mode = "off" if not on else "mask" if config.variant.network != "sb3" else "replace"
-    return deep_merge(overrides, safety_overrides(mode, front_gap=on))
+    mode = overrides["shield"]["mode"]
+    gap = overrides["ego"]["front_gap_constraint"]
+    if shield is not None:
+        on = shield == "on"
+        mode = "off" if not on else "mask" if config.variant.network != "sb3" else "replace"
+        gap = on
+    if front_gap is not None:
+        gap = front_gap == "on"
+    return deep_merge(overrides, safety_overrides(mode, front_gap=gap))
 
 
 def evaluate(
@@ -138,6 +156,7 @@ def evaluate(
     seed: int = 0,
     shield: str | None = None,
     gif: Path | None = None,
+    front_gap: str | None = None,
 ) -> dict[str, Any]:
     """Evaluate the run in ``run_dir``; returns the JSON-ready report."""
     from marl_ribppo.env.gym_env import gym_env
@@ -151,7 +170,7 @@ def evaluate(
         name,
         max_cycles=config.max_cycles or None,
         render_mode="rgb_array" if gif else None,
-        **eval_overrides(config, shield),
+        **eval_overrides(config, shield, front_gap),
     )
     env = EpisodeMetrics(base, balanced=config.variant.balanced)
     records: list[dict[str, float]] = []
@@ -188,7 +207,8 @@ def load_run_config(run_dir: Path) -> TrainConfig:
     path = run_dir / "config.toml"
     if not path.is_file():
         raise ConfigError(f"{run_dir}: not a run directory (no config.toml)")
-    return from_mapping(TrainConfig, load_train_toml(path), "train")
+    data = load_train_toml(path, legacy=True)
+    return from_mapping(TrainConfig, data, "train")
 
 
 def format_report(report: dict[str, Any]) -> str:

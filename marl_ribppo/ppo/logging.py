@@ -53,6 +53,7 @@ class MetricsLogger:
                 "charts/episodic_return_raw": record["return_raw"],
                 "charts/episodic_length": record["length"],
                 "charts/mean_speed": record["mean_speed"],
+                "charts/speed_var": record["speed_std"] ** 2,
                 "safety/collision": record["collision"],
                 "safety/risky_time_s": record["risky_time_s"],
                 "safety/shield_interventions": record["shield_interventions"],

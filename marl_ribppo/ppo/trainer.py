@@ -39,7 +39,13 @@ from marl_ribppo.ppo.checkpoint import (
     save_checkpoint,
 )
 from marl_ribppo.ppo.config import TrainConfig
-from marl_ribppo.ppo.core import PPOLoss, compute_gae, ppo_loss
+from marl_ribppo.ppo.core import (
+    PPOLoss,
+    ReturnNormalizer,
+    bootstrap_truncations,
+    compute_gae,
+    ppo_loss,
+)
 from marl_ribppo.ppo.envs import make_vector_env
 from marl_ribppo.ppo.logging import MetricsLogger, Progress
 
@@ -140,6 +146,8 @@ class Learner:
     obs_shape: tuple[int, ...]
     n_actions: int
     logger: MetricsLogger | None = None
+    normalizer: ReturnNormalizer | None = None
+    """Scales the training rewards (``norm_reward``)."""
 
     def save(self, update: int, state: LoopState) -> None:
         """Write the checkpoint of the last whole update (atomically)."""
@@ -157,6 +165,7 @@ class Learner:
                 "net": to_mapping(self.agent.config),
                 "config": self.config.to_dict(),
                 "torch_rng": torch.get_rng_state(),
+                "reward_scale": None if self.normalizer is None else self.normalizer.state_dict(),
             },
         )
         if self.logger is not None:
@@ -260,7 +269,13 @@ def _build_learner(
         agent.load_state_dict(checkpoint["model"])
         optimizer.load_state_dict(checkpoint["optimizer"])
         torch.set_rng_state(checkpoint["torch_rng"])
-    return Learner(config, run_dir, envs, agent, optimizer, obs_shape, n_actions)
+    learner = Learner(config, run_dir, envs, agent, optimizer, obs_shape, n_actions)
+    if config.norm_reward:
+        learner.normalizer = ReturnNormalizer(config.num_envs, config.gamma)
+        saved = checkpoint.get("reward_scale") if checkpoint else None
+        if saved:
+            learner.normalizer.load_state_dict(saved)
+    return learner
 
 
 def _start(learner: Learner, checkpoint: dict[str, Any] | None, env_seed: int) -> LoopState:
@@ -310,15 +325,39 @@ def collect_rollout(learner: Learner, rollout: Rollout, state: LoopState, steps:
         rollout.logprobs[step] = logprob
         rollout.values[step] = value.flatten()
         obs, reward, terminated, truncated, infos = learner.envs.step(action.numpy())
+        done = np.logical_or(terminated, truncated)
         state.next_obs = torch.as_tensor(obs, dtype=torch.float32)
-        state.next_done = torch.as_tensor(np.logical_or(terminated, truncated), dtype=torch.float32)
-        rollout.rewards[step] = torch.as_tensor(reward, dtype=torch.float32)
+        state.next_done = torch.as_tensor(done, dtype=torch.float32)
+        if learner.normalizer is not None:
+            reward = learner.normalizer(reward, done)
+        rollout.rewards[step] = _bootstrapped(learner, reward, terminated, truncated, infos)
         state.next_mask = action_masks(infos, n, learner.n_actions)
         for record in episode_records(infos):
             state.episodes += 1
             state.recent.append(record)
             assert learner.logger is not None
             learner.logger.log_episode(state.global_step, record)
+
+
+def _bootstrapped(
+    learner: Learner, reward: Any, terminated: Any, truncated: Any, infos: dict[str, Any]
+) -> torch.Tensor:
+    """This step's rewards, with gamma V(final observation) added at truncations."""
+    rewards = torch.as_tensor(np.asarray(reward), dtype=torch.float32)
+    cut = np.logical_and(truncated, np.logical_not(terminated))
+    if not cut.any():
+        return rewards
+    rows = np.flatnonzero(cut)
+    final = torch.as_tensor(np.stack([infos["final_obs"][i] for i in rows]), dtype=torch.float32)
+    mask = None
+    final_info = infos.get("final_info", {})
+    if "action_mask" in final_info:
+        mask = torch.as_tensor(np.asarray(final_info["action_mask"], dtype=bool)[rows])
+    values = torch.zeros_like(rewards)
+    with torch.no_grad():
+        values[rows] = learner.agent.get_value(final, mask=mask).flatten()
+    truncations = torch.as_tensor(cut)
+    return bootstrap_truncations(rewards, truncations, values, learner.config.gamma)
 
 
 def advantages(

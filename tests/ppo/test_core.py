@@ -3,6 +3,7 @@
 import functools
 import math
 
+import numpy as np
 import pytest
 import torch
 
@@ -90,3 +91,47 @@ def test_value_loss_without_clipping_and_advantage_normalisation():
     # ratio 1 everywhere: policy loss = -mean(normalised A) = 0
     assert loss.policy.item() == approx(0.0, abs=1e-7)
     assert math.isclose(loss.approx_kl.item(), 0.0, abs_tol=1e-9)
+
+
+def test_a_truncated_episode_is_bootstrapped_from_its_final_observation():
+    """Hand case, gamma 0.9, lambda 1, two envs over two steps. Env 0 is truncated at step
+    1 (time limit) with V(final obs) = 10: its last reward becomes 1 + 0.9 * 10 = 10 and the
+    return at step 0 is 1 + 0.9 * 10 = 10. Env 1 terminates at step 1 (a crash): no
+    bootstrap, returns 1 + 0.9 * 1 = 1.9 and 1."""
+    from marl_ribppo.ppo.core import bootstrap_truncations
+
+    gamma = 0.9
+    rewards = torch.tensor([[1.0, 1.0], [1.0, 1.0]])
+    truncated_only = torch.tensor([True, False])  # env 0 truncated, env 1 terminated
+    final_values = torch.tensor([10.0, 99.0])  # env 1's value must not enter
+    rewards[1] = bootstrap_truncations(rewards[1], truncated_only, final_values, gamma)
+    assert rewards[1].tolist() == pytest.approx([10.0, 1.0])
+    values = torch.zeros((2, 2))
+    dones = torch.zeros((2, 2))
+    next_done = torch.tensor([1.0, 1.0])  # both episodes ended after step 1
+    _adv, returns = compute_gae(
+        rewards, values, dones, torch.tensor([123.0, 123.0]), next_done, gamma, 1.0
+    )
+    assert returns[:, 0].tolist() == pytest.approx([1.0 + 0.9 * 10.0, 10.0])
+    assert returns[:, 1].tolist() == pytest.approx([1.9, 1.0])
+
+
+def test_return_normalizer_divides_by_the_running_std_of_the_discounted_return():
+    from marl_ribppo.ppo.core import ReturnNormalizer
+
+    norm = ReturnNormalizer(num_envs=2, gamma=0.5)
+    out = norm(np.array([2.0, 4.0]), np.array([False, True]))
+    # returns g = [2, 4]: Chan's update from (mean 0, var 1, count 1e-4) with a batch of
+    # mean 3, var 1, n 2 gives mean ~3 and var ~1 + 9 * 1e-4 / 2.0001 / 2.0001 * 2 ...
+    expected_var = (1.0 * 1e-4 + 1.0 * 2 + 9.0 * 1e-4 * 2 / 2.0001) / 2.0001
+    assert norm.var == pytest.approx(expected_var)
+    assert out.tolist() == pytest.approx(
+        [2.0 / np.sqrt(expected_var + 1e-8), 4.0 / np.sqrt(expected_var + 1e-8)]
+    )
+    assert norm.returns.tolist() == [2.0, 0.0]  # env 1's episode ended: its return restarts
+    norm(np.array([1.0, 1.0]), np.array([False, False]))
+    assert norm.returns.tolist() == [2.0, 1.0]  # 0.5 * 2 + 1, 0.5 * 0 + 1
+    state = norm.state_dict()
+    other = ReturnNormalizer(2, 0.5)
+    other.load_state_dict(state)
+    assert other.state_dict() == state

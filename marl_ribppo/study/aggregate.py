@@ -1,0 +1,135 @@
+"""The aggregate of a study: ``results.json`` and ``results.md``.
+
+``results.json`` maps scenario -> algorithm -> metric -> ``{"mean", "ci_low", "ci_high",
+"seeds", "per_seed"}``: every metric of ``marl-ribppo evaluate`` (each run's mean over its
+evaluation episodes) and ``wall_clock_s`` (training plus evaluation time of the run),
+averaged over the seeds with a 95% Student-t interval, with the number of seeds and each
+seed's value. Two more top-level keys: ``"failed"`` (the runs that raised, with the first
+line of their error) and ``"study"`` (the spec's name, identity and budget). Scenario keys
+are the scenario names (the file stem for a TOML path).
+"""
+
+from __future__ import annotations
+
+import json
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from marl_ribppo.study.spec import StudySpec
+
+RESULTS_JSON = "results.json"
+RESULTS_MD = "results.md"
+TABLE_METRICS = (
+    ("return_raw", "return (raw R_t)", ".2f"),
+    ("mean_speed", "mean speed [m/s]", ".2f"),
+    ("speed_var", "speed variance", ".2f"),
+    ("collisions_per_100_episodes", "collisions / 100 episodes", ".1f"),
+    ("risky_time_fraction", "time in risky areas", ".3f"),
+    ("wall_clock_s", "wall clock [s]", ".0f"),
+)
+
+
+def _across_seeds(per_seed: dict[int, float]) -> dict[str, Any]:
+    from marl_ribppo.ppo.evaluate import mean_interval
+
+    values = np.array(list(per_seed.values()), dtype=np.float64)
+    out: dict[str, Any] = mean_interval(values)
+    out["seeds"] = len(per_seed)
+    out["per_seed"] = {str(k): float(v) for k, v in sorted(per_seed.items())}
+    return out
+
+
+def collect(spec: StudySpec, out: Path) -> dict[str, Any]:
+    """The results dict of the runs finished so far (module docstring)."""
+    from marl_ribppo.ppo.evaluate import METRICS
+
+    per: dict[str, dict[str, dict[str, dict[int, float]]]] = defaultdict(
+        lambda: defaultdict(lambda: defaultdict(dict))
+    )
+    failed = []
+    for run in spec.runs():
+        run_dir = out / run.relative_dir
+        error = run_dir / "error.txt"
+        if error.is_file():
+            lines = [ln for ln in error.read_text(encoding="utf-8").splitlines() if ln.strip()]
+            failed.append({"run": run.name, "error": lines[-1] if lines else "unknown error"})
+            continue
+        path = run_dir / "eval.json"
+        if not path.is_file():
+            continue
+        report = json.loads(path.read_text(encoding="utf-8"))
+        cell = per[Path(run.scenario).stem][run.algo]
+        for metric in METRICS:
+            cell[metric][run.seed] = float(report[metric]["mean"])
+        timing = run_dir / "timing.json"
+        if timing.is_file():
+            t = json.loads(timing.read_text(encoding="utf-8"))
+            cell["wall_clock_s"][run.seed] = float(t.get("train_seconds", 0.0)) + float(
+                t.get("eval_seconds", 0.0)
+            )
+    results: dict[str, Any] = {
+        scenario: {
+            algo: {metric: _across_seeds(values) for metric, values in metrics.items()}
+            for algo, metrics in algos.items()
+        }
+        for scenario, algos in per.items()
+    }
+    results["failed"] = failed
+    results["study"] = {
+        "name": spec.name,
+        "identity": spec.identity(),
+        "total_steps": spec.total_steps,
+        "eval_episodes": spec.eval_episodes,
+        "eval_seed": spec.eval_seed,
+        "runs": len(spec.runs()),
+    }
+    return results
+
+
+def format_results(results: dict[str, Any]) -> str:
+    """Markdown tables, one per scenario: mean [95% interval] over seeds."""
+    study = results["study"]
+    lines = [
+        f"# Study {study['name']}",
+        "",
+        f"{study['runs']} runs, {study['total_steps']} training steps each, evaluated on "
+        f"{study['eval_episodes']} episodes from seed {study['eval_seed']}; mean over seeds "
+        "with its 95% interval.",
+        "",
+    ]
+    for scenario, algos in results.items():
+        if scenario in ("failed", "study"):
+            continue
+        lines += [f"## {scenario}", ""]
+        lines.append("| algorithm | seeds | " + " | ".join(t for _, t, _ in TABLE_METRICS) + " |")
+        lines.append("|---" * (len(TABLE_METRICS) + 2) + "|")
+        for algo, metrics in algos.items():
+            seeds = metrics["return_raw"]["seeds"]
+            cells = []
+            for key, _, fmt in TABLE_METRICS:
+                m = metrics.get(key)
+                if m is None:
+                    cells.append("-")
+                else:
+                    cells.append(f"{m['mean']:{fmt}} [{m['ci_low']:{fmt}}, {m['ci_high']:{fmt}}]")
+            lines.append(f"| {algo} | {seeds} | " + " | ".join(cells) + " |")
+        lines.append("")
+    if results["failed"]:
+        lines += ["## Failed runs", ""]
+        lines += [f"- `{f['run']}`: {f['error']}" for f in results["failed"]]
+        lines.append("")
+    return "\n".join(lines)
+
+
+def write_results(spec: StudySpec, out: Path) -> Path:
+    """``results.json`` and ``results.md`` of the runs finished so far; the JSON's path."""
+    results = collect(spec, out)
+    path = out / RESULTS_JSON
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(results, indent=2) + "\n", encoding="utf-8")
+    tmp.replace(path)
+    (out / RESULTS_MD).write_text(format_results(results), encoding="utf-8")
+    return path

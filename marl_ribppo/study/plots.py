@@ -1,0 +1,211 @@
+"""``marl-ribppo plot study DIR``: the paper's figures from a study directory.
+
+- ``fig8_variants.png`` (Fig. 8): training curves of the five variants on ``normal``:
+  episode return (raw R_t), mean speed, speed variance and collision rate, the mean over
+  seeds with a band of plus / minus one standard deviation;
+- ``fig9_variants_reward.png`` (Fig. 9): the evaluated return of each variant, bars with
+  the 95% interval over seeds;
+- ``fig10_baselines.png``, ``fig11_baselines_reward.png`` (Figs. 10, 11): the same for
+  RIBPPO-S against the DQN, A2C, DDPG and PPO baselines;
+- ``fig12_long_100m.png``, ``fig13_long_200m.png`` (Figs. 12, 13): the seed-0 ``normal``
+  RIBPPO-S run driving ``long_100m`` and ``long_200m``, top-down snapshots every 0.5 s from
+  0 to 3 s.
+
+Every curve plots the raw R_t, so that variants trained on the balanced reward stay
+comparable. A figure whose runs are missing is skipped and named in the returned list.
+"""
+
+from __future__ import annotations
+
+import json
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+VARIANTS = ("ribppo-s", "ppo-s", "rppo", "bppo", "ppo")
+BASELINES = ("ribppo-s", "dqn", "a2c", "ddpg", "sb3-ppo")
+CURVES = (
+    ("charts/episodic_return_raw", "episode return (raw R_t)"),
+    ("charts/mean_speed", "mean speed [m/s]"),
+    ("charts/speed_var", "speed variance [(m/s)^2]"),
+    ("safety/collision", "collision rate"),
+)
+LABELS = {"sb3-ppo": "PPO (SB3)", "ppo": "PPO", "ribppo-s": "RIBPPO-S", "ppo-s": "PPO-S"}
+LABELS |= {"rppo": "RPPO", "bppo": "BPPO", "dqn": "DQN", "a2c": "A2C", "ddpg": "DDPG"}
+
+
+def _runs(study: Path, scenario: str, algo: str) -> list[Path]:
+    folder = study / "runs" / scenario / algo
+    return sorted(p for p in folder.glob("seed_*") if (p / "metrics.csv").is_file())
+
+
+def _curves(ax_row: Any, study: Path, scenario: str, algos: tuple[str, ...], bins: int) -> bool:
+    from marl_ribppo.ppo.plots import binned, read_metrics
+
+    groups = {a: [read_metrics(r) for r in _runs(study, scenario, a)] for a in algos}
+    groups = {a: g for a, g in groups.items() if g}
+    if not groups:
+        return False
+    top = max(
+        float(m[k][0].max())
+        for runs in groups.values()
+        for m in runs
+        for k, _ in CURVES
+        if k in m and m[k][0].size
+    )
+    edges = np.linspace(0.0, top, bins + 1)
+    centres = 0.5 * (edges[1:] + edges[:-1])
+    for ax, (key, label) in zip(ax_row, CURVES, strict=True):
+        for algo, runs in groups.items():
+            curves = np.array([binned(*m[key], edges) for m in runs if key in m])
+            if curves.size == 0:
+                continue
+            with warnings.catch_warnings():  # bins no seed reached are NaN, as intended
+                warnings.simplefilter("ignore", RuntimeWarning)
+                mean = np.nanmean(curves, axis=0)
+                spread = np.nanstd(curves, axis=0)
+            ok = ~np.isnan(mean)
+            line = ax.plot(centres[ok], mean[ok], label=f"{LABELS.get(algo, algo)} ({len(runs)})")
+            if len(runs) > 1:
+                ax.fill_between(
+                    centres[ok],
+                    (mean - spread)[ok],
+                    (mean + spread)[ok],
+                    color=line[0].get_color(),
+                    alpha=0.2,
+                )
+        ax.set_title(label)
+        ax.set_xlabel("environment steps")
+        ax.grid(alpha=0.3)
+    ax_row[0].legend(fontsize=8, title="algorithm (seeds)")
+    return True
+
+
+def _bars(ax: Any, results: dict[str, Any], scenario: str, algos: tuple[str, ...]) -> bool:
+    cells = results.get(scenario, {})
+    present = [a for a in algos if a in cells]
+    if not present:
+        return False
+    means = [cells[a]["return_raw"]["mean"] for a in present]
+    low = [m - cells[a]["return_raw"]["ci_low"] for a, m in zip(present, means, strict=True)]
+    high = [cells[a]["return_raw"]["ci_high"] - m for a, m in zip(present, means, strict=True)]
+    ax.bar([LABELS.get(a, a) for a in present], means, yerr=[low, high], capsize=4)
+    ax.set_ylabel("evaluated return (raw R_t)")
+    ax.grid(alpha=0.3, axis="y")
+    return True
+
+
+def plot_study(
+    study: Path, out: Path | None = None, bins: int = 20
+) -> tuple[list[Path], list[str]]:
+    """Draw the figures of the module docstring into ``out`` (default ``DIR/figures``);
+    returns the files written and the figures skipped (with why)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from marl_ribppo.config import ConfigError
+
+    results_path = study / "results.json"
+    if not results_path.is_file():
+        raise ConfigError(f"{study}: no results.json (run marl-ribppo experiment first)")
+    results = json.loads(results_path.read_text(encoding="utf-8"))
+    folder = out or study / "figures"
+    folder.mkdir(parents=True, exist_ok=True)
+    written: list[Path] = []
+    skipped: list[str] = []
+    for name, algos in (("fig8_variants", VARIANTS), ("fig10_baselines", BASELINES)):
+        fig, axes = plt.subplots(1, len(CURVES), figsize=(18, 4), constrained_layout=True)
+        if _curves(axes, study, "normal", algos, bins):
+            path = folder / f"{name}.png"
+            fig.savefig(path, dpi=100)
+            written.append(path)
+        else:
+            skipped.append(f"{name}: no runs of {', '.join(algos)} on normal")
+        plt.close(fig)
+    for name, algos in (("fig9_variants_reward", VARIANTS), ("fig11_baselines_reward", BASELINES)):
+        fig, ax = plt.subplots(figsize=(6, 4), constrained_layout=True)
+        if _bars(ax, results, "normal", algos):
+            ax.set_title("return after convergence, normal (mean, 95% interval over seeds)")
+            path = folder / f"{name}.png"
+            fig.savefig(path, dpi=100)
+            written.append(path)
+        else:
+            skipped.append(f"{name}: no evaluated runs of {', '.join(algos)} on normal")
+        plt.close(fig)
+    run = study / "runs" / "normal" / "ribppo-s" / "seed_0"
+    for name, scenario in (("fig12_long_100m", "long_100m"), ("fig13_long_200m", "long_200m")):
+        if not (run / "config.toml").is_file():
+            skipped.append(f"{name}: no normal/ribppo-s/seed_0 run")
+            continue
+        written.append(plot_rollout(run, scenario, folder / f"{name}.png"))
+    return written, skipped
+
+
+def plot_rollout(
+    run: Path, scenario: str, out: Path, seed: int = 0, until: float = 3.0, every: float = 0.5
+) -> Path:
+    """The run's greedy ego on ``scenario``, top-down snapshots every ``every`` s (rounded to
+    whole policy steps) from 0 to ``until`` s."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Rectangle
+
+    from marl_ribppo.env.gym_env import gym_env
+    from marl_ribppo.ppo.evaluate import eval_overrides, load_run_config
+    from marl_ribppo.ppo.policy import load_policy
+
+    config = load_run_config(run)
+    policy = load_policy(run, config)
+    env = gym_env(scenario, **eval_overrides(config, None))
+    obs, info = env.reset(seed=seed)
+    states = [env.traffic_state()]
+    period = 1.0 / env.par_env.config.policy_frequency
+    while states[-1].time < until - 1e-9:
+        obs, _, terminated, truncated, info = env.step(policy.act(obs, info))
+        states.append(env.traffic_state())
+        if terminated or truncated:
+            break
+    env.close()
+    step = max(1, round(every / period))
+    shots = states[::step]
+    fig, axes = plt.subplots(len(shots), 1, figsize=(9, 1.1 * len(shots) + 0.6), sharex=True)
+    axes = np.atleast_1d(axes)
+    x_lo = min(float(s.x.min()) for s in shots) - 10.0
+    x_hi = max(float(s.x.max()) for s in shots) + 10.0
+    for ax, state in zip(axes, shots, strict=True):
+        for i in range(state.lane_count + 1):
+            y = (i - 0.5) * state.lane_width
+            ax.plot(
+                [x_lo, x_hi],
+                [y, y],
+                color="grey",
+                lw=0.8,
+                ls="-" if i % state.lane_count == 0 else "--",
+            )
+        for row in range(state.n_vehicles):
+            color = "tab:orange" if row == 0 else "tab:blue"
+            ax.add_patch(
+                Rectangle(
+                    (state.x[row] - 0.5 * state.length[row], state.y[row] - 0.5 * state.width[row]),
+                    state.length[row],
+                    state.width[row],
+                    color=color,
+                    label="ego" if row == 0 else None,
+                )
+            )
+        ax.set_xlim(x_lo, x_hi)
+        ax.set_ylim((state.lane_count - 0.5) * state.lane_width, -0.5 * state.lane_width)
+        ax.set_ylabel(f"t={state.time:.1f}s", rotation=0, labelpad=25, fontsize=8)
+        ax.set_yticks([])
+    axes[0].set_title(f"{config.algo} (seed {config.seed}) on {scenario}: ego orange, HDVs blue")
+    axes[-1].set_xlabel("x [m]")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=100, bbox_inches="tight")
+    plt.close(fig)
+    return out

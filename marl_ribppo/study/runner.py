@@ -1,0 +1,242 @@
+"""``marl-ribppo experiment SPEC --out DIR``: every run of a study, resumably, then the
+aggregate.
+
+DIR holds ``study.json`` (the spec and its identity; another spec in the same DIR is
+refused), ``scenarios/`` (the scenarios with the spec's ``env_overrides`` applied, as TOML
+files every run reads, when there are overrides), ``runs/<scenario>/<algo>/seed_<k>/``
+(each a run directory of ``marl-ribppo train``, plus ``eval.json`` and ``timing.json``),
+``results.json`` and ``results.md``.
+
+Resuming. A run whose ``eval.json`` exists is done and skipped. A run with a checkpoint
+resumes from it (a killed run continues at its last checkpoint); a run with a full
+checkpoint but no evaluation is only evaluated. A run that raises writes ``error.txt``
+(the traceback), is listed under ``results.json["failed"]``, and the other runs go on; run
+again, it is retried. One line of progress per run start and end goes to stderr, with the
+study's count and the time left at the pace so far.
+
+``--workers W`` runs W runs at a time in worker processes (each with its own
+``num_envs`` environment processes); the default, 1, runs them in this process.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+import traceback
+from collections.abc import Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, TextIO
+
+from marl_ribppo.config import ConfigError
+from marl_ribppo.study.spec import Run, StudySpec, spec_from_mapping
+
+STUDY_FILE = "study.json"
+EVAL_FILE = "eval.json"
+TIMING_FILE = "timing.json"
+ERROR_FILE = "error.txt"
+
+
+@dataclass(frozen=True)
+class StudyResult:
+    out: Path
+    runs: int
+    done: int
+    failed: list[str]
+    results: Path | None
+    seconds: float
+
+
+def _check_study_dir(out: Path, spec: StudySpec) -> bool:
+    """True when DIR holds this study already; a `ConfigError` when it holds another."""
+    path = out / STUDY_FILE
+    if not path.is_file():
+        if (out / "runs").exists():
+            raise ConfigError(f"{out}: has runs/ but no {STUDY_FILE}; use another --out")
+        return False
+    try:
+        saved = json.loads(path.read_text(encoding="utf-8"))
+        identity = saved["identity"]
+    except (ValueError, KeyError, TypeError):
+        raise ConfigError(f"{path}: malformed study file") from None
+    if identity != spec.identity():
+        old = saved.get("spec", {})
+        new = spec.to_dict()
+        diffs = [k for k in sorted(set(old) | set(new)) if k != "name" and old.get(k) != new.get(k)]
+        raise ConfigError(
+            f"{out}: holds another study (differs in {', '.join(diffs) or 'its identity'}); "
+            "resume it with the same spec or choose another --out"
+        )
+    return True
+
+
+def scenario_files(spec: StudySpec, out: Path) -> dict[str, str]:
+    """What each run names as its scenario: the spec's name, or, with ``env_overrides``, a
+    TOML file of the overridden scenario under ``DIR/scenarios/``."""
+    if not spec.env_overrides:
+        return {s: s for s in spec.scenarios}
+    import tomli_w
+
+    from marl_ribppo.scenario import load_scenario
+
+    folder = out / "scenarios"
+    folder.mkdir(parents=True, exist_ok=True)
+    files = {}
+    for scenario in spec.scenarios:
+        config = load_scenario(scenario, **spec.env_overrides)
+        path = folder / f"{Path(scenario).stem}.toml"
+        path.write_text(tomli_w.dumps(config.to_dict()), encoding="utf-8")
+        files[scenario] = str(path.resolve())
+    return files
+
+
+def run_study(
+    spec: StudySpec,
+    out: Path,
+    *,
+    workers: int = 1,
+    log: TextIO | None = None,
+    max_runs: int | None = None,
+) -> StudyResult:
+    """Run (or resume) every run of ``spec`` into ``out``, then aggregate (module doc).
+
+    ``max_runs`` stops after that many runs were attempted, as an interruption would.
+    """
+    from marl_ribppo.rundir import check_output_dir, locked, record_provenance
+    from marl_ribppo.study.aggregate import write_results
+
+    if workers < 1:
+        raise ConfigError(f"--workers must be >= 1, got {workers}")
+    stream = log if log is not None else sys.stderr
+    t0 = time.perf_counter()
+    check_output_dir(out, "--out")
+    resumed = _check_study_dir(out, spec)
+    with locked(out, "study"):
+        record_provenance(out, "experiment")
+        if not resumed:
+            payload = {"identity": spec.identity(), "spec": spec.to_dict()}
+            (out / STUDY_FILE).write_text(json.dumps(payload, indent=2) + "\n")
+        names = scenario_files(spec, out)
+        runs = spec.runs()
+        todo = [r for r in runs if not (out / r.relative_dir / EVAL_FILE).is_file()]
+        if max_runs is not None:
+            todo = todo[:max_runs]
+        progress = _Progress(len(runs), len(runs) - len(todo), stream)
+        if workers == 1:
+            for run in todo:
+                progress.start(run)
+                progress.end(run, execute_run(spec.to_dict(), str(out), run, names[run.scenario]))
+        else:
+            _run_pool(spec, out, todo, names, workers, progress)
+        results = write_results(spec, out)
+    failed = [r.name for r in runs if (out / r.relative_dir / ERROR_FILE).is_file()]
+    done = sum(1 for r in runs if (out / r.relative_dir / EVAL_FILE).is_file())
+    return StudyResult(out, len(runs), done, failed, results, time.perf_counter() - t0)
+
+
+def _run_pool(
+    spec: StudySpec,
+    out: Path,
+    todo: Sequence[Run],
+    names: dict[str, str],
+    workers: int,
+    progress: _Progress,
+) -> None:
+    import multiprocessing
+
+    from marl_ribppo.rundir import die_with_parent
+
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(workers, mp_context=context, initializer=die_with_parent) as pool:
+        pending: dict[Future[str | None], Run] = {}
+        queue = list(todo)
+        while queue or pending:
+            while queue and len(pending) < workers:
+                run = queue.pop(0)
+                progress.start(run)
+                future = pool.submit(
+                    execute_run, spec.to_dict(), str(out), run, names[run.scenario]
+                )
+                pending[future] = run
+            finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for future in finished:
+                progress.end(pending.pop(future), future.result())
+
+
+class _Progress:
+    """One line per run start and end: the study's count and the time left at this pace."""
+
+    def __init__(self, total: int, done: int, stream: TextIO) -> None:
+        self.total, self.done, self.stream = total, done, stream
+        self.failed = 0
+        self.t0 = time.perf_counter()
+        self.finished_here = 0
+
+    def start(self, run: Run) -> None:
+        self._say(f"experiment: [{self.done}/{self.total}] starting {run.name}")
+
+    def end(self, run: Run, error: str | None) -> None:
+        self.finished_here += 1
+        if error is None:
+            self.done += 1
+            verdict = "done"
+        else:
+            self.failed += 1
+            verdict = f"FAILED ({error})"
+        elapsed = time.perf_counter() - self.t0
+        left = self.total - self.done - self.failed
+        eta = elapsed / self.finished_here * left
+        self._say(
+            f"experiment: [{self.done}/{self.total}] {run.name} {verdict}; {self.failed} failed; "
+            f"about {eta / 60:.0f} min left"
+        )
+
+    def _say(self, text: str) -> None:
+        print(text, file=self.stream, flush=True)
+
+
+def execute_run(spec_data: dict[str, Any], out: str, run: Run, scenario: str) -> str | None:
+    """Train (or resume) and evaluate one run; None on success, else the error's summary
+    (the traceback goes to the run's ``error.txt``). Runs in a worker process too."""
+    from marl_ribppo.ppo.evaluate import evaluate, write_json
+    from marl_ribppo.ppo.runs import completed_steps, holds_run, train_run
+    from marl_ribppo.ppo.trainer import TrainingInterrupted
+
+    spec = spec_from_mapping(spec_data)
+    run_dir = Path(out) / run.relative_dir
+    error_file = run_dir / ERROR_FILE
+    timing = _read_timing(run_dir)
+    try:
+        config = spec.train_config(Run(scenario, run.algo, run.seed))
+        started = time.perf_counter()
+        if not holds_run(run_dir):
+            train_run(config, run_dir, quiet=True)
+        elif completed_steps(run_dir, config) < config.total_steps:
+            train_run(config, run_dir, resume=True, quiet=True)
+        timing["train_seconds"] = timing.get("train_seconds", 0.0) + time.perf_counter() - started
+        started = time.perf_counter()
+        report = evaluate(run_dir, spec.eval_episodes, seed=spec.eval_seed)
+        timing["eval_seconds"] = time.perf_counter() - started
+        report["run"] = run.name
+        write_json(report, run_dir / EVAL_FILE)
+        error_file.unlink(missing_ok=True)
+        return None
+    except (KeyboardInterrupt, TrainingInterrupted):
+        raise  # an interruption, not a failure: the run resumes from its checkpoint
+    except Exception as exc:  # a crashed run is recorded; the study goes on
+        run_dir.mkdir(parents=True, exist_ok=True)
+        error_file.write_text(traceback.format_exc(), encoding="utf-8")
+        return f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+    finally:
+        if run_dir.is_dir():
+            (run_dir / TIMING_FILE).write_text(json.dumps(timing, indent=1) + "\n")
+
+
+def _read_timing(run_dir: Path) -> dict[str, float]:
+    try:
+        data = json.loads((run_dir / TIMING_FILE).read_text(encoding="utf-8"))
+        return {k: float(v) for k, v in data.items()}
+    except (OSError, ValueError, TypeError, AttributeError):
+        return {}

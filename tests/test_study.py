@@ -1,0 +1,187 @@
+"""`marl-ribppo experiment` end to end with a tiny spec: runs, resuming after a kill, the
+aggregate's keys, failures recorded per run, refused specs, and the figures."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from marl_ribppo.cli import main
+from marl_ribppo.config import ConfigError
+from marl_ribppo.ppo.evaluate import METRICS
+from marl_ribppo.study.runner import run_study
+from marl_ribppo.study.spec import load_spec, spec_from_mapping
+
+TINY = """
+name = "tiny"
+algorithms = ["ppo", "ribppo-s"]
+scenarios = ["normal"]
+seeds = [0, 1]
+total_steps = 32
+eval_episodes = 2
+eval_seed = 7
+
+[train]
+num_envs = 1
+num_steps = 8
+update_epochs = 1
+num_minibatches = 1
+checkpoint_every = 1
+max_cycles = 12
+
+[env_overrides]
+duration = 8.0
+"""
+
+
+def write_spec(tmp_path: Path, text: str = TINY) -> Path:
+    path = tmp_path / "tiny.toml"
+    path.write_text(text)
+    return path
+
+
+def _default_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+def test_a_tiny_study_killed_and_resumed(tmp_path: Path, capsys) -> None:
+    spec_path = write_spec(tmp_path)
+    out = tmp_path / "study"
+    spec = load_spec(spec_path)
+    assert [r.name for r in spec.runs()] == [
+        "normal/ppo/seed_0",
+        "normal/ppo/seed_1",
+        "normal/ribppo-s/seed_0",
+        "normal/ribppo-s/seed_1",
+    ]
+    # Interrupted between runs: one run done.
+    first = run_study(spec, out, max_runs=1)
+    assert first.done == 1 and not first.failed
+    # Killed in the middle of the second run, once it has a checkpoint.
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "marl_ribppo.cli", "experiment", str(spec_path), "--out", str(out)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        preexec_fn=_default_sigint,
+    )
+    second = out / "runs" / "normal" / "ppo" / "seed_1"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not (second / "checkpoint.pt").is_file():
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert (second / "checkpoint.pt").is_file()
+    capsys.readouterr()
+    assert main(["experiment", str(spec_path), "--out", str(out)]) == 0
+    assert "4/4 runs done, 0 failed" in capsys.readouterr().out
+    results = json.loads((out / "results.json").read_text())
+    assert set(results) == {"normal", "failed", "study"}
+    assert results["failed"] == []
+    assert set(results["normal"]) == {"ppo", "ribppo-s"}
+    for algo in ("ppo", "ribppo-s"):
+        cell = results["normal"][algo]
+        assert set(cell) == {*METRICS, "wall_clock_s"}
+        for metric in cell.values():
+            assert set(metric) == {"mean", "ci_low", "ci_high", "seeds", "per_seed"}
+            assert metric["seeds"] == 2 and set(metric["per_seed"]) == {"0", "1"}
+            assert metric["ci_low"] <= metric["mean"] <= metric["ci_high"]
+    for run in spec.runs():
+        data = json.loads((out / run.relative_dir / "eval.json").read_text())
+        assert data["episodes"] == 2 and data["seed"] == 7
+    assert "| ppo | 2 |" in (out / "results.md").read_text()
+    # The overridden scenario every run trained on.
+    config = (out / "runs/normal/ppo/seed_0/config.toml").read_text()
+    assert "scenarios/normal.toml" in config
+    assert "duration = 8.0" in (out / "scenarios" / "normal.toml").read_text()
+    # Figures from the tiny study.
+    capsys.readouterr()
+    assert main(["plot", "study", str(out), "--out", str(tmp_path / "figs")]) == 0
+    printed = capsys.readouterr().out
+    for name in ("fig8_variants", "fig9_variants_reward", "fig12_long_100m", "fig13_long_200m"):
+        path = tmp_path / "figs" / f"{name}.png"
+        assert path.is_file() and path.stat().st_size > 5000, name
+    assert "skipped fig10" not in printed  # RIBPPO-S alone still makes the baselines panel
+
+
+def test_a_run_that_crashes_is_recorded_and_the_rest_go_on(tmp_path: Path, monkeypatch) -> None:
+    import marl_ribppo.ppo.runs as runs
+
+    spec = load_spec(write_spec(tmp_path))
+    original = runs.train_run
+
+    def flaky(config, run_dir, resume=False, quiet=False):
+        if config.algo == "ribppo-s" and config.seed == 1:
+            raise RuntimeError("simulated crash")
+        return original(config, run_dir, resume=resume, quiet=quiet)
+
+    monkeypatch.setattr(runs, "train_run", flaky)
+    out = tmp_path / "study"
+    result = run_study(spec, out)
+    assert result.failed == ["normal/ribppo-s/seed_1"] and result.done == 3
+    error = (out / "runs/normal/ribppo-s/seed_1/error.txt").read_text()
+    assert "simulated crash" in error and "Traceback" in error
+    results = json.loads((out / "results.json").read_text())
+    assert results["failed"] == [
+        {"run": "normal/ribppo-s/seed_1", "error": "RuntimeError: simulated crash"}
+    ]
+    assert results["normal"]["ribppo-s"]["return_raw"]["seeds"] == 1
+    monkeypatch.setattr(runs, "train_run", original)
+    retried = run_study(spec, out)  # run again: the failed run is retried
+    assert retried.failed == [] and retried.done == 4
+
+
+@pytest.mark.parametrize(
+    ("text", "names"),
+    [
+        (TINY.replace('"ribppo-s"', '"ribpo-s"'), "unknown algorithm 'ribpo-s'; did you mean"),
+        (TINY.replace('["normal"]', '["nromal"]'), "unknown scenario 'nromal'; did you mean"),
+        ("colour = 3\n" + TINY, "spec.colour: unknown key 'colour'"),
+        (TINY + "colour = 3\n", "spec.env_overrides: normal.toml: colour: unknown key"),
+        (TINY.replace("[train]", "[train]\nalgo = 'ppo'"), "spec.train.algo"),
+        (TINY.replace("num_envs = 1", "num_envs = 0"), "num_envs"),
+        (TINY.replace("duration = 8.0", "duration = -8.0"), "duration"),
+        (TINY.replace("seeds = [0, 1]", "seeds = [-1]"), "seeds"),
+    ],
+)
+def test_bad_specs_are_one_line_errors(tmp_path: Path, text: str, names: str, capsys) -> None:
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    assert main(["experiment", str(path), "--out", str(tmp_path / "s")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and names in err[0]
+    assert not (tmp_path / "s").exists()
+
+
+def test_a_study_directory_of_another_spec_is_refused_untouched(tmp_path: Path, capsys) -> None:
+    spec = load_spec(write_spec(tmp_path))
+    out = tmp_path / "study"
+    run_study(spec, out, max_runs=0)
+    before = (out / "study.json").read_text()
+    other = write_spec(tmp_path, TINY.replace("total_steps = 32", "total_steps = 48"))
+    assert main(["experiment", str(other), "--out", str(out)]) == 2
+    assert "holds another study (differs in total_steps)" in capsys.readouterr().err
+    assert (out / "study.json").read_text() == before
+
+
+def test_the_paper_spec_ships_inside_the_package() -> None:
+    spec = load_spec("paper")
+    runs = spec.runs()
+    normal = [r for r in runs if r.scenario == "normal"]
+    dense = [r for r in runs if r.scenario == "dense"]
+    assert len(normal) == 5 * 5 + 4 * 3 and len(dense) == 3 * 3
+    assert spec.train["front_gap"] == "off"  # the paper's MPC tracks the speed only
+    assert spec.train_config(runs[0]).front_gap == "off"
+    with pytest.raises(ConfigError, match="paper"):
+        load_spec("papper")
+
+
+def test_specs_round_trip() -> None:
+    spec = load_spec("paper")
+    again = spec_from_mapping(spec.to_dict())
+    assert again.identity() == spec.identity()
