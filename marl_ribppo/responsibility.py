@@ -24,6 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from marl_ribppo.config import check_bounds, param
+from marl_ribppo.footprint import half_extents
 from marl_ribppo.shield import rss_safe_distance
 from marl_ribppo.state import TrafficState
 
@@ -45,6 +46,11 @@ class Stacked(NamedTuple):
     width: FloatArray
     lane: NDArray[np.int64]
     crashed: NDArray[np.bool_]
+    heading: FloatArray
+
+    def extents(self) -> tuple[FloatArray, FloatArray]:
+        """Half-extents ``(hx, hy)`` of every body, (T, n) each (`footprint.half_extents`)."""
+        return half_extents(self.length, self.width, self.heading)
 
 
 def stack_states(states: Sequence[TrafficState]) -> Stacked:
@@ -60,6 +66,7 @@ def stack_states(states: Sequence[TrafficState]) -> Stacked:
         width=np.stack([st.width for st in states]),
         lane=np.stack([st.lane for st in states]),
         crashed=np.stack([st.crashed for st in states]),
+        heading=np.stack([st.heading for st in states]),
     )
 
 
@@ -131,27 +138,34 @@ class ResponsibilityParams:
 
 
 def clearance(st: Stacked) -> FloatArray:
-    """Separation of the ego's box from every other vehicle's, shape (T, n - 1) [m].
+    """Separation of the ego's body from every other vehicle's, shape (T, n - 1) [m].
 
-    ``max(|dx| - (l_0 + l_j) / 2, |dy| - (w_0 + w_j) / 2)``: positive exactly when the
-    boxes are apart (the larger of the longitudinal and lateral gaps), negative when they
-    overlap.
+    ``max(|dx| - (hx_0 + hx_j), |dy| - (hy_0 + hy_j))`` with the half-extents of the rotated
+    bodies (`marl_ribppo.footprint.half_extents`): positive when the boxes around the bodies
+    are apart (the larger of the longitudinal and lateral gaps), negative when they overlap.
+    For vehicles along the road the boxes are the bodies (hx = length / 2, hy = width / 2).
     """
-    sx = np.abs(st.x[:, 1:] - st.x[:, :1]) - 0.5 * (st.length[:, 1:] + st.length[:, :1])
-    sy = np.abs(st.y[:, 1:] - st.y[:, :1]) - 0.5 * (st.width[:, 1:] + st.width[:, :1])
+    hx, hy = st.extents()
+    sx = np.abs(st.x[:, 1:] - st.x[:, :1]) - (hx[:, 1:] + hx[:, :1])
+    sy = np.abs(st.y[:, 1:] - st.y[:, :1]) - (hy[:, 1:] + hy[:, :1])
     return np.asarray(np.maximum(sx, sy))
 
 
-def front_gaps(st: Stacked) -> tuple[FloatArray, FloatArray]:
+def front_gaps(st: Stacked, lane_width: float = 4.0) -> tuple[FloatArray, FloatArray]:
     """Gaps [m] to the front vehicles and closing speeds [m/s], each (T, n - 1).
 
-    A front vehicle's centre is ahead of the ego's and it is in the ego's lane or overlaps
-    it laterally; the other entries are inf (gap) and 0 (closing speed).
+    A front vehicle's centre is ahead of the ego's and its body occupies the ego's lane (it
+    reaches into the corridor of the ego's lane, `marl_ribppo.footprint`) or overlaps the
+    ego's body laterally; the gap is between the bodies along the road. The other entries
+    are inf (gap) and 0 (closing speed).
     """
+    hx, hy = st.extents()
     dx = st.x[:, 1:] - st.x[:, :1]
-    lateral = np.abs(st.y[:, 1:] - st.y[:, :1]) < 0.5 * (st.width[:, 1:] + st.width[:, :1])
-    front = (dx > 0.0) & (lateral | (st.lane[:, 1:] == st.lane[:, :1]))
-    gap = np.where(front, dx - 0.5 * (st.length[:, 1:] + st.length[:, :1]), np.inf)
+    lateral = np.abs(st.y[:, 1:] - st.y[:, :1]) < hy[:, 1:] + hy[:, :1]
+    centre = st.lane[:, :1] * lane_width
+    occupies = np.abs(st.y[:, 1:] - centre) < 0.5 * lane_width + hy[:, 1:]
+    front = (dx > 0.0) & (lateral | occupies)
+    gap = np.where(front, dx - hx[:, 1:] - hx[:, :1], np.inf)
     closing = np.where(front, st.vx[:, :1] - st.vx[:, 1:], 0.0)
     return gap, closing
 

@@ -26,6 +26,7 @@ PURE = (
     "marl_ribppo.selection",
     "marl_ribppo.config",
     "marl_ribppo.vehicle",
+    "marl_ribppo.footprint",
     "marl_ribppo.risk",
     "marl_ribppo.shield",
     "marl_ribppo.reward",

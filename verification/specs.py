@@ -15,8 +15,10 @@ Specs (`SPECS`)
     ``min_gap``
         The ego's front gap never falls below ``SpecParams.gap_threshold`` (2 m).
         Robustness: ``min_k gap_k - gap_threshold``, the gap capped at ``gap_cap`` (100 m).
-        The front vehicles are the vehicles whose centre is ahead of the ego's and that are
-        in the ego's lane or overlap it laterally (a vehicle halfway through a cut-in counts).
+        The front vehicles are the vehicles whose centre is ahead of the ego's and whose
+        body occupies the ego's lane or overlaps the ego's laterally (a vehicle halfway
+        through a cut-in counts, so does a wreck across the lane line); gaps are between the
+        bodies (`marl_ribppo.responsibility.front_gaps`).
     ``min_ttc``
         The time to collision with any front vehicle (as for ``min_gap``) never falls below
         ``ttc_threshold`` (1.5 s). TTC = gap / closing speed while closing, 0 once the gap
@@ -157,7 +159,7 @@ def no_collision(trace: Trace, params: SpecParams | None = None) -> SpecResult:
 def min_gap(trace: Trace, params: SpecParams | None = None) -> SpecResult:
     """Robustness of "the front gap stays above gap_threshold" [m]."""
     p = params or SpecParams()
-    gaps, _ = front_gaps(trace.stacked)
+    gaps, _ = front_gaps(trace.stacked, trace.states[0].lane_width)
     per_step = np.minimum(gaps.min(axis=1, initial=np.inf), p.gap_cap)
     k = int(np.argmin(per_step))
     value = float(per_step[k]) - p.gap_threshold
@@ -167,7 +169,7 @@ def min_gap(trace: Trace, params: SpecParams | None = None) -> SpecResult:
 def min_ttc(trace: Trace, params: SpecParams | None = None) -> SpecResult:
     """Robustness of "the time to collision stays above ttc_threshold" [s]."""
     p = params or SpecParams()
-    gaps, closing = front_gaps(trace.stacked)
+    gaps, closing = front_gaps(trace.stacked, trace.states[0].lane_width)
     with np.errstate(divide="ignore", invalid="ignore"):
         ttc = np.where(closing > 1e-9, gaps / closing, np.inf)
     ttc = np.where(np.isfinite(gaps) & (gaps <= 0.0), 0.0, ttc)

@@ -44,6 +44,7 @@ from marl_ribppo.actions import Action
 from marl_ribppo.env.backend import Backend, Spawn
 from marl_ribppo.env.highway import HighwayBackend
 from marl_ribppo.env.stats import EpisodeStats
+from marl_ribppo.footprint import NO_VEHICLE, front_in_corridors
 from marl_ribppo.hdv import (
     EXTERNAL,
     Accelerate,
@@ -62,7 +63,7 @@ from marl_ribppo.observations import ImageObservation, KinematicsObservation
 from marl_ribppo.reward import components_array, reward_components
 from marl_ribppo.risk import vehicle_risks
 from marl_ribppo.scenario import ScenarioConfig, ScenarioError, load_scenario
-from marl_ribppo.selection import NO_VEHICLE, neighbours, select_surrounding
+from marl_ribppo.selection import select_surrounding
 from marl_ribppo.shield import SafetyShield, ShieldReason
 from marl_ribppo.state import TrafficState
 
@@ -459,16 +460,13 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
 
     @staticmethod
     def _ego_front(state: TrafficState, target_lane: int) -> tuple[float, float]:
-        """Closest front vehicle over the ego's lane and its target lane: (gap [m], speed)."""
-        best_gap, best_speed = math.inf, 0.0
-        for lane in {int(state.lane[0]), int(target_lane)}:
-            front, _ = neighbours(state, lane, 0)
-            if front == NO_VEHICLE:
-                continue
-            gap = float(state.x[front] - state.x[0] - 0.5 * (state.length[front] + state.length[0]))
-            if gap < best_gap:
-                best_gap, best_speed = gap, float(state.vx[front])
-        return best_gap, best_speed
+        """The MPC's front vehicle: the nearest ahead whose body occupies the ego's lane or
+        its target lane (`marl_ribppo.footprint`): (gap between the bodies [m], speed)."""
+        lanes = sorted({int(state.lane[0]), int(target_lane)})
+        front, gap = front_in_corridors(state, lanes, 0)
+        if front == NO_VEHICLE:
+            return math.inf, 0.0
+        return gap, float(state.vx[front])
 
     def _hdv_command(self, action: Any, agent: str = "learned HDV") -> Command:
         if self.config.hdv_action == "continuous":

@@ -68,8 +68,9 @@ from numpy.typing import ArrayLike, NDArray
 
 from marl_ribppo.actions import Action
 from marl_ribppo.config import ConfigError, check_bounds, param
+from marl_ribppo.footprint import corridor_neighbours, state_extents
 from marl_ribppo.risk.fields import RiskParams, dynamic_risk, static_risk
-from marl_ribppo.selection import NO_VEHICLE, SelectionParams, neighbours, select_surrounding
+from marl_ribppo.selection import NO_VEHICLE, SelectionParams, select_surrounding
 from marl_ribppo.state import TrafficState
 
 FloatArray = NDArray[np.float64]
@@ -382,7 +383,7 @@ class SafetyShield:
         a fused equivalent.
         """
         kept = set(select_surrounding(state, self.params.selection).tolist())
-        kept.update(i for i in neighbours(state, int(lane), 0) if i != NO_VEHICLE)
+        kept.update(i for i in corridor_neighbours(state, int(lane), 0) if i != NO_VEHICLE)
         return np.array(sorted(kept), dtype=np.int64)
 
     def lane_change_profile(
@@ -464,19 +465,21 @@ class SafetyShield:
         layout = self._layout(state, target_lane)
         rel = state.x - state.x[0]
         rel[0] = _NAN  # NaN fails every comparison: the ego is nobody's neighbour
-        # Same key and first-minimum rule as `_nearest`'s front rows, so the same vehicles.
-        key = np.where((state.lane == layout.keep_col) & (rel >= 0.0), rel, _INF)
+        hx, hy = state_extents(state)
+        # The same occupancy and key as `_nearest_bodies`' front rows, so the same vehicles.
+        inside = (state.y + hy > layout.keep_low) & (state.y - hy < layout.keep_high)
+        key = np.where(inside & (rel >= 0.0), rel - hx, _INF)
         fronts = [i if i else NO_VEHICLE for i in key.argmin(axis=1).tolist()]
-        return self._keeping_margin(fronts, rel.tolist(), state.vx.tolist(), state.length.tolist())
+        return self._keeping_margin(fronts, rel.tolist(), state.vx.tolist(), hx.tolist())
 
     def _keeping_margin(
-        self, fronts: list[int], rel: list[float], vx: list[float], length: list[float]
+        self, fronts: list[int], rel: list[float], vx: list[float], hx: list[float]
     ) -> float:
         margin = _INF
         for f in fronts:
             if f == NO_VEHICLE:
                 continue
-            gap = rel[f] - 0.5 * (length[f] + length[0])
+            gap = rel[f] - hx[f] - hx[0]  # between the bodies along the road
             margin = min(margin, gap - self.params.safe_distance(vx[0], vx[f]))
         return margin
 
@@ -487,15 +490,21 @@ class SafetyShield:
         x0 = float(state.x[0])
         rel = state.x - x0  # x_HDV - x_AV
         rel[0] = _NAN  # NaN fails every comparison: the ego is nobody's neighbour
+        # Lane labels for the paper's selection rule; bodies (the lanes a vehicle occupies,
+        # `marl_ribppo.footprint`) for lane keeping and the target lane's neighbours.
         lane_rows = state.lane == layout.lane_col  # (L, n)
         fronts, rears = _nearest(rel, lane_rows)
+        hx, hy = state_extents(state)
+        body_rows = (state.y + hy > layout.band_low) & (state.y - hy < layout.band_high)
+        bfronts, brears = _nearest_bodies(rel, hx, body_rows)
         rel[0] = 0.0
         # Scalars as Python floats: cheaper to index than numpy arrays.
         rel_l = rel.tolist()
         vx_l = state.vx.tolist()
         len_l = state.length.tolist()
+        hx_l = hx.tolist()
         v0, l0 = vx_l[0], len_l[0]
-        lk_margin = self._keeping_margin([fronts[k] for k in layout.keep_rows], rel_l, vx_l, len_l)
+        lk_margin = self._keeping_margin([bfronts[k] for k in layout.keep_rows], rel_l, vx_l, hx_l)
 
         # The selection rule of `select_surrounding`, on the same numbers: the own lane's
         # front and rear always count; the adjacent lanes depending on their combined gap.
@@ -538,10 +547,10 @@ class SafetyShield:
         for idx in common:  # a few scalar-column writes beat one fancy-index write here
             weights[:, idx] = 1.0
         left, right = layout.target_rows
-        for idx in (fronts[left], rears[left]):
+        for idx in (bfronts[left], brears[left]):
             if idx != NO_VEHICLE:
                 weights[:n_t, idx] = 1.0
-        for idx in (fronts[right], rears[right]):
+        for idx in (bfronts[right], brears[right]):
             if idx != NO_VEHICLE:
                 weights[n_t:, idx] = 1.0
 
@@ -564,9 +573,9 @@ class SafetyShield:
         margins = [_INF, _INF]
         end = n_t - 1
         for k, row in enumerate(layout.target_rows):
-            f = fronts[row]
+            f = bfronts[row]
             if f != NO_VEHICLE and layout.on_road[k]:
-                gap_end = -float(dx[end, f]) - 0.5 * (len_l[f] + l0)
+                gap_end = -float(dx[end, f]) - hx_l[f] - hx_l[0]
                 v_front = vx_l[f] if v_hdv.ndim == 1 else float(v_hdv[end, f])
                 margins[k] = gap_end - p.safe_distance(v0, v_front)
         return _Scan(lk_margin, totals, margins, layout.on_road, weights)
@@ -642,6 +651,14 @@ class _Layout(NamedTuple):
     """Whether each target lane exists."""
     band: tuple[float, float]
     """Lateral band [m] of the ego's lane (for the selection's lateral-overlap test)."""
+    band_low: FloatArray
+    """Lower edge [m] of each scanned lane's corridor, shape (L, 1)."""
+    band_high: FloatArray
+    """Upper edge [m] of each scanned lane's corridor, shape (L, 1)."""
+    keep_low: FloatArray
+    """Lower edge [m] of each lane-keeping lane's corridor, shape (K, 1)."""
+    keep_high: FloatArray
+    """Upper edge [m] of each lane-keeping lane's corridor, shape (K, 1)."""
 
 
 def _make_layout(
@@ -657,6 +674,7 @@ def _make_layout(
     adjacent = [row[ln] for ln in (ego_lane - 1, ego_lane + 1) if 0 <= ln < lane_count]
     lane_col = np.array(lanes, dtype=np.int64)[:, None]
     keep_col = np.array(keep_lanes, dtype=np.int64)[:, None]
+    half = 0.5 * lane_width
     lane_col.setflags(write=False)
     keep_col.setflags(write=False)
     return _Layout(
@@ -670,6 +688,10 @@ def _make_layout(
         target_rows=(row[base - 1], row[base + 1]),
         on_road=(0 <= base - 1 < lane_count, 0 <= base + 1 < lane_count),
         band=((ego_lane - 0.5) * lane_width, (ego_lane + 0.5) * lane_width),
+        band_low=np.asarray(lane_col * lane_width - half, dtype=np.float64),
+        band_high=np.asarray(lane_col * lane_width + half, dtype=np.float64),
+        keep_low=np.asarray(keep_col * lane_width - half, dtype=np.float64),
+        keep_high=np.asarray(keep_col * lane_width + half, dtype=np.float64),
     )
 
 
@@ -721,6 +743,24 @@ def _stop_times(vx: FloatArray, ax: FloatArray) -> FloatArray:
 
 _SIGNS = np.array([[1.0], [-1.0]])
 _SIGNS.setflags(write=False)
+
+
+def _nearest_bodies(
+    rel: FloatArray, hx: FloatArray, body_rows: NDArray[np.bool_]
+) -> tuple[list[int], list[int]]:
+    """Nearest occupant ahead (centre at or beyond the ego's) and behind, per lane row, by
+    the gap between the bodies (`marl_ribppo.footprint.corridor_neighbours`'s rule).
+
+    ``rel[0]`` must be NaN (the ego is nobody's neighbour); the ego's own half-extent is
+    the same for every candidate, so it does not enter the keys.
+    """
+    ahead = body_rows & (rel >= 0.0)
+    behind = body_rows & (rel < 0.0)
+    front_key = np.where(ahead, rel - hx, _INF)
+    rear_key = np.where(behind, -rel - hx, _INF)
+    fronts = [b if b else NO_VEHICLE for b in front_key.argmin(axis=1).tolist()]
+    rears = [b if b else NO_VEHICLE for b in rear_key.argmin(axis=1).tolist()]
+    return fronts, rears
 
 
 def _nearest(rel: FloatArray, lane_rows: NDArray[np.bool_]) -> tuple[list[int], list[int]]:

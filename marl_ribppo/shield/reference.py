@@ -2,7 +2,7 @@
 
 This is the specification in its most readable form, kept for two uses only: the tests
 check `SafetyShield` against it on many random scenes, and ``marl-ribppo bench shield``
-times both side by side. It calls `select_surrounding`, `neighbours` and the
+times both side by side. It calls `select_surrounding`, `corridor_neighbours` and the
 scalar field functions of `marl_ribppo.risk` exactly as their documentation describes, and
 repeats the decision rules of `marl_ribppo.shield.core` without sharing its code.
 """
@@ -12,8 +12,9 @@ from __future__ import annotations
 import math
 
 from marl_ribppo.actions import Action
+from marl_ribppo.footprint import corridor_neighbours, state_extents
 from marl_ribppo.risk.fields import dynamic_risk, static_risk
-from marl_ribppo.selection import NO_VEHICLE, neighbours, select_surrounding
+from marl_ribppo.selection import NO_VEHICLE, select_surrounding
 from marl_ribppo.shield.core import ShieldDecision, ShieldParams, ShieldReason
 from marl_ribppo.state import TrafficState
 
@@ -48,7 +49,7 @@ def reference_trajectory(
 
 def reference_risk_set(state: TrafficState, params: ShieldParams, target: int) -> list[int]:
     kept = set(select_surrounding(state, params.selection).tolist())
-    kept.update(i for i in neighbours(state, target, 0) if i != NO_VEHICLE)
+    kept.update(i for i in corridor_neighbours(state, target, 0) if i != NO_VEHICLE)
     return sorted(kept)
 
 
@@ -69,15 +70,16 @@ def reference_lane_change_risk(state: TrafficState, params: ShieldParams, target
 
 
 def _front_margin(state: TrafficState, params: ShieldParams, lane: int, t: float) -> float:
-    """Gap to the nearest vehicle now ahead in ``lane``, predicted to ``t``, minus the
-    safe distance; inf when there is none."""
-    front, _ = neighbours(state, lane, 0)
+    """Gap between the bodies to the nearest vehicle now ahead occupying ``lane``,
+    predicted to ``t``, minus the safe distance; inf when there is none."""
+    front, _ = corridor_neighbours(state, lane, 0)
     if front == NO_VEHICLE:
         return math.inf
+    hx, _ = state_extents(state)
     v0 = float(state.vx[0])
     fx, _, fv = _predict(state, front, t, params.prediction)
     ego_x = float(state.x[0]) + v0 * t
-    gap = fx - ego_x - 0.5 * (float(state.length[front]) + float(state.length[0]))
+    gap = (fx - float(hx[front])) - (ego_x + float(hx[0]))
     return gap - params.safe_distance(v0, fv)
 
 

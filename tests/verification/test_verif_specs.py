@@ -225,16 +225,21 @@ def test_uncrashed_scenes_satisfy_the_collision_specs(state):
 
 @given(traffic_states(), st.floats(0.0, 10.0))
 @example(TrafficState(x=[100.0, 110.0], y=[4.0, 5.95], vx=[20.0, 20.0]), 2.0)  # half cut in
-@example(TrafficState(x=[100.0, 110.0], y=[4.0, 6.0], vx=[20.0, 20.0]), 2.0)  # touching band
+@example(TrafficState(x=[100.0, 110.0], y=[4.0, 6.0], vx=[20.0, 20.0]), 2.0)  # 1 m into the lane
+@example(TrafficState(x=[100.0, 110.0], y=[4.0, 7.0], vx=[20.0, 20.0]), 2.0)  # touching the line
 @example(TrafficState(x=[100.0, 104.0], y=[4.0, 4.0], vx=[20.0, 20.0]), 2.0)  # overlap ahead
 def test_min_gap_matches_a_plain_loop(state, threshold):
-    """The vectorised front gap equals the per-vehicle definition of the module docstring."""
+    """The vectorised front gap equals the per-vehicle definition of `front_gaps`: a
+    vehicle ahead whose body reaches into the ego's lane corridor or overlaps the ego
+    laterally (bodies along the road here: half-extents length / 2 and width / 2)."""
     trace = one_state_trace(state)
     best = 100.0
+    centre, half = state.lane[0] * state.lane_width, 0.5 * state.lane_width
     for j in range(1, state.n_vehicles):
         dx = state.x[j] - state.x[0]
         lateral = abs(state.y[j] - state.y[0]) < 0.5 * (state.width[j] + state.width[0])
-        if dx > 0 and (lateral or state.lane[j] == state.lane[0]):
+        occupies = abs(state.y[j] - centre) < half + 0.5 * state.width[j]
+        if dx > 0 and (lateral or occupies):
             best = min(best, dx - 0.5 * (state.length[j] + state.length[0]))
     value = check_spec(trace, "min_gap", SpecParams(gap_threshold=threshold)).robustness
     assert value == pytest.approx(best - threshold)
