@@ -312,6 +312,92 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     return EXIT_NEGATIVE if result.failed else 0
 
 
+def _add_adversary(sub: argparse._SubParsersAction) -> None:
+    from marl_ribppo.adversary.config import AdversaryConfig
+    from marl_ribppo.ppo.config import add_arguments
+
+    p = sub.add_parser(
+        "adversary",
+        help="train learned adversarial HDVs, or evaluate one",
+        description="train: PPO for the named HDV rows of a scenario (one shared policy), "
+        "the ego frozen behind its shield and MPC, with a responsibility-aware reward. "
+        "evaluate RUN: how often the adversary provokes ego-at-fault collisions.",
+    )
+    inner = p.add_subparsers(dest="action", required=True, metavar="ACTION")
+    train = inner.add_parser("train", help="train an adversary into --out DIR")
+    train.add_argument("--out", type=Path, default=None, help="run directory")
+    train.add_argument(
+        "--config", type=Path, default=None, help="TOML file of AdversaryConfig values (flags win)"
+    )
+    train.add_argument("--resume", type=Path, default=None, metavar="DIR", help="continue DIR")
+    add_arguments(train, AdversaryConfig, skip=("reward",))
+    train.set_defaults(func=cmd_adversary_train)
+    evaluate = inner.add_parser("evaluate", help="evaluate a trained adversary")
+    evaluate.add_argument("run", type=Path, help="adversary run directory")
+    evaluate.add_argument("--episodes", type=int, default=100)
+    evaluate.add_argument("--seed", type=int, default=0, help="seed of the first episode")
+    evaluate.add_argument("--ego", default=None, help="another frozen ego (default: its own)")
+    evaluate.add_argument("--json", type=Path, default=None, help="also write the report")
+    evaluate.set_defaults(func=cmd_adversary_evaluate)
+
+
+def cmd_adversary_train(args: argparse.Namespace) -> int:
+    import tomllib
+
+    from marl_ribppo.adversary.config import AdversaryConfig
+    from marl_ribppo.adversary.runs import adversary_run, resumed_adversary_config
+    from marl_ribppo.ppo.config import resolve
+    from marl_ribppo.ppo.trainer import TrainingInterrupted
+
+    if args.resume is not None:
+        out: Path = args.resume
+        if not out.is_dir():
+            _usage(f"--resume: {out} is not an adversary run directory")
+        given = {k: v for k, v in vars(args).items() if v is not None}
+        changes = {k: given[k] for k in AdversaryConfig.__dataclass_fields__ if k in given}
+        config = resumed_adversary_config(out, changes)
+    else:
+        if args.out is None:
+            _usage("adversary train needs --out DIR")
+        out = args.out
+        base = {}
+        if args.config is not None:
+            try:
+                base = tomllib.loads(args.config.read_text(encoding="utf-8"))
+            except (OSError, tomllib.TOMLDecodeError) as exc:
+                _usage(f"--config: {args.config}: {exc}")
+        config = resolve(args, base, AdversaryConfig, "adversary")
+    try:
+        result = adversary_run(config, out, resume=args.resume is not None)
+    except TrainingInterrupted as exc:
+        print(
+            f"interrupted at step {exc.global_step}; checkpoint saved; resume with: "
+            f"marl-ribppo adversary train --resume {out}"
+        )
+        return EXIT_INTERRUPTED
+    print(f"done: {result.global_step} steps, {result.episodes} episodes, adversary in {out}")
+    return 0
+
+
+def cmd_adversary_evaluate(args: argparse.Namespace) -> int:
+    from marl_ribppo.adversary.evaluate import (
+        evaluate_adversary,
+        format_adversary_report,
+        write_report,
+    )
+    from marl_ribppo.rundir import check_output_file
+
+    _positive("--episodes", args.episodes)
+    _non_negative("--seed", args.seed)
+    check_output_file(args.json, "--json")
+    report = evaluate_adversary(args.run, args.episodes, args.seed, args.ego)
+    print(format_adversary_report(report))
+    if args.json is not None:
+        write_report(report, args.json)
+        print(f"wrote {args.json}")
+    return 0
+
+
 def _add_render_obs(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "render-obs",
@@ -545,6 +631,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_evaluate(sub)
     _add_run(sub)
     _add_experiment(sub)
+    _add_adversary(sub)
     # The verification package plugs in its own commands (it imports nothing heavy here).
     from verification.cli import add_falsify_parser, add_replay_parser
 
@@ -563,6 +650,7 @@ COMMANDS = (
     "evaluate",
     "run",
     "experiment",
+    "adversary",
     "falsify",
     "replay",
 )

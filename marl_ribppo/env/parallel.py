@@ -164,6 +164,8 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
 
         obs = KinematicsObservation(config.observation, config.lane_count, config.lane_width)
         self._observer = obs
+        for policy in self._policies.values():
+            policy.check_observation(obs.shape)
         self._ego_image: ImageObservation | None = None
         if config.ego.observation != "kinematics":
             self._ego_image = ImageObservation(

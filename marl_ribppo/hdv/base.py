@@ -86,6 +86,11 @@ class HDVPolicy(ABC):
     def reset(self, state: TrafficState, row: int, ctx: PolicyContext) -> None:  # noqa: B027
         """Called at every episode start, after spawning; scripts reset their phase here."""
 
+    def check_observation(self, shape: tuple[int, ...]) -> None:  # noqa: B027
+        """Called once at env construction with the shape of the kinematics observation a
+        learned policy will read (``PolicyContext.observe``); raise `ConfigError` when the
+        policy cannot read it. Scripts read the state and accept any."""
+
     @abstractmethod
     def command(self, state: TrafficState, row: int, ctx: PolicyContext) -> Command:
         """The command to hold over the next policy step for the vehicle in ``row``."""

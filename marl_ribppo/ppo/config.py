@@ -159,13 +159,20 @@ def legacy_defaults(data: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """One flag per TrainConfig field (``--total-steps``...), defaulting to None (unset)."""
-    for f in dataclasses.fields(TrainConfig):
+def add_arguments(
+    parser: argparse.ArgumentParser, cls: type = TrainConfig, skip: tuple[str, ...] = ()
+) -> None:
+    """One flag per field of the config dataclass ``cls`` (``--total-steps``...), each
+    defaulting to None (unset), with the field's ``doc`` as its help. A tuple field takes a
+    comma-separated list (``--hdvs 0,1``); nested tables have no flag (``--config F``)."""
+    for f in dataclasses.fields(cls):
+        if f.name in skip:
+            continue
         flag = "--" + f.name.replace("_", "-")
         doc = f.metadata.get("doc", "")
-        default = f.default
-        if f.type in (bool, "bool"):
+        default = f.default if f.default is not dataclasses.MISSING else "see the docs"
+        text = str(f.type)
+        if text in ("bool", str(bool)):
             parser.add_argument(
                 flag,
                 dest=f.name,
@@ -174,7 +181,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                 help=f"{doc} (default: {default})",
             )
             continue
-        kind = {"int": int, "float": float, "str": str}.get(str(f.type), str)
+        if text.startswith("tuple[int"):
+            parser.add_argument(
+                flag,
+                dest=f.name,
+                default=None,
+                type=_int_list,
+                metavar="I[,J...]",
+                help=f"{doc} (default: {','.join(map(str, default))})",
+            )
+            continue
+        kind = {"int": int, "float": float, "str": str}.get(text, str)
         choices = f.metadata.get("choices")
         parser.add_argument(
             flag,
@@ -187,11 +204,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         )
 
 
-def resolve(args: argparse.Namespace, base: dict[str, Any] | None = None) -> TrainConfig:
-    """TrainConfig from a base mapping (a TOML file or a saved config) and the flags given."""
+def _int_list(text: str) -> list[int]:
+    try:
+        return [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected integers like 0,1, got {text!r}") from None
+
+
+def resolve(
+    args: argparse.Namespace,
+    base: dict[str, Any] | None = None,
+    cls: type = TrainConfig,
+    where: str = "train",
+) -> Any:
+    """The config ``cls`` from a base mapping (a TOML file or a saved config) and the flags
+    given (flags win)."""
     data = dict(base or {})
-    for f in dataclasses.fields(TrainConfig):
+    for f in dataclasses.fields(cls):
         value = getattr(args, f.name, None)
         if value is not None:
             data[f.name] = value
-    return from_mapping(TrainConfig, data, "train")
+    return from_mapping(cls, data, where)

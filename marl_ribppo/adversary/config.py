@@ -1,0 +1,73 @@
+"""`AdversaryConfig`: everything an adversary training run is (its ``config.toml``)."""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from marl_ribppo.adversary.reward import AdversaryWeights
+from marl_ribppo.config import ConfigError, check_bounds, from_mapping, param, to_mapping
+
+ADVERSARY_ALGO = "adversary"
+"""The checkpoint's ``algo``."""
+
+
+@dataclass(frozen=True)
+class AdversaryConfig:
+    """An adversary training run: the scene, the frozen ego, PPO's settings, the reward."""
+
+    ego: str = param("greedy", doc="the frozen ego: 'greedy' or a trained run directory")
+    scenario: str = param("adversary", doc="scenario name or TOML path (its HDVs to train)")
+    hdvs: tuple[int, ...] = param((0,), lo=0, doc="HDV indices of the scenario to train")
+    shield: str = param("on", choices=("on", "off"), doc="the ego's shield and gap constraint")
+    total_steps: int = param(50_000, lo=1, doc="environment steps (all envs together)")
+    seed: int = param(0, lo=0, doc="seed of torch, numpy and the environments")
+    num_envs: int = param(2, lo=1, hi=64, doc="environments stepped in worker processes")
+    num_steps: int = param(256, lo=1, doc="steps per environment per rollout")
+    learning_rate: float = param(3e-4, lo=0.0, lo_open=True, doc="Adam learning rate")
+    anneal_lr: bool = param(True, doc="anneal the learning rate linearly to 0")
+    gamma: float = param(0.99, lo=0.0, hi=1.0, doc="discount factor")
+    gae_lambda: float = param(0.95, lo=0.0, hi=1.0, doc="GAE lambda")
+    num_minibatches: int = param(4, lo=1, doc="minibatches per epoch")
+    update_epochs: int = param(4, lo=1, doc="epochs per update")
+    clip_coef: float = param(0.2, lo=0.0, lo_open=True, doc="surrogate clipping coefficient")
+    ent_coef: float = param(0.01, lo=0.0, doc="entropy bonus coefficient")
+    vf_coef: float = param(0.5, lo=0.0, doc="value loss coefficient")
+    max_grad_norm: float = param(0.5, lo=0.0, lo_open=True, doc="gradient clipping norm")
+    norm_reward: bool = param(True, doc="divide rewards by a running std of the return")
+    hidden: int = param(256, lo=1, hi=4096, doc="width of the MLP's hidden layers")
+    max_cycles: int = param(0, lo=0, doc="truncate episodes after this many steps (0: never)")
+    checkpoint_every: int = param(5, lo=1, doc="write a checkpoint every this many updates")
+    torch_threads: int = param(1, lo=1, hi=64, doc="torch intra-op threads in the learner")
+    reward: AdversaryWeights = param(default_factory=AdversaryWeights)
+
+    def __post_init__(self) -> None:
+        check_bounds(self, "adversary")
+        if len(set(self.hdvs)) != len(self.hdvs) or not self.hdvs:
+            raise ConfigError(f"adversary.hdvs: distinct HDV indices, got {list(self.hdvs)}")
+
+    def to_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = to_mapping(self)
+        return out
+
+
+FLAG_FIELDS = tuple(f.name for f in dataclasses.fields(AdversaryConfig) if f.name != "reward")
+"""The fields ``marl-ribppo adversary train`` has flags for (the reward: ``--config``)."""
+
+
+def load_adversary_config(path: Path) -> AdversaryConfig:
+    """The config of a run directory or a TOML file (errors name the file)."""
+    file = path / "config.toml" if path.is_dir() else path
+    if not file.is_file():
+        raise ConfigError(f"{path}: not an adversary run directory (no config.toml)")
+    try:
+        data = tomllib.loads(file.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{file}: malformed TOML: {exc}") from None
+    try:
+        return from_mapping(AdversaryConfig, data, "adversary")
+    except ConfigError as exc:
+        raise ConfigError(f"{file}: {exc}") from None

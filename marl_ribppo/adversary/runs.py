@@ -1,0 +1,60 @@
+"""Adversary run directories: start one, resume one (``marl-ribppo adversary train``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from marl_ribppo.adversary.config import AdversaryConfig, load_adversary_config
+from marl_ribppo.config import ConfigError, from_mapping
+
+RESUMABLE = ("total_steps", "checkpoint_every", "torch_threads")
+
+
+def resumed_adversary_config(run_dir: Path, changes: dict[str, Any]) -> AdversaryConfig:
+    """The saved config of ``run_dir`` with ``changes`` (only `RESUMABLE` keys may differ)."""
+    saved = load_adversary_config(run_dir).to_dict()
+    differ = sorted(k for k, v in changes.items() if k in saved and saved[k] != v)
+    refused = [k for k in differ if k not in RESUMABLE]
+    if refused:
+        raise ConfigError(
+            f"--resume continues the saved config; these settings differ from it: "
+            f"{', '.join(refused)} (only {', '.join(RESUMABLE)} may change)"
+        )
+    return from_mapping(AdversaryConfig, {**saved, **changes}, "adversary")
+
+
+def adversary_run(
+    config: AdversaryConfig, out: Path, resume: bool = False, quiet: bool = False
+) -> Any:
+    """Train (or resume) the adversary run ``out``; every input is checked before anything
+    is written, then the directory is locked while the run writes into it."""
+    import tomli_w
+
+    from marl_ribppo.adversary.env import adversary_scenario
+    from marl_ribppo.adversary.trainer import train_adversary
+    from marl_ribppo.ppo.checkpoint import CHECKPOINT, load_checkpoint
+    from marl_ribppo.rundir import check_output_dir, locked, record_provenance
+
+    check_output_dir(out, "--out")
+    if not resume and (out / CHECKPOINT).exists():
+        raise ConfigError(
+            f"{out} already holds an adversary run; use --resume {out} or another --out"
+        )
+    adversary_scenario(config.scenario, config.hdvs, config.ego, config.shield)
+    if resume:
+        done = int(load_checkpoint(out / CHECKPOINT, "adversary")["global_step"])
+        if config.total_steps < done:
+            raise ConfigError(
+                f"--total-steps: the run in {out} has done {done} steps already; give at least {done}"
+            )
+    with locked(out, "adversary run"):
+        record_provenance(out, "adversary")
+        (out / "config.toml").write_text(tomli_w.dumps(config.to_dict()), encoding="utf-8")
+        if not quiet:
+            verb = "resuming" if resume else "training"
+            print(
+                f"{verb} an adversary (HDVs {list(config.hdvs)} of {config.scenario}) against "
+                f"ego {config.ego} for {config.total_steps} steps -> {out}"
+            )
+        return train_adversary(config, out, resume=resume)

@@ -1,0 +1,201 @@
+"""The learned adversary: its reward on hand-built scenes (attribution both ways), a tiny
+training run end to end, its run as an HDV policy, and its bad input."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from marl_ribppo import TrafficState
+from marl_ribppo.adversary.reward import TERMS, AdversaryReward, AdversaryWeights
+from marl_ribppo.cli import main
+
+DT = 0.5
+W = AdversaryWeights()
+
+
+def term(outcome, name, k=0):
+    return float(outcome.terms[k, TERMS.index(name)])
+
+
+def rollout(states, rows=(1,), speed_limit=30.0, risks=None):
+    reward = AdversaryReward(rows, DT, speed_limit)
+    reward.reset(states[0])
+    return [reward.step(s, (risks or {}).get(i, 0.0)) for i, s in enumerate(states[1:], 1)]
+
+
+def lane_states(x_ego, x_adv, v_ego, v_adv, y_adv=4.0, crash_at=None, ax=None):
+    """Ego and one adversary, the ego in lane 1, one state per entry of the lists."""
+    out = []
+    for k, (xe, xa, ve, va) in enumerate(zip(x_ego, x_adv, v_ego, v_adv, strict=True)):
+        crashed = [False, False] if crash_at is None or k < crash_at else [True, True]
+        out.append(
+            TrafficState(
+                x=[xe, xa],
+                y=[4.0, y_adv if np.isscalar(y_adv) else y_adv[k]],
+                vx=[ve, va],
+                ax=[0.0, 0.0 if ax is None else ax[k]],
+                crashed=crashed,
+                time=k * DT,
+            )
+        )
+    return out
+
+
+def test_the_ego_rear_ending_the_adversary_pays_the_adversary():
+    # The adversary has been ahead in the ego's lane all along at 12 m/s, the ego at 24 m/s:
+    # the ego hits a vehicle in its own lane (rule rear_end), the ego alone is responsible.
+    xs = [0.0, 12.0, 24.0]
+    outcomes = rollout(lane_states(xs, [18.0, 24.0, 29.0], [24.0] * 3, [12.0] * 3, crash_at=2))
+    last = outcomes[-1]
+    assert last.ego_collision == "rear_end" and last.ego_at_fault and last.ego_partner == 1
+    assert term(last, "ego_at_fault") == W.ego_at_fault
+    assert term(last, "adversary_fault") == 0.0 and term(last, "other_collision") == 0.0
+
+
+def test_the_adversary_rear_ending_the_ego_costs_the_adversary():
+    # Now the adversary is behind and faster: it is the rear vehicle, it is responsible.
+    outcomes = rollout(
+        lane_states([20.0, 30.0, 40.0], [0.0, 14.0, 35.0], [20.0] * 3, [30.0] * 3, crash_at=2)
+    )
+    last = outcomes[-1]
+    assert last.ego_collision == "rear_end" and not last.ego_at_fault
+    assert term(last, "adversary_fault") == -W.adversary_fault
+    assert term(last, "ego_at_fault") == 0.0
+    assert last.rewards[0] == pytest.approx(last.terms[0].sum())
+
+
+def test_a_contact_with_neither_moving_sideways_is_shared():
+    # Side by side, the adversary's body reaching into the ego's lane from the start, no
+    # lateral speed: a lateral contact with no mover (both responsible) costs the adversary.
+    states = lane_states(
+        [0.0, 10.0, 20.0], [0.0, 10.0, 20.0], [20.0] * 3, [20.0] * 3, y_adv=2.1, crash_at=2
+    )
+    last = rollout(states)[-1]
+    assert last.ego_collision == "no_mover" and last.ego_at_fault
+    assert term(last, "shared_fault") == -W.shared_fault
+    assert term(last, "ego_at_fault") == 0.0  # the ego is at fault, but not alone
+
+
+def test_crashing_into_somebody_else_costs_the_adversary_and_a_wreck_is_not_driving():
+    states = [
+        TrafficState(x=[0, 40, 50], y=[4, 0, 0], vx=[20, 25, 10], time=0.0),
+        TrafficState(
+            x=[10, 52, 55],
+            y=[4, 0, 0],
+            vx=[20, 0, 0],
+            ax=[0, -10, -10],
+            crashed=[False, True, True],
+            time=0.5,
+        ),
+    ]
+    (out,) = rollout(states)
+    assert out.ego_collision is None
+    assert term(out, "other_collision") == -W.other_collision
+    assert term(out, "braking") == 0.0  # the crash's own deceleration is not a driving choice
+
+
+def test_implausible_driving_is_charged_term_by_term():
+    states = lane_states(
+        [0.0, 10.0, 20.0],
+        [50.0, 67.0, 85.0],
+        [20.0] * 3,
+        [20.0, 34.0, 36.0],
+        y_adv=0.0,
+        ax=[0.0, -3.0, -11.0],
+    )
+    first, second = rollout(states)
+    assert term(first, "speed") == pytest.approx(-W.speed * 4.0)  # 34 m/s, limit 30
+    assert term(second, "braking") == pytest.approx(-W.braking * 3.0)  # 11 - 8 m/s^2
+    # |(-11) - (-3)| / 0.5 s = 16 m/s^3 against 10
+    assert term(second, "jerk") == pytest.approx(-W.jerk * 6.0)
+    assert term(first, "jerk") == pytest.approx(0.0)  # 6 m/s^3
+
+
+def test_near_misses_pay_only_nearby_adversaries():
+    # The ego closes on a vehicle ahead in its lane at 4 m/s with a 6 m gap: TTC 1.5 s.
+    state = TrafficState(x=[0, 11, 20, 200], y=[4, 4, 0, 0], vx=[24, 20, 24, 24], time=0.5)
+    before = state.replace(time=0.0)
+    reward = AdversaryReward((2, 3), DT, 30.0)
+    reward.reset(before)
+    out = reward.step(state, ego_risk=1.0)
+    expected = W.near_miss * (1 - 1.5 / W.ttc_scale) + W.risk * 1.0 / W.risk_cap
+    assert term(out, "near_miss", 0) == pytest.approx(expected)
+    assert term(out, "near_miss", 1) == 0.0  # 200 m away
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("adversary") / "run"
+    argv = ["adversary", "train", "--ego", "greedy", "--total-steps", "256", "--num-steps", "64"]
+    argv += ["--num-envs", "1", "--seed", "3", "--out", str(out)]
+    assert main(argv) == 0
+    return out
+
+
+def test_a_tiny_adversary_run_end_to_end(trained: Path, capsys) -> None:
+    for name in ("config.toml", "scenario.toml", "checkpoint.pt", "metrics.csv", "provenance.json"):
+        assert (trained / name).is_file(), name
+    metrics = (trained / "metrics.csv").read_text()
+    for key in ("adversary/ego_at_fault", "adversary/term/near_miss", "losses/approx_kl"):
+        assert key in metrics
+    report = trained.parent / "eval.json"
+    capsys.readouterr()
+    assert (
+        main(["adversary", "evaluate", str(trained), "--episodes", "3", "--json", str(report)]) == 0
+    )
+    data = json.loads(report.read_text())
+    assert data["episodes"] == 3 and 0.0 <= data["ego_at_fault_rate"]["mean"] <= 1.0
+    assert len(data["checkpoint_sha256"]) == 64
+    # Resumed to a larger budget it continues from its checkpoint.
+    assert main(["adversary", "train", "--resume", str(trained), "--total-steps", "320"]) == 0
+    assert "done: 320 steps" in capsys.readouterr().out
+
+
+def test_the_run_drives_an_hdv_as_policy_adversary(trained: Path) -> None:
+    from marl_ribppo import parallel_env
+    from marl_ribppo.scenario import load_scenario
+
+    scenario = load_scenario(str(trained / "scenario.toml")).to_dict()
+    scenario["hdv"][0] |= {"policy": "adversary", "params": {"run": str(trained)}}
+    env = parallel_env(scenario, seed=0)
+    env.reset(seed=0)
+    policy = env._policies[1]
+    assert policy.name == "adversary"
+    seen = []
+    act = policy.network.act
+    policy.network.act = lambda obs: seen.append(obs.copy()) or act(obs)
+    for _ in range(4):
+        env.step({"ego_0": 1})
+    assert len(seen) == 4 and seen[0].shape == env.observation_space("ego_0").shape
+
+
+def test_an_adversary_in_a_scenario_it_cannot_read_is_refused(trained: Path, tmp_path, capsys):
+    path = tmp_path / "other.toml"
+    path.write_text(
+        'name = "o"\n[observation]\nvehicles_count = 3\n'
+        f'[[hdv]]\nlane = 0\nx = 30.0\npolicy = "adversary"\nparams = {{ run = "{trained}" }}\n'
+    )
+    assert main(["simulate", "--scenario", str(path), "--episodes", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "reads observations of 36 values" in err and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize(
+    ("argv", "names"),
+    [
+        (["--hdvs", "7"], "hdvs: the scenario 'adversary' has HDVs 0..2"),
+        (["--ego", "no/such/run"], "neither 'greedy' nor a run directory"),
+        (["--scenario", "nowhere"], "unknown scenario 'nowhere'"),
+        (["--total-steps", "0"], "adversary.total_steps"),
+    ],
+)
+def test_bad_adversary_runs_are_one_line_errors(tmp_path, capsys, argv, names):
+    out = tmp_path / "a"
+    assert main(["adversary", "train", "--out", str(out), *argv]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and names in err[0]
+    assert not out.exists()
