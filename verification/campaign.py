@@ -85,6 +85,7 @@ class CampaignConfig:
     """One falsification campaign (``falsify``'s flags)."""
 
     family: str = param("cut_in", doc="manoeuvre family")
+    adversary: str | None = param(None, doc="the adversary run of --family adversary")
     sampler: str = param("random", doc="sampler")
     budget: int = param(100, lo=1, hi=10_000_000, doc="evaluations")
     seed: int = param(0, lo=0, doc="seed of the sampler and of the scene")
@@ -112,14 +113,14 @@ class CampaignConfig:
     def identity(self) -> dict[str, Any]:
         """The fields that define the campaign's results (what resuming must match)."""
         data = dataclasses.asdict(self)
-        for key, default in (("sampler_params", {}), ("front_gap", None)):
+        for key, default in (("sampler_params", {}), ("front_gap", None), ("adversary", None)):
             if data[key] == default:
                 del data[key]  # a campaign with the defaults keeps its old record
         return {k: v for k, v in data.items() if k not in RUNTIME_FIELDS}
 
     def validate(self) -> None:
         """Check names and combinations, with the nearest valid name in each error."""
-        family = get_family(self.family)
+        family = get_family(self.family, self.adversary)
         cls = sampler_class(self.sampler)
         get_spec(self.spec)
         SpecParams.from_dict(self.spec_params)
@@ -278,7 +279,7 @@ class Campaign:
         config.validate()
         self.config = config
         self.log = log
-        self.family = get_family(config.family)
+        self.family = get_family(config.family, config.adversary)
         self.base = resolve_base(config.scenario, self.family)
         self.spec_params = SpecParams.from_dict(config.spec_params)
         self.out = Path(config.out)
@@ -355,6 +356,7 @@ class Campaign:
             commands=None if proposal.commands is None else list(proposal.commands),
             nominal_commands=self.nominal if proposal.commands is not None else None,
             campaign={"sampler": c.sampler, "budget": c.budget, "seed": c.seed, "index": index},
+            adversary_run=c.adversary,
             shrunk_from=shrunk_from,
         )
         return write_counterexample(self.cx_path(index, shrunk_from is not None), record)

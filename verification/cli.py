@@ -69,7 +69,15 @@ def add_falsify_parser(subparsers: Any) -> argparse.ArgumentParser:
         "shrunk), report.md with plots. Running it again with the same flags and DIR resumes.",
     )
     p.add_argument("--scenario", default=None, help="base scenario (default: the family's)")
-    p.add_argument("--family", required=True, help="manoeuvre family: " + ", ".join(FAMILIES))
+    p.add_argument(
+        "--family", required=True, help="manoeuvre family: " + ", ".join([*FAMILIES, "adversary"])
+    )
+    p.add_argument(
+        "--adversary",
+        default=None,
+        metavar="DIR",
+        help="the trained adversary of --family adversary (its scene's gaps and speeds are the box)",
+    )
     p.add_argument("--sampler", default="random", help="sampler: " + ", ".join(SAMPLERS))
     p.add_argument("--budget", type=int, default=100, help="evaluations (default: 100)")
     p.add_argument("--workers", type=int, default=1, help="worker processes (default: 1)")
@@ -125,6 +133,54 @@ def add_replay_parser(subparsers: Any) -> argparse.ArgumentParser:
     return p
 
 
+def add_matrix_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Add the ``matrix`` sub-command (every ego against every opponent)."""
+    p: argparse.ArgumentParser = subparsers.add_parser(
+        "matrix",
+        help="evaluate egos against opponents: ego-at-fault and collision rates with intervals",
+        description="Every ego (greedy or a run directory) against every opponent (idm, a "
+        "manoeuvre family drawing its parameters per episode, or adversary:DIR in its own "
+        "scene), shield on. Prints tables; --json writes {cells: {EGO: {OPPONENT: {...}}}}, "
+        "--out a heatmap of the ego-at-fault rate.",
+    )
+    p.add_argument("--egos", nargs="+", required=True, help="greedy and / or run directories")
+    p.add_argument(
+        "--opponents",
+        default="idm,cut_in,brake_check,tailgate,squeeze,target_lane_cut",
+        help="comma-separated: idm, a family, adversary:DIR (default: idm and the five families)",
+    )
+    p.add_argument("--episodes", type=int, default=50, help="episodes per cell (default: 50)")
+    p.add_argument("--seed", type=int, default=0, help="seed of episode 0 of every cell")
+    p.add_argument("--workers", type=int, default=1, help="worker processes (default: 1)")
+    p.add_argument("--json", type=Path, default=None, help="also write the matrix as JSON")
+    p.add_argument("--out", type=Path, default=None, help="also draw the heatmap (PNG)")
+    p.set_defaults(func=cmd_matrix)
+    return p
+
+
+@_one_line_errors
+def cmd_matrix(args: argparse.Namespace) -> int:
+    from marl_ribppo.rundir import check_output_file
+    from verification.matrix import format_matrix, plot_matrix, run_matrix, write_json
+
+    for flag, value in (("--episodes", args.episodes), ("--workers", args.workers)):
+        if value < 1:
+            raise ConfigError(f"{flag} must be >= 1, got {value}")
+    if args.seed < 0:
+        raise ConfigError(f"--seed must be >= 0, got {args.seed}")
+    check_output_file(args.json, "--json")
+    check_output_file(args.out, "--out")
+    opponents = [o.strip() for o in args.opponents.split(",") if o.strip()]
+    matrix = run_matrix(args.egos, opponents, args.episodes, args.seed, args.workers)
+    print(format_matrix(matrix))
+    if args.json is not None:
+        write_json(matrix, args.json)
+        print(f"wrote {args.json}")
+    if args.out is not None:
+        print(f"wrote {plot_matrix(matrix, args.out)}")
+    return 0
+
+
 def _choice(kind: str, value: str, valid: Sequence[str]) -> None:
     if value not in valid:
         from marl_ribppo.config import nearest_key
@@ -137,10 +193,10 @@ def _choice(kind: str, value: str, valid: Sequence[str]) -> None:
 def config_from_args(args: argparse.Namespace) -> Any:
     """The `CampaignConfig` of ``falsify``'s flags (names checked, nearest name on a typo)."""
     from verification.campaign import CampaignConfig
-    from verification.families import FAMILIES
+    from verification.families import family_names
     from verification.samplers import SAMPLERS
 
-    _choice("family", args.family, list(FAMILIES))
+    _choice("family", args.family, family_names())
     _choice("sampler", args.sampler, list(SAMPLERS))
     _choice("spec", args.spec, list(SPEC_CHOICES))
     _choice("shield setting", args.shield, ["on", "off"])
@@ -160,6 +216,7 @@ def config_from_args(args: argparse.Namespace) -> Any:
         raise ConfigError(f"--max-counterexamples must be >= 0, got {args.max_counterexamples}")
     return CampaignConfig(
         family=args.family,
+        adversary=args.adversary,
         sampler=args.sampler,
         budget=args.budget,
         seed=args.seed,

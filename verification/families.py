@@ -96,6 +96,11 @@ class ManoeuvreFamily:
     ego: Mapping[str, Any] | None = None
     """Overrides of the ego's table (e.g. its starting lane)."""
     duration: float = EPISODE_DURATION
+    rows: tuple[int, ...] | None = None
+    """Fixed adversary indices (the ``adversary`` family's trained HDVs); None: the HDVs
+    driven by ``policy``."""
+    ego_dimension: bool = False
+    """Whether the box's last dimension is the ego's initial speed (``ego_speed``)."""
 
     def __post_init__(self) -> None:
         if len(self.benign) != len(self.dimensions):
@@ -184,6 +189,8 @@ class ManoeuvreFamily:
         hdvs = copy.deepcopy(list(data.get("hdv", [])))
         if data.get("name") == self.base_scenario and self.layout is not None:
             hdvs = self.layout(hdvs)
+        if self.rows is not None:
+            return hdvs, [i for i in self.rows if i < len(hdvs)][: self.n_adversaries]
         rows = [i for i, h in enumerate(hdvs) if h.get("policy") == self.policy]
         if len(rows) < self.n_adversaries:
             raise ConfigError(
@@ -208,6 +215,8 @@ class ManoeuvreFamily:
         out: dict[str, Any] = {"duration": self.duration, "hdv": hdvs}
         if self.ego:
             out["ego"] = dict(self.ego)
+        if self.ego_dimension:
+            out.setdefault("ego", {})["speed"] = [p["ego_speed"], p["ego_speed"]]
         return out
 
     def command_overrides(
@@ -401,8 +410,72 @@ FAMILIES: dict[str, ManoeuvreFamily] = {
 """Every manoeuvre family by id."""
 
 
+ADVERSARY = "adversary"
+"""The family of a trained adversary run (``--family adversary --adversary DIR``)."""
+
+
+def _range(values: Sequence[float], pad: float, low: float, high: float) -> tuple[float, float]:
+    lo, hi = float(values[0]), float(values[1])
+    if hi - lo < 1e-9:
+        lo, hi = lo - pad, hi + pad
+    return max(lo, low), min(hi, high)
+
+
+def adversary_family(run: str) -> ManoeuvreFamily:
+    """The box of a trained adversary's scene: each trained HDV's initial offset from the
+    ego and speed, and the ego's speed, over the ranges of the run's ``scenario.toml``
+    (a fixed value widened by 5 m or 2 m/s). Its benign point: each adversary at the far
+    end of its offset range, at the slow end of its speed range, the ego at its fastest.
+    The episode runs the scene's own duration."""
+    from pathlib import Path
+
+    from marl_ribppo.adversary.config import load_adversary_config
+    from marl_ribppo.adversary.policy import check_adversary_dir
+    from marl_ribppo.scenario import load_scenario
+
+    path = check_adversary_dir(run, "--adversary")
+    config = load_adversary_config(path)
+    scenario = load_scenario(str(path / "scenario.toml"))
+    dims: list[Dimension] = []
+    benign: list[float] = []
+    for k in config.hdvs:
+        hdv = scenario.hdv[k]
+        x_lo, x_hi = _range(hdv.x, 5.0, -1000.0, 1000.0)
+        v_lo, v_hi = _range(hdv.speed, 2.0, 0.0, 40.0)
+        dims += [
+            _dim(f"x{k}", x_lo, x_hi, "m", f"HDV {k}'s initial offset from the ego"),
+            _dim(f"speed{k}", v_lo, v_hi, "m/s", f"HDV {k}'s initial speed"),
+        ]
+        benign += [x_lo if abs(x_lo) > abs(x_hi) else x_hi, v_lo]
+    e_lo, e_hi = _range(scenario.ego.speed, 2.0, 0.0, 40.0)
+    dims.append(_dim("ego_speed", e_lo, e_hi, "m/s", "the ego's initial speed"))
+    benign.append(e_hi)
+    resolved = str(Path(run).resolve())
+
+    def configure(table: dict[str, Any], p: Mapping[str, float], k: int) -> dict[str, Any]:
+        index = config.hdvs[k]
+        table["x"] = [p[f"x{index}"], p[f"x{index}"]]
+        table["speed"] = [p[f"speed{index}"], p[f"speed{index}"]]
+        table["policy"], table["params"] = ADVERSARY, {"run": resolved}
+        return table
+
+    return ManoeuvreFamily(
+        id=ADVERSARY,
+        description=f"the trained adversary {resolved} in its own scene",
+        base_scenario=str(path / "scenario.toml"),
+        policy=ADVERSARY,
+        dimensions=tuple(dims),
+        benign=tuple(benign),
+        configure=configure,
+        n_adversaries=len(config.hdvs),
+        duration=scenario.duration,
+        rows=tuple(config.hdvs),
+        ego_dimension=True,
+    )
+
+
 def family_names() -> list[str]:
-    return list(FAMILIES)
+    return [*FAMILIES, ADVERSARY]
 
 
 def longitudinal_families() -> list[str]:
@@ -410,12 +483,19 @@ def longitudinal_families() -> list[str]:
     return [f.id for f in FAMILIES.values() if f.longitudinal is not None]
 
 
-def get_family(family: str | ManoeuvreFamily) -> ManoeuvreFamily:
-    """The family called ``family``; a `ConfigError` with the nearest id otherwise."""
+def get_family(family: str | ManoeuvreFamily, adversary: str | None = None) -> ManoeuvreFamily:
+    """The family called ``family`` (``adversary`` needs the run directory ``adversary``);
+    a `ConfigError` with the nearest id otherwise."""
     if isinstance(family, ManoeuvreFamily):
         return family
+    if family == ADVERSARY:
+        if not adversary:
+            raise ConfigError("family adversary: give the adversary run with --adversary DIR")
+        return adversary_family(adversary)
+    if adversary:
+        raise ConfigError(f"--adversary: only --family adversary reads it, not {family!r}")
     try:
         return FAMILIES[family]
     except KeyError:
-        hint = nearest_key(str(family), list(FAMILIES)).replace("valid keys", "families")
+        hint = nearest_key(str(family), family_names()).replace("valid keys", "families")
         raise ConfigError(f"unknown family {family!r}{hint}") from None

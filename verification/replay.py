@@ -81,6 +81,7 @@ def counterexample_record(
     nominal_commands: list[float] | None = None,
     campaign: Mapping[str, Any] | None = None,
     shrunk_from: Mapping[str, Any] | None = None,
+    adversary_run: str | None = None,
 ) -> dict[str, Any]:
     """The JSON-ready replay record of one failing evaluation (see the module docstring)."""
     record: dict[str, Any] = {
@@ -107,8 +108,38 @@ def counterexample_record(
         "shrunk_from": None if shrunk_from is None else dict(shrunk_from),
         "versions": package_versions(),
     }
+    if adversary_run is not None:
+        record["adversary_run"] = adversary_run
+    checkpoints = policy_checkpoints(request.scenario, request.ego)
+    if checkpoints:
+        record["checkpoints"] = checkpoints
     record["checksum"] = checksum(record)
     return record
+
+
+def policy_checkpoints(scenario: Mapping[str, Any], ego: str) -> dict[str, str]:
+    """sha256 of the checkpoint of every learned policy a replay depends on: the ego's run
+    (``ego``) and the ``learned`` and ``adversary`` HDVs of the scenario (``hdv[i]``)."""
+    from marl_ribppo.adversary.policy import file_sha256
+
+    found: dict[str, Path] = {}
+    if ego != "greedy":
+        for name in ("checkpoint.pt", "sb3_model.zip"):
+            if (Path(ego) / name).is_file():
+                found["ego"] = Path(ego) / name
+                break
+    for i, table in enumerate(scenario.get("hdv", [])):
+        run = table.get("params", {}).get("run") if table.get("policy") in LEARNED else None
+        if run:
+            for name in ("checkpoint.pt", "sb3_model.zip"):
+                if (Path(run) / name).is_file():
+                    found[f"hdv[{i}]"] = Path(run) / name
+                    break
+    return {key: file_sha256(path) for key, path in sorted(found.items())}
+
+
+LEARNED = ("learned", "adversary")
+"""HDV policies that read a trained checkpoint."""
 
 
 def write_counterexample(path: Path, record: Mapping[str, Any]) -> Path:
@@ -204,7 +235,15 @@ def _check_scene(data: Mapping[str, Any]) -> None:
 
     from marl_ribppo.scenario import ScenarioError, load_scenario
 
-    family = get_family(data["family"])
+    family = get_family(data["family"], data.get("adversary_run"))
+    recorded = data.get("checkpoints", {})
+    now = policy_checkpoints(data["scenario"], data["ego"])
+    for key, digest in recorded.items():
+        if now.get(key) != digest:
+            raise ConfigError(
+                f"checkpoints.{key}: the checkpoint it replays with has changed since the "
+                "counterexample was recorded (its sha256 differs)"
+            )
     try:
         load_scenario(data["scenario"])
     except ScenarioError as exc:

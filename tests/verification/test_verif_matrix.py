@@ -1,0 +1,53 @@
+"""`marl-ribppo matrix`: the JSON's keys, intervals that contain their means, the same
+opponents for every ego, and one-line errors for bad opponents."""
+
+import json
+
+import pytest
+
+from marl_ribppo.cli import main
+from verification.matrix import episode_scenario, parse_opponent, run_matrix
+
+KEYS = {"ego_at_fault_rate", "collision_rate", "mean_speed", "risky_time_fraction", "episodes"}
+
+
+def test_the_matrix_json_and_heatmap(tmp_path, capsys):
+    js, png = tmp_path / "m.json", tmp_path / "m.png"
+    argv = ["matrix", "--egos", "greedy", "--opponents", "idm,cut_in,tailgate"]
+    assert main([*argv, "--episodes", "3", "--json", str(js), "--out", str(png)]) == 0
+    out = capsys.readouterr().out
+    assert "ego_at_fault_rate (3 episodes per cell, seed 0)" in out
+    data = json.loads(js.read_text())
+    assert set(data["cells"]) == {"greedy"}
+    assert set(data["cells"]["greedy"]) == {"idm", "cut_in", "tailgate"}
+    for cell in data["cells"]["greedy"].values():
+        assert set(cell) == KEYS and cell["episodes"] == 3
+        for key in KEYS - {"episodes"}:
+            assert set(cell[key]) == {"mean", "ci_low", "ci_high"}
+            assert cell[key]["ci_low"] <= cell[key]["mean"] <= cell[key]["ci_high"] + 1e-12
+    assert png.stat().st_size > 5000
+
+
+def test_every_ego_meets_the_same_opponents():
+    """Episode k's scene depends on the opponent and the seed, not on the ego."""
+    family = parse_opponent("cut_in")
+    a = episode_scenario(family, "greedy", 5)
+    b = episode_scenario(family, "greedy", 5)
+    c = episode_scenario(family, "greedy", 6)
+    assert a == b and a["hdv"] != c["hdv"]
+    assert a["shield"]["mode"] == "replace" and a["ego"]["front_gap_constraint"] is True
+    twice = run_matrix(["greedy", "greedy"], ["squeeze"], 2, seed=3)
+    assert twice["cells"]["greedy"]["squeeze"]["episodes"] == 2
+
+
+@pytest.mark.parametrize(
+    ("opponents", "names"),
+    [
+        ("idm,cutin", "unknown opponent 'cutin'; did you mean 'cut_in'"),
+        ("adversary:/no/such/run", "adversary run '/no/such/run' not found"),
+    ],
+)
+def test_bad_opponents_are_one_line_errors(opponents, names, capsys):
+    assert main(["matrix", "--egos", "greedy", "--opponents", opponents, "--episodes", "1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and names in err[0]

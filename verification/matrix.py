@@ -1,0 +1,226 @@
+"""``marl-ribppo matrix``: every ego against every opponent, with intervals.
+
+Opponents:
+
+- ``idm``: the ``normal`` scenario (IDM/MOBIL traffic);
+- a manoeuvre family (``cut_in``, ``brake_check``, ``tailgate``, ``squeeze``,
+  ``target_lane_cut``): each episode draws the family's parameters uniformly from its box;
+- ``adversary:DIR``: a trained adversary in its own scene (``DIR/scenario.toml``), its HDVs
+  driven by the adversary policy, the spawns drawn as the scene draws them.
+
+Every ego runs with its shield on (and the MPC's front-gap constraint). Episode ``k`` of
+every cell uses seed ``seed + k`` (its scene and, for a family, its point), so all egos
+meet the same opponents. Each cell holds ``ego_at_fault_rate`` (the ``not_at_fault`` spec
+fails) and ``collision_rate`` with Clopper-Pearson intervals, ``mean_speed`` and
+``risky_time_fraction`` (the share of steps whose hybrid risk at the ego exceeds the
+scenario's ``risk_threshold``) with Student-t intervals, and the number of ``episodes``.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from marl_ribppo.config import ConfigError, deep_merge, nearest_key
+from verification.families import FAMILIES
+
+IDM = "idm"
+ADVERSARY_PREFIX = "adversary:"
+METRICS = ("ego_at_fault_rate", "collision_rate", "mean_speed", "risky_time_fraction")
+
+
+@dataclass(frozen=True)
+class Opponent:
+    name: str
+    family: str | None = None
+    adversary: str | None = None
+
+
+def parse_opponent(name: str) -> Opponent:
+    """An opponent name (module docstring); a `ConfigError` with the nearest name."""
+    if name == IDM:
+        return Opponent(name)
+    if name in FAMILIES:
+        return Opponent(name, family=name)
+    if name.startswith(ADVERSARY_PREFIX):
+        from marl_ribppo.adversary.policy import check_adversary_dir
+
+        run = name[len(ADVERSARY_PREFIX) :]
+        check_adversary_dir(run, f"opponent {name!r}")
+        return Opponent(name, adversary=run)
+    valid = [IDM, *FAMILIES, "adversary:DIR"]
+    hint = nearest_key(name, valid).replace("valid keys", "opponents")
+    raise ConfigError(f"unknown opponent {name!r}{hint}")
+
+
+def episode_scenario(opponent: Opponent, ego: str, seed: int) -> dict[str, Any]:
+    """The resolved scenario of episode ``seed`` against ``opponent``, the ego's stack on."""
+    import tomllib
+
+    from marl_ribppo.egos import make_ego
+    from marl_ribppo.scenario import load_scenario
+
+    if opponent.family is not None:
+        from verification.families import base_scenario_dict, get_family
+
+        family = get_family(opponent.family)
+        base = base_scenario_dict(family.base_scenario)
+        u = np.random.default_rng([seed, 7]).random(family.ndim)
+        scene = deep_merge(base, family.overrides(family.from_unit(u), base))
+    elif opponent.adversary is not None:
+        from marl_ribppo.adversary.config import load_adversary_config
+
+        run = Path(opponent.adversary)
+        config = load_adversary_config(run)
+        scene = tomllib.loads((run / "scenario.toml").read_text(encoding="utf-8"))
+        for k in config.hdvs:
+            scene["hdv"][k] |= {"policy": "adversary", "params": {"run": str(run.resolve())}}
+    else:
+        scene = load_scenario("normal").to_dict()
+    merged = deep_merge(scene, make_ego(ego).overrides("on"))
+    return load_scenario(merged).to_dict()
+
+
+def run_cell_episode(task: tuple[str, str, int]) -> dict[str, float]:
+    """One episode of one cell (the function matrix workers execute)."""
+    from marl_ribppo.egos import make_ego
+    from marl_ribppo.risk import vehicle_risks
+    from marl_ribppo.scenario import load_scenario
+    from marl_ribppo.selection import select_surrounding
+    from verification.evaluate import run_episode
+    from verification.specs import check_spec
+
+    ego, opponent_name, seed = task
+    opponent = parse_opponent(opponent_name)
+    config = load_scenario(episode_scenario(opponent, ego, seed))
+    trace, _ = run_episode(config, seed, make_ego(ego))
+    states = trace.states[1:] or trace.states
+    risks = [float(vehicle_risks(s, config.risk, kept=select_surrounding(s)).sum()) for s in states]
+    return {
+        "ego_at_fault": float(check_spec(trace, "not_at_fault").robustness < 0.0),
+        "collision": float(trace.ego_crash_step is not None),
+        "mean_speed": float(np.mean([s.vx[0] for s in states])),
+        "risky_time_fraction": float(np.mean(np.array(risks) > config.risk_threshold)),
+    }
+
+
+def _cell(records: list[dict[str, float]]) -> dict[str, Any]:
+    from marl_ribppo.ppo.evaluate import clopper_pearson, mean_interval
+
+    n = len(records)
+    return {
+        "ego_at_fault_rate": clopper_pearson(int(sum(r["ego_at_fault"] for r in records)), n),
+        "collision_rate": clopper_pearson(int(sum(r["collision"] for r in records)), n),
+        "mean_speed": mean_interval(np.array([r["mean_speed"] for r in records])),
+        "risky_time_fraction": mean_interval(np.array([r["risky_time_fraction"] for r in records])),
+        "episodes": n,
+    }
+
+
+def run_matrix(
+    egos: Sequence[str],
+    opponents: Sequence[str],
+    episodes: int,
+    seed: int = 0,
+    workers: int = 1,
+) -> dict[str, Any]:
+    """Every ego against every opponent (module docstring); JSON-ready."""
+    from marl_ribppo.egos import make_ego
+
+    if episodes < 1:
+        raise ConfigError(f"--episodes must be >= 1, got {episodes}")
+    if workers < 1:
+        raise ConfigError(f"--workers must be >= 1, got {workers}")
+    egos = list(dict.fromkeys(egos))  # a name given twice is one row
+    parsed = [parse_opponent(o) for o in dict.fromkeys(opponents)]
+    for ego in egos:
+        make_ego(ego).overrides("on")  # a bad run directory fails before any episode
+    tasks = [(e, o.name, seed + k) for e in egos for o in parsed for k in range(episodes)]
+    if workers == 1:
+        results = [run_cell_episode(t) for t in tasks]
+    else:
+        import multiprocessing
+
+        from marl_ribppo.rundir import die_with_parent
+
+        context = multiprocessing.get_context("fork")
+        with ProcessPoolExecutor(workers, mp_context=context, initializer=die_with_parent) as pool:
+            results = list(
+                pool.map(run_cell_episode, tasks, chunksize=max(1, len(tasks) // (8 * workers)))
+            )
+    cells: dict[str, dict[str, Any]] = {}
+    for e in egos:
+        cells[e] = {}
+        for o in parsed:
+            rows = [r for t, r in zip(tasks, results, strict=True) if t[0] == e and t[1] == o.name]
+            cells[e][o.name] = _cell(rows)
+    return {
+        "cells": cells,
+        "egos": list(egos),
+        "opponents": [o.name for o in parsed],
+        "episodes": episodes,
+        "seed": seed,
+    }
+
+
+def format_matrix(matrix: dict[str, Any], metric: str = "ego_at_fault_rate") -> str:
+    """One table per metric: egos down, opponents across, ``mean [low, high]``."""
+    opponents = matrix["opponents"]
+    width = max(22, *(len(o) + 2 for o in opponents))
+    lines = []
+    for m in (metric, *[x for x in METRICS if x != metric]):
+        lines.append(f"{m} ({matrix['episodes']} episodes per cell, seed {matrix['seed']})")
+        lines.append(f"{'ego':<28}" + "".join(f"{_short(o):>{width}}" for o in opponents))
+        for ego, row in matrix["cells"].items():
+            cells = []
+            for o in opponents:
+                c = row[o][m]
+                fmt = ".3f" if "rate" in m or "fraction" in m else ".2f"
+                cells.append(f"{c['mean']:{fmt}} [{c['ci_low']:{fmt}},{c['ci_high']:{fmt}}]")
+            lines.append(f"{_short(ego):<28}" + "".join(f"{c:>{width}}" for c in cells))
+        lines.append("")
+    return "\n".join(lines).rstrip()
+
+
+def _short(name: str) -> str:
+    return name if len(name) <= 26 else "..." + name[-23:]
+
+
+def plot_matrix(matrix: dict[str, Any], out: Path, metric: str = "ego_at_fault_rate") -> Path:
+    """A heatmap of ``metric`` (egos down, opponents across), each cell annotated."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    egos, opponents = matrix["egos"], matrix["opponents"]
+    values = np.array([[matrix["cells"][e][o][metric]["mean"] for o in opponents] for e in egos])
+    fig, ax = plt.subplots(
+        figsize=(1.6 * len(opponents) + 2.5, 0.8 * len(egos) + 1.8), constrained_layout=True
+    )
+    image = ax.imshow(values, cmap="Reds", vmin=0.0, vmax=max(1e-9, float(values.max()), 0.05))
+    ax.set_xticks(range(len(opponents)), [_short(o) for o in opponents], rotation=30, ha="right")
+    ax.set_yticks(range(len(egos)), [_short(e) for e in egos])
+    for i in range(len(egos)):
+        for j in range(len(opponents)):
+            ax.text(j, i, f"{values[i, j]:.2f}", ha="center", va="center", fontsize=9)
+    fig.colorbar(image, ax=ax, label=metric)
+    ax.set_title(f"{metric}, {matrix['episodes']} episodes per cell")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def write_json(matrix: dict[str, Any], path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(matrix, indent=2) + "\n")
+
+
+__all__ = ["format_matrix", "parse_opponent", "plot_matrix", "run_matrix", "write_json"]
