@@ -633,11 +633,17 @@ def build_parser() -> argparse.ArgumentParser:
     _add_experiment(sub)
     _add_adversary(sub)
     # The verification package plugs in its own commands (it imports nothing heavy here).
-    from verification.cli import add_falsify_parser, add_matrix_parser, add_replay_parser
+    from verification.cli import (
+        add_falsify_parser,
+        add_matrix_parser,
+        add_replay_parser,
+        add_robust_parser,
+    )
 
     add_falsify_parser(sub)
     add_replay_parser(sub)
     add_matrix_parser(sub)
+    add_robust_parser(sub)
     return parser
 
 
@@ -655,6 +661,7 @@ COMMANDS = (
     "falsify",
     "replay",
     "matrix",
+    "robust-train",
 )
 EXIT_OK, EXIT_NEGATIVE, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 """The exit codes of every command (README, "Exit codes"): success; a negative verdict

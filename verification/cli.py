@@ -181,6 +181,76 @@ def cmd_matrix(args: argparse.Namespace) -> int:
     return 0
 
 
+def add_robust_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Add the ``robust-train`` sub-command."""
+    p: argparse.ArgumentParser = subparsers.add_parser(
+        "robust-train",
+        help="train the ego against a growing population of opponents, round by round",
+        description="K rounds into --out DIR: the ego trains on a mixture of IDM traffic, the "
+        "scripted families, earlier rounds' adversaries and counterexample scenes; then a new "
+        "adversary trains against it and a falsification campaign tests it. Run it again to "
+        "resume. Exits 1 when a round failed.",
+    )
+    p.add_argument("--algo", default=None, help="the ego's algorithm (default: ribppo-s)")
+    p.add_argument("--rounds", type=int, default=None, help="rounds (default: 3)")
+    p.add_argument("--steps-per-round", type=int, default=None, help="ego steps per round")
+    p.add_argument("--adversary-steps", type=int, default=None, help="adversary steps per round")
+    p.add_argument("--campaign-budget", type=int, default=None, help="campaign budget per round")
+    p.add_argument("--seed", type=int, default=None, help="seed (default: 0)")
+    p.add_argument("--init", default=None, help="a trained run round 1 starts from")
+    p.add_argument("--workers", type=int, default=None, help="campaign workers (default: 2)")
+    p.add_argument("--config", type=Path, default=None, help="TOML of RobustConfig values")
+    p.add_argument("--out", type=Path, required=True, help="robust-training directory")
+    p.set_defaults(func=cmd_robust)
+    return p
+
+
+@_one_line_errors
+def cmd_robust(args: argparse.Namespace) -> int:
+    import tomllib
+
+    from verification.robust import config_from_mapping, robust_train
+
+    data: dict[str, Any] = {}
+    if args.config is not None:
+        try:
+            data = tomllib.loads(args.config.read_text(encoding="utf-8"))
+        except (OSError, tomllib.TOMLDecodeError) as exc:
+            raise ConfigError(f"--config: {args.config}: {exc}") from None
+    for key in (
+        "algo",
+        "rounds",
+        "steps_per_round",
+        "adversary_steps",
+        "campaign_budget",
+        "seed",
+        "init",
+        "workers",
+    ):
+        value = getattr(args, key)
+        if value is not None:
+            data[key] = value
+    config = config_from_mapping(data)
+    try:
+        result = robust_train(config, args.out)
+    except ConfigError:
+        raise
+    except Exception as exc:  # a round that crashed: a negative verdict, resumable
+        import traceback
+
+        (args.out / "error.txt").write_text(traceback.format_exc(), encoding="utf-8")
+        print(
+            f"marl-ribppo: robust-train failed: {type(exc).__name__}: {exc} (traceback in "
+            f"{args.out / 'error.txt'}; run the same command to resume)",
+            file=sys.stderr,
+        )
+        return 1
+    print(
+        f"robust-train: {result.rounds_done}/{config.rounds} rounds done; latest ego {result.ego}"
+    )
+    return 0
+
+
 def _choice(kind: str, value: str, valid: Sequence[str]) -> None:
     if value not in valid:
         from marl_ribppo.config import nearest_key

@@ -66,6 +66,16 @@ class EgoHighwayEnv(gym.Env[np.ndarray, Any]):
         obs, rewards, terms, truncs, infos = self.par_env.step({EGO: action})
         return obs[EGO], float(rewards[EGO]), bool(terms[EGO]), bool(truncs[EGO]), infos[EGO]
 
+    def reconfigure(
+        self, scenario: str | ScenarioConfig | Mapping[str, Any], **overrides: Any
+    ) -> None:
+        """Use another scenario from the next `reset` on (see
+        `HighwayParallelEnv.reconfigure`); its agent HDVs follow IDM/MOBIL here."""
+        config = load_scenario(scenario, **overrides)
+        if config.external_hdvs:
+            config = config.with_hdv_policy_for(config.external_hdvs, "idm")
+        self.par_env.reconfigure(config)
+
     def render(self) -> np.ndarray | None:
         return self.par_env.render()
 

@@ -153,19 +153,10 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         self.possible_agents = [EGO] + [hdv_agent_name(i) for i in external]
         self.agents: list[str] = []
         self._row = {EGO: 0} | {hdv_agent_name(i): i + 1 for i in external}
-        self._policies: dict[int, HDVPolicy] = {}
-        for i, hdv in enumerate(config.hdv):
-            if hdv.policy == EXTERNAL:
-                continue
-            policy = learned if learned is not None else make_policy(hdv.policy, hdv.params)
-            self._policies[i + 1] = policy
-        if learned is not None:
-            learned.action_to_command = self._hdv_command
-
+        self._learned = learned
         obs = KinematicsObservation(config.observation, config.lane_count, config.lane_width)
         self._observer = obs
-        for policy in self._policies.values():
-            policy.check_observation(obs.shape)
+        self._policies = self._make_policies(config)
         self._ego_image: ImageObservation | None = None
         if config.ego.observation != "kinematics":
             self._ego_image = ImageObservation(
@@ -180,14 +171,7 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         }
         n = 1 + len(config.hdv)
         self.state_space = spaces.Box(-1e6, 1e6, shape=(n * STATE_FIELDS,), dtype=np.float32)
-
-        self._backend: Backend = HighwayBackend(
-            config.lane_count,
-            config.lane_width,
-            config.road_length,
-            config.speed_limit,
-            config.simulation_frequency,
-        )
+        self._backend: Backend = self._make_backend(config)
         self._mpc = LongitudinalMPC(
             config.mpc, front_gap_constraint=config.ego.front_gap_constraint
         )
@@ -199,6 +183,82 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         self._context: PolicyContext | None = None
         self._cycles = 0
         self._stats = EpisodeStats()
+
+    def _make_policies(self, config: ScenarioConfig) -> dict[int, HDVPolicy]:
+        """The scripted and learned HDV policies by row (agents have none)."""
+        policies: dict[int, HDVPolicy] = {}
+        learned = self._learned
+        for i, hdv in enumerate(config.hdv):
+            if hdv.policy == EXTERNAL:
+                continue
+            policies[i + 1] = (
+                learned if learned is not None else make_policy(hdv.policy, hdv.params)
+            )
+        if learned is not None:
+            learned.action_to_command = self._hdv_command
+        for policy in policies.values():
+            policy.check_observation(self._observer.shape)
+        return policies
+
+    @staticmethod
+    def _make_backend(config: ScenarioConfig) -> Backend:
+        return HighwayBackend(
+            config.lane_count,
+            config.lane_width,
+            config.road_length,
+            config.speed_limit,
+            config.simulation_frequency,
+        )
+
+    SAME_FOR_RECONFIGURE = (
+        "lane_count",
+        "lane_width",
+        "simulation_frequency",
+        "policy_frequency",
+        "hdv_action",
+        "observation",
+        "mpc",
+        "risk",
+        "image",
+        "shield",
+    )
+    """What `reconfigure` keeps: the compiled MPC, the shield and the observation builders
+    depend on these (and on the ego's action, observation and front-gap setting)."""
+
+    def reconfigure(
+        self, scenario: str | ScenarioConfig | Mapping[str, Any], **overrides: Any
+    ) -> None:
+        """Use another scenario from the next `reset` on, keeping the compiled MPC and the
+        observation builders (building an env costs about 0.15 s, mostly the MPC).
+
+        The scenario must share the road geometry, the clocks, the observation, MPC, risk,
+        image and shield settings, the ego's action, observation and front-gap setting, and
+        the HDV agents (`SAME_FOR_RECONFIGURE`); the HDVs, their policies and spawns, the
+        ego's spawn, the road's length and speed limit, the duration and the goal may differ.
+        Anything else is one `ScenarioError` (build a new env instead). ``state_space``
+        follows the new number of HDVs.
+        """
+        config = load_scenario(scenario, **overrides)
+        old = self.config
+        differ = [k for k in self.SAME_FOR_RECONFIGURE if getattr(config, k) != getattr(old, k)]
+        for key in ("action", "observation", "front_gap_constraint"):
+            if getattr(config.ego, key) != getattr(old.ego, key):
+                differ.append(f"ego.{key}")
+        if config.external_hdvs != old.external_hdvs:
+            differ.append("the HDV agents")
+        if differ:
+            raise ScenarioError(
+                f"reconfigure: {config.name!r} differs from {old.name!r} in "
+                f"{', '.join(differ)}; build a new env for it"
+            )
+        self._policies = self._make_policies(config)
+        if (config.road_length, config.speed_limit) != (old.road_length, old.speed_limit):
+            self._backend = self._make_backend(config)
+        n = 1 + len(config.hdv)
+        self.state_space = spaces.Box(-1e6, 1e6, shape=(n * STATE_FIELDS,), dtype=np.float32)
+        self.config = config
+        self.agents = []
+        self._state = None
 
     # ------------------------------------------------------------------ spaces
 

@@ -102,11 +102,16 @@ def make_vector_env(
     max_cycles: int | None = None,
 ) -> gym.vector.VectorEnv:
     """``num_envs`` ego envs, in worker processes when more than one (same-step autoreset)."""
-    from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
-
     fns = [
         make_env_fn(scenario, overrides, balanced, max_cycles, seed + i) for i in range(num_envs)
     ]
-    if num_envs == 1:
+    return vector_env_of(fns)
+
+
+def vector_env_of(fns: list[Callable[[], gym.Env[np.ndarray, Any]]]) -> gym.vector.VectorEnv:
+    """The thunks' envs as one vector env: in worker processes when there are several."""
+    from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
+
+    if len(fns) == 1:
         return SyncVectorEnv(fns, autoreset_mode=AutoresetMode.SAME_STEP)
     return AsyncVectorEnv(fns, autoreset_mode=AutoresetMode.SAME_STEP)

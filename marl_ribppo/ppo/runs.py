@@ -58,7 +58,11 @@ class RunOutcome:
 
 
 def train_run(
-    config: TrainConfig, run_dir: Path, resume: bool = False, quiet: bool = False
+    config: TrainConfig,
+    run_dir: Path,
+    resume: bool = False,
+    quiet: bool = False,
+    env_fns: Any = None,
 ) -> RunOutcome:
     """Train ``config`` into ``run_dir`` (resuming its checkpoint when ``resume``).
 
@@ -91,7 +95,7 @@ def train_run(
                 f"{verb} {config.algo} on {config.scenario} for {config.total_steps} steps "
                 f"-> {run_dir}"
             )
-        result = train(config, run_dir, resume=resume)
+        result = train(config, run_dir, resume=resume, env_fns=env_fns)
     return RunOutcome(run_dir, config, result.global_step, result.episodes, resume)
 
 

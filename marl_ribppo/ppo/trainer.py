@@ -22,6 +22,7 @@ import math
 import random
 import time
 from collections import deque
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -46,7 +47,7 @@ from marl_ribppo.ppo.core import (
     compute_gae,
     ppo_loss,
 )
-from marl_ribppo.ppo.envs import make_vector_env
+from marl_ribppo.ppo.envs import make_vector_env, vector_env_of
 from marl_ribppo.ppo.logging import MetricsLogger, Progress
 
 EPISODE_WINDOW = 20  # episodes averaged in the progress line and charts
@@ -180,11 +181,14 @@ def train(
     run_dir: Path,
     resume: bool = False,
     extra_overrides: dict[str, Any] | None = None,
+    env_fns: Sequence[Callable[[], Any]] | None = None,
 ) -> TrainResult:
     """Train ``config.algo`` into ``run_dir`` (see the module docstring).
 
     ``extra_overrides`` are scenario overrides merged over the variant's (tables merged
-    key by key), for experiments such as a larger image.
+    key by key), for experiments such as a larger image. ``env_fns`` replace the
+    environments (one thunk per env, each building an `EpisodeMetrics`-wrapped ego env with
+    the variant's observation), for training on a mixture of scenes (robust training).
     """
     if config.variant.network == "sb3":
         from marl_ribppo.ppo.baselines import train_sb3
@@ -196,14 +200,17 @@ def train(
     checkpoint = load_checkpoint(run_dir / CHECKPOINT, config.algo) if resume else None
     start_update = int(checkpoint["update"]) + 1 if checkpoint else 1
     env_seed = config.seed * 10_007 + start_update
-    envs = make_vector_env(
-        config.scenario,
-        deep_merge(config.env_overrides(), extra_overrides or {}),
-        balanced=config.variant.balanced,
-        num_envs=config.num_envs,
-        seed=env_seed,
-        max_cycles=config.max_cycles or None,
-    )
+    if env_fns is not None:
+        envs = vector_env_of(list(env_fns))
+    else:
+        envs = make_vector_env(
+            config.scenario,
+            deep_merge(config.env_overrides(), extra_overrides or {}),
+            balanced=config.variant.balanced,
+            num_envs=config.num_envs,
+            seed=env_seed,
+            max_cycles=config.max_cycles or None,
+        )
     progress: Progress | None = None
     learner: Learner | None = None
     try:

@@ -298,3 +298,29 @@ def test_state_and_render():
     assert frame.ndim == 3 and frame.shape[2] == 3 and frame.dtype == np.uint8
     assert frame.std() > 10  # a real picture, not a blank frame
     env.close()
+
+
+def test_a_reconfigured_env_runs_exactly_like_a_new_one():
+    """Switching scenarios between episodes keeps the compiled MPC and the observers, and
+    the episode is the one a new env would run (same hash of every state)."""
+    import hashlib
+
+    from marl_ribppo.config import ConfigError
+
+    def run(env, seed):
+        env.reset(seed=seed)
+        digest = hashlib.sha256()
+        while env.agents:
+            env.step({"ego_0": 3})
+            digest.update(np.round(env.traffic_state().as_array(), 6).tobytes())
+        return digest.hexdigest()
+
+    fresh = run(parallel_env("cut_in"), 4)
+    reused = parallel_env("normal")
+    run(reused, 1)
+    mpc = reused._mpc
+    reused.reconfigure("cut_in")
+    assert run(reused, 4) == fresh and reused._mpc is mpc
+    assert reused.state_space.shape == (4 * 10,)
+    with pytest.raises(ConfigError, match="differs from 'cut_in' in lane_count"):
+        reused.reconfigure("normal", lane_count=4)

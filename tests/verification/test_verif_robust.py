@@ -1,0 +1,132 @@
+"""`marl-ribppo robust-train`: two tiny rounds, killed in the second and resumed; the
+mixture's pool grows with each round; a directory of another configuration is refused."""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from marl_ribppo.cli import main
+from verification.robust import MixtureEnv, Opponent, config_from_mapping, pool_for
+
+TINY = """
+rounds = 2
+steps_per_round = 32
+adversary_steps = 64
+campaign_budget = 4
+workers = 1
+eval_episodes = 2
+[train]
+num_envs = 1
+num_steps = 8
+update_epochs = 1
+num_minibatches = 1
+checkpoint_every = 1
+max_cycles = 10
+[adversary_train]
+num_envs = 1
+num_steps = 32
+max_cycles = 10
+"""
+
+
+def _default_sigint():
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+def test_two_tiny_rounds_killed_and_resumed(tmp_path: Path, capsys) -> None:
+    spec = tmp_path / "robust.toml"
+    spec.write_text(TINY)
+    out = tmp_path / "rob"
+    argv = ["robust-train", "--config", str(spec), "--out", str(out)]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "marl_ribppo.cli", *argv],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        preexec_fn=_default_sigint,
+    )
+    target = out / "round_2" / "ego" / "checkpoint.pt"
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline and not (out / "round_1" / "DONE").is_file():
+        time.sleep(0.05)
+    while time.monotonic() < deadline and not target.is_file():
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert (out / "round_1" / "DONE").is_file() and not (out / "round_2" / "DONE").is_file()
+    capsys.readouterr()
+    assert main(argv) == 0
+    assert "2/2 rounds done" in capsys.readouterr().out
+    for k in (1, 2):
+        folder = out / f"round_{k}"
+        for part in (
+            "ego/checkpoint.pt",
+            "adversary/checkpoint.pt",
+            "campaign/report.md",
+            "eval.json",
+        ):
+            assert (folder / part).is_file(), (k, part)
+        report = json.loads((folder / "eval.json").read_text())
+        assert set(report) == {"idm", "adversary"}
+    # Round 2's ego continued round 1's: its step counter holds both rounds' budgets.
+    from marl_ribppo.ppo.checkpoint import load_checkpoint
+
+    assert load_checkpoint(out / "round_2" / "ego" / "checkpoint.pt")["global_step"] == 64
+    # Round 2 trained against round 1's adversary and counterexamples too.
+    pool = pool_for(out, 2)
+    kinds = {o.kind for o in pool}
+    assert {"idm", "families", "adversaries"} <= kinds
+    assert len([o for o in pool_for(out, 1) if o.kind == "adversaries"]) == 0
+
+
+def test_a_directory_of_another_configuration_is_refused(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "rob"
+    out.mkdir()
+    config = config_from_mapping({"rounds": 2})
+    (out / "robust.json").write_text(json.dumps(config.identity()))
+    before = (out / "robust.json").read_text()
+    assert main(["robust-train", "--rounds", "3", "--out", str(out)]) == 2
+    assert "holds a different robust-training run (differs in rounds)" in capsys.readouterr().err
+    assert (out / "robust.json").read_text() == before
+
+
+def test_the_mixture_draws_opponents_by_weight_and_seed() -> None:
+    pool = [
+        Opponent("idm", "idm"),
+        Opponent("families", "cut_in"),
+        Opponent("families", "tailgate"),
+    ]
+    weights = {"idm": 0.5, "families": 0.5, "adversaries": 1.0}  # no adversary yet: ignored
+    env = MixtureEnv(pool, weights, {"ego": {"observation": "kinematics"}}, seed=0)
+    assert env.kinds == ["idm", "families"] and env.probs == [0.5, 0.5]
+    seen = []
+    for seed in range(12):
+        obs, _ = env.reset(seed=seed)
+        seen.append(env.current)
+        assert obs.shape == env.observation_space.shape
+    again = MixtureEnv(pool, weights, {"ego": {"observation": "kinematics"}}, seed=0)
+    assert [again.reset(seed=s) and again.current for s in range(12)] == seen
+    assert {"idm", "cut_in", "tailgate"} <= set(seen)
+    obs, _, _, _, info = env.step(1)
+    assert np.all(np.isfinite(obs)) and "speed" in info
+
+
+@pytest.mark.parametrize(
+    ("data", "names"),
+    [
+        ({"algo": "dqn"}, "robust.algo"),
+        ({"mixture": {"idm": 1.0, "monsters": 1.0}}, "robust.mixture.monsters"),
+        ({"train": {"seed": 3}}, "robust.train.seed"),
+        ({"train": {"num_envs": 0}}, "num_envs"),
+    ],
+)
+def test_bad_configurations_are_one_line_errors(data, names) -> None:
+    from marl_ribppo.config import ConfigError
+
+    with pytest.raises(ConfigError, match=names):
+        config_from_mapping(data)

@@ -1,0 +1,421 @@
+"""``marl-ribppo robust-train``: the ego trained against a growing population of opponents.
+
+Each round ``k`` (``DIR/round_<k>/``):
+
+1. ``ego/``: the ego trains ``steps_per_round`` more steps, continuing its weights (round 1
+   from scratch, or from ``init``), on a `MixtureEnv`: each episode samples an opponent by
+   the config's mixture weights from IDM traffic (``normal``), the five scripted families
+   (their parameters drawn from their boxes), the learned adversaries of the earlier
+   rounds, and the counterexample scenes the campaigns have found so far;
+2. ``adversary/``: a new adversary trains against this round's ego;
+3. ``campaign/``: a falsification campaign (by default the CEM cut-in search) against it;
+4. ``eval.json``: this round's ego on IDM traffic and against this round's adversary.
+
+``DIR/robust.json`` holds the configuration (another one in the same DIR is refused);
+``round_<k>/DONE`` marks a finished round. Run again after an interruption, it skips the
+finished rounds and resumes inside the current one: the ego and the adversary from their
+checkpoints, the campaign from its record.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, TextIO
+
+import gymnasium as gym
+import numpy as np
+
+from marl_ribppo.config import (
+    ConfigError,
+    check_bounds,
+    deep_merge,
+    from_mapping,
+    param,
+    to_mapping,
+)
+
+ROBUST_FILE = "robust.json"
+KINDS = ("idm", "families", "adversaries", "counterexamples")
+FAMILY_NAMES = ("cut_in", "brake_check", "tailgate", "squeeze", "target_lane_cut")
+
+
+@dataclass(frozen=True)
+class RobustConfig:
+    """A robust-training run (``robust-train``'s flags and ``--config``)."""
+
+    algo: str = param("ribppo-s", doc="the ego's algorithm (one of our PPO variants)")
+    rounds: int = param(3, lo=1, hi=100, doc="rounds")
+    steps_per_round: int = param(20_000, lo=1, doc="ego training steps per round")
+    seed: int = param(0, lo=0, doc="seed of everything")
+    init: str | None = param(None, doc="a trained run whose weights round 1 starts from")
+    mixture: dict[str, float] = param(
+        default_factory=lambda: {
+            "idm": 0.3,
+            "families": 0.3,
+            "adversaries": 0.2,
+            "counterexamples": 0.2,
+        },
+        doc="weights of the opponent kinds (renormalised over the kinds available)",
+    )
+    adversary_steps: int = param(20_000, lo=1, doc="adversary training steps per round")
+    adversary_scenario: str = param("adversary", doc="the adversaries' training scene")
+    adversary_hdvs: tuple[int, ...] = param((0,), lo=0, doc="its HDVs that become adversaries")
+    campaign_family: str = param("cut_in", doc="the round's falsification family")
+    campaign_sampler: str = param("cem", doc="the round's sampler")
+    campaign_budget: int = param(100, lo=1, doc="the round's campaign budget")
+    workers: int = param(2, lo=1, hi=64, doc="campaign worker processes")
+    eval_episodes: int = param(20, lo=1, doc="episodes of each round's evaluation")
+    train: dict[str, Any] = param(default_factory=dict, doc="TrainConfig fields of the ego")
+    adversary_train: dict[str, Any] = param(
+        default_factory=dict, doc="AdversaryConfig fields of the adversaries (PPO settings)"
+    )
+
+    def __post_init__(self) -> None:
+        check_bounds(self, "robust")
+        from marl_ribppo.ppo.config import PPO_ALGOS
+
+        if self.algo not in PPO_ALGOS:
+            raise ConfigError(
+                f"robust.algo: must be one of {', '.join(PPO_ALGOS)}, got {self.algo!r}"
+            )
+        unknown = [k for k in self.mixture if k not in KINDS]
+        if unknown:
+            raise ConfigError(
+                f"robust.mixture.{unknown[0]}: unknown opponent kind; kinds: {', '.join(KINDS)}"
+            )
+        if any(not isinstance(v, int | float) or v < 0 for v in self.mixture.values()) or not any(
+            self.mixture.values()
+        ):
+            raise ConfigError(
+                f"robust.mixture: weights must be >= 0, not all 0, got {self.mixture}"
+            )
+        reserved = [k for k in self.train if k in ("algo", "scenario", "seed", "total_steps")]
+        if reserved:
+            raise ConfigError(f"robust.train.{reserved[0]}: set by robust-train itself")
+        own = ("ego", "scenario", "hdvs", "total_steps", "seed")
+        reserved = [k for k in self.adversary_train if k in own]
+        if reserved:
+            raise ConfigError(f"robust.adversary_train.{reserved[0]}: set by robust-train itself")
+        self.ego_config(1)  # the train table is valid
+
+    def ego_config(self, round_: int, base_steps: int = 0) -> Any:
+        """The TrainConfig of round ``round_``'s ego: its budget is ``base_steps`` (the steps
+        of ``init``) plus ``round_ * steps_per_round``."""
+        from marl_ribppo.ppo.config import TrainConfig
+
+        data = {
+            **self.train,
+            "algo": self.algo,
+            "scenario": "normal",
+            "seed": self.seed,
+            "total_steps": base_steps + round_ * self.steps_per_round,
+        }
+        return from_mapping(TrainConfig, data, "robust.train")
+
+    def identity(self) -> dict[str, Any]:
+        data: dict[str, Any] = to_mapping(self)
+        data.pop("workers", None)  # may change between runs
+        return json.loads(json.dumps(data))
+
+
+# --------------------------------------------------------------------------- the mixture
+
+
+@dataclass(frozen=True)
+class Opponent:
+    kind: str
+    name: str
+    scenario: dict[str, Any] | None = None
+    """A fixed scene (a counterexample's or an adversary's), None for idm and families."""
+
+
+class MixtureEnv(gym.Env[np.ndarray, Any]):
+    """The ego's Gymnasium view of a scene drawn per episode from a pool of opponents.
+
+    On every reset the kind is drawn by the mixture weights (kinds with no opponent yet are
+    left out and the rest renormalised), then an opponent of that kind uniformly, and for a
+    family a point of its box uniformly, all from a generator seeded by the reset's seed.
+    Every scene gets ``overrides`` (the variant's observation and safety stack). One env is
+    reused across episodes (`EgoHighwayEnv.reconfigure`), so the MPC is compiled once.
+    """
+
+    metadata = {"render_modes": []}  # noqa: RUF012
+
+    def __init__(
+        self,
+        pool: Sequence[Opponent],
+        weights: Mapping[str, float],
+        overrides: Mapping[str, Any],
+        seed: int = 0,
+        max_cycles: int | None = None,
+    ) -> None:
+        from marl_ribppo.env.gym_env import gym_env
+
+        self.pool = list(pool)
+        self.overrides = dict(overrides)
+        kinds = [
+            k for k in KINDS if weights.get(k, 0.0) > 0 and any(o.kind == k for o in self.pool)
+        ]
+        if not kinds:
+            raise ConfigError("robust-train: no opponent in the mixture (check its weights)")
+        total = sum(weights[k] for k in kinds)
+        self.kinds = kinds
+        self.probs = [weights[k] / total for k in kinds]
+        self.max_cycles = max_cycles
+        self.env = gym_env("normal", seed=seed, max_cycles=max_cycles, **self.overrides)
+        self.observation_space = self.env.observation_space
+        self.action_space = self.env.action_space
+        self.current = "idm"
+        self._reset_count = 0
+        self._seed = seed
+
+    def _scene(self, rng: np.random.Generator) -> tuple[str, dict[str, Any]]:
+        from marl_ribppo.scenario import load_scenario
+        from verification.families import base_scenario_dict, get_family
+
+        kind = self.kinds[int(rng.choice(len(self.kinds), p=self.probs))]
+        options = [o for o in self.pool if o.kind == kind]
+        opponent = options[int(rng.integers(len(options)))]
+        if opponent.scenario is not None:
+            scene = opponent.scenario
+        elif kind == "families":
+            family = get_family(opponent.name)
+            base = base_scenario_dict(family.base_scenario)
+            scene = deep_merge(
+                base, family.overrides(family.from_unit(rng.random(family.ndim)), base)
+            )
+        else:
+            scene = load_scenario("normal").to_dict()
+        return opponent.name, deep_merge(scene, self.overrides)
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        super().reset(seed=seed)
+        if seed is None:
+            seed = self._seed + 7919 * self._reset_count
+        self._reset_count += 1
+        rng = np.random.default_rng([seed, 17])
+        self.current, scene = self._scene(rng)
+        self.env.reconfigure(scene)
+        return self.env.reset(seed=int(rng.integers(2**31 - 1)), options=options)
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        return self.env.step(action)
+
+    def episode_summary(self) -> dict[str, Any]:
+        return self.env.episode_summary()
+
+    def close(self) -> None:
+        self.env.close()
+
+
+def mixture_env_fn(
+    pool: Sequence[Opponent],
+    weights: Mapping[str, float],
+    overrides: Mapping[str, Any],
+    balanced: bool,
+    seed: int,
+    max_cycles: int | None,
+) -> Any:
+    def thunk() -> Any:
+        from marl_ribppo.ppo.envs import EpisodeMetrics
+        from marl_ribppo.rundir import die_with_parent
+
+        die_with_parent()
+        return EpisodeMetrics(
+            MixtureEnv(pool, weights, overrides, seed, max_cycles), balanced=balanced
+        )
+
+    return thunk
+
+
+# --------------------------------------------------------------------------- rounds
+
+
+@dataclass(frozen=True)
+class RobustResult:
+    out: Path
+    rounds_done: int
+    ego: Path | None
+    """The latest finished round's ego."""
+
+
+def _check_dir(out: Path, config: RobustConfig) -> bool:
+    path = out / ROBUST_FILE
+    if not path.is_file():
+        if any(out.glob("round_*")):
+            raise ConfigError(f"{out}: has rounds but no {ROBUST_FILE}; use another --out")
+        return False
+    try:
+        saved = json.loads(path.read_text(encoding="utf-8"))
+    except ValueError:
+        raise ConfigError(f"{path}: malformed robust-training file") from None
+    mine = config.identity()
+    diffs = [k for k in sorted(set(saved) | set(mine)) if saved.get(k) != mine.get(k)]
+    if diffs:
+        raise ConfigError(
+            f"{out}: holds a different robust-training run (differs in {', '.join(diffs)}); "
+            "resume it with the same settings or choose another --out"
+        )
+    return True
+
+
+def pool_for(out: Path, round_: int) -> list[Opponent]:
+    """The opponents of round ``round_``: IDM, the families, the adversaries and the
+    counterexample scenes of the rounds before it."""
+    import tomllib
+
+    from marl_ribppo.adversary.config import load_adversary_config
+
+    pool = [Opponent("idm", "idm")] + [Opponent("families", f) for f in FAMILY_NAMES]
+    for k in range(1, round_):
+        adversary = out / f"round_{k}" / "adversary"
+        if (adversary / "checkpoint.pt").is_file():
+            config = load_adversary_config(adversary)
+            scene = tomllib.loads((adversary / "scenario.toml").read_text(encoding="utf-8"))
+            for i in config.hdvs:
+                scene["hdv"][i] |= {
+                    "policy": "adversary",
+                    "params": {"run": str(adversary.resolve())},
+                }
+            pool.append(Opponent("adversaries", str(adversary), scene))
+        for cx in sorted(
+            (out / f"round_{k}" / "campaign" / "counterexamples").glob("cx_?????.json")
+        ):
+            data = json.loads(cx.read_text(encoding="utf-8"))
+            pool.append(Opponent("counterexamples", str(cx), data["scenario"]))
+    return pool
+
+
+def robust_train(config: RobustConfig, out: Path, log: TextIO | None = None) -> RobustResult:
+    """Run (or resume) every round (module docstring)."""
+    from marl_ribppo.rundir import check_output_dir, locked, record_provenance
+
+    stream = log if log is not None else sys.stderr
+    check_output_dir(out, "--out")
+    resumed = _check_dir(out, config)
+    if config.init is not None:
+        from marl_ribppo.ppo.runs import holds_run
+
+        if not holds_run(Path(config.init)):
+            raise ConfigError(f"robust.init: {config.init!r} holds no trained run")
+        _init_steps(config)
+    with locked(out, "robust-training run"):
+        record_provenance(out, "robust-train")
+        if not resumed:
+            (out / ROBUST_FILE).write_text(json.dumps(config.identity(), indent=2) + "\n")
+        latest = None
+        for k in range(1, config.rounds + 1):
+            folder = out / f"round_{k}"
+            if (folder / "DONE").is_file():
+                latest = folder / "ego"
+                continue
+            print(f"robust-train: round {k}/{config.rounds}", file=stream, flush=True)
+            _round(config, out, k)
+            (folder / "DONE").write_text("done\n")
+            latest = folder / "ego"
+    done = sum(1 for k in range(1, config.rounds + 1) if (out / f"round_{k}" / "DONE").is_file())
+    return RobustResult(out, done, latest)
+
+
+def _round(config: RobustConfig, out: Path, k: int) -> None:
+    from marl_ribppo.adversary.config import AdversaryConfig
+    from marl_ribppo.adversary.evaluate import evaluate_adversary
+    from marl_ribppo.adversary.runs import adversary_run
+    from marl_ribppo.ppo.evaluate import evaluate
+    from marl_ribppo.ppo.runs import completed_steps, holds_run, train_run
+    from verification.campaign import CampaignConfig, run_campaign
+
+    folder = out / f"round_{k}"
+    ego_dir = folder / "ego"
+    ego_config = config.ego_config(k, _init_steps(config))
+    if not holds_run(ego_dir):
+        source = (
+            out / f"round_{k - 1}" / "ego"
+            if k > 1
+            else (Path(config.init) if config.init else None)
+        )
+        if source is not None:
+            ego_dir.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(source / "checkpoint.pt", ego_dir / "checkpoint.pt")
+    pool = pool_for(out, k)
+    fns = [
+        mixture_env_fn(
+            pool,
+            config.mixture,
+            ego_config.env_overrides(),
+            ego_config.variant.balanced,
+            config.seed * 1_000 + 100 * k + i,
+            ego_config.max_cycles or None,
+        )
+        for i in range(ego_config.num_envs)
+    ]
+    resume = holds_run(ego_dir)
+    if not resume or completed_steps(ego_dir, ego_config) < ego_config.total_steps:
+        train_run(ego_config, ego_dir, resume=resume, env_fns=fns)
+    adversary_dir = folder / "adversary"
+    adv = from_mapping(
+        AdversaryConfig,
+        {
+            **config.adversary_train,
+            "ego": str(ego_dir),
+            "scenario": config.adversary_scenario,
+            "hdvs": list(config.adversary_hdvs),
+            "total_steps": config.adversary_steps,
+            "seed": config.seed + k,
+        },
+        "robust.adversary_train",
+    )
+    adv_resume = (adversary_dir / "checkpoint.pt").is_file()
+    if not adv_resume or _adversary_steps(adversary_dir) < adv.total_steps:
+        adversary_run(adv, adversary_dir, resume=adv_resume)
+    campaign = CampaignConfig(
+        family=config.campaign_family,
+        sampler=config.campaign_sampler,
+        budget=config.campaign_budget,
+        seed=config.seed + k,
+        out=str(folder / "campaign"),
+        ego=str(ego_dir),
+        workers=config.workers,
+    )
+    run_campaign(campaign, log=None)
+    report = {
+        "idm": evaluate(ego_dir, config.eval_episodes, seed=50_000 + k),
+        "adversary": evaluate_adversary(adversary_dir, config.eval_episodes, seed=60_000 + k),
+    }
+    (folder / "eval.json").write_text(json.dumps(report, indent=2) + "\n")
+
+
+def _init_steps(config: RobustConfig) -> int:
+    """The steps of the run round 1 starts from (0 from scratch)."""
+    if config.init is None:
+        return 0
+    from marl_ribppo.ppo.evaluate import load_run_config
+    from marl_ribppo.ppo.runs import completed_steps
+
+    init = Path(config.init)
+    saved = load_run_config(init)
+    if saved.algo != config.algo:
+        raise ConfigError(
+            f"robust.init: {init} is a {saved.algo} run, robust.algo is {config.algo}"
+        )
+    return completed_steps(init, saved)
+
+
+def _adversary_steps(run: Path) -> int:
+    from marl_ribppo.ppo.checkpoint import load_checkpoint
+
+    return int(load_checkpoint(run / "checkpoint.pt", "adversary")["global_step"])
+
+
+def config_from_mapping(data: Mapping[str, Any]) -> RobustConfig:
+    return from_mapping(RobustConfig, dict(data), "robust")
+
+
+__all__ = ["MixtureEnv", "RobustConfig", "robust_train"]
