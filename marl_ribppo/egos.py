@@ -186,10 +186,68 @@ def _run_ego(path: str) -> RunEgo:
     return RunEgo(path)
 
 
-def make_ego(ego: str) -> EgoDriver:
-    """``"greedy"`` or a run directory (loaded once per process)."""
+RECORDED = "recorded"
+
+
+class RecordedEgo:
+    """An ego replaying recorded proposals, then the greedy script once they stop applying.
+
+    A counterexample found against a trained ego keeps that ego's proposed and executed
+    meta-actions (``ego_actions`` of the replay file), so that it replays without the
+    trained checkpoint. At each step the recorded proposal is checked with the episode's
+    shield: while the shield executes what it executed when the file was recorded, the
+    recorded proposal stands; from the first step where it decides otherwise (a changed
+    rule), the ego is the greedy script for the rest of the episode (its recorded future
+    no longer describes this episode).
+    """
+
+    name = RECORDED
+
+    def __init__(self, proposed: list[int], executed: list[int], shield: Any = None) -> None:
+        if len(proposed) != len(executed):
+            raise ConfigError(
+                f"ego_actions: {len(proposed)} proposed and {len(executed)} executed actions"
+            )
+        self.proposed = [int(a) for a in proposed]
+        self.executed = [int(a) for a in executed]
+        self.shield = shield
+        self.greedy = GreedyEgo()
+        self.reset()
+
+    def overrides(self, shield: str, front_gap: str | None = None) -> dict[str, Any]:
+        return shield_overrides(shield, "replace", front_gap)
+
+    def reset(self) -> None:
+        self.step = 0
+        self.diverged_at: int | None = None
+
+    def act(self, obs: Any, info: dict[str, Any], state: TrafficState, target_lane: int) -> int:
+        k = self.step
+        self.step += 1
+        if self.diverged_at is None and k < len(self.proposed):
+            action = self.proposed[k]
+            executed = action
+            if self.shield is not None:
+                executed = int(self.shield.check(state, action, target_lane=target_lane).action)
+            if executed == self.executed[k]:
+                return action
+            self.diverged_at = k
+        elif self.diverged_at is None:
+            self.diverged_at = k
+        return self.greedy.act(obs, info, state, target_lane)
+
+
+def make_ego(
+    ego: str, actions: dict[str, list[int]] | None = None, shield: Any = None
+) -> EgoDriver:
+    """``"greedy"``, a run directory (loaded once per process), or ``"recorded"`` with
+    ``actions`` ({"proposed", "executed"}) and the episode's ``shield`` (`RecordedEgo`)."""
     if ego == GREEDY:
         return GreedyEgo()
+    if ego == RECORDED:
+        if not actions:
+            raise ConfigError("ego 'recorded' needs the recorded ego_actions")
+        return RecordedEgo(actions["proposed"], actions["executed"], shield)
     path = Path(ego)
     if not path.is_dir():
         raise ConfigError(

@@ -129,6 +129,12 @@ def add_replay_parser(subparsers: Any) -> argparse.ArgumentParser:
     )
     p.add_argument("file", type=Path, help="counterexample JSON file")
     p.add_argument("--gif", type=Path, default=None, help="record the episode as a GIF")
+    p.add_argument(
+        "--check-spec",
+        action="store_true",
+        help="judge the replayed episode by its spec instead: exit 0 when the spec holds "
+        "(the counterexample no longer fails; the trace hash may differ), 1 when it fails",
+    )
     p.set_defaults(func=cmd_replay)
     return p
 
@@ -362,6 +368,10 @@ def cmd_replay(args: argparse.Namespace) -> int:
     )
     if args.gif is not None:
         print(f"wrote {args.gif}")
+    if args.check_spec:
+        holds = result.robustness >= 0.0
+        print(f"spec {'holds' if holds else 'FAILS'} on the replayed episode")
+        return 0 if holds else 1
     return 0 if result.matches else 1
 
 

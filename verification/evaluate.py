@@ -241,13 +241,23 @@ class EvaluationRequest:
     spec_params: dict[str, Any]
     adversaries: tuple[int, ...]
     feedback: bool = False
+    ego_actions: dict[str, list[int]] | None = None
+    """The recorded proposals and executed actions of a ``recorded`` ego."""
+
+
+def request_ego(request: EvaluationRequest, config: ScenarioConfig) -> EgoDriver:
+    """The request's ego (a recorded one checks its proposals with the scene's shield)."""
+    from marl_ribppo.shield import SafetyShield
+
+    shield = SafetyShield(config.shield_params) if config.shield.mode != "off" else None
+    return make_ego(request.ego, request.ego_actions, shield)
 
 
 def run_request(request: EvaluationRequest) -> Evaluation:
     """Run one request (the function campaign workers execute)."""
     config = load_scenario(request.scenario)
     trace, _ = run_episode(
-        config, request.seed, make_ego(request.ego), adversaries=request.adversaries
+        config, request.seed, request_ego(request, config), adversaries=request.adversaries
     )
     return evaluate_trace(
         trace, request.spec, SpecParams.from_dict(request.spec_params), request.feedback
@@ -348,5 +358,9 @@ def trace_of(request: EvaluationRequest, render: bool = False) -> tuple[Trace, l
     """The full trace of a request (for plots, replays and GIFs)."""
     config = load_scenario(request.scenario)
     return run_episode(
-        config, request.seed, make_ego(request.ego), adversaries=request.adversaries, render=render
+        config,
+        request.seed,
+        request_ego(request, config),
+        adversaries=request.adversaries,
+        render=render,
     )

@@ -9,7 +9,8 @@ In a test module::
 collects one test per ``*.json`` file of the folder; each replays its counterexample and
 asserts that the trace hash equals the recorded one and that the robustness has the
 recorded sign (the counterexample still fails, or a shrunk file still fails). A folder
-without files gives one skipped test.
+without files gives one skipped test. ``counterexample_tests(folder, fixed=True)`` keeps
+counterexamples a change has fixed: each must now satisfy its spec.
 
 As a plugin (``pytest -p verification.pytest_plugin --counterexamples DIR``) the option
 parametrises any test that takes the ``counterexample_file`` argument, e.g. the one
@@ -45,8 +46,29 @@ def check_counterexample(path: str | Path) -> None:
     )
 
 
-def counterexample_tests(folder: str | Path, pattern: str = "*.json") -> Callable[..., None]:
-    """A test function parametrised over the counterexample files of ``folder``."""
+def check_fixed_counterexample(path: str | Path) -> None:
+    """Replay a counterexample that a change has fixed: it was recorded failing (negative
+    robustness) and its spec must now hold on the replayed episode. The trace hash is not
+    compared: the fix changes the episode."""
+    from verification.replay import replay_counterexample
+
+    result = replay_counterexample(path)
+    assert result.recorded_robustness < 0.0, (
+        f"{path}: recorded with robustness {result.recorded_robustness:.4f}, not a failure"
+    )
+    assert result.robustness >= 0.0, (
+        f"{path}: the spec fails again on the replayed episode (robustness "
+        f"{result.robustness:.4f}); the fix it records has regressed"
+    )
+
+
+def counterexample_tests(
+    folder: str | Path, pattern: str = "*.json", fixed: bool = False
+) -> Callable[..., None]:
+    """A test function parametrised over the counterexample files of ``folder``: each must
+    replay exactly and still fail, or with ``fixed`` each must now satisfy its spec
+    (`check_fixed_counterexample`)."""
+    check = check_fixed_counterexample if fixed else check_counterexample
     files = _files(folder, pattern)
     params: list[Any] = [pytest.param(f, id=f.name) for f in files]
     if not params:
@@ -56,7 +78,7 @@ def counterexample_tests(folder: str | Path, pattern: str = "*.json") -> Callabl
 
     @pytest.mark.parametrize("counterexample_file", params)
     def test_counterexample_replays(counterexample_file: Path) -> None:
-        check_counterexample(counterexample_file)
+        check(counterexample_file)
 
     return test_counterexample_replays
 

@@ -11,9 +11,12 @@ all of it. Fields (``FORMAT`` = ``marl-ribppo-counterexample/1``)::
     nominal_commands | null, adversaries, ego, shield, spec, spec_params, robustness,
     trace_hash, steps, detail, campaign {sampler, budget, seed, index}, shrunk_from | null,
     versions {python, numpy, highway-env, cvxpy, torch, marl-ribppo}, checksum
+    (optional) adversary_run, checkpoints {ego | hdv[i]: sha256}, ego_actions
 
-``commands`` are replay-policy entries ``[acceleration m/s^2, 0.0]``, one per policy step,
-for the family's first adversary. ``checksum`` is the sha256 of the canonical JSON of every
+``commands`` are replay-policy entries ``[acceleration m/s^2, steering rad]``, one per
+policy step, for the family's first adversary (steering 0 keeps its lane). ``ego_actions``
+``{proposed, executed}`` go with ``ego = "recorded"``: the ego's meta-actions as recorded,
+replayed by `marl_ribppo.egos.RecordedEgo` without the checkpoint that chose them. ``checksum`` is the sha256 of the canonical JSON of every
 other field (sorted keys): an edited file is refused as tampered.
 
 `replay` rebuilds the env from the stored scenario dict, runs the ego, and compares the
@@ -91,7 +94,7 @@ def counterexample_record(
         "seed": request.seed,
         "family": family,
         "parameters": None if parameters is None else {k: float(v) for k, v in parameters.items()},
-        "commands": None if commands is None else [[float(a), 0.0] for a in commands],
+        "commands": None if commands is None else [_entry(a) for a in commands],
         "nominal_commands": None
         if nominal_commands is None
         else [[float(a), 0.0] for a in nominal_commands],
@@ -110,11 +113,22 @@ def counterexample_record(
     }
     if adversary_run is not None:
         record["adversary_run"] = adversary_run
+    if request.ego_actions is not None:
+        record["ego_actions"] = {
+            key: [int(a) for a in request.ego_actions[key]] for key in ("proposed", "executed")
+        }
     checkpoints = policy_checkpoints(request.scenario, request.ego)
     if checkpoints:
         record["checkpoints"] = checkpoints
     record["checksum"] = checksum(record)
     return record
+
+
+def _entry(command: Any) -> list[float]:
+    """A command as a replay entry: an acceleration alone means steering 0 (the lane held)."""
+    if isinstance(command, list | tuple):
+        return [float(command[0]), float(command[1])]
+    return [float(command), 0.0]
 
 
 def policy_checkpoints(scenario: Mapping[str, Any], ego: str) -> dict[str, str]:
@@ -207,6 +221,19 @@ def _check_fields(data: Mapping[str, Any]) -> None:
         and all(isinstance(i, int) and not isinstance(i, bool) and i >= 0 for i in adversaries)
     ):
         raise ConfigError(f"adversaries: must be a list of HDV indices, got {adversaries!r}")
+    if data["ego"] == "recorded":
+        actions = data.get("ego_actions")
+        if not (
+            isinstance(actions, dict)
+            and all(
+                isinstance(actions.get(k), list)
+                and all(isinstance(a, int) and 0 <= a < 5 for a in actions[k])
+                for k in ("proposed", "executed")
+            )
+        ):
+            raise ConfigError(
+                "ego_actions: the recorded ego needs lists of proposed and executed meta-actions"
+            )
     if (data["parameters"] is None) == (data["commands"] is None):
         raise ConfigError("exactly one of parameters and commands must be given")
     if data["parameters"] is not None and not isinstance(data["parameters"], dict):
@@ -264,7 +291,7 @@ def _check_scene(data: Mapping[str, Any]) -> None:
     else:
         point = family.benign_point()
         first = hdvs[adversaries[0]]
-        recorded = [[float(a), 0.0] for a, _ in data["commands"]]
+        recorded = [[float(a), float(b)] for a, b in data["commands"]]
         replayed = first.get("params", {}).get("commands")
         if first.get("policy") != "replay" or replayed != recorded:
             raise ConfigError(
@@ -292,6 +319,7 @@ def request_of(record: Mapping[str, Any]) -> EvaluationRequest:
         spec=str(record["spec"]),
         spec_params=dict(record["spec_params"]),
         adversaries=tuple(int(i) for i in record["adversaries"]),
+        ego_actions=record.get("ego_actions"),
     )
 
 
