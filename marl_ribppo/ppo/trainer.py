@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 import random
+import sys
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
@@ -251,7 +252,7 @@ def train(
             progress.close()
         if learner is not None and learner.logger is not None:
             learner.logger.close()
-        _close_quietly(envs)
+        _close_quietly(envs, terminate=sys.exc_info()[0] is not None)
 
 
 def _build_learner(
@@ -487,8 +488,12 @@ def _window(state: LoopState) -> tuple[float | None, float | None]:
     return float(np.mean(returns)), float(np.mean(collisions))
 
 
-def _close_quietly(envs: Any) -> None:
+def _close_quietly(envs: Any, terminate: bool = False) -> None:
+    """Close the envs; after an exception (a Ctrl-C in the middle of a step included) the
+    worker pipes may hold half a message, so the workers are terminated instead of asked."""
+    if envs is None:
+        return
     try:
-        envs.close()
+        envs.close(terminate=True) if terminate else envs.close()
     except Exception:  # workers may already have received the same Ctrl-C
         pass

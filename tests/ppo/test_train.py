@@ -256,14 +256,19 @@ def test_worker_processes_and_ctrl_c_saves_a_resumable_checkpoint(tmp_path):
         # an ignored disposition is inherited, so give the child the default one.
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
-    deadline = time.time() + 120
-    while time.time() < deadline:
+    try:
         metrics = run / "metrics.csv"
-        if metrics.exists() and "losses/approx_kl" in metrics.read_text():
-            break
-        time.sleep(0.5)
-    proc.send_signal(signal.SIGINT)
-    out, err = proc.communicate(timeout=120)
+        # Wait for the first whole update (however long a loaded machine takes), or for the
+        # child to exit on its own, which is a failure.
+        while not (metrics.exists() and "losses/approx_kl" in metrics.read_text()):
+            assert proc.poll() is None, proc.communicate()[1]
+            time.sleep(0.5)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
     assert proc.returncode == 130, err
     assert "checkpoint saved" in out and "--resume" in out
     data = load_checkpoint(run / "checkpoint.pt")
