@@ -109,26 +109,54 @@ def plot_robustness(records: Sequence[Mapping[str, Any]], out: Path, title: str 
     return out
 
 
+ADVERSARY_COLORS = ("tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:olive")
+EGO_COLOR, OTHER_COLOR = "tab:orange", "tab:blue"
+
+
+def trace_legend(trace: Trace) -> list[tuple[str, str]]:
+    """(label, colour) of each kind of vehicle `plot_trace` draws, in legend order: the ego,
+    each adversary by its HDV index (``hdv[i]`` is trace row ``i + 1``), the other HDVs
+    when there are any, and the collision when the trace ends in one."""
+    n = trace.stacked.x.shape[1]
+    entries = [("ego", EGO_COLOR)]
+    for k, row in enumerate(trace.adversaries):
+        entries.append((f"adversary hdv[{row - 1}]", ADVERSARY_COLORS[k % len(ADVERSARY_COLORS)]))
+    if n - 1 > len(trace.adversaries):
+        entries.append(("other HDVs", OTHER_COLOR))
+    if bool(trace.stacked.crashed.any()):
+        entries.append(("collision (crashed bodies outlined black)", "black"))
+    return entries
+
+
+def _row_colors(trace: Trace, n: int) -> list[str]:
+    colors = [EGO_COLOR] + [OTHER_COLOR] * (n - 1)
+    for k, row in enumerate(trace.adversaries):
+        if 0 < row < n:
+            colors[row] = ADVERSARY_COLORS[k % len(ADVERSARY_COLORS)]
+    return colors
+
+
 def plot_trace(trace: Trace, out: Path, title: str = "") -> Path:
     """Top-down view of a trace: every vehicle's path, boxes every 2 s and at the end.
 
-    The ego is orange, the adversaries red, other HDVs blue; the last state (the crash,
-    for a counterexample that ends in one) is drawn opaque.
+    The ego is orange and labelled, each adversary has its own colour and its HDV index,
+    other HDVs are blue (`trace_legend`); the last state (the crash, for a counterexample
+    that ends in one) is drawn opaque, crashed bodies are outlined black and the first
+    collision is marked with a star between the bodies involved.
     """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.patches import Rectangle
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch, Rectangle
 
     st = trace.stacked
     n = st.x.shape[1]
-    colors = ["tab:orange"] + [
-        "tab:red" if row in trace.adversaries else "tab:blue" for row in range(1, n)
-    ]
+    colors = _row_colors(trace, n)
     state0 = trace.states[0]
     lanes, width = state0.lane_count, state0.lane_width
-    fig, ax = plt.subplots(figsize=(11.0, 2.8), constrained_layout=True)
+    fig, ax = plt.subplots(figsize=(11.0, 3.2), constrained_layout=True)
     x_lo, x_hi = float(st.x.min()) - 10.0, float(st.x.max()) + 10.0
     for i in range(lanes + 1):
         y = (i - 0.5) * width
@@ -150,12 +178,49 @@ def plot_trace(trace: Trace, out: Path, title: str = "") -> Path:
                     (st.x[k, row] - 0.5 * st.length[k, row], st.y[k, row] - 0.5 * st.width[k, row]),
                     st.length[k, row],
                     st.width[k, row],
+                    angle=float(np.degrees(st.heading[k, row])),
+                    rotation_point="center",
                     facecolor=colors[row],
                     edgecolor="black" if st.crashed[k, row] else colors[row],
                     alpha=1.0 if last else 0.25,
                     lw=1.5 if st.crashed[k, row] else 0.5,
                 )
             )
+    labels = {0: "ego", **{row: f"hdv[{row - 1}]" for row in trace.adversaries if 0 < row < n}}
+    for row, text in labels.items():
+        k = trace.steps
+        ax.annotate(
+            text,
+            (st.x[k, row], st.y[k, row] - 0.5 * st.width[k, row]),
+            xytext=(0, 3),
+            textcoords="offset points",
+            ha="center",
+            va="bottom",
+            fontsize=7,
+            color=colors[row],
+            fontweight="bold",
+        )
+    crashed = np.flatnonzero(st.crashed.any(axis=1))
+    if crashed.size:
+        k = int(crashed[0])
+        rows = np.flatnonzero(st.crashed[k])
+        ax.plot(
+            float(st.x[k, rows].mean()),
+            float(st.y[k, rows].mean()),
+            marker="*",
+            markersize=14,
+            color="black",
+            zorder=5,
+        )
+    handles: list[Any] = []
+    for label, color in trace_legend(trace):
+        if label.startswith("collision"):
+            handles.append(
+                Line2D([], [], marker="*", color="black", ls="", markersize=10, label=label)
+            )
+        else:
+            handles.append(Patch(facecolor=color, edgecolor=color, label=label))
+    ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=7)
     ax.set_xlim(x_lo, x_hi)
     ax.set_ylim((lanes - 0.5) * width + 0.5, -0.5 * width - 0.5)  # lane 0 on top, as rendered
     ax.set_xlabel("x [m]")
