@@ -20,3 +20,31 @@ def test_setup_commands_are_the_ci_ones():
     ci = (README.parent / ".ci" / "run").read_text()
     assert "python -m pytest -n 2" in text and "python -m pytest -n 2" in ci
     assert "pip install torch==2.13.0" in text and "torch==2.13.0" in ci
+
+
+def _command_lines():
+    """Every ``marl-ribppo ...`` line of the README's bash blocks, comments stripped."""
+    import shlex
+
+    lines = []
+    for block in re.findall(r"```bash\n(.*?)```", README.read_text(), flags=re.S):
+        for line in block.splitlines():
+            if line.startswith("marl-ribppo "):
+                lines.append(shlex.split(line, comments=True)[1:])
+    return lines
+
+
+def test_every_readme_command_line_parses():
+    from marl_ribppo.cli import build_parser
+
+    lines = _command_lines()
+    commands = {argv[0] for argv in lines}
+    for wanted in ("adversary", "robust-train", "matrix", "experiment", "falsify", "replay"):
+        assert wanted in commands, f"the README shows no {wanted} command"
+    parser = build_parser()
+    for argv in lines:
+        try:
+            args = parser.parse_args(argv)
+        except SystemExit as exc:  # argparse rejected the line
+            raise AssertionError(f"README command does not parse: {' '.join(argv)}") from exc
+        assert callable(args.func)
