@@ -295,6 +295,22 @@ def _rear_end(
     return braking - rp.brake_min, "no_response"
 
 
+def rear_end_margin(
+    record: Recorded, step: int, front: int, params: ResponsibilityParams | None = None
+) -> tuple[float, str]:
+    """The rear-end rules of `responsibility` applied to a contact, at ``step``, of row 0
+    driving behind ``front``: the margin (> 0: ``front`` would be responsible) and the rule.
+
+    It asks who would be to blame if the ego hit ``front`` now, whether or not it does: the
+    learned adversary's reward reads it to tell the ego's own unsafe following from the
+    danger an adversary's cut-in created.
+    """
+    st = record.stacked
+    if not 0 <= step < st.x.shape[0] or not 0 < front < st.x.shape[1]:
+        raise ValueError(f"rear_end_margin: no step {step} or vehicle row {front} in the record")
+    return _rear_end(st, step, front, record.policy_period, params or ResponsibilityParams())
+
+
 def _lateral_move(
     st: Stacked, k: int, i: int, other: int, dt: float, rp: ResponsibilityParams
 ) -> tuple[int | None, float]:

@@ -127,6 +127,40 @@ def test_near_misses_pay_only_nearby_adversaries():
     assert term(out, "near_miss", 1) == 0.0  # 200 m away
 
 
+# RSS safe distance at 20 m/s behind 20 m/s with the rules' parameters (response 0.5 s,
+# rear acceleration 2, rear braking 5, front braking 8 m/s^2), by hand:
+# 20 * 0.5 + 2 * 0.5**2 / 2 + (20 + 0.5 * 2)**2 / (2 * 5) - 20**2 / (2 * 8) = 29.35 m
+SAFE_20 = 29.35
+
+
+def test_the_ego_tailgating_an_adversary_on_its_own_account_pays_it():
+    # The adversary has been 20 m ahead (15 m bumper to bumper) in the ego's lane since the
+    # start, both at 20 m/s: the ego follows closer than the safe distance, and hitting the
+    # adversary now would be the ego's fault.
+    outcomes = rollout(lane_states([0.0, 10.0], [20.0, 30.0], [20.0] * 2, [20.0] * 2))
+    expected = W.ego_unsafe * (SAFE_20 - 15.0) / SAFE_20
+    assert term(outcomes[-1], "ego_unsafe") == pytest.approx(expected)
+
+
+def test_an_unsafe_cut_in_or_a_safe_gap_earns_no_unsafe_following():
+    # The adversary changes from lane 0 into the ego's lane 15 m ahead: an unsafe cut-in,
+    # the adversary would be responsible for a contact, so the ego's short gap pays nothing.
+    cut_in = lane_states([0.0, 10.0], [20.0, 30.0], [20.0] * 2, [20.0] * 2, y_adv=[0.0, 4.0])
+    assert term(rollout(cut_in)[-1], "ego_unsafe") == 0.0
+    # Ahead in the lane all along, but 40 m apart: above the safe distance.
+    far = lane_states([0.0, 10.0], [45.0, 55.0], [20.0] * 2, [20.0] * 2)
+    assert term(rollout(far)[-1], "ego_unsafe") == 0.0
+
+
+def test_unsafe_following_behind_a_bystander_pays_no_adversary():
+    # Row 1 (not trained) is the one the ego tailgates; the adversary (row 2) is elsewhere.
+    states = [
+        TrafficState(x=[xe, xe + 20.0, xe - 30.0], y=[4.0, 4.0, 8.0], vx=[20.0] * 3, time=k * DT)
+        for k, xe in enumerate([0.0, 10.0])
+    ]
+    assert term(rollout(states, rows=(2,))[-1], "ego_unsafe") == 0.0
+
+
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("adversary") / "run"

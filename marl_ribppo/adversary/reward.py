@@ -22,6 +22,13 @@ term                value
                     time to collision with any vehicle occupying its lane (ahead or behind),
                     plus ``risk * min(R_ego, risk_cap) / risk_cap``; only while ``r`` is within
                     ``near_radius`` of the ego
+``ego_unsafe``      ``ego_unsafe * min(1, (d - g) / d)`` while ``r`` is the first vehicle ahead
+                    in the ego's lane corridor (by bodies), the bumper gap ``g`` is below the
+                    RSS safe distance ``d`` at the current speeds, and the rear-end rules
+                    would make the ego responsible for hitting ``r`` now
+                    (`marl_ribppo.responsibility.rear_end_margin`): the ego following too
+                    closely on its own account, the dense precursor of an ego-at-fault
+                    rear-end collision
 ``off_road``        ``-off_road`` per step with ``r``'s body beyond the road's edges
 ``speed``           ``-speed * (excess)``, the excess of ``r``'s speed below 0 or above the
                     scenario's speed limit [m/s]
@@ -44,7 +51,12 @@ import numpy as np
 
 from marl_ribppo.config import check_bounds, param
 from marl_ribppo.footprint import occupants, state_extents
-from marl_ribppo.responsibility import ResponsibilityParams, StateHistory, responsibility
+from marl_ribppo.responsibility import (
+    ResponsibilityParams,
+    StateHistory,
+    rear_end_margin,
+    responsibility,
+)
 from marl_ribppo.state import TrafficState
 
 TERMS = (
@@ -53,6 +65,7 @@ TERMS = (
     "adversary_fault",
     "other_collision",
     "near_miss",
+    "ego_unsafe",
     "off_road",
     "speed",
     "braking",
@@ -78,6 +91,8 @@ class AdversaryWeights:
     risk_cap: float = param(2.0, lo=0.0, lo_open=True, hi=100.0, unit="risk")
     near_radius: float = param(30.0, lo=0.0, hi=1000.0, unit="m")
     """An adversary earns the near-miss term only within this distance of the ego [m]."""
+    ego_unsafe: float = param(0.2, lo=0.0, hi=100.0)
+    """Weight of the ego's own RSS-unsafe following behind an adversary (per step)."""
     off_road: float = param(1.0, lo=0.0, hi=1000.0)
     speed: float = param(0.5, lo=0.0, hi=1000.0, unit="1/(m/s)")
     braking: float = param(0.5, lo=0.0, hi=1000.0, unit="1/(m/s^2)")
@@ -155,6 +170,7 @@ class AdversaryReward:
                 terms[i, TERMS.index("other_collision")] = -w.other_collision
         self._plausibility(previous, state, terms)
         self._near_miss(state, ego_risk, terms)
+        self._ego_unsafe(state, terms)
         outcome.rewards = terms.sum(axis=1)
         return outcome
 
@@ -187,6 +203,35 @@ class AdversaryReward:
         rows = np.array(self.rows)
         near = np.hypot(state.x[rows] - state.x[0], state.y[rows] - state.y[0]) <= w.near_radius
         terms[:, TERMS.index("near_miss")] = value * (near & ~state.crashed[rows])
+
+    def _ego_unsafe(self, state: TrafficState, terms: np.ndarray) -> None:
+        w = self.weights
+        if w.ego_unsafe == 0.0 or state.crashed[0]:
+            return
+        front = ego_front(state)
+        if front is None or front not in self.rows or state.crashed[front]:
+            return
+        hx, _ = state_extents(state)
+        gap = float(state.x[front] - state.x[0] - hx[front] - hx[0])
+        safe = w.responsibility.safe_distance(float(state.vx[0]), float(state.vx[front]))
+        if safe <= 0.0 or gap >= safe:
+            return
+        record = StateHistory(tuple(self.history), self.policy_period)
+        margin, _ = rear_end_margin(record, len(self.history) - 1, front, w.responsibility)
+        if margin <= 0.0:  # the ego would be responsible for hitting it now
+            i = self.rows.index(front)
+            terms[i, TERMS.index("ego_unsafe")] = w.ego_unsafe * min(1.0, (safe - gap) / safe)
+
+
+def ego_front(state: TrafficState) -> int | None:
+    """Row of the first vehicle ahead of the ego whose body covers the ego's lane (None)."""
+    _, hy = state_extents(state)
+    inside = occupants(state, (int(state.lane[0]),), hy)
+    inside[0] = False
+    ahead = np.flatnonzero(inside & (state.x > state.x[0]))
+    if ahead.size == 0:
+        return None
+    return int(ahead[np.argmin(state.x[ahead])])
 
 
 def ego_time_to_collision(state: TrafficState) -> float:
