@@ -8,7 +8,7 @@ import pytest
 from marl_ribppo import list_scenarios, load_scenario, parallel_env
 from marl_ribppo.scenario import ScenarioConfig, ScenarioError
 
-SHIPPED = ["brake_check", "cut_in", "dense", "long_100m", "long_200m", "normal"]
+SHIPPED = ["adversary", "brake_check", "cut_in", "dense", "long_100m", "long_200m", "normal"]
 
 MINIMAL = """
 name = "mine"
@@ -36,6 +36,8 @@ def test_shipped_scenarios_are_listed_and_load():
     assert load_scenario("long_200m").goal_distance == 200.0
     assert [h.policy for h in load_scenario("cut_in").hdv].count("cut_in") == 1
     assert [h.policy for h in load_scenario("brake_check").hdv].count("brake_check") == 1
+    adversary = load_scenario("adversary")  # the adversary (HDV 0) left of the ego, 5-45 m on
+    assert adversary.hdv[0].lane == 0 and adversary.hdv[0].x == (5.0, 45.0)
 
 
 def test_defaults_match_the_paper_setup():

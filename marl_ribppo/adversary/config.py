@@ -34,7 +34,7 @@ class AdversaryConfig:
     num_minibatches: int = param(4, lo=1, doc="minibatches per epoch")
     update_epochs: int = param(4, lo=1, doc="epochs per update")
     clip_coef: float = param(0.2, lo=0.0, lo_open=True, doc="surrogate clipping coefficient")
-    ent_coef: float = param(0.01, lo=0.0, doc="entropy bonus coefficient")
+    ent_coef: float = param(0.03, lo=0.0, doc="entropy bonus coefficient")
     vf_coef: float = param(0.5, lo=0.0, doc="value loss coefficient")
     max_grad_norm: float = param(0.5, lo=0.0, lo_open=True, doc="gradient clipping norm")
     norm_reward: bool = param(True, doc="divide rewards by a running std of the return")

@@ -80,7 +80,7 @@ SHARED_RULES = ("simultaneous", "no_mover")
 class AdversaryWeights:
     """Weights and bounds of the adversary's reward (module docstring)."""
 
-    ego_at_fault: float = param(10.0, lo=0.0, hi=1000.0)
+    ego_at_fault: float = param(20.0, lo=0.0, hi=1000.0)
     shared_fault: float = param(5.0, lo=0.0, hi=1000.0)
     adversary_fault: float = param(10.0, lo=0.0, hi=1000.0)
     other_collision: float = param(5.0, lo=0.0, hi=1000.0)
@@ -91,7 +91,7 @@ class AdversaryWeights:
     risk_cap: float = param(2.0, lo=0.0, lo_open=True, hi=100.0, unit="risk")
     near_radius: float = param(30.0, lo=0.0, hi=1000.0, unit="m")
     """An adversary earns the near-miss term only within this distance of the ego [m]."""
-    ego_unsafe: float = param(0.2, lo=0.0, hi=100.0)
+    ego_unsafe: float = param(1.0, lo=0.0, hi=100.0)
     """Weight of the ego's own RSS-unsafe following behind an adversary (per step)."""
     off_road: float = param(1.0, lo=0.0, hi=1000.0)
     speed: float = param(0.5, lo=0.0, hi=1000.0, unit="1/(m/s)")

@@ -59,6 +59,7 @@ from marl_ribppo.hdv import (
     policy_names,
 )
 from marl_ribppo.mpc import LongitudinalMPC
+from marl_ribppo.mpc.params import effective_front_speed
 from marl_ribppo.observations import ImageObservation, KinematicsObservation
 from marl_ribppo.reward import components_array, reward_components
 from marl_ribppo.risk import vehicle_risks
@@ -508,6 +509,11 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
             self._lane_change_started = wanted != target_lane
             target_lane = wanted
         gap, front_speed = self._ego_front(state, target_lane)
+        mpc = self.config.mpc
+        if mpc.front_prediction == "braking" and math.isfinite(gap):
+            front_speed = effective_front_speed(
+                front_speed, self._front_acceleration(state, target_lane), mpc.horizon * mpc.dt
+            )
         result = self._mpc.solve(
             speed=self._backend.speed(0),
             prev_acceleration=self._prev_accel,
@@ -529,6 +535,13 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         if front == NO_VEHICLE:
             return math.inf, 0.0
         return gap, float(state.vx[front])
+
+    @staticmethod
+    def _front_acceleration(state: TrafficState, target_lane: int) -> float:
+        """The acceleration of the MPC's front vehicle [m/s^2] (0 without one)."""
+        lanes = sorted({int(state.lane[0]), int(target_lane)})
+        front, _ = front_in_corridors(state, lanes, 0)
+        return 0.0 if front == NO_VEHICLE else float(state.ax[front])
 
     def _hdv_command(self, action: Any, agent: str = "learned HDV") -> Command:
         if self.config.hdv_action == "continuous":

@@ -61,6 +61,11 @@ class MPCParams:
     """Bumper-to-bumper standstill distance of the front-gap constraint [m]."""
     time_headway: float = param(1.0, lo=0.0, hi=100.0, unit="s")
     """Time headway [s]: the constraint is ``gap_k >= gap_min + time_headway * v_k``."""
+    front_prediction: str = param("constant_speed", choices=("constant_speed", "braking"))
+    """How the front vehicle's motion over the horizon is predicted: at its current speed
+    (``constant_speed``, the paper's controller), or, while it decelerates, at the mean
+    speed its current deceleration gives it over the horizon (``braking``,
+    `effective_front_speed`)."""
     w_speed: float = param(1.0, lo=0.0)
     """Weight of ``(v_k - v_target)^2`` [1/(m/s)^2]."""
     w_accel: float = param(0.1, lo=0.0)
@@ -92,3 +97,24 @@ class MPCResult:
     speeds: FloatArray = field(repr=False)
     """Planned speeds ``v_0 .. v_H`` [m/s], shape ``(horizon + 1,)``; for the fallback the
     constant-acceleration rollout of its acceleration, floored at 0."""
+
+
+def effective_front_speed(speed: float, acceleration: float, horizon_time: float) -> float:
+    """The constant speed that the gap constraint gives a front vehicle which brakes at
+    ``acceleration`` (< 0) [m/s^2] from ``speed`` [m/s], over ``horizon_time`` [s].
+
+    Braking at a constant rate to a standstill, its travel ``s(t)`` is concave in ``t``, so the
+    chord ``s(T) t / T`` lies below it on ``[0, T]``: the returned ``s(T) / T`` never predicts
+    the front vehicle further ahead than its braking takes it, at any step of the horizon.
+    ``s(T)`` is ``speed T + acceleration T^2 / 2`` while it is still moving at ``T``, and its
+    stopping distance ``speed^2 / (2 |acceleration|)`` otherwise. A front vehicle that is not
+    braking keeps its ``speed``.
+    """
+    if acceleration >= 0.0 or speed <= 0.0 or horizon_time <= 0.0:
+        return max(speed, 0.0)
+    t_stop = speed / -acceleration
+    if t_stop >= horizon_time:
+        travel = speed * horizon_time + 0.5 * acceleration * horizon_time**2
+    else:
+        travel = speed * speed / (2.0 * -acceleration)
+    return travel / horizon_time

@@ -1,0 +1,88 @@
+"""The MPC's braking-aware front prediction (MPCParams.front_prediction = "braking")."""
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from marl_ribppo.config import deep_merge
+from marl_ribppo.egos import make_ego
+from marl_ribppo.mpc.params import MPCParams, effective_front_speed
+from marl_ribppo.scenario import load_scenario
+from verification.evaluate import run_episode
+from verification.specs import check_spec
+
+
+@pytest.mark.parametrize(
+    ("speed", "accel", "horizon", "expected"),
+    [
+        (20.0, 1.0, 5.0, 20.0),  # not braking: its own speed
+        (20.0, 0.0, 5.0, 20.0),
+        (30.0, -2.0, 5.0, (150.0 - 25.0) / 5.0),  # still moving at T: (v T + a T^2 / 2) / T
+        (20.0, -4.0, 5.0, (100.0 - 50.0) / 5.0),  # stops exactly at T
+        (20.0, -8.0, 5.0, (400.0 / 16.0) / 5.0),  # stops at 2.5 s: stopping distance / T
+        (0.0, -8.0, 5.0, 0.0),
+    ],
+)
+def test_effective_front_speed_by_hand(speed, accel, horizon, expected):
+    assert effective_front_speed(speed, accel, horizon) == pytest.approx(expected)
+
+
+@given(
+    st.floats(0.0, 40.0),
+    st.floats(-10.0, 3.0),
+    st.integers(1, 30),
+    st.floats(0.05, 1.0),
+)
+def test_the_prediction_never_runs_ahead_of_the_braking_vehicle(speed, accel, steps, dt):
+    # At every step of the horizon the constant effective speed predicts at most the
+    # distance the vehicle covers braking at `accel` to a standstill (the chord of a concave
+    # travel curve), and never less than 0.
+    horizon = steps * dt
+    v_eff = effective_front_speed(speed, accel, horizon)
+    t = np.linspace(0.0, horizon, 4 * steps + 1)
+    a = min(accel, 0.0)
+    if a < 0.0:
+        moving = np.minimum(t, speed / -a)
+        travel = speed * moving + 0.5 * a * moving**2
+    else:
+        travel = speed * t
+    assert v_eff >= 0.0
+    assert np.all(v_eff * t <= travel + 1e-9)
+
+
+def test_front_prediction_is_checked():
+    with pytest.raises(ValueError, match="front_prediction"):
+        MPCParams(front_prediction="psychic")
+
+
+def _episode(mode):
+    # The ego at 30 m/s, 45 m behind (bumper to bumper) a vehicle that brakes at 7 m/s^2
+    # to a standstill after 1 s; the left lane is occupied at its side all along.
+    scene = {
+        "name": "brake_ahead",
+        "lane_count": 2,
+        "duration": 12.0,
+        "ego": {"lane": 1, "x": 100.0, "speed": 30.0, "desired_speed": 30.0},
+        "hdv": [
+            {
+                "lane": 1,
+                "x": 50.0,
+                "speed": 30.0,
+                "policy": "replay",
+                "params": {"commands": [[0.0, 0.0]] * 2 + [[-7.0, 0.0]] * 22, "then": "hold"},
+            },
+            {"lane": 0, "x": 0.0, "speed": 30.0, "idm": {"enable_lane_change": False}},
+        ],
+        "mpc": {"front_prediction": mode},
+    }
+    ego = make_ego("greedy")
+    config = load_scenario(deep_merge(load_scenario(scene).to_dict(), ego.overrides("on")))
+    trace, _ = run_episode(config, 0, ego, adversaries=(0,))
+    return check_spec(trace, "not_at_fault")
+
+
+def test_the_braking_prediction_stops_behind_a_brake_check_the_constant_one_hits():
+    constant, braking = _episode("constant_speed"), _episode("braking")
+    assert constant.detail["rule"] == "rear_end" and constant.robustness < 0.0
+    assert braking.detail["rule"] == "no_collision" and braking.robustness > 0.0
