@@ -337,6 +337,11 @@ def _add_adversary(sub: argparse._SubParsersAction) -> None:
     evaluate.add_argument("--episodes", type=int, default=100)
     evaluate.add_argument("--seed", type=int, default=0, help="seed of the first episode")
     evaluate.add_argument("--ego", default=None, help="another frozen ego (default: its own)")
+    evaluate.add_argument(
+        "--scenario",
+        default=None,
+        help="evaluate in another scene (name or TOML path; default: the run's own)",
+    )
     evaluate.add_argument("--json", type=Path, default=None, help="also write the report")
     evaluate.set_defaults(func=cmd_adversary_evaluate)
 
@@ -390,7 +395,7 @@ def cmd_adversary_evaluate(args: argparse.Namespace) -> int:
     _positive("--episodes", args.episodes)
     _non_negative("--seed", args.seed)
     check_output_file(args.json, "--json")
-    report = evaluate_adversary(args.run, args.episodes, args.seed, args.ego)
+    report = evaluate_adversary(args.run, args.episodes, args.seed, args.ego, args.scenario)
     print(format_adversary_report(report))
     if args.json is not None:
         write_report(report, args.json)

@@ -218,6 +218,30 @@ def test_an_adversary_in_a_scenario_it_cannot_read_is_refused(trained: Path, tmp
     assert "reads observations of 36 values" in err and len(err.strip().splitlines()) == 1
 
 
+def test_evaluate_in_another_scene(trained: Path, tmp_path, capsys) -> None:
+    # Its own scene with the ego's MPC predicting braking: evaluated, and said so.
+    import tomllib
+
+    import tomli_w
+
+    scene = tomllib.loads((trained / "scenario.toml").read_text())
+    scene["mpc"]["front_prediction"] = "braking"
+    other = tmp_path / "braking.toml"
+    other.write_text(tomli_w.dumps(scene))
+    report = tmp_path / "eval.json"
+    argv = ["adversary", "evaluate", str(trained), "--episodes", "2", "--scenario", str(other)]
+    assert main([*argv, "--json", str(report)]) == 0
+    assert json.loads(report.read_text())["scenario"] == str(other)
+    # A scene whose observation the network cannot read is one error line.
+    bad = tmp_path / "bad.toml"
+    scene["observation"]["vehicles_count"] = 3
+    bad.write_text(tomli_w.dumps(scene))
+    capsys.readouterr()
+    assert main(["adversary", "evaluate", str(trained), "--scenario", str(bad)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "reads observations of size 36" in err[0]
+
+
 @pytest.mark.parametrize(
     ("argv", "names"),
     [

@@ -32,9 +32,17 @@ RATES = {
 
 
 def evaluate_adversary(
-    run: Path, episodes: int = 100, seed: int = 0, ego: str | None = None
+    run: Path,
+    episodes: int = 100,
+    seed: int = 0,
+    ego: str | None = None,
+    scenario: str | None = None,
 ) -> dict[str, Any]:
-    """Roll the run's greedy adversary out (see the module docstring); JSON-ready."""
+    """Roll the run's greedy adversary out (see the module docstring); JSON-ready.
+
+    ``scenario`` (a name or TOML path) evaluates it in another scene instead of its own,
+    e.g. its own with the ego's stack configured otherwise; the trained HDV rows and the
+    observation must match (`AdversaryNetwork` checks the observation size)."""
     import torch
 
     from marl_ribppo.adversary.policy import AdversaryNetwork
@@ -45,8 +53,13 @@ def evaluate_adversary(
     network = AdversaryNetwork(run)
     torch.set_num_threads(1)
     env = AdversaryEnv(
-        str(run / SCENARIO_FILE), config.hdvs, ego or config.ego, config.shield, config.reward
+        scenario or str(run / SCENARIO_FILE),
+        config.hdvs,
+        ego or config.ego,
+        config.shield,
+        config.reward,
     )
+    network.check_observation(env.obs_dim, scenario or "its own scene")
     records = []
     try:
         for k in range(episodes):
@@ -71,6 +84,7 @@ def evaluate_adversary(
         ego=ego or config.ego,
         rules=dict(sorted(rules.items())),
         adversary=str(run),
+        scenario=scenario or "own",
         checkpoint_sha256=network.sha256,
     )
     return report

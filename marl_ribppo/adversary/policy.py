@@ -76,6 +76,15 @@ class AdversaryNetwork:
         self.sha256 = file_sha256(self.run / CHECKPOINT)
         self._torch = torch
 
+    def check_observation(self, size: int, where: str) -> None:
+        """Refuse a scene whose observation vector is not the one the network was trained on."""
+        if size != self.obs_dim:
+            raise ConfigError(
+                f"{where}: the adversary {self.run} reads observations of size {self.obs_dim}, "
+                f"this scene gives {size} (its [observation] table differs from the training "
+                "scene's)"
+            )
+
     def act(self, obs: np.ndarray) -> int:
         x = self._torch.as_tensor(np.asarray(obs, dtype=np.float32).reshape(1, -1))
         with self._torch.no_grad():
