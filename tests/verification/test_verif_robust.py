@@ -51,13 +51,15 @@ def test_two_tiny_rounds_killed_and_resumed(tmp_path: Path, capsys) -> None:
         preexec_fn=_default_sigint,
     )
     target = out / "round_2" / "ego" / "checkpoint.pt"
-    deadline = time.monotonic() + 300
-    while time.monotonic() < deadline and not (out / "round_1" / "DONE").is_file():
-        time.sleep(0.05)
-    while time.monotonic() < deadline and not target.is_file():
-        time.sleep(0.05)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
+    try:
+        # However long a loaded machine takes: until round 2's ego has a checkpoint (the
+        # child ending on its own first is a failure).
+        while not ((out / "round_1" / "DONE").is_file() and target.is_file()):
+            assert proc.poll() is None, "robust-train ended before it could be killed"
+            time.sleep(0.05)
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
     assert (out / "round_1" / "DONE").is_file() and not (out / "round_2" / "DONE").is_file()
     capsys.readouterr()
     assert main(argv) == 0
