@@ -279,6 +279,23 @@ def _convert(where: str, value: Any, tp: Any, meta: Mapping[str, Any]) -> Any:
     raise ConfigError(f"{where}: must be {_type_name(tp)}, got {type(value).__name__} {value!r}")
 
 
+RESUMABLE = ("total_steps", "checkpoint_every", "torch_threads")
+"""The settings ``--resume`` may change in a saved training config."""
+
+
+def resumed(cls: type[T], saved: Mapping[str, Any], changes: Mapping[str, Any], where: str) -> T:
+    """The saved config ``saved`` with ``changes`` applied; a change to any setting outside
+    `RESUMABLE` is one `ConfigError` naming them all."""
+    differ = sorted(k for k, v in changes.items() if k in saved and saved[k] != v)
+    refused = [k for k in differ if k not in RESUMABLE]
+    if refused:
+        raise ConfigError(
+            f"--resume continues the saved config; these settings differ from it: "
+            f"{', '.join(refused)} (only {', '.join(RESUMABLE)} may change)"
+        )
+    return from_mapping(cls, {**saved, **changes}, where)
+
+
 def from_mapping(cls: type[T], data: Mapping[str, Any], where: str = "") -> T:
     """Build the dataclass ``cls`` from ``data``, checking keys, types and bounds."""
     if not isinstance(data, Mapping):

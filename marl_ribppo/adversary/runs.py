@@ -6,22 +6,12 @@ from pathlib import Path
 from typing import Any
 
 from marl_ribppo.adversary.config import AdversaryConfig, load_adversary_config
-from marl_ribppo.config import ConfigError, from_mapping
-
-RESUMABLE = ("total_steps", "checkpoint_every", "torch_threads")
+from marl_ribppo.config import ConfigError, resumed
 
 
 def resumed_adversary_config(run_dir: Path, changes: dict[str, Any]) -> AdversaryConfig:
-    """The saved config of ``run_dir`` with ``changes`` (only `RESUMABLE` keys may differ)."""
-    saved = load_adversary_config(run_dir).to_dict()
-    differ = sorted(k for k, v in changes.items() if k in saved and saved[k] != v)
-    refused = [k for k in differ if k not in RESUMABLE]
-    if refused:
-        raise ConfigError(
-            f"--resume continues the saved config; these settings differ from it: "
-            f"{', '.join(refused)} (only {', '.join(RESUMABLE)} may change)"
-        )
-    return from_mapping(AdversaryConfig, {**saved, **changes}, "adversary")
+    """The saved config of ``run_dir`` with ``changes`` (only `config.RESUMABLE` keys)."""
+    return resumed(AdversaryConfig, load_adversary_config(run_dir).to_dict(), changes, "adversary")
 
 
 def adversary_run(

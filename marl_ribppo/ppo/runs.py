@@ -13,10 +13,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from marl_ribppo.config import ConfigError
+from marl_ribppo.config import ConfigError, resumed
 from marl_ribppo.ppo.config import TrainConfig, dump_toml
 
-RESUMABLE = ("total_steps", "checkpoint_every", "torch_threads")
 """The settings a resumed run may change."""
 TRAINED_FILES = ("checkpoint.pt", "sb3_model.zip")
 
@@ -33,19 +32,10 @@ def default_run_dir(config: TrainConfig) -> Path:
 
 
 def resumed_config(run_dir: Path, changes: dict[str, Any]) -> TrainConfig:
-    """The saved config of ``run_dir`` with ``changes`` applied (only `RESUMABLE` keys)."""
-    from marl_ribppo.config import from_mapping
+    """The saved config of ``run_dir`` with ``changes`` applied (only `config.RESUMABLE` keys)."""
     from marl_ribppo.ppo.evaluate import load_run_config
 
-    saved = load_run_config(run_dir).to_dict()
-    differ = sorted(k for k, v in changes.items() if k in saved and saved[k] != v)
-    refused = [k for k in differ if k not in RESUMABLE]
-    if refused:
-        raise ConfigError(
-            f"--resume continues the saved config; these settings differ from it: "
-            f"{', '.join(refused)} (only {', '.join(RESUMABLE)} may change)"
-        )
-    return from_mapping(TrainConfig, {**saved, **changes}, "train")
+    return resumed(TrainConfig, load_run_config(run_dir).to_dict(), changes, "train")
 
 
 @dataclass
