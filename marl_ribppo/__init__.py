@@ -63,14 +63,22 @@ PETTINGZOO_ID = "marl_ribppo/highway-v0"
 
 
 def _register() -> None:
-    """Register the envs with Gymnasium's and PettingZoo's registries (entry points are lazy)."""
+    """Register the envs with Gymnasium's and PettingZoo's registries (entry points are lazy).
+
+    PettingZoo's registry (``pettingzoo.make``) first exists in pettingzoo 1.27; with an
+    older pettingzoo (AgileRL pins ``<1.27``) only the PettingZoo registration is skipped:
+    `parallel_env`, `highway_v0` and the Gymnasium id work as usual.
+    """
     import warnings
 
     import gymnasium
-    from pettingzoo.env_registry.registration import aec_registry, parallel_registry, register
 
     if GYM_ID not in gymnasium.registry:
         gymnasium.register(id=GYM_ID, entry_point="marl_ribppo.env.gym_env:EgoHighwayEnv")
+    try:
+        from pettingzoo.env_registry.registration import aec_registry, parallel_registry, register
+    except ImportError:  # pettingzoo < 1.27
+        return
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         if PETTINGZOO_ID not in parallel_registry:

@@ -85,3 +85,17 @@ def test_pettingzoo_registry():
     aec = pettingzoo.make("aec", marl_ribppo.PETTINGZOO_ID)
     aec.reset(seed=0)
     assert aec.agent_selection == "ego_0"
+
+
+def test_an_older_pettingzoo_without_its_registry_still_imports(monkeypatch):
+    # pettingzoo < 1.27 (AgileRL's pin) has no pettingzoo.env_registry: registering skips
+    # PettingZoo's registry and keeps Gymnasium's, instead of failing the import.
+    import sys
+
+    import gymnasium
+
+    monkeypatch.setitem(sys.modules, "pettingzoo.env_registry", None)
+    monkeypatch.setitem(sys.modules, "pettingzoo.env_registry.registration", None)
+    monkeypatch.delitem(gymnasium.registry, marl_ribppo.GYM_ID)
+    marl_ribppo._register()
+    assert marl_ribppo.GYM_ID in gymnasium.registry
