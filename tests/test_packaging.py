@@ -55,3 +55,30 @@ def test_installed_wheel_finds_its_scenarios(wheel, tmp_path):
     )
     assert out.returncode == 0, out.stderr
     assert "normal" in out.stdout and "cut_in" in out.stdout
+
+
+def test_the_minimum_versions_job_installs_the_declared_lower_bounds():
+    # .ci/minimum-constraints.txt pins every main dependency with a lower bound to a release
+    # of that bound's major.minor series, at or above it: the job tests what we declare.
+    import re
+    import tomllib
+
+    from packaging.version import Version
+
+    root = Path(__file__).resolve().parent.parent
+    deps = tomllib.loads((root / "pyproject.toml").read_text())["project"]["dependencies"]
+    lower = {}
+    for dep in deps:
+        m = re.match(r"([A-Za-z0-9_.-]+)\s*>=\s*([0-9.]+)", dep)
+        if m:
+            lower[m.group(1).lower().replace("_", "-")] = Version(m.group(2))
+    pinned = {}
+    for line in (root / ".ci" / "minimum-constraints.txt").read_text().splitlines():
+        line = line.split("#")[0].strip()
+        if line:
+            name, version = line.split("==")
+            pinned[name.lower().replace("_", "-")] = Version(version)
+    assert set(pinned) == set(lower)
+    for name, bound in lower.items():
+        assert pinned[name] >= bound, name
+        assert pinned[name].release[:2] == bound.release[:2], name

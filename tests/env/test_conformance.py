@@ -77,6 +77,7 @@ def test_gym_env_is_registered_and_continuous_option_checks():
 
 
 def test_pettingzoo_registry():
+    pytest.importorskip("pettingzoo.env_registry", reason="PettingZoo's registry is 1.27+")
     import pettingzoo
 
     par = pettingzoo.make("parallel", marl_ribppo.PETTINGZOO_ID, max_cycles=4)

@@ -1,0 +1,18 @@
+#!/usr/bin/env bash
+# CI job: the declared minimum versions of the main dependencies, in a virtual environment
+# of their own, running the env, state, scenario, HDV, shield and MPC tests.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+VENV="${CI_MIN_VENV:-$(mktemp -d)/venv}"
+python3 -m venv "$VENV"
+# shellcheck disable=SC1091
+. "$VENV/bin/activate"
+export PIP_DISABLE_PIP_VERSION_CHECK=1
+python -m pip install --quiet torch==2.13.0
+python -m pip install --quiet -e . -c .ci/minimum-constraints.txt
+python -m pip install --quiet "pytest>=8" "pytest-xdist>=3.5"
+python -m pip list 2>/dev/null | grep -iE "^(numpy|scipy|gymnasium|pettingzoo|highway-env|cvxpy|stable.baselines3) "
+python -m pytest -n 2 -p no:cacheprovider tests/env tests/test_state.py tests/test_mpc.py \
+    tests/test_mpc_fast.py tests/shield tests/test_scenario.py tests/test_hdv.py \
+    tests/test_footprint.py tests/test_observations.py
