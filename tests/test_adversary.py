@@ -242,6 +242,29 @@ def test_evaluate_in_another_scene(trained: Path, tmp_path, capsys) -> None:
     assert len(err) == 1 and "reads observations of size 36" in err[0]
 
 
+def test_a_campaign_over_the_adversary_family_from_a_relative_path(
+    trained: Path, tmp_path, monkeypatch, capsys
+) -> None:
+    import os
+
+    from verification.families import get_family
+
+    monkeypatch.chdir(tmp_path)
+    relative = os.path.relpath(trained, tmp_path)
+    family = get_family("adversary", relative)
+    assert Path(family.base_scenario).is_absolute()
+    assert [d.name for d in family.dimensions] == ["x0", "speed0", "ego_speed"]
+    argv = ["falsify", "--family", "adversary", "--adversary", relative, "--sampler", "random"]
+    assert main([*argv, "--budget", "2", "--workers", "1", "--out", "cx"]) == 0
+    config = json.loads((tmp_path / "cx" / "campaign.json").read_text())
+    assert config["adversary"] == str(trained.resolve())  # its files replay from anywhere
+    assert len((tmp_path / "cx" / "evaluations.jsonl").read_text().splitlines()) == 2
+    capsys.readouterr()
+    assert main(["falsify", "--family", "adversary", "--budget", "2", "--out", "cx2"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--adversary" in err[0] and not (tmp_path / "cx2").exists()
+
+
 @pytest.mark.parametrize(
     ("argv", "names"),
     [

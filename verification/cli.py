@@ -292,7 +292,8 @@ def config_from_args(args: argparse.Namespace) -> Any:
         raise ConfigError(f"--max-counterexamples must be >= 0, got {args.max_counterexamples}")
     return CampaignConfig(
         family=args.family,
-        adversary=args.adversary,
+        # resolved, so that its counterexample files replay from any directory
+        adversary=str(Path(args.adversary).resolve()) if args.adversary else None,
         sampler=args.sampler,
         budget=args.budget,
         seed=args.seed,

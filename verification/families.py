@@ -427,13 +427,12 @@ def adversary_family(run: str) -> ManoeuvreFamily:
     (a fixed value widened by 5 m or 2 m/s). Its benign point: each adversary at the far
     end of its offset range, at the slow end of its speed range, the ego at its fastest.
     The episode runs the scene's own duration."""
-    from pathlib import Path
 
     from marl_ribppo.adversary.config import load_adversary_config
     from marl_ribppo.adversary.policy import check_adversary_dir
     from marl_ribppo.scenario import load_scenario
 
-    path = check_adversary_dir(run, "--adversary")
+    path = check_adversary_dir(run, "--adversary").resolve()
     config = load_adversary_config(path)
     scenario = load_scenario(str(path / "scenario.toml"))
     dims: list[Dimension] = []
@@ -450,7 +449,7 @@ def adversary_family(run: str) -> ManoeuvreFamily:
     e_lo, e_hi = _range(scenario.ego.speed, 2.0, 0.0, 40.0)
     dims.append(_dim("ego_speed", e_lo, e_hi, "m/s", "the ego's initial speed"))
     benign.append(e_hi)
-    resolved = str(Path(run).resolve())
+    resolved = str(path)
 
     def configure(table: dict[str, Any], p: Mapping[str, float], k: int) -> dict[str, Any]:
         index = config.hdvs[k]

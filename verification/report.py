@@ -189,13 +189,14 @@ def plot_trace(trace: Trace, out: Path, title: str = "") -> Path:
     labels = {0: "ego", **{row: f"hdv[{row - 1}]" for row in trace.adversaries if 0 < row < n}}
     for row, text in labels.items():
         k = trace.steps
+        below = row == 0  # the ego's label under its box, the adversaries' above theirs
         ax.annotate(
             text,
-            (st.x[k, row], st.y[k, row] - 0.5 * st.width[k, row]),
-            xytext=(0, 3),
+            (st.x[k, row], st.y[k, row] + (0.5 if below else -0.5) * st.width[k, row]),
+            xytext=(0, -3 if below else 3),
             textcoords="offset points",
             ha="center",
-            va="bottom",
+            va="top" if below else "bottom",
             fontsize=7,
             color=colors[row],
             fontweight="bold",
