@@ -31,9 +31,16 @@ def call(argv):
     return args.func(args)
 
 
-def test_the_fixed_folder_holds_the_straddle_cases():
+def test_the_fixed_folder_holds_the_pileups_and_the_straddle_cases():
     names = sorted(p.stem for p in FIXED.glob("*.json"))
-    assert names == ["straddle_lane_change", "straddle_no_mover", "straddle_wide_angle"]
+    assert names == [
+        "pileup_seed0_cx00046",
+        "pileup_seed1_cx00053",
+        "pileup_seed2_cx00055",
+        "straddle_lane_change",
+        "straddle_no_mover",
+        "straddle_wide_angle",
+    ]
     for path in FIXED.glob("*.json"):
         record = load_counterexample(path)
         assert record["ego"] == "recorded" and record["robustness"] < 0.0
