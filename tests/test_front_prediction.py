@@ -86,3 +86,26 @@ def test_the_braking_prediction_stops_behind_a_brake_check_the_constant_one_hits
     constant, braking = _episode("constant_speed"), _episode("braking")
     assert constant.detail["rule"] == "rear_end" and constant.robustness < 0.0
     assert braking.detail["rule"] == "no_collision" and braking.robustness > 0.0
+
+
+def test_the_gap_constraint_predicts_a_wreck_stopped_and_a_braking_car_by_its_chord():
+    from marl_ribppo.env.parallel import HighwayParallelEnv
+    from marl_ribppo.state import TrafficState
+
+    mpc = MPCParams()  # the default: braking, horizon 10 x 0.5 s = 5 s
+    constant = MPCParams(front_prediction="constant_speed")
+    front = HighwayParallelEnv._ego_front
+    assert mpc.front_prediction == "braking"
+
+    def scene(crashed, ax):
+        return TrafficState(
+            x=[0.0, 40.0], y=[4.0, 4.0], vx=[25.0, 20.0], ax=[0.0, ax], crashed=[False, crashed]
+        )
+
+    # A wreck still sliding at 20 m/s (its crash deceleration not yet in ax): a standstill.
+    assert front(scene(True, 0.0), 1, mpc) == pytest.approx((35.0, 0.0))
+    assert front(scene(True, 0.0), 1, constant) == pytest.approx((35.0, 20.0))
+    assert front(scene(True, 0.0), 1) == pytest.approx((35.0, 20.0))
+    # Braking at 4 m/s^2 it stops at exactly T = 5 s, 50 m on: 10 m/s over the horizon.
+    assert front(scene(False, -4.0), 1, mpc) == pytest.approx((35.0, 10.0))
+    assert front(scene(False, -4.0), 1, constant) == pytest.approx((35.0, 20.0))

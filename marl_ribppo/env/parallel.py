@@ -59,7 +59,7 @@ from marl_ribppo.hdv import (
     policy_names,
 )
 from marl_ribppo.mpc import LongitudinalMPC
-from marl_ribppo.mpc.params import effective_front_speed
+from marl_ribppo.mpc.params import MPCParams, effective_front_speed
 from marl_ribppo.observations import ImageObservation, KinematicsObservation
 from marl_ribppo.reward import components_array, reward_components
 from marl_ribppo.risk import vehicle_risks
@@ -508,12 +508,7 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
             wanted = min(max(target_lane + meta.lane_delta, 0), self.config.lane_count - 1)
             self._lane_change_started = wanted != target_lane
             target_lane = wanted
-        gap, front_speed = self._ego_front(state, target_lane)
-        mpc = self.config.mpc
-        if mpc.front_prediction == "braking" and math.isfinite(gap):
-            front_speed = effective_front_speed(
-                front_speed, self._front_acceleration(state, target_lane), mpc.horizon * mpc.dt
-            )
+        gap, front_speed = self._ego_front(state, target_lane, self.config.mpc)
         result = self._mpc.solve(
             speed=self._backend.speed(0),
             prev_acceleration=self._prev_accel,
@@ -527,21 +522,28 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         return Accelerate(result.acceleration, target_lane)
 
     @staticmethod
-    def _ego_front(state: TrafficState, target_lane: int) -> tuple[float, float]:
+    def _ego_front(
+        state: TrafficState, target_lane: int, mpc: MPCParams | None = None
+    ) -> tuple[float, float]:
         """The MPC's front vehicle: the nearest ahead whose body occupies the ego's lane or
-        its target lane (`marl_ribppo.footprint`): (gap between the bodies [m], speed)."""
+        its target lane (`marl_ribppo.footprint`): (gap between the bodies [m], the speed
+        the gap constraint predicts it at).
+
+        With ``mpc.front_prediction = "braking"`` a braking front vehicle is predicted at
+        `effective_front_speed`, and a wreck (``crashed``) at 0: it stops where it is, however
+        fast it is still sliding, since the deceleration a crash gives it is not yet in
+        ``ax`` the step it happens.
+        """
         lanes = sorted({int(state.lane[0]), int(target_lane)})
         front, gap = front_in_corridors(state, lanes, 0)
         if front == NO_VEHICLE:
             return math.inf, 0.0
-        return gap, float(state.vx[front])
-
-    @staticmethod
-    def _front_acceleration(state: TrafficState, target_lane: int) -> float:
-        """The acceleration of the MPC's front vehicle [m/s^2] (0 without one)."""
-        lanes = sorted({int(state.lane[0]), int(target_lane)})
-        front, _ = front_in_corridors(state, lanes, 0)
-        return 0.0 if front == NO_VEHICLE else float(state.ax[front])
+        speed = float(state.vx[front])
+        if mpc is None or mpc.front_prediction != "braking":
+            return gap, speed
+        if state.crashed[front]:
+            return gap, 0.0
+        return gap, effective_front_speed(speed, float(state.ax[front]), mpc.horizon * mpc.dt)
 
     def _hdv_command(self, action: Any, agent: str = "learned HDV") -> Command:
         if self.config.hdv_action == "continuous":

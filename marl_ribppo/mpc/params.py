@@ -61,11 +61,13 @@ class MPCParams:
     """Bumper-to-bumper standstill distance of the front-gap constraint [m]."""
     time_headway: float = param(1.0, lo=0.0, hi=100.0, unit="s")
     """Time headway [s]: the constraint is ``gap_k >= gap_min + time_headway * v_k``."""
-    front_prediction: str = param("constant_speed", choices=("constant_speed", "braking"))
+    front_prediction: str = param("braking", choices=("constant_speed", "braking"))
     """How the front vehicle's motion over the horizon is predicted: at its current speed
-    (``constant_speed``, the paper's controller), or, while it decelerates, at the mean
-    speed its current deceleration gives it over the horizon (``braking``,
-    `effective_front_speed`)."""
+    (``constant_speed``, the paper's controller), or (``braking``, the default) at the mean
+    speed its current deceleration gives it over the horizon (`effective_front_speed`), and
+    at a standstill once it has crashed. The paper does not say which; ``constant_speed``
+    leaves the ego blind to a front vehicle that brakes hard or crashes after a safe
+    cut-in (docs/adversarial.md, "A hole the adversaries found")."""
     w_speed: float = param(1.0, lo=0.0)
     """Weight of ``(v_k - v_target)^2`` [1/(m/s)^2]."""
     w_accel: float = param(0.1, lo=0.0)

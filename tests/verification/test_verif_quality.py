@@ -6,8 +6,10 @@ falsified by every sampler; the optimising samplers must need fewer evaluations 
 first counterexample than uniform random, on a problem with a small failure region: the
 shielded ego against brake checks under a stricter time-to-collision spec (2 s instead of
 1.5 s), where the failures sit at the hard end of the box (random needs about 80
-evaluations). Seeds are fixed, so the counts are deterministic; the assertions keep wide
-margins.
+evaluations). That problem is planted with the MPC's constant-speed front prediction: the
+default braking prediction reacts to the brake check itself and leaves almost nothing for
+any sampler to find. Seeds are fixed, so the counts are deterministic; the assertions keep
+wide margins.
 """
 
 from concurrent.futures import ProcessPoolExecutor
@@ -18,9 +20,19 @@ from verification.campaign import CampaignConfig
 from verification.cli import first_counterexample
 
 
-def first(family, sampler, seed, budget, spec="not_at_fault", shield="off", spec_params=None):
+def first(
+    family,
+    sampler,
+    seed,
+    budget,
+    spec="not_at_fault",
+    shield="off",
+    spec_params=None,
+    scenario=None,
+):
     config = CampaignConfig(
         family=family,
+        scenario=scenario,
         sampler=sampler,
         budget=budget,
         seed=seed,
@@ -52,7 +64,7 @@ def test_every_sampler_falsifies_unshielded_cut_ins_within_the_budget(sampler):
 
 
 def _search(job):
-    sampler, seed = job
+    sampler, seed, scenario = job
     return first(
         "brake_check",
         sampler,
@@ -61,15 +73,32 @@ def _search(job):
         spec="min_ttc",
         shield="on",
         spec_params={"ttc_threshold": 1.5},
+        scenario=scenario,
     )
 
 
+def _constant_speed_brake_check(directory):
+    import tomli_w
+
+    from marl_ribppo.config import deep_merge
+    from verification.evaluate import resolve_base
+    from verification.families import get_family
+
+    family = get_family("brake_check")
+    scene = deep_merge(resolve_base(None, family), {"mpc": {"front_prediction": "constant_speed"}})
+    path = directory / "brake_check_constant_speed.toml"
+    path.write_text(tomli_w.dumps(scene), encoding="utf-8")
+    return str(path)
+
+
 @pytest.mark.slow
-def test_optimisers_need_fewer_evaluations_than_random_to_the_first_counterexample():
+def test_optimisers_need_fewer_evaluations_than_random_to_the_first_counterexample(tmp_path):
     seeds = (0, 1, 2)
+    scenario = _constant_speed_brake_check(tmp_path)
     jobs = [(s, seed) for s in ("random", "cem", "annealing") for seed in seeds]
     with ProcessPoolExecutor(2) as pool:
-        counts = dict(zip(jobs, pool.map(_search, jobs), strict=True))
+        found = pool.map(_search, [(s, seed, scenario) for s, seed in jobs])
+        counts = dict(zip(jobs, found, strict=True))
 
     def mean(sampler):
         return sum(counts[(sampler, seed)] for seed in seeds) / len(seeds)
