@@ -159,6 +159,15 @@ def _altered_state() -> Any:
     return state
 
 
+def _altered_heading() -> Any:
+    # A lane change the clean state forbids (target_gap); a NaN heading must not let it pass.
+    state = _state(x=[0.0, 38.5, 14.8], y=[4.0, 8.4, 7.8], vx=[25.0, 13.4, 28.0])
+    heading = state.heading
+    heading.setflags(write=True)
+    heading[1:] = math.nan
+    return state
+
+
 def _make_sampler(params: dict[str, Any]) -> Any:
     from verification.families import get_family
     from verification.samplers import make_sampler
@@ -210,6 +219,12 @@ def _api_cases() -> list[ApiCase]:
             "target_lane",
         ),
         ApiCase("shield_altered_state", lambda: _shield_check(_altered_state()), ValueError, "x"),
+        ApiCase(
+            "shield_altered_heading",
+            lambda: _shield_check(_altered_heading()),
+            ValueError,
+            "heading",
+        ),
         ApiCase(
             "infinite_reward_weight",
             lambda: _load_scenario(reward={"collision": inf}),
@@ -412,6 +427,54 @@ CHECKPOINT_CASES = [
     CheckpointCase(
         "weights_of_another_shape",
         _edit_checkpoint(_wrong_shape),
+        EVALUATE,
+        "weights do not match",
+    ),
+    CheckpointCase(
+        "weights_of_another_shape_resume",
+        _edit_checkpoint(_wrong_shape),
+        RESUME,
+        "weights do not match",
+    ),
+    CheckpointCase(
+        "step_counter_a_string",
+        _edit_checkpoint(lambda d: d.update(global_step="abc")),
+        EVALUATE,
+        "global_step",
+    ),
+    CheckpointCase(
+        "step_counter_a_string_resume",
+        _edit_checkpoint(lambda d: d.update(global_step="abc")),
+        RESUME,
+        "global_step",
+    ),
+    CheckpointCase(
+        "negative_step_counter",
+        _edit_checkpoint(lambda d: d.update(global_step=-5)),
+        RESUME,
+        "global_step",
+    ),
+    CheckpointCase(
+        "model_not_a_state_dict",
+        _edit_checkpoint(lambda d: d.update(model="x")),
+        EVALUATE,
+        "model",
+    ),
+    CheckpointCase(
+        "model_not_a_state_dict_resume",
+        _edit_checkpoint(lambda d: d.update(model="x")),
+        RESUME,
+        "model",
+    ),
+    CheckpointCase(
+        "obs_shape_of_strings",
+        _edit_checkpoint(lambda d: d.update(obs_shape=["a"])),
+        EVALUATE,
+        "obs_shape",
+    ),
+    CheckpointCase(
+        "obs_shape_of_another_size",
+        _edit_checkpoint(lambda d: d.update(obs_shape=[3, 7])),
         EVALUATE,
         "weights do not match",
     ),

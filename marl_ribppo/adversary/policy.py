@@ -42,6 +42,23 @@ def file_sha256(path: Path) -> str:
     return digest.hexdigest()
 
 
+def restore_net(path: Path, data: dict[str, Any]) -> Any:
+    """The adversary network a loaded checkpoint (`load_checkpoint`) describes, with its
+    weights; a `CheckpointError` naming ``path`` when they do not fit."""
+    from marl_ribppo.nets.mlp import MLPActorCritic, MLPConfig
+    from marl_ribppo.ppo.checkpoint import CheckpointError
+
+    try:
+        net = MLPActorCritic(
+            int(data["obs_shape"][0]), int(data["n_actions"]), MLPConfig(**data["net"])
+        )
+        net.load_state_dict(data["model"])
+    except (RuntimeError, KeyError, ValueError, TypeError) as exc:
+        detail = " ".join(str(exc).split())
+        raise CheckpointError(f"{path}: weights do not match: {detail[:300]}") from None
+    return net
+
+
 @dataclass(frozen=True)
 class AdversaryParams:
     run: str = ""
@@ -58,20 +75,12 @@ class AdversaryNetwork:
         import torch
 
         from marl_ribppo.adversary.config import ADVERSARY_ALGO
-        from marl_ribppo.nets.mlp import MLPActorCritic, MLPConfig
-        from marl_ribppo.ppo.checkpoint import CHECKPOINT, CheckpointError, load_checkpoint
+        from marl_ribppo.ppo.checkpoint import CHECKPOINT, load_checkpoint
 
         self.run = Path(run)
         data = load_checkpoint(self.run / CHECKPOINT, ADVERSARY_ALGO)
         self.obs_dim = int(data["obs_shape"][0])
-        self.net = MLPActorCritic(self.obs_dim, int(data["n_actions"]), MLPConfig(**data["net"]))
-        try:
-            self.net.load_state_dict(data["model"])
-        except (RuntimeError, KeyError) as exc:
-            detail = " ".join(str(exc).split())
-            raise CheckpointError(
-                f"{self.run / CHECKPOINT}: weights do not match: {detail[:300]}"
-            ) from None
+        self.net = restore_net(self.run / CHECKPOINT, data)
         self.net.eval()
         self.sha256 = file_sha256(self.run / CHECKPOINT)
         self._torch = torch

@@ -22,6 +22,7 @@ def adversary_run(
     import tomli_w
 
     from marl_ribppo.adversary.env import adversary_scenario
+    from marl_ribppo.adversary.policy import restore_net
     from marl_ribppo.adversary.trainer import train_adversary
     from marl_ribppo.ppo.checkpoint import CHECKPOINT, load_checkpoint
     from marl_ribppo.rundir import check_output_dir, locked, record_provenance
@@ -33,7 +34,9 @@ def adversary_run(
         )
     adversary_scenario(config.scenario, config.hdvs, config.ego, config.shield)
     if resume:
-        done = int(load_checkpoint(out / CHECKPOINT, "adversary")["global_step"])
+        data = load_checkpoint(out / CHECKPOINT, "adversary")
+        restore_net(out / CHECKPOINT, data)  # the weights fit the network
+        done = int(data["global_step"])
         if config.total_steps < done:
             raise ConfigError(
                 f"--total-steps: the run in {out} has done {done} steps already; give at least {done}"

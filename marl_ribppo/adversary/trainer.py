@@ -32,7 +32,12 @@ from marl_ribppo.adversary.config import ADVERSARY_ALGO, AdversaryConfig
 from marl_ribppo.adversary.env import RULE_NAMES, AdversaryEnv
 from marl_ribppo.config import ConfigError
 from marl_ribppo.nets.mlp import MLPActorCritic, MLPConfig
-from marl_ribppo.ppo.checkpoint import CHECKPOINT, load_checkpoint, save_checkpoint
+from marl_ribppo.ppo.checkpoint import (
+    CHECKPOINT,
+    CheckpointError,
+    load_checkpoint,
+    save_checkpoint,
+)
 from marl_ribppo.ppo.core import ReturnNormalizer, bootstrap_truncations, compute_gae, ppo_loss
 from marl_ribppo.ppo.logging import MetricsLogger, Progress
 from marl_ribppo.ppo.trainer import TrainingInterrupted
@@ -122,9 +127,16 @@ def train_adversary(
                     f"{run_dir}: the checkpoint reads observations of {checkpoint['obs_shape']}, "
                     f"the scenario gives [{obs_dim}]"
                 )
-            agent.load_state_dict(checkpoint["model"])
-            optimizer.load_state_dict(checkpoint["optimizer"])
-            torch.set_rng_state(checkpoint["torch_rng"])
+            try:
+                agent.load_state_dict(checkpoint["model"])
+                optimizer.load_state_dict(checkpoint["optimizer"])
+                torch.set_rng_state(checkpoint["torch_rng"])
+            except (RuntimeError, KeyError, ValueError, TypeError) as exc:
+                detail = " ".join(str(exc).split())
+                raise CheckpointError(
+                    f"{run_dir / CHECKPOINT}: the checkpoint does not fit the adversary "
+                    f"network and optimiser: {detail[:300]}"
+                ) from None
             global_step, episodes = int(checkpoint["global_step"]), int(checkpoint["episodes"])
             if normalizer is not None and checkpoint.get("reward_scale"):
                 normalizer.load_state_dict(checkpoint["reward_scale"])

@@ -80,6 +80,7 @@ def load_checkpoint(path: Path, algo: str | None = None) -> dict[str, Any]:
         raise CheckpointError(
             f"{path}: checkpoint is for algo {data['algo']!r}, the run is {algo!r}"
         )
+    _check_metadata(path, data)
     bad = non_finite_tensors(data["model"]) + non_finite_tensors(data["optimizer"], "optimizer.")
     if bad:
         raise CheckpointError(
@@ -87,6 +88,30 @@ def load_checkpoint(path: Path, algo: str | None = None) -> dict[str, Any]:
             "hold NaN or infinite values"
         )
     return data
+
+
+def _check_metadata(path: Path, data: dict[str, Any]) -> None:
+    """The counters and shapes a checkpoint records have the types and ranges they must."""
+    for key in ("model", "optimizer"):
+        if not isinstance(data[key], dict):
+            raise CheckpointError(
+                f"{path}: corrupt checkpoint: {key} is a {type(data[key]).__name__}, not a state dict"
+            )
+    for key, low in (("global_step", 0), ("update", 0), ("n_actions", 1)):
+        value = data[key]
+        if isinstance(value, bool) or not isinstance(value, int) or value < low:
+            raise CheckpointError(
+                f"{path}: corrupt checkpoint: {key} = {value!r} is not an integer >= {low}"
+            )
+    shape = data["obs_shape"]
+    if (
+        not isinstance(shape, list | tuple)
+        or not shape
+        or not all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in shape)
+    ):
+        raise CheckpointError(
+            f"{path}: corrupt checkpoint: obs_shape = {shape!r} is not a list of positive integers"
+        )
 
 
 def non_finite_tensors(tree: Any, prefix: str = "") -> list[str]:

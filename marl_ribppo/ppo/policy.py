@@ -26,21 +26,32 @@ class Policy(Protocol):
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> Any: ...
 
 
+def restore_agent(path: Path, config: TrainConfig, data: dict[str, Any]) -> Any:
+    """The network a loaded checkpoint (`load_checkpoint`) describes, with its weights; a
+    `CheckpointError` naming ``path`` when the weights do not fit the run's network."""
+    try:
+        agent = build_agent(
+            config,
+            tuple(int(v) for v in data["obs_shape"]),
+            int(data["n_actions"]),
+            data.get("net"),
+        )
+        agent.load_state_dict(data["model"])
+    except (RuntimeError, KeyError, ValueError, TypeError) as exc:
+        detail = " ".join(str(exc).split())  # torch's message spans several lines
+        raise CheckpointError(
+            f"{path}: weights do not match the {config.algo} network: {detail[:300]}"
+        ) from None
+    return agent
+
+
 class TorchPolicy:
     """Our PPO variants: the most likely action allowed by the shield's mask (if any)."""
 
     def __init__(self, run_dir: Path, config: TrainConfig) -> None:
         data = load_checkpoint(run_dir / CHECKPOINT, config.algo)
         self.obs_shape = tuple(int(v) for v in data["obs_shape"])
-        self.agent = build_agent(config, self.obs_shape, int(data["n_actions"]), data.get("net"))
-        try:
-            self.agent.load_state_dict(data["model"])
-        except (RuntimeError, KeyError) as exc:
-            detail = " ".join(str(exc).split())  # torch's message spans several lines
-            raise CheckpointError(
-                f"{run_dir / CHECKPOINT}: weights do not match the {config.algo} network: "
-                f"{detail[:300]}"
-            ) from None
+        self.agent = restore_agent(run_dir / CHECKPOINT, config, data)
         self.agent.eval()
         self.global_step = int(data["global_step"])
 

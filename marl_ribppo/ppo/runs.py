@@ -94,8 +94,11 @@ def completed_steps(run_dir: Path, config: TrainConfig) -> int:
     if config.variant.network == "sb3":
         return _sb3_steps(run_dir / "sb3_model.zip")
     from marl_ribppo.ppo.checkpoint import CHECKPOINT, load_checkpoint
+    from marl_ribppo.ppo.policy import restore_agent
 
-    return int(load_checkpoint(run_dir / CHECKPOINT, config.algo)["global_step"])
+    data = load_checkpoint(run_dir / CHECKPOINT, config.algo)
+    restore_agent(run_dir / CHECKPOINT, config, data)  # the weights fit the run's network
+    return int(data["global_step"])
 
 
 def _sb3_steps(path: Path) -> int:

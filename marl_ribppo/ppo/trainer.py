@@ -274,9 +274,16 @@ def _build_learner(
                 f"{checkpoint['obs_shape']} and {checkpoint['n_actions']} actions, the "
                 f"environment gives {list(obs_shape)} and {n_actions}"
             )
-        agent.load_state_dict(checkpoint["model"])
-        optimizer.load_state_dict(checkpoint["optimizer"])
-        torch.set_rng_state(checkpoint["torch_rng"])
+        try:
+            agent.load_state_dict(checkpoint["model"])
+            optimizer.load_state_dict(checkpoint["optimizer"])
+            torch.set_rng_state(checkpoint["torch_rng"])
+        except (RuntimeError, KeyError, ValueError, TypeError) as exc:
+            detail = " ".join(str(exc).split())
+            raise CheckpointError(
+                f"{run_dir / CHECKPOINT}: the checkpoint does not fit the {config.algo} "
+                f"network and optimiser: {detail[:300]}"
+            ) from None
     learner = Learner(config, run_dir, envs, agent, optimizer, obs_shape, n_actions)
     if config.norm_reward:
         learner.normalizer = ReturnNormalizer(config.num_envs, config.gamma)

@@ -695,7 +695,7 @@ def _make_layout(
     )
 
 
-_FINITE_FIELDS = ("x", "y", "vx", "vy", "ax", "length", "width")
+_FINITE_FIELDS = ("x", "y", "vx", "vy", "ax", "heading", "length", "width")
 
 
 def _check_call(where: str, state: object, target_lane: int | None) -> None:
@@ -704,7 +704,7 @@ def _check_call(where: str, state: object, target_lane: int | None) -> None:
         raise TypeError(f"{where}: state must be a TrafficState, got {type(state).__name__}")
     # A validated state is finite; one altered afterwards is refused rather than judged (a
     # NaN neighbour would drop out of every comparison). Python sums: ~1 us for 6 vehicles.
-    fields = (state.x, state.y, state.vx, state.vy, state.ax, state.length, state.width)
+    fields = tuple(getattr(state, name) for name in _FINITE_FIELDS)
     if not math.isfinite(sum(sum(a.tolist()) for a in fields)):  # else all are finite
         bad = [n for n, a in zip(_FINITE_FIELDS, fields, strict=True) if not np.isfinite(a).all()]
     else:
