@@ -109,10 +109,13 @@ def test_a_tiny_study_killed_and_resumed(tmp_path: Path, capsys) -> None:
     assert "skipped fig10" not in printed  # RIBPPO-S alone still makes the baselines panel
 
 
-def test_a_run_that_crashes_is_recorded_and_the_rest_go_on(tmp_path: Path, monkeypatch) -> None:
+def test_a_run_that_crashes_is_recorded_and_the_rest_go_on(
+    tmp_path: Path, monkeypatch, capsys
+) -> None:
     import marl_ribppo.ppo.runs as runs
 
-    spec = load_spec(write_spec(tmp_path))
+    spec_path = write_spec(tmp_path)
+    spec = load_spec(spec_path)
     original = runs.train_run
 
     def flaky(config, run_dir, resume=False, quiet=False):
@@ -131,6 +134,13 @@ def test_a_run_that_crashes_is_recorded_and_the_rest_go_on(tmp_path: Path, monke
         {"run": "normal/ribppo-s/seed_1", "error": "RuntimeError: simulated crash"}
     ]
     assert results["normal"]["ribppo-s"]["return_raw"]["seeds"] == 1
+    # Through the CLI the failed run is retried, fails again, and the verdict is exit 1.
+    capsys.readouterr()
+    assert main(["experiment", str(spec_path), "--out", str(out)]) == 1
+    assert "failed: normal/ribppo-s/seed_1" in capsys.readouterr().out
+    provenance = json.loads((out / "provenance.json").read_text())
+    assert [entry["kind"] for entry in provenance] == ["experiment", "experiment"]
+    assert {"marl-ribppo", "torch", "cvxpy"} <= set(provenance[-1]["versions"])
     monkeypatch.setattr(runs, "train_run", original)
     retried = run_study(spec, out)  # run again: the failed run is retried
     assert retried.failed == [] and retried.done == 4
