@@ -94,7 +94,11 @@ class RobustConfig:
             raise ConfigError(
                 f"robust.mixture: weights must be >= 0, not all 0, got {self.mixture}"
             )
-        reserved = [k for k in self.train if k in ("algo", "scenario", "seed", "total_steps")]
+        reserved = [
+            k
+            for k in self.train
+            if k in ("algo", "scenario", "seed", "total_steps", "anneal_start")
+        ]
         if reserved:
             raise ConfigError(f"robust.train.{reserved[0]}: set by robust-train itself")
         own = ("ego", "scenario", "hdvs", "total_steps", "seed")
@@ -105,7 +109,8 @@ class RobustConfig:
 
     def ego_config(self, round_: int, base_steps: int = 0) -> Any:
         """The TrainConfig of round ``round_``'s ego: its budget is ``base_steps`` (the steps
-        of ``init``) plus ``round_ * steps_per_round``."""
+        of ``init``) plus ``round_ * steps_per_round``, and its learning rate anneals over
+        the round's own steps (from the full rate at the round's first step)."""
         from marl_ribppo.ppo.config import TrainConfig
 
         data = {
@@ -114,6 +119,7 @@ class RobustConfig:
             "scenario": "normal",
             "seed": self.seed,
             "total_steps": base_steps + round_ * self.steps_per_round,
+            "anneal_start": base_steps + (round_ - 1) * self.steps_per_round,
         }
         return from_mapping(TrainConfig, data, "robust.train")
 

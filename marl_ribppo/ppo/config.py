@@ -64,6 +64,13 @@ class TrainConfig:
     num_steps: int = param(128, lo=1, doc="steps per environment per rollout")
     learning_rate: float = param(2.5e-4, lo=0.0, lo_open=True, doc="Adam learning rate")
     anneal_lr: bool = param(True, doc="anneal the learning rate linearly to 0")
+    anneal_start: int = param(
+        0,
+        lo=0,
+        doc="step the linear schedule starts from: 0 anneals over the whole budget (a "
+        "resumed run continues the schedule); a continued run's own first step anneals "
+        "over its own steps",
+    )
     gamma: float = param(0.99, lo=0.0, hi=1.0, doc="discount factor")
     gae_lambda: float = param(0.95, lo=0.0, hi=1.0, doc="GAE lambda")
     num_minibatches: int = param(4, lo=1, doc="minibatches per epoch")
@@ -96,6 +103,11 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         check_bounds(self, "train")
+        if self.anneal_start >= self.total_steps:
+            raise ConfigError(
+                f"train.anneal_start: {self.anneal_start} must be below total_steps "
+                f"({self.total_steps})"
+            )
 
     @property
     def variant(self) -> Variant:

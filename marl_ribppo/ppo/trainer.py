@@ -308,16 +308,24 @@ def _start(learner: Learner, checkpoint: dict[str, Any] | None, env_seed: int) -
     )
 
 
+def learning_rate_share(global_step: int, start: int, total: int) -> float:
+    """The share of the learning rate at ``global_step`` of a linear schedule from 1 at
+    ``start`` to 0 at ``total`` (1 before ``start``)."""
+    return 1.0 - min(max(global_step - start, 0) / (total - start), 1.0)
+
+
 def _anneal(learner: Learner, global_step: int) -> float:
     """Set and return this update's learning rate.
 
-    Annealed by the share of the budget spent, so a resumed run with a larger
-    ``--total-steps`` continues the schedule smoothly.
+    Annealed linearly from ``anneal_start`` (0: the run's first step) to ``total_steps``,
+    so a resumed run with a larger ``--total-steps`` continues the schedule smoothly, and a
+    run continued from other weights with ``anneal_start`` at their step count starts from
+    the full learning rate.
     """
     config = learner.config
     lr = config.learning_rate
     if config.anneal_lr:
-        lr *= 1.0 - global_step / config.total_steps
+        lr *= learning_rate_share(global_step, config.anneal_start, config.total_steps)
     for group in learner.optimizer.param_groups:
         group["lr"] = lr
     return lr

@@ -124,6 +124,7 @@ def test_the_mixture_draws_opponents_by_weight_and_seed() -> None:
         ({"algo": "dqn"}, "robust.algo"),
         ({"mixture": {"idm": 1.0, "monsters": 1.0}}, "robust.mixture.monsters"),
         ({"train": {"seed": 3}}, "robust.train.seed"),
+        ({"train": {"anneal_start": 5}}, "robust.train.anneal_start"),
         ({"train": {"num_envs": 0}}, "num_envs"),
     ],
 )
@@ -132,3 +133,19 @@ def test_bad_configurations_are_one_line_errors(data, names) -> None:
 
     with pytest.raises(ConfigError, match=names):
         config_from_mapping(data)
+
+
+def test_each_round_anneals_the_learning_rate_over_its_own_steps() -> None:
+    from marl_ribppo.ppo.trainer import learning_rate_share
+
+    config = config_from_mapping({"steps_per_round": 32_000})
+    for k, (start, total) in enumerate([(48_000, 80_000), (80_000, 112_000)], start=1):
+        ego = config.ego_config(k, 48_000)
+        assert (ego.anneal_start, ego.total_steps) == (start, total)
+        # Full rate at the round's first step, half way through it half, 0 at its end.
+        assert learning_rate_share(start, ego.anneal_start, ego.total_steps) == 1.0
+        assert learning_rate_share(start + 16_000, ego.anneal_start, ego.total_steps) == 0.5
+        assert learning_rate_share(total, ego.anneal_start, ego.total_steps) == 0.0
+    # A plain run anneals over its whole budget, and a resume continues that schedule.
+    assert learning_rate_share(12_500, 0, 50_000) == 0.75
+    assert learning_rate_share(60_000, 0, 50_000) == 0.0
