@@ -50,6 +50,7 @@ from marl_ribppo.observations import CHANNELS, ObservationConfig, RasterConfig
 from marl_ribppo.reward import RewardWeights
 from marl_ribppo.risk import RiskParams
 from marl_ribppo.shield import ShieldParams
+from marl_ribppo.vehicle import MAX_SPEED
 
 Range = tuple[float, float]
 
@@ -73,11 +74,11 @@ class EgoConfig:
     """Starting lane index."""
     x: float = param(100.0, lo=0.0, unit="m")
     """Starting longitudinal position [m] (HDV positions are offsets from it)."""
-    speed: Range = param((22.0, 24.0), lo=0.0, hi=40.0, unit="m/s")
+    speed: Range = param((22.0, 24.0), lo=0.0, hi=MAX_SPEED, unit="m/s")
     """Initial speed [m/s], drawn per episode."""
-    desired_speed: Range = param((23.0, 25.0), lo=0.0, hi=40.0, unit="m/s")
+    desired_speed: Range = param((23.0, 25.0), lo=0.0, hi=MAX_SPEED, unit="m/s")
     """Desired speed the MPC tracks [m/s], drawn per episode (paper Section VII: 23-25)."""
-    max_speed: float = param(40.0, lo=1.0, hi=60.0, unit="m/s")
+    max_speed: float = param(MAX_SPEED, lo=1.0, hi=60.0, unit="m/s")
     """Largest target speed FASTER can reach [m/s]."""
     speed_step: float = param(2.0, lo=0.1, hi=10.0, unit="m/s")
     """Change of the MPC's target speed per FASTER / SLOWER [m/s]."""
@@ -98,7 +99,7 @@ class HDVConfig:
     """Starting lane index."""
     x: Range = param((30.0, 30.0), lo=-1000.0, hi=1000.0, unit="m")
     """Starting position relative to the ego's start [m] (positive: ahead)."""
-    speed: Range = param((22.0, 22.0), lo=0.0, hi=40.0, unit="m/s")
+    speed: Range = param((22.0, 22.0), lo=0.0, hi=MAX_SPEED, unit="m/s")
     """Initial speed [m/s]; the IDM desired speed too unless ``idm.target_speed`` is set."""
     policy: str = "idm"
     """Driver: "idm", "external" (an agent), or a scripted manoeuvre (see `policy_names`)."""

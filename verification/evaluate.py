@@ -12,7 +12,6 @@ worker processes: a plain picklable record holding the resolved scenario dict.
 
 from __future__ import annotations
 
-import copy
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -20,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from marl_ribppo.config import ConfigError
+from marl_ribppo.config import ConfigError, deep_merge
 from marl_ribppo.egos import EgoDriver, make_ego
 from marl_ribppo.scenario import ScenarioConfig, load_scenario
 from verification.families import ManoeuvreFamily, base_scenario_dict, get_family
@@ -28,17 +27,6 @@ from verification.specs import SpecParams, check_spec, get_spec
 from verification.trace import Trace
 
 EGO = "ego_0"
-
-
-def deep_merge(base: Mapping[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:
-    """``base`` with ``overrides`` merged in, tables key by key (lists are replaced)."""
-    out = copy.deepcopy(dict(base))
-    for key, value in overrides.items():
-        if isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
-            out[key] = deep_merge(out[key], value)
-        else:
-            out[key] = copy.deepcopy(value)
-    return out
 
 
 def resolve_base(scenario: str | None, family: ManoeuvreFamily) -> dict[str, Any]:

@@ -16,6 +16,7 @@ import numpy as np
 
 from marl_ribppo.mpc.params import MPCParams
 from marl_ribppo.mpc.program import LongitudinalMPC
+from marl_ribppo.vehicle import MAX_SPEED
 
 
 def problems(n: int, seed: int = 0) -> list[tuple[float, float, float, float, float]]:
@@ -30,7 +31,7 @@ def problems(n: int, seed: int = 0) -> list[tuple[float, float, float, float, fl
         has_front = rng.random() < 0.8
         out.append((speed, accel, target, gap if has_front else float("inf"), front))
         accel = float(np.clip(accel + rng.normal(0.0, 0.8), -6.0, 3.0))
-        speed = float(np.clip(speed + 0.5 * accel, 0.0, 40.0))
+        speed = float(np.clip(speed + 0.5 * accel, 0.0, MAX_SPEED))
     return out
 
 

@@ -22,6 +22,7 @@ from gymnasium import spaces
 
 from marl_ribppo.config import check_bounds, param
 from marl_ribppo.state import TrafficState
+from marl_ribppo.vehicle import MAX_SPEED
 
 FEATURES = ("presence", "x", "y", "vx", "vy", "lane")
 
@@ -36,7 +37,7 @@ class ObservationConfig:
     """Vehicles farther than this (Euclidean) are not observed [m]."""
     x_scale: float = param(100.0, lo=1.0, lo_open=True, unit="m")
     """Normalisation of longitudinal offsets [m]."""
-    v_scale: float = param(40.0, lo=1.0, unit="m/s")
+    v_scale: float = param(MAX_SPEED, lo=1.0, unit="m/s")
     """Normalisation of speeds [m/s]."""
     hdv: str = param("kinematics", choices=("kinematics",))
     """Observation of HDV agents."""
