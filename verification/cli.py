@@ -149,7 +149,7 @@ def add_matrix_parser(subparsers: Any) -> argparse.ArgumentParser:
         "scene), shield on. Prints tables; --json writes {cells: {EGO: {OPPONENT: {...}}}}, "
         "--out a heatmap of the ego-at-fault rate.",
     )
-    p.add_argument("--egos", nargs="+", required=True, help="greedy and / or run directories")
+    p.add_argument("--egos", nargs="+", default=None, help="greedy and / or run directories")
     p.add_argument(
         "--opponents",
         default="idm,cut_in,brake_check,tailgate,squeeze,target_lane_cut",
@@ -160,6 +160,13 @@ def add_matrix_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=1, help="worker processes (default: 1)")
     p.add_argument("--json", type=Path, default=None, help="also write the matrix as JSON")
     p.add_argument("--out", type=Path, default=None, help="also draw the heatmap (PNG)")
+    p.add_argument(
+        "--from-json",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="print and draw a matrix written by --json instead of running one",
+    )
     p.set_defaults(func=cmd_matrix)
     return p
 
@@ -167,7 +174,7 @@ def add_matrix_parser(subparsers: Any) -> argparse.ArgumentParser:
 @_one_line_errors
 def cmd_matrix(args: argparse.Namespace) -> int:
     from marl_ribppo.rundir import check_output_file
-    from verification.matrix import format_matrix, plot_matrix, run_matrix, write_json
+    from verification.matrix import format_matrix, plot_matrix, read_json, run_matrix, write_json
 
     for flag, value in (("--episodes", args.episodes), ("--workers", args.workers)):
         if value < 1:
@@ -176,8 +183,15 @@ def cmd_matrix(args: argparse.Namespace) -> int:
         raise ConfigError(f"--seed must be >= 0, got {args.seed}")
     check_output_file(args.json, "--json")
     check_output_file(args.out, "--out")
-    opponents = [o.strip() for o in args.opponents.split(",") if o.strip()]
-    matrix = run_matrix(args.egos, opponents, args.episodes, args.seed, args.workers)
+    if args.from_json is not None:
+        if args.egos is not None:
+            raise ConfigError("--from-json draws a saved matrix: give it without --egos")
+        matrix = read_json(args.from_json)
+    else:
+        if args.egos is None:
+            raise ConfigError("--egos: give one or more egos (greedy or run directories)")
+        opponents = [o.strip() for o in args.opponents.split(",") if o.strip()]
+        matrix = run_matrix(args.egos, opponents, args.episodes, args.seed, args.workers)
     print(format_matrix(matrix))
     if args.json is not None:
         write_json(matrix, args.json)

@@ -224,3 +224,21 @@ def write_json(matrix: dict[str, Any], path: Path) -> None:
 
 
 __all__ = ["format_matrix", "parse_opponent", "plot_matrix", "run_matrix", "write_json"]
+
+
+def read_json(path: Path) -> dict[str, Any]:
+    """A matrix written by `write_json`; a `ConfigError` naming ``path`` otherwise."""
+    try:
+        matrix = json.loads(Path(path).read_text())
+        egos, opponents, cells = matrix["egos"], matrix["opponents"], matrix["cells"]
+        for ego in egos:
+            for opponent in opponents:
+                cells[ego][opponent]["ego_at_fault_rate"]["mean"]
+        int(matrix["episodes"])
+    except OSError as exc:
+        raise ConfigError(f"--from-json: cannot read {path} ({exc.strerror})") from None
+    except (ValueError, KeyError, TypeError) as exc:
+        raise ConfigError(
+            f"--from-json: {path} is not a matrix written by --json ({type(exc).__name__}: {exc})"
+        ) from None
+    return dict(matrix)

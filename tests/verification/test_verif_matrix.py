@@ -26,6 +26,11 @@ def test_the_matrix_json_and_heatmap(tmp_path, capsys):
             assert set(cell[key]) == {"mean", "ci_low", "ci_high"}
             assert cell[key]["ci_low"] <= cell[key]["mean"] <= cell[key]["ci_high"] + 1e-12
     assert png.stat().st_size > 5000
+    # The saved matrix redrawn without running anything: the same table, a new heatmap.
+    again = tmp_path / "again.png"
+    assert main(["matrix", "--from-json", str(js), "--out", str(again)]) == 0
+    assert capsys.readouterr().out.startswith(out.split("wrote")[0])
+    assert again.stat().st_size > 5000
 
 
 def test_every_ego_meets_the_same_opponents():
@@ -49,5 +54,23 @@ def test_every_ego_meets_the_same_opponents():
 )
 def test_bad_opponents_are_one_line_errors(opponents, names, capsys):
     assert main(["matrix", "--egos", "greedy", "--opponents", opponents, "--episodes", "1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and names in err[0]
+
+
+@pytest.mark.parametrize(
+    ("argv", "names"),
+    [
+        (["matrix"], "--egos"),
+        (["matrix", "--from-json", "{bad}"], "is not a matrix written by --json"),
+        (["matrix", "--from-json", "{missing}"], "cannot read"),
+        (["matrix", "--from-json", "{bad}", "--egos", "greedy"], "without --egos"),
+    ],
+)
+def test_bad_matrix_invocations_are_one_line_errors(argv, names, tmp_path, capsys):
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"egos": ["greedy"]}')
+    filled = [a.format(bad=bad, missing=tmp_path / "none.json") for a in argv]
+    assert main(filled) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and names in err[0]
