@@ -204,12 +204,14 @@ def plot_matrix(matrix: dict[str, Any], out: Path, metric: str = "ego_at_fault_r
     fig, ax = plt.subplots(
         figsize=(1.6 * len(opponents) + 2.5, 0.8 * len(egos) + 1.8), constrained_layout=True
     )
-    image = ax.imshow(values, cmap="Reds", vmin=0.0, vmax=max(1e-9, float(values.max()), 0.05))
+    top = max(1e-9, float(values.max()), 0.05)
+    image = ax.imshow(values, cmap="Reds", vmin=0.0, vmax=top)
     ax.set_xticks(range(len(opponents)), [_short(o) for o in opponents], rotation=30, ha="right")
     ax.set_yticks(range(len(egos)), [_short(e) for e in egos])
     for i in range(len(egos)):
         for j in range(len(opponents)):
-            ax.text(j, i, f"{values[i, j]:.2f}", ha="center", va="center", fontsize=9)
+            colour = "white" if values[i, j] > 0.6 * top else "black"
+            ax.text(j, i, f"{values[i, j]:.2f}", ha="center", va="center", fontsize=9, color=colour)
     fig.colorbar(image, ax=ax, label=metric)
     ax.set_title(f"{metric}, {matrix['episodes']} episodes per cell")
     out.parent.mkdir(parents=True, exist_ok=True)
