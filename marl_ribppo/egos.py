@@ -143,7 +143,7 @@ class RunEgo:
     """A trained run's greedy policy (its own observation overrides)."""
 
     def __init__(self, run_dir: str | Path) -> None:
-        from marl_ribppo.ppo.evaluate import load_run_config
+        from marl_ribppo.ppo.config import load_run_config
         from marl_ribppo.ppo.policy import load_policy
 
         path = Path(run_dir)

@@ -36,6 +36,8 @@ PURE = (
     "marl_ribppo.mpc",
 )
 """Modules (and packages) that must import neither highway-env, torch nor the env."""
+INFERENCE = ("marl_ribppo.ppo.policy", "marl_ribppo.ppo.agent", "marl_ribppo.ppo.checkpoint")
+"""Loading and running a trained policy: they must not reach the training code."""
 HIGHWAY_ENV_USERS = ("marl_ribppo.env.highway", "marl_ribppo.env.render", "marl_ribppo.bench")
 """The only modules that may import highway-env themselves."""
 
@@ -177,6 +179,9 @@ def violations(root: Path) -> list[str]:
                 check(start, forbidden)
         if _within(start, "marl_ribppo") and start != "marl_ribppo.cli":
             check(start, "verification")
+        if start in INFERENCE:
+            for forbidden in ("marl_ribppo.ppo.trainer", "marl_ribppo.ppo.baselines"):
+                check(start, forbidden)
         direct = graph.edges[start]
         if any(_within(e, "highway_env") for e in direct) and start not in HIGHWAY_ENV_USERS:
             found.append(f"{start} imports highway_env (only {', '.join(HIGHWAY_ENV_USERS)} may)")
@@ -216,6 +221,10 @@ PLANTS = {
     "highway-env outside the backend": (
         "marl_ribppo/env/parallel.py",
         "def _planted():\n    from highway_env.road.road import Road\n",
+    ),
+    "inference imports training": (
+        "marl_ribppo/ppo/policy.py",
+        "def _planted():\n    from marl_ribppo.ppo.trainer import train\n",
     ),
     "a circle through a transitive import": (
         "marl_ribppo/hdv/scripted.py",

@@ -402,7 +402,7 @@ def _init_steps(config: RobustConfig) -> int:
     """The steps of the run round 1 starts from (0 from scratch)."""
     if config.init is None:
         return 0
-    from marl_ribppo.ppo.evaluate import load_run_config
+    from marl_ribppo.ppo.config import load_run_config
     from marl_ribppo.ppo.runs import completed_steps
 
     init = Path(config.init)

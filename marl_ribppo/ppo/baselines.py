@@ -21,12 +21,7 @@ import numpy as np
 
 from marl_ribppo.ppo.config import TrainConfig
 from marl_ribppo.ppo.logging import MetricsLogger, Progress
-
-
-def sb3_class(algo: str) -> Any:
-    import stable_baselines3 as sb3
-
-    return {"dqn": sb3.DQN, "a2c": sb3.A2C, "ddpg": sb3.DDPG, "sb3-ppo": sb3.PPO}[algo]
+from marl_ribppo.ppo.policy import sb3_class
 
 
 def _model_kwargs(config: TrainConfig, env: Any) -> dict[str, Any]:

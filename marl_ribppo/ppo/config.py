@@ -160,6 +160,15 @@ def load_train_toml(path: str | Path, legacy: bool = False) -> dict[str, Any]:
     return data
 
 
+def load_run_config(run_dir: Path) -> TrainConfig:
+    """The resolved config saved in a run directory (errors name the problem)."""
+    path = run_dir / "config.toml"
+    if not path.is_file():
+        raise ConfigError(f"{run_dir}: not a run directory (no config.toml)")
+    data = load_train_toml(path, legacy=True)
+    return from_mapping(TrainConfig, data, "train")
+
+
 def legacy_defaults(data: dict[str, Any]) -> dict[str, Any]:
     """A saved config from before ``front_gap`` and ``norm_reward`` existed, as it ran: the
     gap constraint came with the shield, and rewards were not scaled."""

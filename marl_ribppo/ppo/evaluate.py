@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from marl_ribppo.ppo.config import TrainConfig
+from marl_ribppo.ppo.config import TrainConfig, load_run_config
 
 METRICS = (
     "return_raw",
@@ -197,18 +197,6 @@ def evaluate(
     report: dict[str, Any] = summarise(records, seed)
     report.update(episodes=episodes, algo=config.algo, scenario=str(name), seed=seed)
     return report
-
-
-def load_run_config(run_dir: Path) -> TrainConfig:
-    """The resolved config saved in a run directory (errors name the problem)."""
-    from marl_ribppo.config import ConfigError, from_mapping
-    from marl_ribppo.ppo.config import load_train_toml
-
-    path = run_dir / "config.toml"
-    if not path.is_file():
-        raise ConfigError(f"{run_dir}: not a run directory (no config.toml)")
-    data = load_train_toml(path, legacy=True)
-    return from_mapping(TrainConfig, data, "train")
 
 
 def format_report(report: dict[str, Any]) -> str:

@@ -51,7 +51,7 @@ def plot_curves(run_dirs: list[Path], out: Path, bins: int = 20) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from marl_ribppo.ppo.evaluate import load_run_config
+    from marl_ribppo.ppo.config import load_run_config
 
     groups: dict[str, list[dict[str, tuple[np.ndarray, np.ndarray]]]] = defaultdict(list)
     top = 1.0

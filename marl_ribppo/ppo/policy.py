@@ -15,7 +15,7 @@ from marl_ribppo.ppo.checkpoint import (
     load_checkpoint,
     non_finite_tensors,
 )
-from marl_ribppo.ppo.config import TrainConfig
+from marl_ribppo.ppo.config import TrainConfig, load_run_config
 
 SB3_MODEL = "sb3_model.zip"
 
@@ -24,6 +24,13 @@ class Policy(Protocol):
     def reset(self) -> None: ...
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> Any: ...
+
+
+def sb3_class(algo: str) -> Any:
+    """The Stable-Baselines3 class of a baseline algorithm."""
+    import stable_baselines3 as sb3
+
+    return {"dqn": sb3.DQN, "a2c": sb3.A2C, "ddpg": sb3.DDPG, "sb3-ppo": sb3.PPO}[algo]
 
 
 def restore_agent(path: Path, config: TrainConfig, data: dict[str, Any]) -> Any:
@@ -75,7 +82,6 @@ class SB3Policy:
     """A Stable-Baselines3 baseline (SB3's own zip format: load only files you trust)."""
 
     def __init__(self, run_dir: Path, config: TrainConfig) -> None:
-        from marl_ribppo.ppo.baselines import sb3_class
 
         path = run_dir / SB3_MODEL
         if not path.is_file():
@@ -111,7 +117,6 @@ class ViewpointDriver:
 
     def __init__(self, run: str | Path) -> None:
         from marl_ribppo.observations import KinematicsObservation
-        from marl_ribppo.ppo.evaluate import load_run_config
         from marl_ribppo.scenario import load_scenario
 
         run_dir = Path(run)

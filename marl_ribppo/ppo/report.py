@@ -5,7 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from marl_ribppo.ppo.evaluate import METRICS, load_run_config
+from marl_ribppo.ppo.config import load_run_config
+from marl_ribppo.ppo.evaluate import METRICS
 
 
 def write_report(run_dir: Path, report: dict[str, Any]) -> Path:

@@ -33,7 +33,7 @@ def default_run_dir(config: TrainConfig) -> Path:
 
 def resumed_config(run_dir: Path, changes: dict[str, Any]) -> TrainConfig:
     """The saved config of ``run_dir`` with ``changes`` applied (only `config.RESUMABLE` keys)."""
-    from marl_ribppo.ppo.evaluate import load_run_config
+    from marl_ribppo.ppo.config import load_run_config
 
     return resumed(TrainConfig, load_run_config(run_dir).to_dict(), changes, "train")
 

@@ -157,7 +157,8 @@ def plot_rollout(
     from matplotlib.patches import Rectangle
 
     from marl_ribppo.env.gym_env import gym_env
-    from marl_ribppo.ppo.evaluate import eval_overrides, load_run_config
+    from marl_ribppo.ppo.config import load_run_config
+    from marl_ribppo.ppo.evaluate import eval_overrides
     from marl_ribppo.ppo.policy import load_policy
 
     config = load_run_config(run)
