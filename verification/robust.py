@@ -20,6 +20,7 @@ checkpoints, the campaign from its record.
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import sys
 from collections.abc import Mapping, Sequence
@@ -349,7 +350,11 @@ def _round(config: RobustConfig, out: Path, k: int) -> None:
         )
         if source is not None:
             ego_dir.mkdir(parents=True, exist_ok=True)
-            shutil.copy2(source / "checkpoint.pt", ego_dir / "checkpoint.pt")
+            # Copied under a temporary name and renamed, so that an interruption never
+            # leaves a torn checkpoint for the resume to trip over.
+            partial = ego_dir / ".checkpoint.pt.copy"
+            shutil.copy2(source / "checkpoint.pt", partial)
+            os.replace(partial, ego_dir / "checkpoint.pt")
     pool = pool_for(out, k)
     fns = [
         mixture_env_fn(
