@@ -80,7 +80,7 @@ def test_turning_a_car_never_frees_a_lane(heading, offset):
 
 
 def test_a_wreck_across_the_lane_line_is_the_ego_lanes_front_vehicle():
-    """The issue's pile-up: a wreck at 90 degrees centred on the line between lanes 0 and 1
+    """The campaigns' pile-up: a wreck at 90 degrees centred on the line between lanes 0 and 1
     (labelled lane 0 by rounding, 1.99 m off the line) blocks the ego in lane 1."""
     wreck_y = 1.99
     state = TrafficState(
