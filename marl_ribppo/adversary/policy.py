@@ -46,16 +46,15 @@ def restore_net(path: Path, data: dict[str, Any]) -> Any:
     """The adversary network a loaded checkpoint (`load_checkpoint`) describes, with its
     weights; a `CheckpointError` naming ``path`` when they do not fit."""
     from marl_ribppo.nets.mlp import MLPActorCritic, MLPConfig
-    from marl_ribppo.ppo.checkpoint import CheckpointError
+    from marl_ribppo.ppo.checkpoint import LOAD_ERRORS, misfit
 
     try:
         net = MLPActorCritic(
             int(data["obs_shape"][0]), int(data["n_actions"]), MLPConfig(**data["net"])
         )
         net.load_state_dict(data["model"])
-    except (RuntimeError, KeyError, ValueError, TypeError) as exc:
-        detail = " ".join(str(exc).split())
-        raise CheckpointError(f"{path}: weights do not match: {detail[:300]}") from None
+    except LOAD_ERRORS as exc:
+        raise misfit(path, "weights do not match", exc) from None
     return net
 
 

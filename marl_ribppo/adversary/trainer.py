@@ -34,8 +34,8 @@ from marl_ribppo.config import ConfigError
 from marl_ribppo.nets.mlp import MLPActorCritic, MLPConfig
 from marl_ribppo.ppo.checkpoint import (
     CHECKPOINT,
-    CheckpointError,
     load_checkpoint,
+    restore_training,
     save_checkpoint,
 )
 from marl_ribppo.ppo.core import ReturnNormalizer, bootstrap_truncations, compute_gae, ppo_loss
@@ -127,16 +127,7 @@ def train_adversary(
                     f"{run_dir}: the checkpoint reads observations of {checkpoint['obs_shape']}, "
                     f"the scenario gives [{obs_dim}]"
                 )
-            try:
-                agent.load_state_dict(checkpoint["model"])
-                optimizer.load_state_dict(checkpoint["optimizer"])
-                torch.set_rng_state(checkpoint["torch_rng"])
-            except (RuntimeError, KeyError, ValueError, TypeError) as exc:
-                detail = " ".join(str(exc).split())
-                raise CheckpointError(
-                    f"{run_dir / CHECKPOINT}: the checkpoint does not fit the adversary "
-                    f"network and optimiser: {detail[:300]}"
-                ) from None
+            restore_training(run_dir / CHECKPOINT, "adversary", agent, optimizer, checkpoint)
             global_step, episodes = int(checkpoint["global_step"]), int(checkpoint["episodes"])
             if normalizer is not None and checkpoint.get("reward_scale"):
                 normalizer.load_state_dict(checkpoint["reward_scale"])

@@ -34,6 +34,35 @@ class CheckpointError(RuntimeError):
     """A checkpoint is missing, corrupt or does not match the run; the message says which."""
 
 
+LOAD_ERRORS = (RuntimeError, KeyError, ValueError, TypeError)
+"""What building a network from a checkpoint's record and loading its state dicts raise when
+they do not fit."""
+
+
+def misfit(path: Path, what: str, exc: BaseException) -> CheckpointError:
+    """The `CheckpointError` for a checkpoint at ``path`` whose contents do not fit ``what``:
+    torch's message (several lines) on one line, cut at 300 characters."""
+    detail = " ".join(str(exc).split())
+    return CheckpointError(f"{path}: {what}: {detail[:300]}")
+
+
+def restore_training(
+    path: Path, what: str, agent: Any, optimizer: Any, data: dict[str, Any]
+) -> None:
+    """Load a resumed run's network, optimiser and torch RNG state from a loaded checkpoint;
+    a `CheckpointError` naming ``path`` when they do not fit the ``what`` network."""
+    import torch
+
+    try:
+        agent.load_state_dict(data["model"])
+        optimizer.load_state_dict(data["optimizer"])
+        torch.set_rng_state(data["torch_rng"])
+    except LOAD_ERRORS as exc:
+        raise misfit(
+            path, f"the checkpoint does not fit the {what} network and optimiser", exc
+        ) from None
+
+
 def save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
     """Write ``payload`` to ``path`` atomically (temporary file + rename)."""
     import torch

@@ -11,8 +11,10 @@ import torch
 from marl_ribppo.ppo.agent import build_agent
 from marl_ribppo.ppo.checkpoint import (
     CHECKPOINT,
+    LOAD_ERRORS,
     CheckpointError,
     load_checkpoint,
+    misfit,
     non_finite_tensors,
 )
 from marl_ribppo.ppo.config import TrainConfig, load_run_config
@@ -44,11 +46,8 @@ def restore_agent(path: Path, config: TrainConfig, data: dict[str, Any]) -> Any:
             data.get("net"),
         )
         agent.load_state_dict(data["model"])
-    except (RuntimeError, KeyError, ValueError, TypeError) as exc:
-        detail = " ".join(str(exc).split())  # torch's message spans several lines
-        raise CheckpointError(
-            f"{path}: weights do not match the {config.algo} network: {detail[:300]}"
-        ) from None
+    except LOAD_ERRORS as exc:
+        raise misfit(path, f"weights do not match the {config.algo} network", exc) from None
     return agent
 
 

@@ -38,6 +38,7 @@ from marl_ribppo.ppo.checkpoint import (
     CHECKPOINT,
     CheckpointError,
     load_checkpoint,
+    restore_training,
     save_checkpoint,
 )
 from marl_ribppo.ppo.config import TrainConfig
@@ -274,16 +275,7 @@ def _build_learner(
                 f"{checkpoint['obs_shape']} and {checkpoint['n_actions']} actions, the "
                 f"environment gives {list(obs_shape)} and {n_actions}"
             )
-        try:
-            agent.load_state_dict(checkpoint["model"])
-            optimizer.load_state_dict(checkpoint["optimizer"])
-            torch.set_rng_state(checkpoint["torch_rng"])
-        except (RuntimeError, KeyError, ValueError, TypeError) as exc:
-            detail = " ".join(str(exc).split())
-            raise CheckpointError(
-                f"{run_dir / CHECKPOINT}: the checkpoint does not fit the {config.algo} "
-                f"network and optimiser: {detail[:300]}"
-            ) from None
+        restore_training(run_dir / CHECKPOINT, config.algo, agent, optimizer, checkpoint)
     learner = Learner(config, run_dir, envs, agent, optimizer, obs_shape, n_actions)
     if config.norm_reward:
         learner.normalizer = ReturnNormalizer(config.num_envs, config.gamma)
