@@ -249,6 +249,14 @@ RULES = {
     "are responsible (so the ego is)",
     "no_mover": "a lateral contact with neither moving towards the other: both are "
     "responsible (so the ego is)",
+    "sudden_wreck": "a wreck (crashed with a third vehicle) came into the ego's path closer "
+    "ahead than the ego's RSS stopping distance, and the ego braked by brake_min on average "
+    "from response_time after that (or stopped): the ego is not responsible",
+    "avoidable_wreck": "a wreck (crashed with a third vehicle) came into the ego's path at or "
+    "beyond the ego's RSS stopping distance ahead: the ego is responsible",
+    "wreck_no_response": "a wreck (crashed with a third vehicle) came into the ego's path "
+    "closer ahead than the ego's stopping distance, but the ego did not brake by brake_min "
+    "on average after its response time: the ego is responsible",
 }
 
 
@@ -309,6 +317,41 @@ def rear_end_margin(
     if not 0 <= step < st.x.shape[0] or not 0 < front < st.x.shape[1]:
         raise ValueError(f"rear_end_margin: no step {step} or vehicle row {front} in the record")
     return _rear_end(st, step, front, record.policy_period, params or ResponsibilityParams())
+
+
+def _wreck(
+    st: Stacked, k: int, j: int, dt: float, rp: ResponsibilityParams
+) -> tuple[float, str] | None:
+    """Margin (> 0: the ego is not responsible) and rule of the ego's contact at ``k`` with a
+    vehicle ``j`` that had crashed with another one before, or None when the wreck rules do
+    not apply: ``j`` not crashed before ``k``, behind the ego when it crashed, or the ego
+    moving sideways towards it at the impact (the lateral rules decide that)."""
+    p = max(k - 1, 0)
+    if not st.crashed[p, j]:
+        return None
+    c = int(np.flatnonzero(st.crashed[: k + 1, j])[0])
+    if st.x[c, j] <= st.x[c, 0] or _lateral_move(st, k, 0, j, dt, rp)[0] is not None:
+        return None
+    hx, hy = st.extents()
+    # The wreck is an obstacle to the ego from the first step its body is in the ego's path
+    # (overlaps the ego's body across the road), which may be after it crashed (a wreck
+    # sliding over from the next lane).
+    in_path = np.abs(st.y[c : k + 1, j] - st.y[c : k + 1, 0]) < hy[c : k + 1, j] + hy[c : k + 1, 0]
+    a = c + int(np.argmax(in_path)) if in_path.any() else k
+    gap = float(st.x[a, j] - st.x[a, 0] - hx[a, j] - hx[a, 0])
+    stopping = rp.safe_distance(float(st.vx[a, 0]), 0.0)
+    if gap >= stopping:
+        return stopping - gap, "avoidable_wreck"
+    start = min(a + round(rp.response_time / dt), p)
+    span = (p - start) * dt
+    if span <= 0:
+        return stopping - gap, "sudden_wreck"
+    v_start = float(st.vx[start, 0])
+    braking = (v_start - float(st.vx[p, 0])) / span
+    required = min(rp.brake_min, max(v_start, 0.0) / span)  # or it came to a stop
+    if braking >= required - 1e-9:
+        return stopping - gap, "sudden_wreck"
+    return braking - required, "wreck_no_response"
 
 
 def _lateral_move(
@@ -387,6 +430,18 @@ def responsibility(record: Recorded, params: ResponsibilityParams | None = None)
     policy step, or neither moved, both are, hence the ego. Margin: the lateral distance the
     responsible vehicle moved during its move (negative for the ego).
 
+    Contact with a wreck (checked first): the partner had crashed with a third vehicle at
+    step ``c`` before the impact, ahead of the ego, and the ego is not moving sideways
+    towards it at the impact. It becomes the ego's obstacle at the first step ``a >= c`` at
+    which its body is in the ego's path (overlaps the ego's body across the road; the impact
+    step if never before). With ``s`` the ego's RSS stopping distance at ``a``
+    (``safe_distance(v_ego, 0)``: the wreck stops at once) and ``g`` the gap then:
+    ``g >= s``: the ego could have stopped, it is responsible (``avoidable_wreck``, margin
+    ``s - g <= 0``); ``g < s``: the ego is not responsible if it braked by ``brake_min`` on
+    average from ``response_time`` after ``a`` to the impact, or came to a stop
+    (``sudden_wreck``, margin ``s - g``); otherwise it is (``wreck_no_response``, margin
+    its braking deficit).
+
     The margin's sign convention is the ego's: > 0 means another vehicle is responsible.
     """
     rp = params or ResponsibilityParams()
@@ -396,7 +451,10 @@ def responsibility(record: Recorded, params: ResponsibilityParams | None = None)
     st = record.stacked
     dt = record.policy_period
     k, j = collision.step, collision.partner
-    if collision.kind == "rear_end":
+    wreck = _wreck(st, k, j, dt, rp)
+    if wreck is not None:
+        margin, rule = wreck
+    elif collision.kind == "rear_end":
         margin_front, rule = _rear_end(st, k, j, dt, rp)
         ego_is_front = st.x[max(k - 1, 0), 0] >= st.x[max(k - 1, 0), j]
         margin = -margin_front if ego_is_front else margin_front

@@ -192,6 +192,83 @@ def test_lateral_contacts_blame_the_later_mover(make_trace, ego, hdv, rule, ego_
     ) == ego_fault
 
 
+def wreck_trace(gap, ego_braking, v_ego=20.0, crash=2):
+    """Rows 1 and 2 drive at ``v_ego`` beside each other ahead of the ego and crash into each
+    other at step ``crash``, row 1 (in the ego's lane) stopping dead ``gap`` ahead of the
+    ego's bumper; the ego brakes at ``ego_braking`` from one step after the crash. Arrays
+    up to the ego's contact."""
+    t = np.arange(80) * DT
+    since = np.maximum(t - (crash + 1) * DT, 0.0)
+    v0 = np.maximum(v_ego - ego_braking * since, 0.0)
+    x0 = np.concatenate([[0.0], np.cumsum(0.5 * (v0[1:] + v0[:-1]) * DT)])
+    wreck = x0[crash] + gap + 5.0
+    x1 = np.where(t < crash * DT, wreck - v_ego * (crash * DT - t), wreck)
+    n = int(np.argmax(x1 - x0 - 5.0 <= 0.0))
+    assert n > crash
+    x = np.stack([x0, x1, x1], axis=1)[: n + 1]
+    v_wreck = np.where(t < crash * DT, v_ego, 0.0)
+    vx = np.stack([v0, v_wreck, v_wreck], axis=1)[: n + 1]
+    y = np.tile([4.0, 4.0, 0.2], (n + 1, 1))
+    y[:crash, 2] = 0.0
+    vy = np.zeros(x.shape)
+    crashed = np.zeros(x.shape, bool)
+    crashed[crash:, 1:] = True
+    crashed[n:, 0] = True
+    return x, y, vx, vy, crashed
+
+
+def test_a_wreck_too_close_to_stop_for_is_not_the_egos_fault_if_it_brakes(make_trace):
+    stopping = ResponsibilityParams().safe_distance(20.0, 0.0)  # 54.35 m at 20 m/s
+    assert stopping == pytest.approx(20.0 * 0.5 + 0.5 * 2.0 * 0.25 + 21.0**2 / 10.0)
+    x, y, vx, vy, crashed = wreck_trace(40.0, ego_braking=6.0)
+    verdict = responsibility(make_trace(x, y, vx, vy=vy, crashed=crashed))
+    assert verdict.collision is not None and verdict.collision.partner == 1
+    assert verdict.rule == "sudden_wreck" and not verdict.ego_at_fault
+    assert verdict.margin == pytest.approx(stopping - 40.0)
+
+
+def test_a_wreck_the_ego_does_not_brake_for_is_its_fault(make_trace):
+    x, y, vx, vy, crashed = wreck_trace(40.0, ego_braking=2.0)
+    verdict = responsibility(make_trace(x, y, vx, vy=vy, crashed=crashed))
+    assert verdict.rule == "wreck_no_response" and verdict.ego_at_fault
+    # braking deficit: the ego slowed at 2 m/s^2 on average after its response time
+    assert verdict.margin == pytest.approx(2.0 - 5.0, abs=1e-9)
+
+
+def test_a_wreck_beyond_the_stopping_distance_is_the_egos_fault(make_trace):
+    stopping = ResponsibilityParams().safe_distance(20.0, 0.0)
+    x, y, vx, vy, crashed = wreck_trace(stopping + 2.0, ego_braking=0.0)
+    verdict = responsibility(make_trace(x, y, vx, vy=vy, crashed=crashed))
+    assert verdict.rule == "avoidable_wreck" and verdict.ego_at_fault
+    assert verdict.margin == pytest.approx(-2.0)
+    assert robustness(make_trace(x, y, vx, vy=vy, crashed=crashed), "not_at_fault") < 0
+
+
+def test_a_wreck_counts_from_when_it_slides_into_the_egos_path(make_trace):
+    # The wreck crashes in the next lane (y = 0) and only slides into the ego's path at the
+    # impact: nothing the ego could brake for, whatever it did.
+    x, y, vx, vy, crashed = wreck_trace(40.0, ego_braking=0.0)
+    y[:, 1] = 0.0
+    y[-1, 1] = 2.5
+    verdict = responsibility(make_trace(x, y, vx, vy=vy, crashed=crashed))
+    assert verdict.rule == "sudden_wreck" and not verdict.ego_at_fault
+    # In the ego's path from three steps before the impact, and the ego does not brake.
+    y[-4:, 1] = 2.5
+    verdict = responsibility(make_trace(x, y, vx, vy=vy, crashed=crashed))
+    assert verdict.rule == "wreck_no_response" and verdict.ego_at_fault
+
+
+def test_the_lateral_rules_decide_an_ego_that_swerves_into_a_wreck(make_trace):
+    x, y, vx, vy, crashed = wreck_trace(40.0, ego_braking=6.0)
+    # the wreck sits 2 m to the ego's left, the ego moves 0.5 m/s towards it at the end
+    y[:, 1] = 2.0
+    y[-4:, 0] = 4.0 - 0.25 * np.arange(4)
+    vy[-4:, 0] = -0.5
+    verdict = responsibility(make_trace(x, y, vx, vy=vy, crashed=crashed))
+    assert verdict.rule not in ("sudden_wreck", "avoidable_wreck", "wreck_no_response")
+    assert verdict.ego_at_fault
+
+
 def test_unknown_spec_names_the_nearest():
     with pytest.raises(ConfigError, match="did you mean 'min_gap'"):
         get_spec("min-gap")
