@@ -29,8 +29,11 @@ Shrinking
 
 Workers
     ``workers = 1`` evaluates in-process; more use a ``ProcessPoolExecutor`` (forked on
-    Linux, all workers started before any sampler thread), or Ray with
-    ``backend = "ray"`` (a clear error when Ray is not installed).
+    Linux, all workers started before any sampler thread), or Ray tasks with
+    ``backend = "ray"``: on a local instance of ``workers`` CPUs, or on the cluster at
+    ``address``; the tasks carry the scenario and the trained runs by value
+    (`verification.remote`), so nodes need not share the disk. A clear error when Ray is
+    not installed or the cluster cannot be reached.
 """
 
 from __future__ import annotations
@@ -76,7 +79,7 @@ FloatArray = NDArray[np.float64]
 CAMPAIGN_FILE = "campaign.json"
 EVALUATIONS_FILE = "evaluations.jsonl"
 COUNTEREXAMPLES_DIR = "counterexamples"
-RUNTIME_FIELDS = ("out", "workers", "backend", "progress_every")
+RUNTIME_FIELDS = ("out", "workers", "backend", "address", "progress_every")
 """Fields that may change when a campaign is resumed."""
 
 
@@ -99,6 +102,7 @@ class CampaignConfig:
     ego: str = param("greedy", doc="'greedy' or a trained run directory")
     workers: int = param(1, lo=1, hi=512, doc="worker processes")
     backend: str = param("process", choices=("process", "ray"), doc="how workers run")
+    address: str | None = param(None, doc="a Ray cluster's address (backend ray; None: local)")
     max_counterexamples: int = param(10, lo=0, hi=100_000, doc="counterexamples written")
     shrink_steps: int = param(8, lo=0, hi=60, doc="bisection steps per shrink")
     progress_every: int = param(10, lo=1, doc="evaluations per progress line")
@@ -120,6 +124,8 @@ class CampaignConfig:
 
     def validate(self) -> None:
         """Check names and combinations, with the nearest valid name in each error."""
+        if self.address is not None and self.backend != "ray":
+            raise ConfigError("--address: only with --backend ray")
         family = get_family(self.family, self.adversary)
         cls = sampler_class(self.sampler)
         get_spec(self.spec)
@@ -172,24 +178,38 @@ def _warm_up(_: int) -> int:
     return 0
 
 
-class _Pool:
-    """Evaluate requests in-process, in worker processes, or on Ray."""
+def _check_reachable(address: str) -> None:
+    """A `ConfigError` when nothing listens at a ``host:port`` address (``ray.init`` would
+    retry for minutes); other forms (``auto``, ``ray://``) are left to Ray."""
+    import socket
 
-    def __init__(self, workers: int, backend: str) -> None:
+    host, sep, port = address.rpartition(":")
+    if not sep or not port.isdigit() or "/" in address:
+        return
+    try:
+        socket.create_connection((host, int(port)), timeout=10).close()
+    except OSError as exc:
+        raise ConfigError(
+            f"backend ray: cannot start or reach {address}: {exc.strerror or exc} "
+            "(is `ray start --head` running there?)"
+        ) from None
+
+
+class _Pool:
+    """Evaluate requests in-process, in worker processes, or as Ray tasks (by value:
+    `verification.remote`), on a local Ray instance or on the cluster at ``address``."""
+
+    def __init__(self, workers: int, backend: str, address: str | None = None) -> None:
         self.workers = workers
         self.backend = backend
         self.executor: ProcessPoolExecutor | None = None
         self._ray: Any = None
+        self._started_ray = False
+        self._packed: dict[tuple[str, ...], Any] = {}
         if backend == "ray":
-            try:
-                import ray
-            except ImportError:
-                raise ConfigError(
-                    "backend ray: Ray is not installed (pip install ray); use --backend process"
-                ) from None
-            ray.init(num_cpus=workers, ignore_reinit_error=True, include_dashboard=False)
-            self._ray = ray
-            self._remote = ray.remote(run_request)
+            self._start_ray(address)
+        elif address is not None:
+            raise ConfigError("--address: only with --backend ray")
         elif workers > 1:
             import multiprocessing
 
@@ -201,15 +221,46 @@ class _Pool:
             )
             list(self.executor.map(_warm_up, range(workers)))
 
+    def _start_ray(self, address: str | None) -> None:
+        try:
+            import ray
+        except ImportError:
+            raise ConfigError(
+                "backend ray: Ray is not installed (pip install 'marl-ribppo[ray]'); "
+                "use --backend process"
+            ) from None
+        from verification.remote import run_packed
+
+        if not ray.is_initialized():
+            if address is not None:
+                _check_reachable(address)
+            options: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False}
+            try:
+                if address is None:  # a new local instance, never a cluster found here
+                    ray.init(address="local", num_cpus=self.workers, **options)
+                else:
+                    ray.init(address=address, **options)
+            except (ConnectionError, RuntimeError, ValueError) as exc:
+                where = address or "a local Ray instance"
+                first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+                raise ConfigError(f"backend ray: cannot start or reach {where}: {first}") from None
+            self._started_ray = True
+        self._ray = ray
+        self._remote = ray.remote(num_cpus=1)(run_packed)
+
+    def _runs_ref(self, request: EvaluationRequest) -> Any:
+        """The object-store reference of the runs ``request`` names, packed once."""
+        from verification.remote import pack_run, run_paths
+
+        key = tuple(run_paths(request))
+        if key not in self._packed:
+            self._packed[key] = self._ray.put({path: pack_run(path) for path in key})
+        return self._packed[key]
+
     def run(self, requests: Sequence[EvaluationRequest]) -> Iterator[tuple[int, Evaluation]]:
         """(position, evaluation) for every request, in completion order."""
         if self._ray is not None:
-            ray = self._ray
-            refs = {self._remote.remote(r): i for i, r in enumerate(requests)}
-            pending = list(refs)
-            while pending:
-                done, pending = ray.wait(pending, num_returns=1)
-                yield refs[done[0]], ray.get(done[0])
+            yield from self._run_ray(requests)
             return
         if self.executor is None:
             for i, r in enumerate(requests):
@@ -224,10 +275,26 @@ class _Pool:
             for f in sorted(done_f, key=lambda fut: futures[fut]):
                 yield futures[f], f.result()
 
+    def _run_ray(self, requests: Sequence[EvaluationRequest]) -> Iterator[tuple[int, Evaluation]]:
+        """At most ``workers`` tasks in flight (on a cluster too: ``--workers`` is the
+        campaign's parallelism, whatever the cluster holds)."""
+        ray = self._ray
+        queue = list(enumerate(requests))[::-1]
+        refs: dict[Any, int] = {}
+        while queue or refs:
+            while queue and len(refs) < self.workers:
+                i, r = queue.pop()
+                refs[self._remote.remote(r, self._runs_ref(r))] = i
+            done, _ = ray.wait(list(refs), num_returns=1)
+            yield refs.pop(done[0]), ray.get(done[0])
+
     def close(self) -> None:
         if self.executor is not None:
             self.executor.shutdown(wait=True, cancel_futures=True)
             self.executor = None
+        if self._started_ray:
+            self._ray.shutdown()
+            self._started_ray = False
 
 
 # --------------------------------------------------------------------------- records
@@ -421,7 +488,7 @@ def _run_locked(camp: Campaign, t0: float, max_new: int | None) -> CampaignResul
     config = camp.config
     records = _open_record(camp)
     sampler = camp.make_sampler()
-    pool = _Pool(config.workers, config.backend)
+    pool = _Pool(config.workers, config.backend, config.address)
     shrunk: list[Path] = []
     report = None
     try:

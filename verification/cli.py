@@ -101,6 +101,12 @@ def add_falsify_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--ego", default="greedy", help="'greedy' (default) or a trained run directory")
     p.add_argument("--backend", default="process", help="process (default) or ray")
     p.add_argument(
+        "--address",
+        default=None,
+        help="with --backend ray: the cluster to run on (ray start --head prints it; "
+        "default: a local Ray instance of --workers CPUs)",
+    )
+    p.add_argument(
         "--max-counterexamples",
         type=int,
         default=10,
@@ -319,6 +325,7 @@ def config_from_args(args: argparse.Namespace) -> Any:
         ego=args.ego,
         workers=args.workers,
         backend=args.backend,
+        address=args.address,
         max_counterexamples=args.max_counterexamples,
         sampler_params=parse_assignments(args.sampler_param, "--sampler-param"),
     )
@@ -449,6 +456,7 @@ def bench_falsify(
             outcome = run_campaign(config, log=None)
             throughput[str(workers)] = outcome.new_evaluations / (time.perf_counter() - start)
         table["evaluations_per_second"] = throughput
+        table["ray_evaluations_per_second"] = _ray_throughput(config, tmp)
         from verification.families import get_family
 
         rows = {}
@@ -486,6 +494,35 @@ def bench_falsify(
     return table
 
 
+def _ray_throughput(config: Any, tmp: Path) -> dict[str, float] | None:
+    """Evaluations per second of ``config``'s campaign as Ray tasks on 1 and 2 workers, on
+    a local instance of 2 CPUs started (and its workers warmed up) before the clock runs;
+    None without Ray."""
+    import dataclasses
+
+    from verification.campaign import run_campaign
+
+    try:
+        import ray
+    except ImportError:
+        return None
+    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        warm = dataclasses.replace(config, budget=4, workers=2, backend="ray", out=str(tmp / "rw"))
+        run_campaign(warm, log=None)
+        rates = {}
+        for workers in (1, 2):
+            timed = dataclasses.replace(
+                config, workers=workers, backend="ray", out=str(tmp / f"ray_{workers}")
+            )
+            start = time.perf_counter()
+            outcome = run_campaign(timed, log=None)
+            rates[str(workers)] = outcome.new_evaluations / (time.perf_counter() - start)
+        return rates
+    finally:
+        ray.shutdown()
+
+
 def first_counterexample(config: Any) -> int:
     """Evaluations up to and including the first failing one (budget + 1 when none)."""
     from verification.campaign import Campaign, _Pool
@@ -512,6 +549,15 @@ def first_counterexample(config: Any) -> int:
     return config.budget + 1
 
 
+def _ray_line(ray: dict[str, float] | None) -> str:
+    if not ray:
+        return "evaluations per second on Ray: Ray not installed (pip install 'marl-ribppo[ray]')"
+    return (
+        f"evaluations per second on Ray (local, 2 CPUs, warmed up): 1 worker {ray['1']:.2f}, "
+        f"2 workers {ray['2']:.2f} (x{ray['2'] / ray['1']:.2f})"
+    )
+
+
 def format_falsify_table(table: dict[str, Any]) -> str:
     """The benchmark as text: throughput, then evaluations to the first counterexample."""
     eps = table["evaluations_per_second"]
@@ -520,6 +566,7 @@ def format_falsify_table(table: dict[str, Any]) -> str:
         f"{table['shield']}, budget {table['budget']}, seeds {table['seeds']}",
         f"evaluations per second: 1 worker {eps['1']:.2f}, 2 workers {eps['2']:.2f} "
         f"(x{eps['2'] / eps['1']:.2f})",
+        _ray_line(table.get("ray_evaluations_per_second")),
         f"{'sampler':<12} {'to first counterexample (per seed)':<38} {'mean':>8} {'vs random':>10}",
     ]
     rows = table["samplers"]

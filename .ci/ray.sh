@@ -1,0 +1,15 @@
+#!/usr/bin/env bash
+# CI job: the Ray backend, in a virtual environment of its own with the [ray] extra: local
+# Ray instances and a `ray start --head` cluster on 127.0.0.1 (tests/ray).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+VENV="${CI_RAY_VENV:-$(mktemp -d)/venv}"
+python3 -m venv "$VENV"
+# shellcheck disable=SC1091
+. "$VENV/bin/activate"
+export PIP_DISABLE_PIP_VERSION_CHECK=1 RAY_USAGE_STATS_ENABLED=0
+python -m pip install --quiet torch==2.13.0
+python -m pip install --quiet -e ".[ray]" "pytest>=8"
+python -m pip list 2>/dev/null | grep -iE "^ray "
+python -m pytest -p no:cacheprovider tests/ray tests/verification/test_verif_remote.py
