@@ -1,7 +1,8 @@
 """Every script under docs/examples runs with a tiny budget and reports what it learned on.
 
-The RLlib and AgileRL examples need virtual environments of their own (their pins clash
-with this package's); `.ci/` runs them there."""
+The RLlib and AgileRL examples need virtual environments of their own (RLlib pins
+gymnasium, AgileRL pettingzoo); they are skipped without their library, and `.ci/ray.sh`
+and `.ci/agilerl.sh` run them there."""
 
 from __future__ import annotations
 
@@ -50,3 +51,21 @@ def test_torchrl_mappo_trains_the_hdv_group(monkeypatch, capsys):
     assert result["frames"] == 64
     lines = capsys.readouterr().out.strip().splitlines()
     assert [line.split()[1] for line in lines] == ["32", "64"]
+
+
+def test_rllib_trains_an_ego_policy_and_a_shared_hdv_policy(monkeypatch, capsys):
+    pytest.importorskip("ray.rllib")  # its own virtual environment: .ci/ray.sh
+    result = run_example("rllib_ppo.py", ["--iterations", "1", "--batch", "200"], monkeypatch)
+    assert result["iterations"] == 1
+    line = capsys.readouterr().out.strip().splitlines()[-1]
+    assert line.startswith("iteration 1 agent steps ")
+    assert int(line.split()[4]) >= 200 and "ego return" in line and "hdv return" in line
+
+
+def test_agilerl_ippo_runs_with_black_death(monkeypatch, capsys):
+    pytest.importorskip("agilerl")  # its own virtual environment: .ci/agilerl.sh
+    argv = ["--total-steps", "32", "--learn-step", "16"]
+    result = run_example("agilerl_ippo.py", argv, monkeypatch)
+    assert result["steps"] == 32
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert [line.split()[1] for line in lines] == ["16", "32"]
