@@ -225,6 +225,8 @@ def add_robust_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=None, help="seed (default: 0)")
     p.add_argument("--init", default=None, help="a trained run round 1 starts from")
     p.add_argument("--workers", type=int, default=None, help="campaign workers (default: 2)")
+    p.add_argument("--backend", default=None, help="the campaigns' backend: process or ray")
+    p.add_argument("--address", default=None, help="with --backend ray: the Ray cluster")
     p.add_argument("--config", type=Path, default=None, help="TOML of RobustConfig values")
     p.add_argument("--out", type=Path, required=True, help="robust-training directory")
     p.set_defaults(func=cmd_robust)
@@ -252,6 +254,8 @@ def cmd_robust(args: argparse.Namespace) -> int:
         "seed",
         "init",
         "workers",
+        "backend",
+        "address",
     ):
         value = getattr(args, key)
         if value is not None:

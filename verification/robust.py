@@ -70,6 +70,8 @@ class RobustConfig:
     campaign_sampler: str = param("cem", doc="the round's sampler")
     campaign_budget: int = param(100, lo=1, doc="the round's campaign budget")
     workers: int = param(2, lo=1, hi=64, doc="campaign worker processes")
+    backend: str = param("process", choices=("process", "ray"), doc="how campaigns run")
+    address: str | None = param(None, doc="a Ray cluster for the campaigns (backend ray)")
     eval_episodes: int = param(20, lo=1, doc="episodes of each round's evaluation")
     train: dict[str, Any] = param(default_factory=dict, doc="TrainConfig fields of the ego")
     adversary_train: dict[str, Any] = param(
@@ -78,6 +80,8 @@ class RobustConfig:
 
     def __post_init__(self) -> None:
         check_bounds(self, "robust")
+        if self.address is not None and self.backend != "ray":
+            raise ConfigError("robust.address: only with backend ray (--backend ray)")
         from marl_ribppo.ppo.config import PPO_ALGOS
 
         if self.algo not in PPO_ALGOS:
@@ -126,7 +130,8 @@ class RobustConfig:
 
     def identity(self) -> dict[str, Any]:
         data: dict[str, Any] = to_mapping(self)
-        data.pop("workers", None)  # may change between runs
+        for key in ("workers", "backend", "address"):  # may change between runs
+            data.pop(key, None)
         return json.loads(json.dumps(data))
 
 
@@ -394,6 +399,8 @@ def _round(config: RobustConfig, out: Path, k: int) -> None:
         out=str(folder / "campaign"),
         ego=str(ego_dir),
         workers=config.workers,
+        backend=config.backend,
+        address=config.address,
     )
     run_campaign(campaign, log=None)
     report = {
