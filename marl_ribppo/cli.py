@@ -293,6 +293,10 @@ def _add_experiment(sub: argparse._SubParsersAction) -> None:
     p.add_argument("spec", help="study spec: a TOML file or a shipped name (paper)")
     p.add_argument("--out", type=Path, required=True, help="study directory")
     p.add_argument("--workers", type=int, default=1, help="runs at a time (default: 1)")
+    p.add_argument(
+        "--backend", default="process", help="process (default) or ray: how runs are spread"
+    )
+    p.add_argument("--address", default=None, help="with --backend ray: the Ray cluster")
     p.set_defaults(func=cmd_experiment)
 
 
@@ -302,7 +306,9 @@ def cmd_experiment(args: argparse.Namespace) -> int:
 
     _positive("--workers", args.workers)
     spec = load_spec(args.spec)
-    result = run_study(spec, args.out, workers=args.workers)
+    result = run_study(
+        spec, args.out, workers=args.workers, backend=args.backend, address=args.address
+    )
     print(
         f"experiment {spec.name}: {result.done}/{result.runs} runs done, "
         f"{len(result.failed)} failed, results in {result.results}"

@@ -195,3 +195,12 @@ def test_specs_round_trip() -> None:
     spec = load_spec("paper")
     again = spec_from_mapping(spec.to_dict())
     assert again.identity() == spec.identity()
+
+
+def test_an_address_without_the_ray_backend_is_refused(tmp_path: Path, capsys) -> None:
+    argv = ["experiment", str(write_spec(tmp_path)), "--out", str(tmp_path / "x")]
+    assert main([*argv, "--address", "127.0.0.1:1"]) == 2
+    assert "--address: only with --backend ray" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
+    assert main([*argv, "--backend", "rayy"]) == 2
+    assert "--backend: 'rayy' is not one of process, ray" in capsys.readouterr().err

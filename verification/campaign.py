@@ -178,23 +178,6 @@ def _warm_up(_: int) -> int:
     return 0
 
 
-def _check_reachable(address: str) -> None:
-    """A `ConfigError` when nothing listens at a ``host:port`` address (``ray.init`` would
-    retry for minutes); other forms (``auto``, ``ray://``) are left to Ray."""
-    import socket
-
-    host, sep, port = address.rpartition(":")
-    if not sep or not port.isdigit() or "/" in address:
-        return
-    try:
-        socket.create_connection((host, int(port)), timeout=10).close()
-    except OSError as exc:
-        raise ConfigError(
-            f"backend ray: cannot start or reach {address}: {exc.strerror or exc} "
-            "(is `ray start --head` running there?)"
-        ) from None
-
-
 class _Pool:
     """Evaluate requests in-process, in worker processes, or as Ray tasks (by value:
     `verification.remote`), on a local Ray instance or on the cluster at ``address``."""
@@ -222,31 +205,11 @@ class _Pool:
             list(self.executor.map(_warm_up, range(workers)))
 
     def _start_ray(self, address: str | None) -> None:
-        try:
-            import ray
-        except ImportError:
-            raise ConfigError(
-                "backend ray: Ray is not installed (pip install 'marl-ribppo[ray]'); "
-                "use --backend process"
-            ) from None
+        from marl_ribppo.remote import connect_ray
         from verification.remote import run_packed
 
-        if not ray.is_initialized():
-            if address is not None:
-                _check_reachable(address)
-            options: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False}
-            try:
-                if address is None:  # a new local instance, never a cluster found here
-                    ray.init(address="local", num_cpus=self.workers, **options)
-                else:
-                    ray.init(address=address, **options)
-            except (ConnectionError, RuntimeError, ValueError) as exc:
-                where = address or "a local Ray instance"
-                first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-                raise ConfigError(f"backend ray: cannot start or reach {where}: {first}") from None
-            self._started_ray = True
-        self._ray = ray
-        self._remote = ray.remote(num_cpus=1)(run_packed)
+        self._ray, self._started_ray = connect_ray(self.workers, address)
+        self._remote = self._ray.remote(num_cpus=1)(run_packed)
 
     def _runs_ref(self, request: EvaluationRequest) -> Any:
         """The object-store reference of the runs ``request`` names, packed once."""

@@ -16,6 +16,14 @@ study's count and the time left at the pace so far.
 
 ``--workers W`` runs W runs at a time in worker processes (each with its own
 ``num_envs`` environment processes); the default, 1, runs them in this process.
+
+``--backend ray`` runs each run as a Ray task instead, W at a time, on a local instance or
+on the cluster at ``--address``. A task carries its inputs by value: the spec, the run's
+scenario file when the spec overrides the scenario, and the run directory so far (its
+checkpoint, to resume from); it trains and evaluates in a scratch directory of its node
+and returns the run directory, which the driver writes into ``DIR/runs/...`` file by file
+(`marl_ribppo.remote`). ``DIR`` is the same as with processes. A run interrupted on a node
+starts again from what the driver last held (for a new run, from scratch).
 """
 
 from __future__ import annotations
@@ -99,6 +107,8 @@ def run_study(
     workers: int = 1,
     log: TextIO | None = None,
     max_runs: int | None = None,
+    backend: str = "process",
+    address: str | None = None,
 ) -> StudyResult:
     """Run (or resume) every run of ``spec`` into ``out``, then aggregate (module doc).
 
@@ -109,6 +119,10 @@ def run_study(
 
     if workers < 1:
         raise ConfigError(f"--workers must be >= 1, got {workers}")
+    if backend not in ("process", "ray"):
+        raise ConfigError(f"--backend: {backend!r} is not one of process, ray")
+    if address is not None and backend != "ray":
+        raise ConfigError("--address: only with --backend ray")
     stream = log if log is not None else sys.stderr
     t0 = time.perf_counter()
     check_output_dir(out, "--out")
@@ -124,7 +138,9 @@ def run_study(
         if max_runs is not None:
             todo = todo[:max_runs]
         progress = _Progress(len(runs), len(runs) - len(todo), stream)
-        if workers == 1:
+        if backend == "ray":
+            _run_ray(spec, out, todo, names, workers, progress, address)
+        elif workers == 1:
             for run in todo:
                 progress.start(run)
                 progress.end(run, execute_run(spec.to_dict(), str(out), run, names[run.scenario]))
@@ -163,6 +179,93 @@ def _run_pool(
             finished, _ = wait(pending, return_when=FIRST_COMPLETED)
             for future in finished:
                 progress.end(pending.pop(future), future.result())
+
+
+def _run_ray(
+    spec: StudySpec,
+    out: Path,
+    todo: Sequence[Run],
+    names: dict[str, str],
+    workers: int,
+    progress: _Progress,
+    address: str | None,
+) -> None:
+    from marl_ribppo.remote import connect_ray, pack_run, write_into
+
+    ray, started = connect_ray(workers, address)
+    try:
+        task = ray.remote(num_cpus=1)(execute_run_remote)
+        queue = list(todo)[::-1]
+        pending: dict[Any, Run] = {}
+        while queue or pending:
+            while queue and len(pending) < workers:
+                run = queue.pop()
+                run_dir = out / run.relative_dir
+                scenario = names[run.scenario]
+                text = (
+                    Path(scenario).read_text(encoding="utf-8") if scenario != run.scenario else None
+                )
+                packed = pack_run(run_dir) if run_dir.is_dir() else None
+                progress.start(run)
+                pending[task.remote(spec.to_dict(), run, scenario, text, packed)] = run
+            done, _ = ray.wait(list(pending), num_returns=1)
+            run = pending.pop(done[0])
+            error, result = ray.get(done[0])
+            if result is not None:
+                write_into(result, out / run.relative_dir)
+            progress.end(run, error)
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def execute_run_remote(
+    spec_data: dict[str, Any],
+    run: Run,
+    scenario: str,
+    scenario_text: str | None,
+    packed: Any,
+) -> tuple[str | None, Any]:
+    """A Ray task: `execute_run` in a scratch directory of this node, from the run directory
+    ``packed`` (None for a new run) and, when the run reads a scenario file, its text; the
+    error (None on success) and the run directory, packed. The driver's path of the scenario
+    file stands in the returned files, the node's in the files the run reads here."""
+    import shutil
+    import tempfile
+
+    from marl_ribppo.remote import pack_run, write_into
+
+    scratch = Path(tempfile.mkdtemp(prefix="marl_ribppo_study_"))
+    try:
+        run_dir = scratch / run.relative_dir
+        local = scenario
+        if scenario_text is not None:
+            path = scratch / "scenarios" / Path(scenario).name
+            path.parent.mkdir(parents=True)
+            path.write_text(scenario_text, encoding="utf-8")
+            local = str(path)
+        if packed is not None:
+            write_into(packed, run_dir)
+            _replace_path(run_dir, scenario, local)
+        error = execute_run(spec_data, str(scratch), run, local)
+        if not run_dir.is_dir():
+            return error, None
+        _replace_path(run_dir, local, scenario)
+        return error, pack_run(run_dir)
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+
+
+def _replace_path(run_dir: Path, old: str, new: str) -> None:
+    """``old`` by ``new`` in the run's TOML and JSON files (quoted as a string in both)."""
+    if old == new:
+        return
+    before, after = json.dumps(old), json.dumps(new)
+    for path in run_dir.rglob("*"):
+        if path.suffix in (".toml", ".json") and path.is_file():
+            text = path.read_text(encoding="utf-8")
+            if before in text:
+                path.write_text(text.replace(before, after), encoding="utf-8")
 
 
 class _Progress:
