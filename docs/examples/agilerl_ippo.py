@@ -25,7 +25,7 @@ from agilerl.vector.pz_async_vec_env import AsyncPettingZooVecEnv
 import marl_ribppo
 
 
-def make_env(scenario: str):  # noqa: ANN201 - a PettingZoo ParallelEnv
+def make_env(scenario: str):
     return ss.black_death_v3(
         marl_ribppo.parallel_env(scenario, hdv_policy="external", max_cycles=80)
     )

@@ -9,7 +9,7 @@ import pytest
 
 pytest.importorskip("ray")
 
-from marl_ribppo.cli import main  # noqa: E402
+from marl_ribppo.cli import main
 
 pytestmark = pytest.mark.ray
 

@@ -10,7 +10,7 @@ import pytest
 
 pytest.importorskip("ray")
 
-from marl_ribppo.cli import main  # noqa: E402
+from marl_ribppo.cli import main
 
 pytestmark = pytest.mark.ray
 
@@ -57,9 +57,10 @@ def test_a_study_on_ray_writes_what_processes_write(tmp_path: Path) -> None:
         assert str((remote / "scenarios" / "normal.toml").resolve()) in config  # the driver's
         assert "marl_ribppo_study_" not in config
         assert (remote / "runs" / run / "checkpoint.pt").is_file()
-    assert json.loads((remote / "results.json").read_text())["normal"].keys() == json.loads(
-        (local / "results.json").read_text()
-    )["normal"].keys()
+    assert (
+        json.loads((remote / "results.json").read_text())["normal"].keys()
+        == json.loads((local / "results.json").read_text())["normal"].keys()
+    )
     # A run lost (its directory removed) runs again on Ray; the finished one is kept.
     shutil.rmtree(remote / "runs" / RUNS[1])
     kept = (remote / "runs" / RUNS[0] / "eval.json").stat().st_mtime_ns
