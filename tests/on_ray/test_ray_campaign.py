@@ -2,7 +2,8 @@
 and resumption as the process backend, and trained runs shipped by value.
 
 Skipped where Ray is not installed; `.ci/ray.sh` runs them in a virtual environment with
-the ``[ray]`` extra."""
+the ``[ray]`` extra. (This folder is not called ``ray``: with ``tests/`` on ``sys.path`` a
+folder of that name would shadow a missing Ray as a namespace package.)"""
 
 import dataclasses
 import json
