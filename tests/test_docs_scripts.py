@@ -24,3 +24,12 @@ def test_fixed_policies_prints_one_line_per_policy(monkeypatch, capsys) -> None:
         taken = line.split("actions ")[1]
         assert taken.startswith(f"{{{a}: ") and taken.count(":") == 1
         assert "ego_at_fault" in line and "adversary_crashed" in line
+
+
+def test_always_faster_prints_its_collisions_and_speed(monkeypatch, capsys) -> None:
+    script = ROOT / "docs" / "study" / "always_faster.py"
+    module = runpy.run_path(str(script), run_name="script")
+    collisions, speed = module["main"](1)
+    line = capsys.readouterr().out.strip().splitlines()[-1]
+    assert line == f"always FASTER: {collisions} of 1 episodes collide, mean speed {speed:.3f}"
+    assert collisions in (0, 1) and 0.0 < speed <= 40.0
