@@ -8,6 +8,9 @@ machine and contents: the directory appears by an atomic rename), and `write_int
 one into a given directory, each file replaced atomically. Ray tasks of campaigns
 (`verification.remote`) and of studies (`marl_ribppo.study.runner`) use them.
 
+`in_flight(ray, items, submit, limit)` keeps at most ``limit`` tasks unfinished and
+yields each item with its result as it finishes (campaigns and studies share it).
+
 `connect_ray(workers, address)` starts a new local Ray instance of ``workers`` CPUs
 (``address`` None; never a cluster that happens to run on this machine) or connects to
 the cluster at ``address``, after checking that something listens there (``ray.init``
@@ -20,12 +23,15 @@ import hashlib
 import os
 import shutil
 import tempfile
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from marl_ribppo.config import ConfigError
 from marl_ribppo.rundir import LOCK_FILE
+
+T = TypeVar("T")
 
 MAX_RUN_BYTES = 256 * 1024 * 1024
 """Refuse to ship a run directory larger than this (a log folder left in it, say)."""
@@ -149,3 +155,23 @@ def connect_ray(workers: int, address: str | None = None) -> tuple[Any, bool]:
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise ConfigError(f"backend ray: cannot start or reach {where}: {first}") from None
     return ray, True
+
+
+def in_flight(
+    ray: Any, items: Iterable[T], submit: Callable[[T], Any], limit: int
+) -> Iterator[tuple[T, Any]]:
+    """``submit(item)`` (an object reference) for the items in order, at most ``limit``
+    unfinished at a time; ``(item, result)`` for each as it finishes."""
+    queue = iter(items)
+    pending: dict[Any, T] = {}
+    for item in queue:  # fill the window, then one new task per finished one
+        pending[submit(item)] = item
+        if len(pending) >= limit:
+            break
+    while pending:
+        done, _ = ray.wait(list(pending), num_returns=1)
+        item = pending.pop(done[0])
+        for following in queue:
+            pending[submit(following)] = following
+            break
+        yield item, ray.get(done[0])

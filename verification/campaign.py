@@ -191,8 +191,6 @@ class _Pool:
         self._packed: dict[tuple[str, ...], Any] = {}
         if backend == "ray":
             self._start_ray(address)
-        elif address is not None:
-            raise ConfigError("--address: only with --backend ray")
         elif workers > 1:
             import multiprocessing
 
@@ -213,11 +211,11 @@ class _Pool:
 
     def _runs_ref(self, request: EvaluationRequest) -> Any:
         """The object-store reference of the runs ``request`` names, packed once."""
-        from verification.remote import pack_run, run_paths
+        from verification.remote import pack_runs, run_paths
 
         key = tuple(run_paths(request))
         if key not in self._packed:
-            self._packed[key] = self._ray.put({path: pack_run(path) for path in key})
+            self._packed[key] = self._ray.put(pack_runs(request))
         return self._packed[key]
 
     def run(self, requests: Sequence[EvaluationRequest]) -> Iterator[tuple[int, Evaluation]]:
@@ -241,15 +239,13 @@ class _Pool:
     def _run_ray(self, requests: Sequence[EvaluationRequest]) -> Iterator[tuple[int, Evaluation]]:
         """At most ``workers`` tasks in flight (on a cluster too: ``--workers`` is the
         campaign's parallelism, whatever the cluster holds)."""
-        ray = self._ray
-        queue = list(enumerate(requests))[::-1]
-        refs: dict[Any, int] = {}
-        while queue or refs:
-            while queue and len(refs) < self.workers:
-                i, r = queue.pop()
-                refs[self._remote.remote(r, self._runs_ref(r))] = i
-            done, _ = ray.wait(list(refs), num_returns=1)
-            yield refs.pop(done[0]), ray.get(done[0])
+        from marl_ribppo.remote import in_flight
+
+        def submit(item: tuple[int, EvaluationRequest]) -> Any:
+            return self._remote.remote(item[1], self._runs_ref(item[1]))
+
+        for (i, _), evaluation in in_flight(self._ray, enumerate(requests), submit, self.workers):
+            yield i, evaluation
 
     def close(self) -> None:
         if self.executor is not None:

@@ -503,14 +503,14 @@ def _ray_throughput(config: Any, tmp: Path) -> dict[str, float] | None:
     a local instance of 2 CPUs started (and its workers warmed up) before the clock runs;
     None without Ray."""
     import dataclasses
+    import importlib.util
 
+    from marl_ribppo.remote import connect_ray
     from verification.campaign import run_campaign
 
-    try:
-        import ray
-    except ImportError:
+    if importlib.util.find_spec("ray") is None:
         return None
-    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
+    ray, started = connect_ray(2)
     try:
         warm = dataclasses.replace(config, budget=4, workers=2, backend="ray", out=str(tmp / "rw"))
         run_campaign(warm, log=None)
@@ -524,7 +524,8 @@ def _ray_throughput(config: Any, tmp: Path) -> dict[str, float] | None:
             rates[str(workers)] = outcome.new_evaluations / (time.perf_counter() - start)
         return rates
     finally:
-        ray.shutdown()
+        if started:
+            ray.shutdown()
 
 
 def first_counterexample(config: Any) -> int:

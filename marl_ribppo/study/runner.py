@@ -190,27 +190,21 @@ def _run_ray(
     progress: _Progress,
     address: str | None,
 ) -> None:
-    from marl_ribppo.remote import connect_ray, pack_run, write_into
+    from marl_ribppo.remote import connect_ray, in_flight, pack_run, write_into
 
     ray, started = connect_ray(workers, address)
     try:
         task = ray.remote(num_cpus=1)(execute_run_remote)
-        queue = list(todo)[::-1]
-        pending: dict[Any, Run] = {}
-        while queue or pending:
-            while queue and len(pending) < workers:
-                run = queue.pop()
-                run_dir = out / run.relative_dir
-                scenario = names[run.scenario]
-                text = (
-                    Path(scenario).read_text(encoding="utf-8") if scenario != run.scenario else None
-                )
-                packed = pack_run(run_dir) if run_dir.is_dir() else None
-                progress.start(run)
-                pending[task.remote(spec.to_dict(), run, scenario, text, packed)] = run
-            done, _ = ray.wait(list(pending), num_returns=1)
-            run = pending.pop(done[0])
-            error, result = ray.get(done[0])
+
+        def submit(run: Run) -> Any:
+            run_dir = out / run.relative_dir
+            scenario = names[run.scenario]
+            text = Path(scenario).read_text(encoding="utf-8") if scenario != run.scenario else None
+            packed = pack_run(run_dir) if run_dir.is_dir() else None
+            progress.start(run)
+            return task.remote(spec.to_dict(), run, scenario, text, packed)
+
+        for run, (error, result) in in_flight(ray, todo, submit, workers):
             if result is not None:
                 write_into(result, out / run.relative_dir)
             progress.end(run, error)
