@@ -34,6 +34,7 @@ PURE = (
     "marl_ribppo.hdv",
     "marl_ribppo.observations",
     "marl_ribppo.mpc",
+    "marl_ribppo.sim",
 )
 """Modules (and packages) that must import neither highway-env, torch nor the env."""
 INFERENCE = ("marl_ribppo.ppo.policy", "marl_ribppo.ppo.agent", "marl_ribppo.ppo.checkpoint")

@@ -1,0 +1,73 @@
+"""`NumpyBackend`: one scene of `marl_ribppo.sim.batch.BatchSim` behind the `Backend` interface.
+
+A drop-in for `marl_ribppo.env.highway.HighwayBackend` (same constructor, same methods, the
+same trajectories; see `marl_ribppo.sim`) that holds no highway-env objects.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
+from marl_ribppo.hdv import Command
+from marl_ribppo.sim.batch import BatchSim
+from marl_ribppo.state import TrafficState
+
+if TYPE_CHECKING:
+    from marl_ribppo.env.backend import Spawn
+
+
+class NumpyBackend:
+    """A straight multi-lane highway simulated in numpy (a `Backend`, B = 1 `BatchSim`).
+
+    Row 0 of `traffic_state` is the first spawned vehicle (the ego); rows keep the spawn
+    order for the whole episode.
+    """
+
+    def __init__(
+        self,
+        lane_count: int,
+        lane_width: float,
+        length: float,
+        speed_limit: float,
+        simulation_frequency: int,
+    ) -> None:
+        self.lane_count = lane_count
+        self.lane_width = lane_width
+        self.frame_dt = 1.0 / simulation_frequency
+        self.sim = BatchSim(lane_count, lane_width, length, speed_limit, simulation_frequency)
+
+    def reset(self, spawns: Sequence[Spawn], seed: int) -> TrafficState:
+        """Replace every vehicle with the given spawns; the first is the ego."""
+        self.sim.reset([spawns], [seed])
+        return self.traffic_state()
+
+    def apply(self, commands: Sequence[Command | None]) -> None:
+        """Give each vehicle (by row) its command for the coming policy step (None: keep)."""
+        self.sim.apply([commands])
+
+    def step_frames(self, frames: int) -> None:
+        """Advance the simulation by ``frames`` frames of ``frame_dt`` seconds."""
+        self.sim.step_frames(frames)
+
+    def speed(self, row: int) -> float:
+        """Speed [m/s] of the vehicle in ``row`` along its heading (the MPC's input)."""
+        return self.sim.speed(0, row)
+
+    def target_lane(self, row: int) -> int:
+        """The lane the vehicle's lane controller is heading for."""
+        return self.sim.target_lane(0, row)
+
+    @property
+    def frames(self) -> int:
+        """Frames simulated since reset."""
+        return self.sim.frames
+
+    @property
+    def time(self) -> float:
+        """Simulated time since reset [s] (frames times the frame period, no drift)."""
+        return self.sim.time
+
+    def traffic_state(self) -> TrafficState:
+        """The current state of every vehicle."""
+        return self.sim.traffic_state(0)
