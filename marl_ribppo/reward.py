@@ -6,12 +6,20 @@ Step reward of the ego, R_t = r_s + r_st + r_e + r_a, with weights in `RewardWei
                    (a collision penalty and a penalty on the hybrid risk at the ego)
 - stability  r_st = -lane_change * [a lane change started this step]
 - efficiency r_e  = efficiency * clip((v - v_low) / (v_high - v_low), 0, 1)
-                   with [v_low, v_high] = speed_range (default [20, 30] m/s, highway-env's
-                   reward_speed_range): higher speeds earn more, as in the paper's r_e
-                   (efficiency_shape = "speed", the default); with efficiency_shape =
+                   with [v_low, v_high] = speed_range (default [0, 30] m/s): every m/s
+                   earns more, as in the paper's r_e (efficiency_shape = "speed", the
+                   default); with efficiency_shape =
                    "desired", efficiency * max(0, 1 - |v - v_desired| / speed_tolerance)
                    instead (1 at the desired speed, 0 at speed_tolerance away)
 - constant   r_a  = constant
+
+The paper leaves the weights open. The defaults (collision 10, speed_range [0, 30] m/s) are
+chosen so that crashing never pays: with highway-env's reward_speed_range of [20, 30] m/s
+and a collision penalty of 3, following the `normal` flow's traffic at about 18 m/s earns
+only the constant term, and a policy that always asks for FASTER and collides in 70% of
+the episodes earns more than one that holds its speed and never collides (24.4 against
+8.9 per episode; docs/study.md, "Choosing the reward weights", and
+``docs/study/fixed_policies.py``).
 
 The balanced reward (`BalancedReward`) blends the current step reward with the mean of the
 episode's earlier step rewards,
@@ -45,7 +53,7 @@ from marl_ribppo.config import ConfigError, check_bounds, param
 class RewardWeights:
     """Weights of the step reward components (the scenario's ``[reward]`` table)."""
 
-    collision: float = param(3.0, lo=0.0)
+    collision: float = param(10.0, lo=0.0)
     """Penalty of a collision (r_s)."""
     risk: float = param(0.2, lo=0.0)
     """Penalty per unit of hybrid risk at the ego (r_s)."""
@@ -58,7 +66,7 @@ class RewardWeights:
     efficiency_shape: str = param("speed", choices=("speed", "desired"))
     """r_e rewards higher speeds over ``speed_range`` ("speed", the paper's), or closeness to
     the MPC's desired speed ("desired")."""
-    speed_range: tuple[float, float] = param((20.0, 30.0), lo=0.0, hi=60.0, unit="m/s")
+    speed_range: tuple[float, float] = param((0.0, 30.0), lo=0.0, hi=60.0, unit="m/s")
     """"speed" shape: r_e rises linearly from 0 at the low end to ``efficiency`` at the high
     end [m/s]."""
     speed_tolerance: float = param(10.0, lo=0.0, lo_open=True, unit="m/s")

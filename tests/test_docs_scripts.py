@@ -26,10 +26,26 @@ def test_fixed_policies_prints_one_line_per_policy(monkeypatch, capsys) -> None:
         assert "ego_at_fault" in line and "adversary_crashed" in line
 
 
-def test_always_faster_prints_its_collisions_and_speed(monkeypatch, capsys) -> None:
-    script = ROOT / "docs" / "study" / "always_faster.py"
+def test_fixed_policies_print_one_line_each_and_the_reward_override_counts(capsys) -> None:
+    script = ROOT / "docs" / "study" / "fixed_policies.py"
     module = runpy.run_path(str(script), run_name="script")
-    collisions, speed = module["main"](1)
-    line = capsys.readouterr().out.strip().splitlines()[-1]
-    assert line == f"always FASTER: {collisions} of 1 episodes collide, mean speed {speed:.3f}"
-    assert collisions in (0, 1) and 0.0 < speed <= 40.0
+    plain = module["main"](1)
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert [o.policy for o in plain] == ["faster", "idle", "slower"]
+    assert lines == [o.line() for o in plain]
+    for o in plain:
+        assert o.collisions in (0, 1) and 0.0 <= o.mean_speed <= 40.0
+    # SLOWER crawls: the slowest of the three, and it never collides on this episode
+    assert plain[2].mean_speed < plain[1].mean_speed and plain[2].collisions == 0
+    # a larger collision penalty lowers exactly the returns of the colliding policies
+    harsher = module["main"](1, {"collision": 100.0})
+    for a, b in zip(plain, harsher, strict=True):
+        assert (a.collisions, a.mean_speed) == (b.collisions, b.mean_speed)
+        if a.collisions:
+            assert b.ret < a.ret - 50.0
+        else:
+            assert b.ret == a.ret
+    assert module["parse_reward"](["speed_range=20,30", "collision=3"]) == {
+        "speed_range": [20.0, 30.0],
+        "collision": 3.0,
+    }

@@ -42,15 +42,29 @@ def test_components_hand_values():
 
 
 def test_the_default_efficiency_rewards_higher_speed_as_the_paper_does():
-    """r_e = clip((v - 20) / (30 - 20), 0, 1): the desired speed does not enter."""
+    """r_e = clip(v / 30, 0, 1): every m/s counts; the desired speed does not enter."""
     w = RewardWeights()
-    assert w.efficiency_shape == "speed" and w.speed_range == (20.0, 30.0)
+    assert w.efficiency_shape == "speed" and w.speed_range == (0.0, 30.0)
     values = [
         reward_components(v, 24.0, False, False, 0.0, w)["efficiency"]
-        for v in (15, 20, 22.5, 27, 30, 35)
+        for v in (0, 6, 15, 22.5, 27, 30, 35)
     ]
-    assert values == pytest.approx([0.0, 0.0, 0.25, 0.7, 1.0, 1.0])
-    assert reward_components(27.0, 0.0, False, False, 0.0, w)["efficiency"] == pytest.approx(0.7)
+    assert values == pytest.approx([0.0, 0.2, 0.5, 0.75, 0.9, 1.0, 1.0])
+    assert reward_components(27.0, 0.0, False, False, 0.0, w)["efficiency"] == pytest.approx(0.9)
+    # the highway-env-style range [20, 30] leaves every speed below 20 m/s unrewarded
+    hw = RewardWeights(speed_range=(20.0, 30.0))
+    assert reward_components(18.0, 24.0, False, False, 0.0, hw)["efficiency"] == 0.0
+    assert reward_components(22.5, 24.0, False, False, 0.0, hw)["efficiency"] == pytest.approx(0.25)
+
+
+def test_the_default_collision_penalty_outweighs_a_step_at_top_speed():
+    """A crash costs more than ten steps of the largest efficiency and constant reward."""
+    w = RewardWeights()
+    crash = reward_components(30.0, 24.0, True, False, 0.0, w)
+    best = reward_components(30.0, 24.0, False, False, 0.0, w)
+    assert w.collision == 10.0
+    assert crash["total"] == pytest.approx(best["total"] - 10.0)
+    assert -crash["safety"] > 9 * best["total"]
     with pytest.raises(ValueError, match="reward.speed_range"):
         RewardWeights(speed_range=(30.0, 20.0))
 
@@ -95,7 +109,7 @@ def test_env_reports_components_that_sum_to_the_reward():
         assert rewards["ego_0"] == pytest.approx(float(np.sum(info["rewards"])))
         assert info["reward_raw"] == rewards["ego_0"]
         efficiency = info["rewards"][REWARD_COMPONENTS.index("efficiency")]
-        expected = min(max((info["speed"] - 20.0) / 10.0, 0.0), 1.0)
+        expected = min(max(info["speed"] / 30.0, 0.0), 1.0)
         assert efficiency == pytest.approx(expected)
         if not env.agents:
             break
