@@ -11,7 +11,7 @@ import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import NoReturn
+from typing import Any, NoReturn
 
 
 class Parser(argparse.ArgumentParser):
@@ -19,6 +19,18 @@ class Parser(argparse.ArgumentParser):
 
     def error(self, message: str) -> NoReturn:
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def add_simulator_argument(parser: argparse.ArgumentParser, default: str | None = None) -> None:
+    """``--simulator {highway,numpy}``, applied as the scenario override ``simulator``
+    (None, the default: as the scenario says, or as ``default`` describes)."""
+    parser.add_argument(
+        "--simulator",
+        choices=("highway", "numpy"),
+        default=None,
+        help="what steps the road: highway (highway-env, the reference) or numpy "
+        f"(marl_ribppo.sim, the same trajectories) (default: {default or 'as the scenario says'})",
+    )
 
 
 def _add_simulate(sub: argparse._SubParsersAction) -> None:
@@ -60,6 +72,7 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
         help="the ego's safety shield (default: the scenario's); on also turns the MPC gap "
         "constraint on, off turns it off",
     )
+    add_simulator_argument(p)
     p.add_argument(
         "--gif", type=Path, default=None, help="write the first episode as an animated GIF"
     )
@@ -107,6 +120,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         max_cycles=args.max_cycles,
         shield=args.shield,
         record=args.gif is not None,
+        simulator=args.simulator,
     )
     print(format_simulate_table(result))
     for path in write_outputs(result, args.gif, args.json):
@@ -297,7 +311,27 @@ def _add_experiment(sub: argparse._SubParsersAction) -> None:
         "--backend", default="process", help="process (default) or ray: how runs are spread"
     )
     p.add_argument("--address", default=None, help="with --backend ray: the Ray cluster")
+    add_simulator_argument(
+        p, "as the spec's scenarios say; given, it joins the spec's [env_overrides]"
+    )
     p.set_defaults(func=cmd_experiment)
+
+
+def _with_simulator(spec: Any, simulator: str | None) -> Any:
+    """The study spec with ``simulator`` as a study-wide scenario override (a key of its
+    ``[env_overrides]``, so part of the study's identity), unless every scenario of the
+    spec runs on it already."""
+    import dataclasses
+
+    from marl_ribppo.config import deep_merge
+    from marl_ribppo.scenario import load_scenario, simulator_overrides
+
+    extra = simulator_overrides(simulator)
+    if not extra:
+        return spec
+    if all(load_scenario(s, **spec.env_overrides).simulator == simulator for s in spec.scenarios):
+        return spec
+    return dataclasses.replace(spec, env_overrides=deep_merge(spec.env_overrides, extra))
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
@@ -305,7 +339,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     from marl_ribppo.study.spec import load_spec
 
     _positive("--workers", args.workers)
-    spec = load_spec(args.spec)
+    spec = _with_simulator(load_spec(args.spec), args.simulator)
     result = run_study(
         spec, args.out, workers=args.workers, backend=args.backend, address=args.address
     )
@@ -336,7 +370,8 @@ def _add_adversary(sub: argparse._SubParsersAction) -> None:
         "--config", type=Path, default=None, help="TOML file of AdversaryConfig values (flags win)"
     )
     train.add_argument("--resume", type=Path, default=None, metavar="DIR", help="continue DIR")
-    add_arguments(train, AdversaryConfig, skip=("reward",))
+    add_arguments(train, AdversaryConfig, skip=("reward", "simulator"))
+    add_simulator_argument(train, "as the scenario says; with --resume, as the run was trained")
     train.set_defaults(func=cmd_adversary_train)
     evaluate = inner.add_parser("evaluate", help="evaluate a trained adversary")
     evaluate.add_argument("run", type=Path, help="adversary run directory")
@@ -494,7 +529,8 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         metavar="DIR",
         help="continue the run in DIR from its checkpoint",
     )
-    add_arguments(p)
+    add_arguments(p, skip=("simulator",))
+    add_simulator_argument(p, "as the scenario says; with --resume, as the run was trained")
     p.set_defaults(func=cmd_train)
 
 
@@ -554,6 +590,7 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
         default=None,
         help="the MPC's front-gap constraint alone (default: as --shield, or as trained)",
     )
+    add_simulator_argument(p, "as trained, which is the scenario's unless train got --simulator")
     p.add_argument("--json", type=Path, default=None, help="write the report as JSON")
     p.add_argument("--gif", type=Path, default=None, help="record the first episode as a GIF")
     p.set_defaults(func=cmd_evaluate)
@@ -569,7 +606,14 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from marl_ribppo.ppo.evaluate import evaluate, format_report, write_json
 
     report = evaluate(
-        args.run_dir, args.episodes, args.scenario, args.seed, args.shield, args.gif, args.front_gap
+        args.run_dir,
+        args.episodes,
+        args.scenario,
+        args.seed,
+        args.shield,
+        args.gif,
+        args.front_gap,
+        simulator=args.simulator,
     )
     print(format_report(report))
     if args.json is not None:

@@ -166,7 +166,9 @@ class RunEgo:
                 f"ego {self.name}: a continuous-action policy ({self.config.algo}) cannot run "
                 "with the shield, which checks meta-actions; use --shield off"
             )
-        return eval_overrides(self.config, shield, front_gap)
+        overrides = eval_overrides(self.config, shield, front_gap)
+        overrides.pop("simulator", None)  # the scene's setting, not the ego's stack
+        return overrides
 
     def reset(self) -> None:
         self.policy.reset()

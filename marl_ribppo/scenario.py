@@ -120,6 +120,9 @@ class HDVConfig:
 
 
 SHIELD_MODES = ("off", "replace", "mask")
+SIMULATORS = ("highway", "numpy")
+"""The simulators behind the env: highway-env's objects (`marl_ribppo.env.highway`, the
+reference) or the pure-numpy re-implementation of its models (`marl_ribppo.sim`)."""
 
 
 @dataclass(frozen=True)
@@ -143,6 +146,9 @@ class ScenarioConfig:
 
     name: str = "custom"
     description: str = ""
+    simulator: str = param("highway", choices=SIMULATORS)
+    """What steps the road: "highway" (highway-env's vehicles, the reference) or "numpy"
+    (`marl_ribppo.sim.NumpyBackend`, the same trajectories without highway-env objects)."""
     lane_count: int = param(3, lo=1, hi=8)
     lane_width: float = param(4.0, lo=2.5, hi=6.0, unit="m")
     road_length: float = param(5000.0, lo=100.0, hi=100000.0, unit="m")
@@ -315,6 +321,18 @@ def safety_overrides(shield: str, front_gap: bool) -> dict[str, Any]:
             f"shield: must be one of {', '.join(repr(m) for m in SHIELD_MODES)}, got {shield!r}"
         )
     return {"shield": {"mode": shield}, "ego": {"front_gap_constraint": bool(front_gap)}}
+
+
+def simulator_overrides(simulator: str | None) -> dict[str, Any]:
+    """The scenario override of a ``--simulator`` flag: none for None (as the scenario
+    says), else ``{"simulator": simulator}`` (one of `SIMULATORS`)."""
+    if simulator is None:
+        return {}
+    if simulator not in SIMULATORS:
+        raise ScenarioError(
+            f"simulator: must be one of {', '.join(repr(s) for s in SIMULATORS)}, got {simulator!r}"
+        )
+    return {"simulator": simulator}
 
 
 def _scenario_dirs() -> list[Path]:

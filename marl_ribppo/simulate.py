@@ -59,14 +59,16 @@ def simulate(
     max_cycles: int | None = None,
     shield: str | None = None,
     record: bool = False,
+    simulator: str | None = None,
 ) -> SimulateResult:
     """Run ``episodes`` scripted episodes; episode ``k`` is reset with ``seed + k``.
 
     ``shield`` (``off``, ``replace`` or ``mask``) sets the ego's shield, with the MPC's
-    front-gap constraint on unless it is ``off``; None keeps the scenario's.
+    front-gap constraint on unless it is ``off``; None keeps the scenario's. ``simulator``
+    (``highway`` or ``numpy``) overrides the scenario's simulator; None keeps it.
     """
     from marl_ribppo.env.parallel import HighwayParallelEnv
-    from marl_ribppo.scenario import safety_overrides
+    from marl_ribppo.scenario import safety_overrides, simulator_overrides
 
     if ego not in EGO_SCRIPTS:
         raise ConfigError(f"ego: must be one of {', '.join(EGO_SCRIPTS)}, got {ego!r}")
@@ -75,6 +77,7 @@ def simulate(
     overrides: dict[str, Any] = {}
     if shield is not None:
         overrides = safety_overrides(shield, front_gap=shield != "off")
+    overrides.update(simulator_overrides(simulator))
     env = HighwayParallelEnv(
         scenario,
         hdv_policy=hdv_policy,

@@ -77,6 +77,7 @@ SCENARIO_CASES = [
     ScenarioCase("hdv_off_the_road", "[[hdv]]\nlane = 0\nx = -500.0\n", "hdv[0].x"),
     ScenarioCase("no_observed_vehicles", "[observation]\nvehicles_count = 0\n", "vehicles_count"),
     ScenarioCase("boolean_lane_count", "lane_count = true\n", "lane_count"),
+    ScenarioCase("unknown_simulator", "simulator = 'bullet'\n", "simulator"),
 ]
 
 
@@ -238,6 +239,7 @@ def _api_cases() -> list[ApiCase]:
         ApiCase(
             "sampler_param_typo", lambda: _make_sampler({"populaton": 5}), ConfigError, "populaton"
         ),
+        ApiCase("unknown_simulator", lambda: _env(simulator="bullet"), ConfigError, "simulator"),
     ]
 
 
@@ -338,6 +340,11 @@ CLI_CASES = [
     CliCase("evaluate_json_is_a_directory", ("evaluate", "{run}", "--json", "{tmp}"), "--json"),
     CliCase("replay_gif_is_a_directory", ("replay", "{cx}", "--gif", "{tmp}"), "--gif"),
     CliCase("scenario_validate_without_file", ("scenarios", "validate"), "needs a FILE"),
+    CliCase(
+        "falsify_unknown_simulator",
+        ("falsify", "--family", "cut_in", "--simulator", "bullet", "--out", "{tmp}/c"),
+        "--simulator",
+    ),
 ]
 
 

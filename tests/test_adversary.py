@@ -280,3 +280,16 @@ def test_bad_adversary_runs_are_one_line_errors(tmp_path, capsys, argv, names):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and names in err[0]
     assert not out.exists()
+
+
+def test_an_adversary_trains_in_a_scene_on_the_simulator_it_is_given(tmp_path) -> None:
+    import tomllib
+
+    from marl_ribppo.adversary.config import AdversaryConfig
+    from marl_ribppo.adversary.trainer import SCENARIO_FILE, _training_scenario
+
+    for simulator, expected in (("scenario", "highway"), ("numpy", "numpy")):
+        config = AdversaryConfig(simulator=simulator)
+        assert _training_scenario(config, tmp_path)["simulator"] == expected
+        scene = tomllib.loads((tmp_path / SCENARIO_FILE).read_text())
+        assert scene["simulator"] == expected  # what evaluate and the matrix load

@@ -131,3 +131,50 @@ def test_help_does_not_import_heavy_modules():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert out.returncode == 0, out.stdout + out.stderr
+
+
+SIMULATOR_COMMANDS = [
+    ["simulate"],
+    ["train", "--out", "x"],
+    ["evaluate", "run"],
+    ["falsify", "--family", "cut_in", "--out", "x"],
+    ["experiment", "paper", "--out", "x"],
+    ["robust-train", "--out", "x"],
+    ["adversary", "train", "--out", "x"],
+    ["matrix", "--egos", "greedy"],
+]
+
+
+@pytest.mark.parametrize("argv", SIMULATOR_COMMANDS, ids=lambda a: " ".join(a[:2]))
+def test_every_env_building_command_takes_a_simulator_flag(argv, capsys):
+    from marl_ribppo.cli import build_parser
+
+    parser = build_parser()
+    assert parser.parse_args(argv).simulator is None  # as the scenario says
+    assert parser.parse_args([*argv, "--simulator", "numpy"]).simulator == "numpy"
+    with pytest.raises(SystemExit) as exit_info:
+        parser.parse_args([*argv, "--simulator", "bullet"])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert "--simulator" in err and "'highway', 'numpy'" in err
+
+
+def test_simulate_runs_on_the_numpy_simulator_with_the_same_metrics(capsys):
+    argv = ["simulate", "--episodes", "1", "--seed", "5", "--ego", "random", "--max-cycles", "10"]
+    assert main(argv) == 0
+    highway = capsys.readouterr().out
+    assert main([*argv, "--simulator", "numpy"]) == 0
+    assert capsys.readouterr().out == highway
+
+
+def test_experiment_simulator_joins_the_study_wide_scenario_overrides():
+    from marl_ribppo.cli import _with_simulator
+    from marl_ribppo.study.spec import load_spec
+
+    spec = load_spec("paper")
+    assert _with_simulator(spec, None) is spec
+    assert _with_simulator(spec, "highway") is spec  # its scenarios run on highway-env already
+    numpy = _with_simulator(spec, "numpy")
+    assert numpy.env_overrides == {**spec.env_overrides, "simulator": "numpy"}
+    assert numpy.identity() != spec.identity()  # a study directory of the other is refused
+    assert _with_simulator(numpy, "numpy") is numpy

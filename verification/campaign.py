@@ -27,6 +27,16 @@ Shrinking
     is written beside the original as ``cx_<index>_shrunk.json``; shrinking evaluations are
     not part of the budget or of ``evaluations.jsonl``.
 
+Simulators
+    ``simulator`` (``--simulator``; None: as the base scenario says) is the scenario key every
+    evaluation runs with, and part of the identity (the simulator the evaluations run on,
+    however it was chosen; left out of ``campaign.json`` on highway-env, the default). A
+    campaign on the numpy simulator re-runs, once the search and the shrinking are done,
+    every counterexample file on highway-env, the reference (`rerun_on_reference`: the
+    same scene, seed, ego and spec with ``simulator = "highway"``), and records both
+    verdicts in ``DIR/highway_rerun.json``, in ``report.md`` and on the log
+    (`rerun_line`: ``re-run on highway-env: K of M counterexamples fail there too``).
+
 Workers
     ``workers = 1`` evaluates in-process; more use a ``ProcessPoolExecutor`` (forked on
     Linux, all workers started before any sampler thread), or Ray tasks with
@@ -55,10 +65,12 @@ from numpy.typing import NDArray
 from marl_ribppo.config import ConfigError, check_bounds, from_mapping, param
 from marl_ribppo.egos import SHIELD_SWITCH, make_ego
 from marl_ribppo.rundir import check_output_dir, die_with_parent, locked, record_provenance
+from marl_ribppo.scenario import SIMULATORS
 from verification.evaluate import (
     Evaluation,
     EvaluationRequest,
     make_request,
+    on_simulator,
     resolve_base,
     run_request,
 )
@@ -81,6 +93,17 @@ EVALUATIONS_FILE = "evaluations.jsonl"
 COUNTEREXAMPLES_DIR = "counterexamples"
 RUNTIME_FIELDS = ("out", "workers", "backend", "address", "progress_every")
 """Fields that may change when a campaign is resumed."""
+IDENTITY_DEFAULTS: dict[str, Any] = {
+    "sampler_params": {},
+    "front_gap": None,
+    "adversary": None,
+    "simulator": "highway",
+}
+"""Identity fields left out of ``campaign.json`` at these values (older campaigns, written
+before the fields existed, resume as they are)."""
+HIGHWAY_RERUN_FILE = "highway_rerun.json"
+REFERENCE = "highway"
+"""The reference simulator: a campaign on another re-runs its counterexamples on it."""
 
 
 @dataclass(frozen=True)
@@ -110,14 +133,28 @@ class CampaignConfig:
     sampler_params: dict[str, Any] = param(
         default_factory=dict, doc="the sampler's parameters (--sampler-param NAME=VALUE)"
     )
+    simulator: str | None = param(
+        None,
+        choices=(None, *SIMULATORS),
+        doc="what steps the road: highway or numpy (None: as the scenario says)",
+    )
 
     def __post_init__(self) -> None:
         check_bounds(self, "campaign")
 
+    def effective_simulator(self) -> str:
+        """The simulator the evaluations run on: ``simulator``, or the base scenario's."""
+        if self.simulator is not None:
+            return self.simulator
+        base = resolve_base(self.scenario, get_family(self.family, self.adversary))
+        return str(base.get("simulator", "highway"))
+
     def identity(self) -> dict[str, Any]:
-        """The fields that define the campaign's results (what resuming must match)."""
+        """The fields that define the campaign's results (what resuming must match); the
+        simulator is the one the evaluations run on, however it was chosen."""
         data = dataclasses.asdict(self)
-        for key, default in (("sampler_params", {}), ("front_gap", None), ("adversary", None)):
+        data["simulator"] = self.effective_simulator()
+        for key, default in IDENTITY_DEFAULTS.items():
             if data[key] == default:
                 del data[key]  # a campaign with the defaults keeps its old record
         return {k: v for k, v in data.items() if k not in RUNTIME_FIELDS}
@@ -159,6 +196,9 @@ class CampaignResult:
     report: Path | None
     seconds: float
     new_evaluations: int
+    highway_rerun: tuple[dict[str, Any], ...] | None = None
+    """A campaign on the numpy simulator: every counterexample file re-run on highway-env
+    (`rerun_on_reference`); None on highway-env, or before the campaign finished."""
 
     @property
     def evaluations_per_second(self) -> float:
@@ -311,6 +351,7 @@ class Campaign:
         self.out = Path(config.out)
         self.cx_dir = self.out / COUNTEREXAMPLES_DIR
         self.feedback = sampler_class(config.sampler).needs_feedback
+        self.simulator = config.effective_simulator()
         self.nominal: list[float] | None = None
         """The nominal command sequence of a command-proposing sampler, once it has one."""
 
@@ -339,6 +380,7 @@ class Campaign:
             spec_params=self.spec_params,
             feedback=self.feedback,
             front_gap=c.front_gap,
+            simulator=c.simulator,
         )
 
     def record(self, index: int, proposal: Proposal, evaluation: Evaluation) -> dict[str, Any]:
@@ -406,8 +448,12 @@ def _check_dir(out: Path, config: CampaignConfig) -> bool:
     except json.JSONDecodeError:
         raise ConfigError(f"{path}: malformed campaign file") from None
     mine = json.loads(json.dumps(config.identity()))
+
+    def shown(data: Mapping[str, Any], key: str) -> Any:
+        return data.get(key, IDENTITY_DEFAULTS.get(key))  # a field left out: its default
+
     diffs = [
-        f"{k} {saved.get(k)!r} -> {mine.get(k)!r}"
+        f"{k} {shown(saved, k)!r} -> {shown(mine, k)!r}"
         for k in sorted(set(saved) | set(mine))
         if saved.get(k) != mine.get(k)
     ]
@@ -450,6 +496,7 @@ def _run_locked(camp: Campaign, t0: float, max_new: int | None) -> CampaignResul
     pool = _Pool(config.workers, config.backend, config.address)
     shrunk: list[Path] = []
     report = None
+    rerun: list[dict[str, Any]] | None = None
     try:
         search = _Search(camp, records, t0)
         try:
@@ -461,10 +508,14 @@ def _run_locked(camp: Campaign, t0: float, max_new: int | None) -> CampaignResul
             failing = [r for r in ordered if r["failed"]][: config.max_counterexamples]
             _write_missing_counterexamples(camp, failing)
             shrunk = _shrink_all(camp, pool, failing)
-            report = _write_report(camp, ordered, failing, shrunk)
+            if camp.simulator != REFERENCE:
+                rerun = rerun_on_reference(camp, pool)
+            report = _write_report(camp, ordered, failing, shrunk, rerun)
     finally:
         pool.close()
     failures = [r for r in ordered if r["failed"]]
+    if rerun is not None:
+        camp._say(f"falsify: {rerun_line(rerun)}")
     if report is not None:
         camp._say(
             f"falsify: done: {len(ordered)} evaluations, {len(failures)} failing, report {report}"
@@ -482,6 +533,54 @@ def _run_locked(camp: Campaign, t0: float, max_new: int | None) -> CampaignResul
         report=report,
         seconds=time.perf_counter() - t0,
         new_evaluations=search.new,
+        highway_rerun=None if rerun is None else tuple(rerun),
+    )
+
+
+def rerun_on_reference(camp: Campaign, pool: _Pool) -> list[dict[str, Any]]:
+    """Every counterexample file of a campaign on another simulator, re-evaluated on
+    highway-env (the reference): its scene with ``simulator = "highway"``, the same seed,
+    ego and spec. One entry per file (``DIR/highway_rerun.json``): ``file``, the
+    campaign's ``simulator``, ``robustness`` and ``satisfied`` found there, and
+    ``highway_robustness``, ``highway_satisfied``, ``highway_trace_hash`` and
+    ``same_trace`` (the trace hash equals the file's: the two simulators agreed to 1e-6).
+    """
+    from verification.replay import request_of
+
+    files = sorted(camp.cx_dir.glob("cx_*.json"))
+    records = [load_counterexample(path) for path in files]
+    requests = [on_simulator(request_of(data), REFERENCE) for data in records]
+    found: dict[int, Evaluation] = dict(pool.run(requests))
+    out = []
+    for i, (path, data) in enumerate(zip(files, records, strict=True)):
+        evaluation = found[i]
+        out.append(
+            {
+                "file": f"{COUNTEREXAMPLES_DIR}/{path.name}",
+                "simulator": camp.simulator,
+                "robustness": float(data["robustness"]),
+                "satisfied": float(data["robustness"]) >= 0.0,
+                "highway_robustness": evaluation.robustness,
+                "highway_satisfied": not evaluation.failed,
+                "highway_trace_hash": evaluation.trace_hash,
+                "same_trace": evaluation.trace_hash == data["trace_hash"],
+            }
+        )
+    path = camp.out / HIGHWAY_RERUN_FILE
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(out, indent=2) + "\n", encoding="utf-8")
+    tmp.replace(path)
+    return out
+
+
+def rerun_line(rerun: Sequence[Mapping[str, Any]]) -> str:
+    """``re-run on highway-env: K of M counterexamples fail there too`` (and how many
+    traces were the same)."""
+    failing = sum(1 for r in rerun if not r["highway_satisfied"])
+    same = sum(1 for r in rerun if r["same_trace"])
+    return (
+        f"re-run on highway-env: {failing} of {len(rerun)} counterexamples fail there too "
+        f"({same} of {len(rerun)} with the same trace hash)"
     )
 
 
@@ -748,6 +847,7 @@ def _write_report(
     ordered: Sequence[Mapping[str, Any]],
     failing: Sequence[Mapping[str, Any]],
     shrunk: Sequence[Path],
+    rerun: Sequence[Mapping[str, Any]] | None = None,
 ) -> Path:
     from verification.replay import request_of
 
@@ -778,11 +878,16 @@ def _write_report(
         scenes[name] = plot_trace(trace, camp.out / "scenes" / f"{name}.png", title)
     return write_report(
         camp.out,
-        {**config.identity(), "scenario": config.scenario or camp.family.base_scenario},
+        {
+            **config.identity(),
+            "scenario": config.scenario or camp.family.base_scenario,
+            "simulator": camp.simulator,
+        },
         ordered,
         listed,
         failure_rate(config.sampler, ordered),
         scenes,
+        rerun,
     )
 
 

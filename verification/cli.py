@@ -121,8 +121,19 @@ def add_falsify_parser(subparsers: Any) -> argparse.ArgumentParser:
         "init_std, min_std; cvxpy: accel_min, accel_max, jerk_max, plausibility, "
         "min_plausibility, softmin, tolerance, max_iterations); repeatable",
     )
+    _add_simulator(
+        p,
+        "as the scenario says; on numpy, every counterexample is re-run on highway-env "
+        "after the search",
+    )
     p.set_defaults(func=cmd_falsify)
     return p
+
+
+def _add_simulator(parser: argparse.ArgumentParser, default: str | None = None) -> None:
+    from marl_ribppo.cli import add_simulator_argument
+
+    add_simulator_argument(parser, default)
 
 
 def add_replay_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -173,6 +184,7 @@ def add_matrix_parser(subparsers: Any) -> argparse.ArgumentParser:
         metavar="FILE",
         help="print and draw a matrix written by --json instead of running one",
     )
+    _add_simulator(p, "as each opponent's scene says")
     p.set_defaults(func=cmd_matrix)
     return p
 
@@ -190,14 +202,18 @@ def cmd_matrix(args: argparse.Namespace) -> int:
     check_output_file(args.json, "--json")
     check_output_file(args.out, "--out")
     if args.from_json is not None:
-        if args.egos is not None:
-            raise ConfigError("--from-json draws a saved matrix: give it without --egos")
+        if args.egos is not None or args.simulator is not None:
+            raise ConfigError(
+                "--from-json draws a saved matrix: give it without --egos and --simulator"
+            )
         matrix = read_json(args.from_json)
     else:
         if args.egos is None:
             raise ConfigError("--egos: give one or more egos (greedy or run directories)")
         opponents = [o.strip() for o in args.opponents.split(",") if o.strip()]
-        matrix = run_matrix(args.egos, opponents, args.episodes, args.seed, args.workers)
+        matrix = run_matrix(
+            args.egos, opponents, args.episodes, args.seed, args.workers, args.simulator
+        )
     print(format_matrix(matrix))
     if args.json is not None:
         write_json(matrix, args.json)
@@ -229,6 +245,7 @@ def add_robust_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--address", default=None, help="with --backend ray: the Ray cluster")
     p.add_argument("--config", type=Path, default=None, help="TOML of RobustConfig values")
     p.add_argument("--out", type=Path, required=True, help="robust-training directory")
+    _add_simulator(p, "as the scenarios say; for every round's training, campaign and evaluation")
     p.set_defaults(func=cmd_robust)
     return p
 
@@ -256,6 +273,7 @@ def cmd_robust(args: argparse.Namespace) -> int:
         "workers",
         "backend",
         "address",
+        "simulator",
     ):
         value = getattr(args, key)
         if value is not None:
@@ -332,6 +350,7 @@ def config_from_args(args: argparse.Namespace) -> Any:
         address=args.address,
         max_counterexamples=args.max_counterexamples,
         sampler_params=parse_assignments(args.sampler_param, "--sampler-param"),
+        simulator=getattr(args, "simulator", None),
     )
 
 
@@ -373,6 +392,10 @@ def cmd_falsify(args: argparse.Namespace) -> int:
         )
     for path in result.counterexamples:
         print(f"counterexample {path}")
+    if result.highway_rerun is not None:
+        from verification.campaign import HIGHWAY_RERUN_FILE, rerun_line
+
+        print(f"{rerun_line(result.highway_rerun)}; see {config.out}/{HIGHWAY_RERUN_FILE}")
     if result.report is not None:
         print(f"wrote {result.report}")
     return 0
@@ -391,6 +414,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
         f"replay {args.file}: trace hash {verdict} ({result.trace_hash[:16]} vs recorded "
         f"{result.expected_hash[:16]}), robustness {result.robustness:.4f} (recorded "
         f"{result.recorded_robustness:.4f})"
+        + ("" if result.simulator == "highway" else f", on the {result.simulator} simulator")
     )
     if args.gif is not None:
         print(f"wrote {args.gif}")

@@ -21,7 +21,7 @@ import numpy as np
 
 from marl_ribppo.config import ConfigError, deep_merge
 from marl_ribppo.egos import EgoDriver, make_ego
-from marl_ribppo.scenario import ScenarioConfig, load_scenario
+from marl_ribppo.scenario import ScenarioConfig, load_scenario, simulator_overrides
 from verification.families import ManoeuvreFamily, base_scenario_dict, get_family
 from verification.specs import SpecParams, check_spec, get_spec
 from verification.trace import Trace
@@ -45,8 +45,10 @@ def build_scenario(
     ego: str = "greedy",
     shield: str = "on",
     front_gap: str | None = None,
+    simulator: str | None = None,
 ) -> ScenarioConfig:
-    """The scenario of one evaluation: base + manoeuvre + the ego's stack.
+    """The scenario of one evaluation: base + manoeuvre + the ego's stack (+ the
+    ``simulator``, when given: None keeps the base scenario's).
 
     Give either ``point`` (family parameters) or ``commands`` (the first adversary's
     accelerations, one per policy step).
@@ -61,7 +63,7 @@ def build_scenario(
         assert point is not None
         manoeuvre = fam.overrides(fam.point(point), base)
     merged = deep_merge(deep_merge(base, manoeuvre), make_ego(ego).overrides(shield, front_gap))
-    return load_scenario(merged)
+    return load_scenario(merged, **simulator_overrides(simulator))
 
 
 def ego_target_lane(env: Any) -> int:
@@ -265,6 +267,7 @@ def make_request(
     spec_params: SpecParams | None = None,
     feedback: bool = False,
     front_gap: str | None = None,
+    simulator: str | None = None,
 ) -> EvaluationRequest:
     """The request of one evaluation (validates every input first)."""
     fam = get_family(family)
@@ -277,6 +280,7 @@ def make_request(
         ego=ego,
         shield=shield,
         front_gap=front_gap,
+        simulator=simulator,
     )
     base = resolve_base(scenario, fam)
     return EvaluationRequest(
@@ -340,6 +344,15 @@ def evaluate_commands(
         spec_params=spec_params,
     )
     return run_request(request)
+
+
+def on_simulator(request: EvaluationRequest, simulator: str) -> EvaluationRequest:
+    """The same request with its scene stepped by ``simulator`` (``highway`` / ``numpy``)."""
+    import dataclasses
+
+    return dataclasses.replace(
+        request, scenario={**request.scenario, **simulator_overrides(simulator)}
+    )
 
 
 def trace_of(request: EvaluationRequest, render: bool = False) -> tuple[Trace, list[np.ndarray]]:

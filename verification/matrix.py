@@ -8,12 +8,14 @@ Opponents:
 - ``adversary:DIR``: a trained adversary in its own scene (``DIR/scenario.toml``), its HDVs
   driven by the adversary policy, the spawns drawn as the scene draws them.
 
-Every ego runs with its shield on (and the MPC's front-gap constraint). Episode ``k`` of
-every cell uses seed ``seed + k`` (its scene and, for a family, its point), so all egos
-meet the same opponents. Each cell holds ``ego_at_fault_rate`` (the ``not_at_fault`` spec
-fails) and ``collision_rate`` with Clopper-Pearson intervals, ``mean_speed`` and
-``risky_time_fraction`` (the share of steps whose hybrid risk at the ego exceeds the
-scenario's ``risk_threshold``) with Student-t intervals, and the number of ``episodes``.
+Every ego runs with its shield on (and the MPC's front-gap constraint); ``simulator``
+(``--simulator``) steps every scene on highway-env or the numpy simulator, and is recorded
+in the JSON when given. Episode ``k`` of every cell uses seed ``seed + k`` (its scene and,
+for a family, its point), so all egos meet the same opponents. Each cell holds
+``ego_at_fault_rate`` (the ``not_at_fault`` spec fails) and ``collision_rate`` with
+Clopper-Pearson intervals, ``mean_speed`` and ``risky_time_fraction`` (the share of steps
+whose hybrid risk at the ego exceeds the scenario's ``risk_threshold``) with Student-t
+intervals, and the number of ``episodes``.
 """
 
 from __future__ import annotations
@@ -59,12 +61,15 @@ def parse_opponent(name: str) -> Opponent:
     raise ConfigError(f"unknown opponent {name!r}{hint}")
 
 
-def episode_scenario(opponent: Opponent, ego: str, seed: int) -> dict[str, Any]:
-    """The resolved scenario of episode ``seed`` against ``opponent``, the ego's stack on."""
+def episode_scenario(
+    opponent: Opponent, ego: str, seed: int, simulator: str | None = None
+) -> dict[str, Any]:
+    """The resolved scenario of episode ``seed`` against ``opponent``, the ego's stack on
+    (stepped by ``simulator``; None: as the opponent's scene says)."""
     import tomllib
 
     from marl_ribppo.egos import make_ego
-    from marl_ribppo.scenario import load_scenario
+    from marl_ribppo.scenario import load_scenario, simulator_overrides
 
     if opponent.family is not None:
         from verification.families import base_scenario_dict, get_family
@@ -84,10 +89,12 @@ def episode_scenario(opponent: Opponent, ego: str, seed: int) -> dict[str, Any]:
     else:
         scene = load_scenario("normal").to_dict()
     merged = deep_merge(scene, make_ego(ego).overrides("on"))
-    return load_scenario(merged).to_dict()
+    return load_scenario(merged, **simulator_overrides(simulator)).to_dict()
 
 
-def run_cell_episode(task: tuple[str, str, int]) -> dict[str, float]:
+def run_cell_episode(
+    task: tuple[str, str, int] | tuple[str, str, int, str | None],
+) -> dict[str, float]:
     """One episode of one cell (the function matrix workers execute)."""
     from marl_ribppo.egos import make_ego
     from marl_ribppo.risk import vehicle_risks
@@ -96,9 +103,10 @@ def run_cell_episode(task: tuple[str, str, int]) -> dict[str, float]:
     from verification.evaluate import run_episode
     from verification.specs import check_spec
 
-    ego, opponent_name, seed = task
+    ego, opponent_name, seed = task[:3]
+    simulator = task[3] if len(task) > 3 else None
     opponent = parse_opponent(opponent_name)
-    config = load_scenario(episode_scenario(opponent, ego, seed))
+    config = load_scenario(episode_scenario(opponent, ego, seed, simulator))
     trace, _ = run_episode(config, seed, make_ego(ego))
     states = trace.states[1:] or trace.states
     risks = [float(vehicle_risks(s, config.risk, kept=select_surrounding(s)).sum()) for s in states]
@@ -129,9 +137,12 @@ def run_matrix(
     episodes: int,
     seed: int = 0,
     workers: int = 1,
+    simulator: str | None = None,
 ) -> dict[str, Any]:
-    """Every ego against every opponent (module docstring); JSON-ready."""
+    """Every ego against every opponent (module docstring); JSON-ready. ``simulator``
+    (``highway`` / ``numpy``) steps every scene; None: as each scene says."""
     from marl_ribppo.egos import make_ego
+    from marl_ribppo.scenario import simulator_overrides
 
     if episodes < 1:
         raise ConfigError(f"--episodes must be >= 1, got {episodes}")
@@ -139,9 +150,12 @@ def run_matrix(
         raise ConfigError(f"--workers must be >= 1, got {workers}")
     egos = list(dict.fromkeys(egos))  # a name given twice is one row
     parsed = [parse_opponent(o) for o in dict.fromkeys(opponents)]
+    simulator_overrides(simulator)  # a bad name fails before any episode
     for ego in egos:
         make_ego(ego).overrides("on")  # a bad run directory fails before any episode
-    tasks = [(e, o.name, seed + k) for e in egos for o in parsed for k in range(episodes)]
+    tasks = [
+        (e, o.name, seed + k, simulator) for e in egos for o in parsed for k in range(episodes)
+    ]
     if workers == 1:
         results = [run_cell_episode(t) for t in tasks]
     else:
@@ -160,13 +174,16 @@ def run_matrix(
         for o in parsed:
             rows = [r for t, r in zip(tasks, results, strict=True) if t[0] == e and t[1] == o.name]
             cells[e][o.name] = _cell(rows)
-    return {
+    matrix: dict[str, Any] = {
         "cells": cells,
         "egos": list(egos),
         "opponents": [o.name for o in parsed],
         "episodes": episodes,
         "seed": seed,
     }
+    if simulator is not None:
+        matrix["simulator"] = simulator
+    return matrix
 
 
 def format_matrix(matrix: dict[str, Any], metric: str = "ego_at_fault_rate") -> str:
@@ -175,7 +192,8 @@ def format_matrix(matrix: dict[str, Any], metric: str = "ego_at_fault_rate") -> 
     width = max(22, *(len(o) + 2 for o in opponents))
     lines = []
     for m in (metric, *[x for x in METRICS if x != metric]):
-        lines.append(f"{m} ({matrix['episodes']} episodes per cell, seed {matrix['seed']})")
+        on = f", simulator {matrix['simulator']}" if matrix.get("simulator") else ""
+        lines.append(f"{m} ({matrix['episodes']} episodes per cell, seed {matrix['seed']}{on})")
         lines.append(f"{'ego':<28}" + "".join(f"{_short(o):>{width}}" for o in opponents))
         for ego, row in matrix["cells"].items():
             cells = []

@@ -20,7 +20,9 @@ replayed by `marl_ribppo.egos.RecordedEgo` without the checkpoint that chose the
 other field (sorted keys): an edited file is refused as tampered.
 
 `replay` rebuilds the env from the stored scenario dict, runs the ego, and compares the
-trace hash; it returns True when it matches (the CLI exits 1 otherwise).
+trace hash; it returns True when it matches (the CLI exits 1 otherwise). The scenario dict
+names its ``simulator``, so a counterexample found on the numpy simulator replays on it
+(a file without the key, written before it existed, replays on highway-env).
 """
 
 from __future__ import annotations
@@ -335,6 +337,8 @@ class ReplayResult:
     robustness: float
     recorded_robustness: float
     trace: Trace
+    simulator: str = "highway"
+    """The simulator the file's scene names (the replay ran on it)."""
 
     @property
     def same_verdict(self) -> bool:
@@ -366,6 +370,7 @@ def replay_counterexample(path: str | Path, gif: str | Path | None = None) -> Re
         robustness=evaluation.robustness,
         recorded_robustness=float(record["robustness"]),
         trace=trace,
+        simulator=str(record["scenario"].get("simulator", "highway")),
     )
 
 

@@ -249,8 +249,12 @@ def write_report(
     counterexamples: Sequence[Mapping[str, Any]],
     rate: Mapping[str, Any] | None,
     scenes: Mapping[str, Path],
+    rerun: Sequence[Mapping[str, Any]] | None = None,
 ) -> Path:
-    """``report.md`` in ``out``: configuration, outcome, failure rate, plots, counterexamples."""
+    """``report.md`` in ``out``: configuration, outcome, failure rate, plots, counterexamples.
+
+    ``rerun`` (a campaign on the numpy simulator) adds each counterexample's verdict on
+    highway-env (`verification.campaign.rerun_on_reference`)."""
     robustness_png = plot_robustness(
         records,
         out / "robustness.png",
@@ -266,6 +270,7 @@ def write_report(
     ]
     for key in ("family", "scenario", "sampler", "budget", "seed", "spec", "shield", "ego"):
         lines.append(f"| {key} | `{config.get(key)}` |")
+    lines.append(f"| simulator | `{config.get('simulator') or 'highway'}` |")
     lines += [
         "",
         "## Outcome",
@@ -275,16 +280,23 @@ def write_report(
         f"- first counterexample at evaluation: {first if first is not None else 'none'}",
         f"- lowest robustness: {min((float(r['robustness']) for r in records), default=math.nan):.4f}",
         f"- failure rate of the box: {_fmt_rate(rate)}",
-        "",
-        f"![robustness over evaluations]({robustness_png.name})",
-        "",
     ]
+    on_highway = {str(r["file"]): r for r in rerun or ()}
+    if rerun is not None:
+        failing = sum(1 for r in rerun if not r["highway_satisfied"])
+        same = sum(1 for r in rerun if r["same_trace"])
+        lines.append(
+            f"- re-run on highway-env: {failing} of {len(rerun)} counterexamples fail there "
+            f"too, {same} of {len(rerun)} with the same trace hash (`highway_rerun.json`)"
+        )
+    lines += ["", f"![robustness over evaluations]({robustness_png.name})", ""]
     if counterexamples:
+        extra = " highway-env |" if on_highway else ""
         lines += [
             "## Counterexamples",
             "",
-            "| file | robustness | what | replay |",
-            "|---|---|---|---|",
+            f"| file | robustness |{extra} what | replay |",
+            "|---|---|" + ("---|" if on_highway else "") + "---|---|",
         ]
         for cx in counterexamples:
             what = cx["parameters"] if cx["parameters"] is not None else "command sequence"
@@ -292,8 +304,17 @@ def write_report(
                 what = ", ".join(f"{k} {v:.3g}" for k, v in what.items())
             detail = cx.get("detail", {})
             rule = detail.get("rule") or detail.get("kind") or ""
+            verdict = ""
+            if on_highway:
+                r = on_highway.get(str(cx["file"]))
+                verdict = (
+                    " - |"
+                    if r is None
+                    else f" {r['highway_robustness']:.4f} "
+                    f"({'holds' if r['highway_satisfied'] else 'fails'}) |"
+                )
             lines.append(
-                f"| `{cx['file']}` | {cx['robustness']:.4f} | {what} {rule} | "
+                f"| `{cx['file']}` | {cx['robustness']:.4f} |{verdict} {what} {rule} | "
                 f"`python -m verification replay {cx['file']}` |"
             )
         lines.append("")

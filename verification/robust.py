@@ -11,7 +11,9 @@ Each round ``k`` (``DIR/round_<k>/``):
 3. ``campaign/``: a falsification campaign (by default the CEM cut-in search) against it;
 4. ``eval.json``: this round's ego on IDM traffic and against this round's adversary.
 
-``DIR/robust.json`` holds the configuration (another one in the same DIR is refused);
+``simulator`` (``--simulator``) sets the simulator of all of it: the ego's and the
+adversary's training scenes, the campaign (which then re-runs its counterexamples on
+highway-env) and the evaluations. ``DIR/robust.json`` holds the configuration (another one in the same DIR is refused);
 ``round_<k>/DONE`` marks a finished round. Run again after an interruption, it skips the
 finished rounds and resumes inside the current one: the ego and the adversary from their
 checkpoints, the campaign from its record.
@@ -39,6 +41,7 @@ from marl_ribppo.config import (
     param,
     to_mapping,
 )
+from marl_ribppo.scenario import SIMULATORS
 
 ROBUST_FILE = "robust.json"
 KINDS = ("idm", "families", "adversaries", "counterexamples")
@@ -76,6 +79,12 @@ class RobustConfig:
     train: dict[str, Any] = param(default_factory=dict, doc="TrainConfig fields of the ego")
     adversary_train: dict[str, Any] = param(
         default_factory=dict, doc="AdversaryConfig fields of the adversaries (PPO settings)"
+    )
+    simulator: str | None = param(
+        None,
+        choices=(None, *SIMULATORS),
+        doc="what steps every round's training, campaign and evaluation: highway or numpy "
+        "(None: as the scenarios say)",
     )
 
     def __post_init__(self) -> None:
@@ -126,12 +135,16 @@ class RobustConfig:
             "total_steps": base_steps + round_ * self.steps_per_round,
             "anneal_start": base_steps + (round_ - 1) * self.steps_per_round,
         }
+        if self.simulator is not None:
+            data["simulator"] = self.simulator
         return from_mapping(TrainConfig, data, "robust.train")
 
     def identity(self) -> dict[str, Any]:
         data: dict[str, Any] = to_mapping(self)
         for key in ("workers", "backend", "address"):  # may change between runs
             data.pop(key, None)
+        if data.get("simulator") is None:
+            data.pop("simulator", None)  # a run without it keeps its old record
         return json.loads(json.dumps(data))
 
 
@@ -385,6 +398,7 @@ def _round(config: RobustConfig, out: Path, k: int) -> None:
             "hdvs": list(config.adversary_hdvs),
             "total_steps": config.adversary_steps,
             "seed": config.seed + k,
+            **({} if config.simulator is None else {"simulator": config.simulator}),
         },
         "robust.adversary_train",
     )
@@ -401,6 +415,7 @@ def _round(config: RobustConfig, out: Path, k: int) -> None:
         workers=config.workers,
         backend=config.backend,
         address=config.address,
+        simulator=config.simulator,
     )
     run_campaign(campaign, log=None)
     report = {

@@ -10,6 +10,7 @@ from typing import Any
 
 from marl_ribppo.adversary.reward import AdversaryWeights
 from marl_ribppo.config import ConfigError, check_bounds, from_mapping, param, to_mapping
+from marl_ribppo.ppo.config import SIMULATOR_SETTINGS
 
 ADVERSARY_ALGO = "adversary"
 """The checkpoint's ``algo``."""
@@ -42,6 +43,11 @@ class AdversaryConfig:
     max_cycles: int = param(0, lo=0, doc="truncate episodes after this many steps (0: never)")
     checkpoint_every: int = param(5, lo=1, doc="write a checkpoint every this many updates")
     torch_threads: int = param(1, lo=1, hi=64, doc="torch intra-op threads in the learner")
+    simulator: str = param(
+        "scenario",
+        choices=SIMULATOR_SETTINGS,
+        doc="what steps the road: highway, numpy, or scenario (as the scenario says)",
+    )
     reward: AdversaryWeights = param(default_factory=AdversaryWeights)
 
     def __post_init__(self) -> None:
@@ -52,6 +58,10 @@ class AdversaryConfig:
     def to_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = to_mapping(self)
         return out
+
+    def scenario_overrides(self) -> dict[str, Any]:
+        """The overrides of the training scene (its ``simulator``, when set)."""
+        return {} if self.simulator == "scenario" else {"simulator": self.simulator}
 
 
 FLAG_FIELDS = tuple(f.name for f in dataclasses.fields(AdversaryConfig) if f.name != "reward")

@@ -32,7 +32,10 @@ def adversary_run(
         raise ConfigError(
             f"{out} already holds an adversary run; use --resume {out} or another --out"
         )
-    adversary_scenario(config.scenario, config.hdvs, config.ego, config.shield)
+    from marl_ribppo.scenario import load_scenario
+
+    scene = load_scenario(config.scenario, **config.scenario_overrides())
+    adversary_scenario(scene.to_dict(), config.hdvs, config.ego, config.shield)
     if resume:
         data = load_checkpoint(out / CHECKPOINT, "adversary")
         restore_net(out / CHECKPOINT, data)  # the weights fit the network

@@ -258,7 +258,7 @@ def _training_scenario(config: AdversaryConfig, run_dir: Path) -> dict[str, Any]
 
     from marl_ribppo.scenario import load_scenario
 
-    scenario = load_scenario(config.scenario).to_dict()
+    scenario = load_scenario(config.scenario, **config.scenario_overrides()).to_dict()
     path = run_dir / SCENARIO_FILE
     path.write_text(tomli_w.dumps(scenario), encoding="utf-8")
     return scenario

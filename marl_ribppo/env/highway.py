@@ -32,6 +32,31 @@ def lane_index(lane: int) -> tuple[str, str, int]:
     return (NODES[0], NODES[1], int(lane))
 
 
+def road_network(
+    lane_count: int, lane_width: float, length: float, speed_limit: float
+) -> RoadNetwork:
+    """The straight road: lane ``i``'s centre line at ``y = i * lane_width`` from ``x = 0``
+    to ``length``, solid outer lines, striped lines between lanes."""
+    network = RoadNetwork()
+    for i in range(lane_count):
+        line_types = (
+            LineType.CONTINUOUS_LINE if i == 0 else LineType.STRIPED,
+            LineType.CONTINUOUS_LINE if i == lane_count - 1 else LineType.NONE,
+        )
+        network.add_lane(
+            NODES[0],
+            NODES[1],
+            StraightLane(
+                [0.0, i * lane_width],
+                [length, i * lane_width],
+                width=lane_width,
+                line_types=line_types,
+                speed_limit=speed_limit,
+            ),
+        )
+    return network
+
+
 class SimVehicle(IDMVehicle):
     """A highway-env vehicle that switches between IDM/MOBIL and commanded control.
 
@@ -173,23 +198,7 @@ class HighwayBackend:
         self.lane_count = lane_count
         self.lane_width = lane_width
         self.frame_dt = 1.0 / simulation_frequency
-        self.network = RoadNetwork()
-        for i in range(lane_count):
-            line_types = (
-                LineType.CONTINUOUS_LINE if i == 0 else LineType.STRIPED,
-                LineType.CONTINUOUS_LINE if i == lane_count - 1 else LineType.NONE,
-            )
-            self.network.add_lane(
-                NODES[0],
-                NODES[1],
-                StraightLane(
-                    [0.0, i * lane_width],
-                    [length, i * lane_width],
-                    width=lane_width,
-                    line_types=line_types,
-                    speed_limit=speed_limit,
-                ),
-            )
+        self.network = road_network(lane_count, lane_width, length, speed_limit)
         self.road = Road(network=self.network, np_random=np.random.RandomState(0))
         self.vehicles: list[SimVehicle] = []
         self.frames = 0

@@ -28,6 +28,12 @@ Rewards, terminations, truncations
 Determinism
     Every random draw comes from one generator seeded by ``reset(seed=...)`` (or by the
     constructor's ``seed`` for the first reset without one): same seed, same trajectory.
+
+Simulator
+    The scenario key ``simulator`` picks the `Backend`: ``"highway"`` (highway-env's
+    vehicles, `marl_ribppo.env.highway.HighwayBackend`, the reference) or ``"numpy"``
+    (`marl_ribppo.sim.NumpyBackend`); both give the same observations, rewards and infos
+    (tests/env/test_numpy_simulator.py).
 """
 
 from __future__ import annotations
@@ -66,6 +72,7 @@ from marl_ribppo.risk import vehicle_risks
 from marl_ribppo.scenario import ScenarioConfig, ScenarioError, load_scenario
 from marl_ribppo.selection import select_surrounding
 from marl_ribppo.shield import SafetyShield, ShieldReason
+from marl_ribppo.sim import NumpyBackend
 from marl_ribppo.state import TrafficState
 
 EGO = "ego_0"
@@ -203,7 +210,11 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
 
     @staticmethod
     def _make_backend(config: ScenarioConfig) -> Backend:
-        return HighwayBackend(
+        """The scenario's ``simulator``: highway-env's objects, or `NumpyBackend`."""
+        cls: type[HighwayBackend] | type[NumpyBackend] = (
+            NumpyBackend if config.simulator == "numpy" else HighwayBackend
+        )
+        return cls(
             config.lane_count,
             config.lane_width,
             config.road_length,
@@ -235,7 +246,8 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         The scenario must share the road geometry, the clocks, the observation, MPC, risk,
         image and shield settings, the ego's action, observation and front-gap setting, and
         the HDV agents (`SAME_FOR_RECONFIGURE`); the HDVs, their policies and spawns, the
-        ego's spawn, the road's length and speed limit, the duration and the goal may differ.
+        ego's spawn, the road's length and speed limit, the simulator, the duration and the
+        goal may differ.
         Anything else is one `ScenarioError` (build a new env instead). ``state_space``
         follows the new number of HDVs.
         """
@@ -253,7 +265,8 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
                 f"{', '.join(differ)}; build a new env for it"
             )
         self._policies = self._make_policies(config)
-        if (config.road_length, config.speed_limit) != (old.road_length, old.speed_limit):
+        road = (config.road_length, config.speed_limit, config.simulator)
+        if road != (old.road_length, old.speed_limit, old.simulator):
             self._backend = self._make_backend(config)
         n = 1 + len(config.hdv)
         self.state_space = spaces.Box(-1e6, 1e6, shape=(n * STATE_FIELDS,), dtype=np.float32)

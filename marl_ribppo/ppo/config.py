@@ -20,6 +20,8 @@ from marl_ribppo.config import ConfigError, check_bounds, from_mapping, param
 PPO_ALGOS = ("ppo", "bppo", "rppo", "ppo-s", "ribppo-s")
 SB3_ALGOS = ("dqn", "a2c", "ddpg", "sb3-ppo")
 ALGOS = PPO_ALGOS + SB3_ALGOS
+SIMULATOR_SETTINGS = ("scenario", "highway", "numpy")
+"""A run's ``simulator``: as its scenario says, or one of `marl_ribppo.scenario.SIMULATORS`."""
 
 
 @dataclass(frozen=True)
@@ -100,6 +102,12 @@ class TrainConfig:
     norm_reward: bool = param(
         True, doc="divide training rewards by a running std of the discounted return"
     )
+    simulator: str = param(
+        "scenario",
+        choices=SIMULATOR_SETTINGS,
+        doc="what steps the road: highway (highway-env), numpy (marl_ribppo.sim), or "
+        "scenario (as the scenario says)",
+    )
 
     def __post_init__(self) -> None:
         check_bounds(self, "train")
@@ -128,6 +136,8 @@ class TrainConfig:
             overrides["ego"]["action"] = "continuous"
         if v.observation != "kinematics":
             overrides["image"] = {"frame_stack": self.frame_stack}
+        if self.simulator != "scenario":
+            overrides["simulator"] = self.simulator
         return overrides
 
     def to_dict(self) -> dict[str, Any]:

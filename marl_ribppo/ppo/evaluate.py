@@ -157,20 +157,29 @@ def evaluate(
     shield: str | None = None,
     gif: Path | None = None,
     front_gap: str | None = None,
+    simulator: str | None = None,
 ) -> dict[str, Any]:
-    """Evaluate the run in ``run_dir``; returns the JSON-ready report."""
+    """Evaluate the run in ``run_dir``; returns the JSON-ready report.
+
+    ``simulator`` (``highway`` / ``numpy``) overrides the simulator; None evaluates on the
+    run's own (its ``simulator`` setting, by default the scenario's)."""
+    from marl_ribppo.config import deep_merge
     from marl_ribppo.env.gym_env import gym_env
     from marl_ribppo.ppo.envs import EpisodeMetrics
     from marl_ribppo.ppo.policy import load_policy
+    from marl_ribppo.scenario import simulator_overrides
 
     config = load_run_config(run_dir)
     policy = load_policy(run_dir, config)
     name = scenario or config.scenario
+    overrides = deep_merge(
+        eval_overrides(config, shield, front_gap), simulator_overrides(simulator)
+    )
     base = gym_env(
         name,
         max_cycles=config.max_cycles or None,
         render_mode="rgb_array" if gif else None,
-        **eval_overrides(config, shield, front_gap),
+        **overrides,
     )
     env = EpisodeMetrics(base, balanced=config.variant.balanced)
     records: list[dict[str, float]] = []

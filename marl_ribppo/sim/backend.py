@@ -36,10 +36,13 @@ class NumpyBackend:
         self.lane_width = lane_width
         self.frame_dt = 1.0 / simulation_frequency
         self.sim = BatchSim(lane_count, lane_width, length, speed_limit, simulation_frequency)
+        self.roles: tuple[str, ...] = ()
+        """Each row's `Spawn.role` (the renderer colours vehicles by it)."""
 
     def reset(self, spawns: Sequence[Spawn], seed: int) -> TrafficState:
         """Replace every vehicle with the given spawns; the first is the ego."""
         self.sim.reset([spawns], [seed])
+        self.roles = tuple(spawn.role for spawn in spawns)
         return self.traffic_state()
 
     def apply(self, commands: Sequence[Command | None]) -> None:

@@ -336,3 +336,21 @@ def test_main_job_trains_evaluates_and_writes_the_report(tmp_path):
     # a second call resumes the run instead of refusing or overwriting it
     assert main(["run", "--total-steps", "24", "--episodes", "1", "--out", str(run)]) == 0
     assert load_checkpoint(run / "checkpoint.pt")["global_step"] >= 24
+
+
+def test_train_and_evaluate_on_the_numpy_simulator(tmp_path, capsys):
+    from marl_ribppo.ppo.config import load_run_config
+
+    run = tmp_path / "numpy"
+    assert main(["train", "--algo", "ppo", "--simulator", "numpy", "--out", str(run), *TINY]) == 0
+    config = load_run_config(run)
+    assert config.simulator == "numpy" and config.env_overrides()["simulator"] == "numpy"
+    reports = {}
+    for flags in ([], ["--simulator", "highway"]):  # as trained (numpy), then highway-env
+        path = tmp_path / f"eval{len(flags)}.json"
+        assert main(["evaluate", str(run), "--episodes", "2", *flags, "--json", str(path)]) == 0
+        reports[len(flags)] = json.loads(path.read_text())
+    assert reports[0] == reports[2]  # the same episodes on either simulator
+    capsys.readouterr()
+    assert main(["train", "--resume", str(run), "--simulator", "highway"]) == 2
+    assert "these settings differ from it: simulator" in capsys.readouterr().err

@@ -1,10 +1,13 @@
 """The falsify / replay sub-commands as another CLI wires them, and the benchmark helpers."""
 
 import argparse
+import contextlib
+import io
 import json
 
 import pytest
 
+from marl_ribppo.cli import main
 from verification import cli
 from verification.replay import checksum
 
@@ -99,3 +102,65 @@ def test_the_benchmark_table_formats_what_it_measured():
     assert table["samplers"]["random"]["evaluations_to_first"][0] <= 9
     text = cli.format_falsify_table(table)
     assert "evaluations per second" in text and "random" in text and "cem" in text
+
+
+NUMPY_FALSIFY = ["falsify", "--family", "cut_in", "--sampler", "random", "--budget", "8"]
+NUMPY_FALSIFY += ["--seed", "1", "--shield", "off", "--max-counterexamples", "1"]
+
+
+@pytest.fixture(scope="module")
+def numpy_campaign(tmp_path_factory):
+    """A campaign on the numpy simulator, through the real ``marl-ribppo`` entry point."""
+    out = tmp_path_factory.mktemp("numpy") / "run"
+    stdout = io.StringIO()
+    with contextlib.redirect_stdout(stdout):
+        code = main([*NUMPY_FALSIFY, "--simulator", "numpy", "--out", str(out)])
+    assert code == 0
+    return out, stdout.getvalue()
+
+
+def test_falsify_on_numpy_reruns_every_counterexample_on_highway_env(numpy_campaign):
+    out, printed = numpy_campaign
+    assert json.loads((out / "campaign.json").read_text())["simulator"] == "numpy"
+    files = sorted((out / "counterexamples").glob("cx_*.json"))
+    assert len(files) == 2  # the counterexample and its shrunk version
+    for path in files:
+        assert json.loads(path.read_text())["scenario"]["simulator"] == "numpy"
+    rerun = json.loads((out / "highway_rerun.json").read_text())
+    assert [r["file"] for r in rerun] == [f"counterexamples/{p.name}" for p in files]
+    for r in rerun:
+        assert r["simulator"] == "numpy" and r["satisfied"] is False
+        # the simulators agree to the bit: the same verdict, robustness and trace
+        assert r["highway_satisfied"] is False and r["same_trace"] is True
+        assert r["highway_robustness"] == r["robustness"]
+    line = "re-run on highway-env: 2 of 2 counterexamples fail there too"
+    assert line in printed
+    report = (out / "report.md").read_text()
+    assert "| simulator | `numpy` |" in report and line in report
+    assert "| highway-env |" in report and "(fails) |" in report
+
+
+def test_a_numpy_counterexample_replays_on_numpy(numpy_campaign, capsys):
+    out, _ = numpy_campaign
+    path = sorted((out / "counterexamples").glob("cx_?????.json"))[0]
+    assert call(["replay", str(path)]) == 0
+    printed = capsys.readouterr().out
+    assert "trace hash matches" in printed and "on the numpy simulator" in printed
+
+
+def test_resuming_with_another_simulator_is_refused_untouched(numpy_campaign, campaign, capsys):
+    out, _ = numpy_campaign
+    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    for flags in (["--simulator", "highway"], []):  # the scenario's own simulator: highway
+        assert main([*NUMPY_FALSIFY, *flags, "--out", str(out)]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "holds a different campaign" in err[0]
+        assert "simulator 'numpy' -> 'highway'" in err[0]
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+    # and a highway-env campaign (its campaign.json has no simulator) refuses numpy
+    argv = ["falsify", "--family", "cut_in", "--sampler", "random", "--budget", "8"]
+    argv += ["--workers", "1", "--seed", "1", "--out", str(campaign), "--shield", "off"]
+    argv += ["--max-counterexamples", "1"]
+    assert "simulator" not in json.loads((campaign / "campaign.json").read_text())
+    assert call([*argv, "--simulator", "numpy"]) == 2
+    assert "simulator 'highway' -> 'numpy'" in capsys.readouterr().err

@@ -74,3 +74,13 @@ def test_bad_matrix_invocations_are_one_line_errors(argv, names, tmp_path, capsy
     assert main(filled) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and names in err[0]
+
+
+def test_the_matrix_on_numpy_is_the_matrix_on_highway_env():
+    on_highway = run_matrix(["greedy"], ["cut_in", "tailgate"], 2, seed=3)
+    on_numpy = run_matrix(["greedy"], ["cut_in", "tailgate"], 2, seed=3, simulator="numpy")
+    assert "simulator" not in on_highway and on_numpy.pop("simulator") == "numpy"
+    assert on_numpy == on_highway
+    scene = episode_scenario(parse_opponent("cut_in"), "greedy", 0, "numpy")
+    assert scene["simulator"] == "numpy"
+    assert episode_scenario(parse_opponent("cut_in"), "greedy", 0)["simulator"] == "highway"

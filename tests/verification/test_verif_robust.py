@@ -149,3 +149,16 @@ def test_each_round_anneals_the_learning_rate_over_its_own_steps() -> None:
     # A plain run anneals over its whole budget, and a resume continues that schedule.
     assert learning_rate_share(12_500, 0, 50_000) == 0.75
     assert learning_rate_share(60_000, 0, 50_000) == 0.0
+
+
+def test_the_simulator_reaches_the_ego_the_adversary_and_the_identity() -> None:
+    from marl_ribppo.config import ConfigError
+
+    plain = config_from_mapping({})
+    assert plain.simulator is None and "simulator" not in plain.identity()  # old records
+    assert "simulator" not in plain.ego_config(1).env_overrides()
+    config = config_from_mapping({"simulator": "numpy"})
+    assert config.identity()["simulator"] == "numpy"
+    assert config.ego_config(2).env_overrides()["simulator"] == "numpy"
+    with pytest.raises(ConfigError, match="simulator"):
+        config_from_mapping({"simulator": "bullet"})
