@@ -18,7 +18,7 @@ chosen so that crashing never pays: with highway-env's reward_speed_range of [20
 and a collision penalty of 3, following the `normal` flow's traffic at about 18 m/s earns
 only the constant term, and a policy that always asks for FASTER and collides in 70% of
 the episodes earns more than one that holds its speed and never collides (24.4 against
-8.9 per episode; docs/study.md, "Choosing the reward weights", and
+8.9 per episode; docs/study.md, "The first runs, and why the reward weights changed", and
 ``docs/study/fixed_policies.py``).
 
 The balanced reward (`BalancedReward`) blends the current step reward with the mean of the
