@@ -570,7 +570,8 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "evaluate",
         help="evaluate a trained run and print metrics with 95%% intervals",
-        description="Roll out the run's greedy policy; print a table and optionally write JSON.",
+        description="Roll out the run's greedy (or, with --policy sample, sampled) policy; "
+        "print a table and optionally write JSON.",
     )
     p.add_argument("run_dir", type=Path, help="run directory written by 'marl-ribppo train'")
     p.add_argument("--episodes", type=int, default=10)
@@ -591,6 +592,13 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
         help="the MPC's front-gap constraint alone (default: as --shield, or as trained)",
     )
     add_simulator_argument(p, "as trained, which is the scenario's unless train got --simulator")
+    p.add_argument(
+        "--policy",
+        choices=("greedy", "sample"),
+        default="greedy",
+        help="greedy: the most likely allowed action; sample: a draw from the policy (the one "
+        "PPO trains), seeded by each episode's seed",
+    )
     p.add_argument("--json", type=Path, default=None, help="write the report as JSON")
     p.add_argument("--gif", type=Path, default=None, help="record the first episode as a GIF")
     p.set_defaults(func=cmd_evaluate)
@@ -614,6 +622,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         args.gif,
         args.front_gap,
         simulator=args.simulator,
+        policy=args.policy,
     )
     print(format_report(report))
     if args.json is not None:

@@ -93,7 +93,7 @@ def test_a_tiny_study_killed_and_resumed(tmp_path: Path, capsys) -> None:
             assert metric["ci_low"] <= metric["mean"] <= metric["ci_high"]
     for run in spec.runs():
         data = json.loads((out / run.relative_dir / "eval.json").read_text())
-        assert data["episodes"] == 2 and data["seed"] == 7
+        assert data["episodes"] == 2 and data["seed"] == 7 and data["policy"] == "greedy"
     assert "| ppo | 2 |" in (out / "results.md").read_text()
     # The overridden scenario every run trained on.
     config = (out / "runs/normal/ppo/seed_0/config.toml").read_text()
@@ -157,6 +157,7 @@ def test_a_run_that_crashes_is_recorded_and_the_rest_go_on(
         (TINY.replace("num_envs = 1", "num_envs = 0"), "num_envs"),
         (TINY.replace("duration = 8.0", "duration = -8.0"), "duration"),
         (TINY.replace("seeds = [0, 1]", "seeds = [-1]"), "seeds"),
+        (TINY.replace("eval_seed = 7", "eval_seed = 7\neval_policy = 'argmax'"), "eval_policy"),
     ],
 )
 def test_bad_specs_are_one_line_errors(tmp_path: Path, text: str, names: str, capsys) -> None:
@@ -204,3 +205,21 @@ def test_an_address_without_the_ray_backend_is_refused(tmp_path: Path, capsys) -
     assert not (tmp_path / "x").exists()
     assert main([*argv, "--backend", "rayy"]) == 2
     assert "--backend: 'rayy' is not one of process, ray" in capsys.readouterr().err
+
+
+def test_a_study_evaluates_with_the_sampled_policy_when_its_spec_says_so(tmp_path: Path) -> None:
+    text = TINY.replace('["ppo", "ribppo-s"]', '["ppo"]').replace("seeds = [0, 1]", "seeds = [0]")
+    spec_path = write_spec(
+        tmp_path, text.replace("eval_seed = 7", "eval_seed = 7\neval_policy = 'sample'")
+    )
+    out = tmp_path / "study"
+    spec = load_spec(spec_path)
+    assert spec.eval_policy == "sample"
+    assert run_study(spec, out).done == 1
+    data = json.loads((out / "runs/normal/ppo/seed_0/eval.json").read_text())
+    assert data["policy"] == "sample"
+    assert json.loads((out / "results.json").read_text())["study"]["eval_policy"] == "sample"
+    assert "(sample policy)" in (out / "results.md").read_text()
+    # the identity holds the evaluation policy: the greedy spec is another study
+    greedy = load_spec(write_spec(tmp_path, text))
+    assert greedy.identity() != spec.identity()

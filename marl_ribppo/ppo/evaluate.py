@@ -1,7 +1,9 @@
 """``marl-ribppo evaluate``: roll a trained ego out and report metrics with 95% intervals.
 
 Every algorithm is evaluated the same way: its greedy policy (the most likely allowed action
-for our PPO variants, ``predict(deterministic=True)`` for Stable-Baselines3) drives the ego
+for our PPO variants, ``predict(deterministic=True)`` for Stable-Baselines3), or with
+``policy="sample"`` (``--policy sample``) a draw from its distribution, the policy PPO
+trains and the one behind the training curves (seeded with each episode's seed), drives the ego
 on the scenario it was trained on (or ``--scenario``) for ``episodes`` seeded episodes.
 ``--shield on`` puts the safety shield and the MPC's front-gap constraint in the ego's stack
 (masking for our variants, replacement for the baselines), ``--shield off`` removes both,
@@ -158,6 +160,7 @@ def evaluate(
     gif: Path | None = None,
     front_gap: str | None = None,
     simulator: str | None = None,
+    policy: str = "greedy",
 ) -> dict[str, Any]:
     """Evaluate the run in ``run_dir``; returns the JSON-ready report.
 
@@ -170,7 +173,8 @@ def evaluate(
     from marl_ribppo.scenario import simulator_overrides
 
     config = load_run_config(run_dir)
-    policy = load_policy(run_dir, config)
+    mode = policy
+    driver = load_policy(run_dir, config, mode)
     name = scenario or config.scenario
     overrides = deep_merge(
         eval_overrides(config, shield, front_gap), simulator_overrides(simulator)
@@ -186,12 +190,12 @@ def evaluate(
     frames: list[Any] = []
     for k in range(episodes):
         obs, info = env.reset(seed=seed + k)
-        policy.reset()
+        driver.reset(seed + k)
         record = gif is not None and k == 0
         if record:
             frames.append(base.render())
         while True:
-            action = policy.act(obs, info)
+            action = driver.act(obs, info)
             obs, _, terminated, truncated, info = env.step(action)
             if record:
                 frames.append(base.render())
@@ -204,13 +208,14 @@ def evaluate(
 
         save_gif(gif, frames, base.par_env.config.policy_frequency)
     report: dict[str, Any] = summarise(records, seed)
-    report.update(episodes=episodes, algo=config.algo, scenario=str(name), seed=seed)
+    report.update(episodes=episodes, algo=config.algo, scenario=str(name), seed=seed, policy=mode)
     return report
 
 
 def format_report(report: dict[str, Any]) -> str:
     lines = [
-        f"evaluate: algo {report['algo']}, scenario {report['scenario']}, {report['episodes']} episodes, seed {report['seed']}",
+        f"evaluate: algo {report['algo']}, scenario {report['scenario']}, {report['episodes']} episodes, seed {report['seed']}"
+        + (f", policy {report['policy']}" if report.get("policy", "greedy") != "greedy" else ""),
         f"{'metric':<22} {'mean':>10} {'95% CI':>23}",
     ]
     for key in METRICS:

@@ -22,8 +22,13 @@ from marl_ribppo.ppo.config import TrainConfig, load_run_config
 SB3_MODEL = "sb3_model.zip"
 
 
+EVAL_POLICIES = ("greedy", "sample")
+"""How a trained policy picks its action: the most likely one (``greedy``), or a draw from
+the policy's distribution (``sample``, the policy PPO trained), seeded per episode."""
+
+
 class Policy(Protocol):
-    def reset(self) -> None: ...
+    def reset(self, seed: int | None = None) -> None: ...
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> Any: ...
 
@@ -52,17 +57,23 @@ def restore_agent(path: Path, config: TrainConfig, data: dict[str, Any]) -> Any:
 
 
 class TorchPolicy:
-    """Our PPO variants: the most likely action allowed by the shield's mask (if any)."""
+    """Our PPO variants: the most likely action allowed by the shield's mask (if any), or,
+    with ``mode="sample"``, a draw from the masked policy from a generator that `reset`
+    seeds (the same episode seed, the same draws)."""
 
-    def __init__(self, run_dir: Path, config: TrainConfig) -> None:
+    def __init__(self, run_dir: Path, config: TrainConfig, mode: str = "greedy") -> None:
+        _check_mode(mode)
+        self.mode = mode
+        self.generator = torch.Generator().manual_seed(0)
         data = load_checkpoint(run_dir / CHECKPOINT, config.algo)
         self.obs_shape = tuple(int(v) for v in data["obs_shape"])
         self.agent = restore_agent(run_dir / CHECKPOINT, config, data)
         self.agent.eval()
         self.global_step = int(data["global_step"])
 
-    def reset(self) -> None:
-        pass
+    def reset(self, seed: int | None = None) -> None:
+        if seed is not None:
+            self.generator.manual_seed(int(seed))
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> int:
         if tuple(obs.shape) != self.obs_shape:
@@ -74,13 +85,21 @@ class TorchPolicy:
         m = None if mask is None else torch.as_tensor(np.asarray(mask, dtype=bool))[None]
         with torch.no_grad():
             logits, _ = self.agent(x, mask=m)  # masked logits are MASKED_LOGIT
+        if self.mode == "sample":
+            probs = torch.softmax(logits, dim=-1)
+            return int(torch.multinomial(probs, 1, generator=self.generator).item())
         return int(torch.argmax(logits, dim=-1).item())
 
 
 class SB3Policy:
-    """A Stable-Baselines3 baseline (SB3's own zip format: load only files you trust)."""
+    """A Stable-Baselines3 baseline (SB3's own zip format: load only files you trust).
 
-    def __init__(self, run_dir: Path, config: TrainConfig) -> None:
+    ``mode="sample"`` calls ``predict(deterministic=False)``, which draws from torch's
+    global generator; `reset` seeds it with the episode's seed."""
+
+    def __init__(self, run_dir: Path, config: TrainConfig, mode: str = "greedy") -> None:
+        _check_mode(mode)
+        self.mode = mode
 
         path = run_dir / SB3_MODEL
         if not path.is_file():
@@ -97,18 +116,24 @@ class SB3Policy:
                 f"{path}: corrupt model: {', '.join(bad[:3])} hold NaN or infinite values"
             )
 
-    def reset(self) -> None:
-        pass
+    def reset(self, seed: int | None = None) -> None:
+        if seed is not None and self.mode == "sample":
+            torch.manual_seed(int(seed))
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> Any:
-        action, _ = self.model.predict(obs, deterministic=True)
+        action, _ = self.model.predict(obs, deterministic=self.mode == "greedy")
         return int(action) if np.ndim(action) == 0 else np.asarray(action, dtype=np.float32)
 
 
-def load_policy(run_dir: Path, config: TrainConfig) -> Policy:
+def _check_mode(mode: str) -> None:
+    if mode not in EVAL_POLICIES:
+        raise ValueError(f"policy mode must be one of {', '.join(EVAL_POLICIES)}, got {mode!r}")
+
+
+def load_policy(run_dir: Path, config: TrainConfig, mode: str = "greedy") -> Policy:
     if config.variant.network == "sb3":
-        return SB3Policy(run_dir, config)
-    return TorchPolicy(run_dir, config)
+        return SB3Policy(run_dir, config, mode)
+    return TorchPolicy(run_dir, config, mode)
 
 
 class ViewpointDriver:

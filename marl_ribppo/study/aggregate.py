@@ -84,6 +84,7 @@ def collect(spec: StudySpec, out: Path) -> dict[str, Any]:
         "total_steps": spec.total_steps,
         "eval_episodes": spec.eval_episodes,
         "eval_seed": spec.eval_seed,
+        "eval_policy": spec.eval_policy,
         "runs": len(spec.runs()),
     }
     return results
@@ -96,7 +97,8 @@ def format_results(results: dict[str, Any]) -> str:
         f"# Study {study['name']}",
         "",
         f"{study['runs']} runs, {study['total_steps']} training steps each, evaluated on "
-        f"{study['eval_episodes']} episodes from seed {study['eval_seed']}; mean over seeds "
+        f"{study['eval_episodes']} episodes from seed {study['eval_seed']} "
+        f"({study.get('eval_policy', 'greedy')} policy); mean over seeds "
         "with its 95% interval.",
         "",
     ]

@@ -314,7 +314,7 @@ def execute_run(spec_data: dict[str, Any], out: str, run: Run, scenario: str) ->
             train_run(config, run_dir, resume=True, quiet=True)
         timing["train_seconds"] = timing.get("train_seconds", 0.0) + time.perf_counter() - started
         started = time.perf_counter()
-        report = evaluate(run_dir, spec.eval_episodes, seed=spec.eval_seed)
+        report = evaluate(run_dir, spec.eval_episodes, seed=spec.eval_seed, policy=spec.eval_policy)
         timing["eval_seconds"] = time.perf_counter() - started
         report["run"] = run.name
         write_json(report, run_dir / EVAL_FILE)

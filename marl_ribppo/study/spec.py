@@ -8,6 +8,7 @@ A spec is a TOML file (or a shipped name, `marl_ribppo/study/specs/<name>.toml`)
     total_steps = 50000
     eval_episodes = 100
     eval_seed = 10000            # evaluation episode k of every run uses eval_seed + k
+    eval_policy = "greedy"       # or "sample": actions drawn from the trained policy
 
     [train]                      # TrainConfig fields, the same for every run
     front_gap = "off"
@@ -80,6 +81,12 @@ class StudySpec:
     total_steps: int = param(50_000, lo=1, doc="environment steps of every run")
     eval_episodes: int = param(100, lo=1, hi=100_000, doc="evaluation episodes per run")
     eval_seed: int = param(10_000, lo=0, doc="seed of the first evaluation episode")
+    eval_policy: str = param(
+        "greedy",
+        choices=("greedy", "sample"),
+        doc="how evaluation picks actions: greedy (the most likely), or sample (draws from "
+        "the trained policy, seeded per episode)",
+    )
     train: dict[str, Any] = param(default_factory=dict, doc="TrainConfig fields for every run")
     env_overrides: dict[str, Any] = param(default_factory=dict, doc="scenario overrides")
     seeds_by_scenario: dict[str, Any] = param(default_factory=dict, doc="per-scenario seeds")

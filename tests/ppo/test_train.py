@@ -59,7 +59,7 @@ def test_every_algorithm_trains_and_evaluates(tmp_path, algo, capsys):
         == 0
     )
     report = json.loads(report_path.read_text())
-    assert set(report) == {*METRICS, "episodes", "algo", "scenario", "seed"}
+    assert set(report) == {*METRICS, "episodes", "algo", "scenario", "seed", "policy"}
     assert (report["episodes"], report["algo"], report["scenario"], report["seed"]) == (
         2,
         algo,
@@ -354,3 +354,59 @@ def test_train_and_evaluate_on_the_numpy_simulator(tmp_path, capsys):
     capsys.readouterr()
     assert main(["train", "--resume", str(run), "--simulator", "highway"]) == 2
     assert "these settings differ from it: simulator" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("algo", ["ppo-s", "a2c"])
+def test_sampled_evaluation_is_seeded_per_episode_and_draws_from_the_policy(tmp_path, algo):
+    """--policy sample: same seed, same report; its actions are draws, not the argmax."""
+    from marl_ribppo.ppo.config import load_run_config
+    from marl_ribppo.ppo.evaluate import evaluate
+    from marl_ribppo.ppo.policy import load_policy
+
+    run = tmp_path / algo
+    assert main(["train", "--algo", algo, "--out", str(run), *TINY]) == 0
+    first = evaluate(run, 2, seed=5, policy="sample")
+    again = evaluate(run, 2, seed=5, policy="sample")
+    assert first == again and first["policy"] == "sample"
+    assert evaluate(run, 1, seed=5)["policy"] == "greedy"
+    # a near-uniform tiny policy: 40 sampled actions on one observation are not all the
+    # argmax, the greedy ones all are, and reseeding repeats the draws
+    import numpy as np
+
+    from marl_ribppo.env.gym_env import gym_env
+    from marl_ribppo.ppo.evaluate import eval_overrides
+
+    config = load_run_config(run)
+    env = gym_env("normal", **eval_overrides(config, None))
+    obs, info = env.reset(seed=0)
+    for _ in range(20):  # a state where the shield's mask allows several actions
+        if info.get("action_mask") is None or int(np.sum(info["action_mask"])) >= 3:
+            break
+        obs, *_, info = env.step(int(np.flatnonzero(info["action_mask"])[0]))
+    sampler, greedy = load_policy(run, config, "sample"), load_policy(run, config)
+    sampler.reset(11)
+    draws = [sampler.act(obs, info) for _ in range(40)]
+    sampler.reset(11)
+    assert [sampler.act(obs, info) for _ in range(40)] == draws
+    best = greedy.act(obs, info)
+    assert all(greedy.act(obs, info) == best for _ in range(5))
+    assert len(set(map(int, draws))) > 1
+    mask = info.get("action_mask")
+    if mask is not None:
+        assert all(mask[int(a)] for a in draws)
+    env.close()
+    with pytest.raises(ValueError, match="policy mode must be one of greedy, sample"):
+        load_policy(run, config, "softmax")
+
+
+def test_evaluate_cli_takes_the_policy_flag(tmp_path, capsys):
+    run = tmp_path / "ppo"
+    assert main(["train", "--algo", "ppo", "--out", str(run), *TINY]) == 0
+    out = tmp_path / "eval.json"
+    argv = ["evaluate", str(run), "--episodes", "1", "--policy", "sample", "--json", str(out)]
+    assert main(argv) == 0
+    assert json.loads(out.read_text())["policy"] == "sample"
+    assert ", policy sample" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        main(["evaluate", str(run), "--policy", "softmax"])
+    assert "invalid choice: 'softmax'" in capsys.readouterr().err
