@@ -156,6 +156,15 @@ def provenance(kind: str) -> dict[str, Any]:
     }
 
 
+def write_json_atomically(path: Path, data: Any, **dump: Any) -> Path:
+    """Write ``data`` as JSON (``json.dumps(data, **dump)`` and a newline) through a
+    temporary file renamed over ``path``: an interrupted write never leaves half a file."""
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(data, **dump) + "\n", encoding="utf-8")
+    tmp.replace(path)
+    return path
+
+
 def record_provenance(directory: Path, kind: str) -> Path:
     """Append this invocation's entry to ``DIR/provenance.json`` (written atomically)."""
     path = Path(directory) / PROVENANCE_FILE
@@ -167,10 +176,7 @@ def record_provenance(directory: Path, kind: str) -> Path:
         except ValueError:
             entries = []  # a torn file from an older crash: start the record again
     entries.append(provenance(kind))
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(entries, indent=1) + "\n", encoding="utf-8")
-    tmp.replace(path)
-    return path
+    return write_json_atomically(path, entries, indent=1)
 
 
 def check_output_file(path: Path | None, flag: str) -> None:

@@ -64,7 +64,13 @@ from numpy.typing import NDArray
 
 from marl_ribppo.config import ConfigError, check_bounds, from_mapping, param
 from marl_ribppo.egos import SHIELD_SWITCH, make_ego
-from marl_ribppo.rundir import check_output_dir, die_with_parent, locked, record_provenance
+from marl_ribppo.rundir import (
+    check_output_dir,
+    die_with_parent,
+    locked,
+    record_provenance,
+    write_json_atomically,
+)
 from marl_ribppo.scenario import SIMULATORS
 from verification.evaluate import (
     Evaluation,
@@ -566,10 +572,7 @@ def rerun_on_reference(camp: Campaign, pool: _Pool) -> list[dict[str, Any]]:
                 "same_trace": evaluation.trace_hash == data["trace_hash"],
             }
         )
-    path = camp.out / HIGHWAY_RERUN_FILE
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(out, indent=2) + "\n", encoding="utf-8")
-    tmp.replace(path)
+    write_json_atomically(camp.out / HIGHWAY_RERUN_FILE, out, indent=2)
     return out
 
 

@@ -159,11 +159,10 @@ LEARNED = ("learned", "adversary")
 
 
 def write_counterexample(path: Path, record: Mapping[str, Any]) -> Path:
+    from marl_ribppo.rundir import write_json_atomically
+
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(record, indent=1, sort_keys=True) + "\n", encoding="utf-8")
-    tmp.replace(path)  # atomic: an interrupted write never leaves half a file
-    return path
+    return write_json_atomically(path, record, indent=1, sort_keys=True)
 
 
 def load_counterexample(path: str | Path) -> dict[str, Any]:

@@ -129,9 +129,8 @@ def format_results(results: dict[str, Any]) -> str:
 def write_results(spec: StudySpec, out: Path) -> Path:
     """``results.json`` and ``results.md`` of the runs finished so far; the JSON's path."""
     results = collect(spec, out)
-    path = out / RESULTS_JSON
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(results, indent=2) + "\n", encoding="utf-8")
-    tmp.replace(path)
+    from marl_ribppo.rundir import write_json_atomically
+
+    path = write_json_atomically(out / RESULTS_JSON, results, indent=2)
     (out / RESULTS_MD).write_text(format_results(results), encoding="utf-8")
     return path
