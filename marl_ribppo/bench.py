@@ -282,44 +282,85 @@ def format_risk_table(table: dict[str, Any]) -> str:
 def bench_train(scenario: str = "normal", steps: int = 1024, seed: int = 0) -> dict[str, Any]:
     """Environment steps per second during training (rollout and update together).
 
-    ``ribppo-s`` and ``ppo`` (our loop, one environment, the rate from the ``charts/SPS`` of
-    every update) beside Stable-Baselines3 PPO with its ``CnnPolicy`` on the same env and
-    the same image observation (``learn()`` timed alone), with the same rollout length,
-    epochs and minibatch size. The image is 64 x 90 (``res_y = 0.25``) because SB3's
-    NatureCNN needs at least 36 pixels a side.
+    ``ribppo-s`` and ``ppo`` (our loop, the rate from the ``charts/SPS`` of every update)
+    beside Stable-Baselines3 PPO with its ``CnnPolicy`` on the same env and the same image
+    observation (``learn()`` timed alone), with the same 128 samples per rollout, epochs
+    and minibatch size. Our loop runs twice: on highway-env with one environment, and on
+    the numpy simulator with `BATCHED_ENVS` environments stepped as one batch
+    (`marl_ribppo.env.vector.BatchedVectorEnv`) for ``128 / BATCHED_ENVS`` steps each. SB3
+    runs on one highway-env environment (the reference of every ratio) and, for context,
+    on one numpy-simulator environment. The image is 64 x 90 (``res_y = 0.25``) because
+    SB3's NatureCNN needs at least 36 pixels a side.
     """
     import tempfile
     from pathlib import Path
+
+    import torch
 
     from marl_ribppo.ppo.config import TrainConfig
     from marl_ribppo.ppo.plots import read_metrics
     from marl_ribppo.ppo.trainer import train
 
-    common: dict[str, Any] = {
-        "num_envs": 1,
-        "num_steps": 128,
-        "update_epochs": 4,
-        "num_minibatches": 4,
-        "seed": seed,
+    layouts: dict[str, dict[str, Any]] = {
+        "highway": {"num_envs": 1, "num_steps": 128, "simulator": "highway"},
+        "numpy_batched": {
+            "num_envs": BATCHED_ENVS,
+            "num_steps": 128 // BATCHED_ENVS,
+            "simulator": "numpy",
+        },
     }
     image = {"res_y": 0.25}
     rates: dict[str, float] = {}
-    for algo in ("ribppo-s", "ppo"):
-        config = TrainConfig(
-            algo=algo, scenario=scenario, total_steps=steps, checkpoint_every=10_000, **common
+    for layout, setup in layouts.items():
+        for algo in ("ribppo-s", "ppo"):
+            config = TrainConfig(
+                algo=algo,
+                scenario=scenario,
+                total_steps=steps,
+                checkpoint_every=10_000,
+                update_epochs=4,
+                num_minibatches=4,
+                seed=seed,
+                **setup,
+            )
+            with tempfile.TemporaryDirectory() as tmp:
+                run = Path(tmp)
+                train(config, run, extra_overrides={"image": image})
+                sps = read_metrics(run)["charts/SPS"][1]
+                rates[f"{algo}@{layout}"] = float(sps.mean())
+    shape: list[int] = []
+    for simulator in ("highway", "numpy"):
+        rates[f"sb3_ppo_cnn@{simulator}"], shape = _sb3_rate(
+            scenario, steps, seed, simulator, image
         )
-        with tempfile.TemporaryDirectory() as tmp:
-            run = Path(tmp)
-            train(config, run, extra_overrides={"image": image})
-            sps = read_metrics(run)["charts/SPS"][1]
-            rates[algo] = float(sps.mean())
+    reference = rates["sb3_ppo_cnn@highway"]
+    return {
+        "scenario": scenario,
+        "steps": steps,
+        "observation": shape,
+        "batched_envs": BATCHED_ENVS,
+        "torch_threads": torch.get_num_threads(),
+        "steps_per_s": rates,
+        "ratios": {name: rate / reference for name, rate in rates.items()},
+    }
 
+
+BATCHED_ENVS = 8
+"""Environments of `bench_train`'s numpy-simulator rows, stepped as one batch."""
+
+
+def _sb3_rate(
+    scenario: str, steps: int, seed: int, simulator: str, image: dict[str, Any]
+) -> tuple[float, list[int]]:
+    """Env steps per second of SB3 PPO ``CnnPolicy`` learning ``steps`` on one env, and the
+    observation's shape."""
     import stable_baselines3 as sb3
     from stable_baselines3.common.vec_env import DummyVecEnv
 
+    from marl_ribppo.ppo.config import TrainConfig
     from marl_ribppo.ppo.envs import make_env_fn
 
-    ppo = TrainConfig(algo="ppo", scenario=scenario, total_steps=steps, **common)
+    ppo = TrainConfig(algo="ppo", scenario=scenario, total_steps=steps, simulator=simulator)
     overrides = ppo.env_overrides()
     overrides["image"] = {**overrides.get("image", {}), **image}
     env = DummyVecEnv([make_env_fn(scenario, overrides, False, None, seed)])
@@ -336,31 +377,40 @@ def bench_train(scenario: str = "normal", steps: int = 1024, seed: int = 0) -> d
     )
     t0 = time.perf_counter()
     model.learn(total_timesteps=steps)
-    rates["sb3_ppo_cnn"] = steps / (time.perf_counter() - t0)
+    rate = steps / (time.perf_counter() - t0)
     env.close()
-    import torch
+    return rate, list(env.observation_space.shape or ())
 
-    shape = list(env.observation_space.shape or ())
-    return {
-        "scenario": scenario,
-        "steps": steps,
-        "observation": shape,
-        "torch_threads": torch.get_num_threads(),
-        "steps_per_s": rates,
-        "ratios": {algo: rates[algo] / rates["sb3_ppo_cnn"] for algo in ("ribppo-s", "ppo")},
-    }
+
+TRAIN_ROWS = (
+    ("marl-ribppo ribppo-s (attention, shield)", "highway-env, 1 env", "ribppo-s@highway"),
+    ("marl-ribppo ppo (CNN)", "highway-env, 1 env", "ppo@highway"),
+    (
+        "marl-ribppo ribppo-s (attention, shield)",
+        "numpy, {b} envs batched",
+        "ribppo-s@numpy_batched",
+    ),
+    ("marl-ribppo ppo (CNN)", "numpy, {b} envs batched", "ppo@numpy_batched"),
+    ("Stable-Baselines3 PPO, CnnPolicy", "highway-env, 1 env", "sb3_ppo_cnn@highway"),
+    ("Stable-Baselines3 PPO, CnnPolicy", "numpy, 1 env", "sb3_ppo_cnn@numpy"),
+)
+"""`format_train_table`'s rows: label, simulator and envs, key of ``steps_per_s``."""
 
 
 def format_train_table(table: dict[str, Any]) -> str:
     r, q = table["steps_per_s"], table["ratios"]
     shape = "x".join(str(v) for v in table["observation"])
     lines = [
-        f"bench train: scenario {table['scenario']}, {table['steps']} steps, one environment, "
-        f"image observation {shape}, rollout 128, 4 epochs x 4 minibatches, {table['torch_threads']} torch threads",
-        f"{'learner':<40} {'env steps/s':>12} {'vs SB3':>8}",
-        f"{'marl-ribppo ribppo-s (attention, shield)':<40} {r['ribppo-s']:>12.1f} {q['ribppo-s']:>7.2f}x",
-        f"{'marl-ribppo ppo (CNN)':<40} {r['ppo']:>12.1f} {q['ppo']:>7.2f}x",
-        f"{'Stable-Baselines3 PPO, CnnPolicy':<40} {r['sb3_ppo_cnn']:>12.1f} {'1.00x':>8}",
-        "target: not slower than Stable-Baselines3 (ratio >= 1)",
+        f"bench train: scenario {table['scenario']}, {table['steps']} steps, image observation "
+        f"{shape}, 128 samples per rollout, 4 epochs x 4 minibatches, "
+        f"{table['torch_threads']} torch threads",
+        f"{'learner':<42} {'simulator, envs':<24} {'env steps/s':>12} {'vs SB3':>8}",
     ]
+    for label, where, key in TRAIN_ROWS:
+        where = where.format(b=table["batched_envs"])
+        lines.append(f"{label:<42} {where:<24} {r[key]:>12.1f} {q[key]:>7.2f}x")
+    lines.append(
+        "vs SB3: the ratio to Stable-Baselines3 on highway-env with 1 env; "
+        "target: ribppo-s at least 1.00x"
+    )
     return "\n".join(lines)

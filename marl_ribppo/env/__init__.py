@@ -2,6 +2,7 @@
 
 - `parallel` the PettingZoo ``ParallelEnv`` (`parallel_env`, `HighwayParallelEnv`)
 - `gym_env` the single-agent Gymnasium view of the ego
+- `vector` `BatchedVectorEnv`: B ego envs on one batched numpy simulator
 - `backend` highway-env road and vehicles behind a small interface
 - `policies` the HDV policy registry (pure: commands from a `TrafficState`)
 - `mpc` the ego's longitudinal MPC (cvxpy)
@@ -21,6 +22,8 @@ _LAZY = {
     "HighwayParallelEnv": "marl_ribppo.env.parallel",
     "gym_env": "marl_ribppo.env.gym_env",
     "EgoHighwayEnv": "marl_ribppo.env.gym_env",
+    "BatchedVectorEnv": "marl_ribppo.env.vector",
+    "batched_vector_env": "marl_ribppo.env.vector",
 }
 
 __all__ = sorted(_LAZY)

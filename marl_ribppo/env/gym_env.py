@@ -63,7 +63,24 @@ class EgoHighwayEnv(gym.Env[np.ndarray, Any]):
         return obs[EGO], infos[EGO]
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        obs, rewards, terms, truncs, infos = self.par_env.step({EGO: action})
+        return self._ego(*self.par_env.step({EGO: action}))
+
+    def step_begin(self, action: Any) -> None:
+        """`step`'s first half (see `HighwayParallelEnv.step_begin`)."""
+        self.par_env.step_begin({EGO: action})
+
+    def step_end(self) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """`step`'s second half, once the frames are simulated."""
+        return self._ego(*self.par_env.step_end())
+
+    @staticmethod
+    def _ego(
+        obs: dict[str, np.ndarray],
+        rewards: dict[str, float],
+        terms: dict[str, bool],
+        truncs: dict[str, bool],
+        infos: dict[str, dict[str, Any]],
+    ) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         return obs[EGO], float(rewards[EGO]), bool(terms[EGO]), bool(truncs[EGO]), infos[EGO]
 
     def reconfigure(

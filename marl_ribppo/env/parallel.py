@@ -188,6 +188,8 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
             self._shield = SafetyShield(config.shield_params)
         self._renderer: Any = None
         self._state: TrafficState | None = None
+        self._previous: TrafficState | None = None
+        """The state before the step in progress (between `step_begin` and `step_end`)."""
         self._context: PolicyContext | None = None
         self._cycles = 0
         self._stats = EpisodeStats()
@@ -221,6 +223,13 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
             config.speed_limit,
             config.simulation_frequency,
         )
+
+    def use_backend(self, backend: Backend) -> None:
+        """Simulate on ``backend`` from the next `reset` on (a batched vector env gives each
+        of its envs one scene of its batch, `marl_ribppo.env.vector`)."""
+        self._backend = backend
+        self.agents = []
+        self._state = None
 
     SAME_FOR_RECONFIGURE = (
         "lane_count",
@@ -267,6 +276,11 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         self._policies = self._make_policies(config)
         road = (config.road_length, config.speed_limit, config.simulator)
         if road != (old.road_length, old.speed_limit, old.simulator):
+            if not isinstance(self._backend, HighwayBackend | NumpyBackend):
+                raise ScenarioError(
+                    f"reconfigure: {config.name!r} has another road or simulator, and this "
+                    "env's scene is one of a batched vector env's; build a new vector env"
+                )
             self._backend = self._make_backend(config)
         n = 1 + len(config.hdv)
         self.state_space = spaces.Box(-1e6, 1e6, shape=(n * STATE_FIELDS,), dtype=np.float32)
@@ -330,6 +344,7 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         self._mpc_fallback = False
         self._mpc.reset()  # cold start: an episode's solves never depend on the previous one
         self._state = state
+        self._previous = None
         self._context = PolicyContext(
             rng=rng, policy_period=1.0 / cfg.policy_frequency, observe=self._observe_row
         )
@@ -373,10 +388,41 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
                     f"the episode is over; agents {sorted(actions)} have left: call reset()"
                 )
             return {}, {}, {}, {}, {}
+        self.step_begin(actions)
+        self._backend.step_frames(self.config.frames_per_step)
+        return self.step_end()
+
+    def step_begin(self, actions: Mapping[str, Any]) -> None:
+        """The first half of `step`: validate the actions and give every vehicle its command.
+
+        `step` is ``step_begin``, the simulation frames, then `step_end`. A vector env whose
+        envs share one batched simulator (`marl_ribppo.env.vector.BatchedVectorEnv`) calls
+        ``step_begin`` on each, steps the frames of every scene at once, then `step_end` on
+        each. Needs a live episode (a finished one steps only through `step`).
+        """
+        if self._state is None or not self.agents:
+            raise RuntimeError("step_begin needs a live episode: call reset() first")
         self._validate_actions(actions)
-        previous = self._state
-        commands = self._commands(previous, actions)
-        new = self._simulate(commands)
+        self._previous = self._state
+        self._backend.apply(self._commands(self._state, actions))
+
+    def step_end(
+        self,
+    ) -> tuple[
+        dict[str, np.ndarray],
+        dict[str, float],
+        dict[str, bool],
+        dict[str, bool],
+        dict[str, dict[str, Any]],
+    ]:
+        """The second half of `step`, once the frames are simulated: measure, observe."""
+        previous = self._previous
+        if previous is None:
+            raise RuntimeError("step_end without step_begin")
+        self._previous = None
+        new = self._backend.traffic_state()
+        self._state = new
+        self._cycles += 1
         self._measure(previous, new)
         outputs = self._outputs(new)
         if self.render_mode == "human":
@@ -429,14 +475,6 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         for row, policy in self._policies.items():
             commands[row] = policy.command(state, row, self._context)
         return commands
-
-    def _simulate(self, commands: list[Command | None]) -> TrafficState:
-        self._backend.apply(commands)
-        self._backend.step_frames(self.config.frames_per_step)
-        new = self._backend.traffic_state()
-        self._state = new
-        self._cycles += 1
-        return new
 
     def _measure(self, previous: TrafficState, new: TrafficState) -> None:
         """The episode statistics and the ego's risk and rewards after a step."""

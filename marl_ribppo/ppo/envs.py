@@ -5,13 +5,13 @@ balanced reward for the variants that use it, the raw R_t otherwise) and, on the
 of an episode, adds ``info["episode_metrics"]`` with the raw and training returns, the length,
 whether the ego crashed, its mean speed and speed spread, the time in a risky area, the
 distance, the lane changes and the shield's interventions. Vector envs step several of
-them in worker processes.
+them in worker processes (highway-env) or on one batched simulator (numpy).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import Any, SupportsFloat
 
 import gymnasium as gym
 import numpy as np
@@ -44,7 +44,24 @@ class EpisodeMetrics(gym.Wrapper[np.ndarray, Any, np.ndarray, Any]):
         return self.env.reset(seed=seed, options=options)
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        obs, reward, terminated, truncated, info = self.env.step(action)
+        return self._record(*self.env.step(action))
+
+    def step_begin(self, action: Any) -> None:
+        """`step`'s first half, for a batched vector env (`EgoHighwayEnv.step_begin`)."""
+        self.env.step_begin(action)  # type: ignore[attr-defined]
+
+    def step_end(self) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """`step`'s second half, once the frames are simulated."""
+        return self._record(*self.env.step_end())  # type: ignore[attr-defined]
+
+    def _record(
+        self,
+        obs: np.ndarray,
+        reward: SupportsFloat,
+        terminated: bool,
+        truncated: bool,
+        info: dict[str, Any],
+    ) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         raw = float(reward)
         train = raw
         if self.balancer is not None:
@@ -101,10 +118,18 @@ def make_vector_env(
     seed: int,
     max_cycles: int | None = None,
 ) -> gym.vector.VectorEnv:
-    """``num_envs`` ego envs, in worker processes when more than one (same-step autoreset)."""
+    """``num_envs`` ego envs (same-step autoreset): on the numpy simulator, in this process
+    on one batched simulator (`marl_ribppo.env.vector.BatchedVectorEnv`); on highway-env,
+    in worker processes when more than one."""
+    from marl_ribppo.scenario import load_scenario
+
     fns = [
         make_env_fn(scenario, overrides, balanced, max_cycles, seed + i) for i in range(num_envs)
     ]
+    if load_scenario(scenario, **overrides).simulator == "numpy":
+        from marl_ribppo.env.vector import BatchedVectorEnv
+
+        return BatchedVectorEnv(fns)
     return vector_env_of(fns)
 
 

@@ -74,3 +74,58 @@ class NumpyBackend:
     def traffic_state(self) -> TrafficState:
         """The current state of every vehicle."""
         return self.sim.traffic_state(0)
+
+
+class SceneBackend:
+    """Scene ``b`` of a `BatchSim` shared by several envs, behind the `Backend` interface.
+
+    Reset, commands and reading go to the scene alone; the frames are stepped for every
+    scene at once by whoever owns the batch (`marl_ribppo.env.vector.BatchedVectorEnv`),
+    between each env's `HighwayParallelEnv.step_begin` and ``step_end``. Asking one scene
+    to step alone is an error, since the others would be left behind.
+    """
+
+    def __init__(self, sim: BatchSim, b: int) -> None:
+        self.sim = sim
+        self.b = b
+        self.lane_count = sim.lane_count
+        self.lane_width = sim.lane_width
+        self.frame_dt = sim.frame_dt
+        self.roles: tuple[str, ...] = ()
+
+    def reset(self, spawns: Sequence[Spawn], seed: int) -> TrafficState:
+        """Replace the scene's vehicles with the given spawns; the first is the ego."""
+        self.sim.reset_scene(self.b, spawns, seed)
+        self.roles = tuple(spawn.role for spawn in spawns)
+        return self.traffic_state()
+
+    def apply(self, commands: Sequence[Command | None]) -> None:
+        """Give each vehicle (by row) its command for the coming policy step (None: keep)."""
+        self.sim.apply_scene(self.b, commands)
+
+    def step_frames(self, frames: int) -> None:
+        raise RuntimeError(
+            "this env's scene is one of a batch: step it through its BatchedVectorEnv"
+        )
+
+    def speed(self, row: int) -> float:
+        """Speed [m/s] of the vehicle in ``row`` along its heading."""
+        return self.sim.speed(self.b, row)
+
+    def target_lane(self, row: int) -> int:
+        """The lane the vehicle's lane controller is heading for."""
+        return self.sim.target_lane(self.b, row)
+
+    @property
+    def frames(self) -> int:
+        """Frames simulated in this scene since its reset."""
+        return int(self.sim.scene_frames[self.b])
+
+    @property
+    def time(self) -> float:
+        """Simulated time since the scene's reset [s]."""
+        return self.frames * self.frame_dt
+
+    def traffic_state(self) -> TrafficState:
+        """The current state of the scene's vehicles."""
+        return self.sim.traffic_state(self.b)

@@ -399,6 +399,7 @@ class BatchSim:
     ) -> None:
         if lane_count < 1:
             raise ValueError(f"BatchSim needs at least one lane, got {lane_count}")
+        self._road = (lane_count, lane_width, length, speed_limit, simulation_frequency)
         self.lane_count = int(lane_count)
         self.lane_width = float(lane_width)
         self.road_length = float(np.sqrt(float(length) ** 2))  # StraightLane: |end - start|
@@ -408,6 +409,33 @@ class BatchSim:
         self.frames = 0
         self.seeds: list[int] = []
         self._allocate(0, 0)
+
+    _SCENE_ARRAYS = (
+        "x",
+        "y",
+        "heading",
+        "speeds",
+        "length",
+        "width",
+        "diagonal",
+        "crashed",
+        "mode",
+        "idm_speed",
+        "target_speed",
+        "lane",
+        "target_lanes",
+        "timer",
+        "held_acceleration",
+        "held_steering",
+        "acceleration",
+        "steering",
+        "impact_x",
+        "impact_y",
+        "has_impact",
+        "_cos",
+        "_sin",
+    )
+    """The (B, N) arrays that hold a scene's state (`reset_scene` writes one row of each)."""
 
     # ----------------------------------------------------------------- state
 
@@ -447,6 +475,8 @@ class BatchSim:
         self._row_cells = (np.arange(b * n) * n).reshape(b, n, 1)
         self._lane_cells = (np.arange(b * n) * self.lane_count).reshape(b, n, 1)
         self._me = np.broadcast_to(np.arange(n)[None, :, None], (b, n, 1))
+        self.scene_frames: IntArray = np.zeros(b, dtype=np.int64)
+        """Frames simulated in each scene since its own last reset."""
 
     @property
     def batch_size(self) -> int:
@@ -503,6 +533,38 @@ class BatchSim:
         self.timer = np.remainder((self.x + self.y) * np.pi, LANE_CHANGE_DELAY)
         self.frames = 0
 
+    def allocate(self, batch_size: int, n_vehicles: int) -> None:
+        """Make room for ``batch_size`` scenes of ``n_vehicles`` each, to be filled one by one
+        with `reset_scene` before the first `step_frames` (the vector env's set-up)."""
+        if batch_size < 1 or n_vehicles < 1:
+            raise ValueError(
+                f"BatchSim.allocate needs at least one scene and one vehicle, got "
+                f"{batch_size} x {n_vehicles}"
+            )
+        self._allocate(batch_size, n_vehicles)
+        self.seeds = [0] * batch_size
+        self.frames = 0
+
+    def reset_scene(self, b: int, spawns: Sequence[Spawn], seed: int = 0) -> None:
+        """Replace scene ``b``'s vehicles by ``spawns`` and restart its clock; the other scenes
+        are untouched (a vector env's autoreset). The scene starts exactly as `reset` starts
+        a batch of one."""
+        if not 0 <= b < self.batch_size:
+            raise IndexError(f"scene {b} out of range for a batch of {self.batch_size}")
+        if len(spawns) != self.n_vehicles:
+            raise ValueError(
+                f"scene {b}: {len(spawns)} spawns, the batch holds {self.n_vehicles} vehicles "
+                "per scene"
+            )
+        one = BatchSim(*self._road)
+        one.reset([spawns], [seed])
+        for name in self._SCENE_ARRAYS:
+            getattr(self, name)[b] = getattr(one, name)[0]
+        for f in fields(DriverArrays):
+            getattr(self.driver, f.name)[b] = getattr(one.driver, f.name)[0]
+        self.seeds[b] = int(seed)
+        self.scene_frames[b] = 0
+
     # ----------------------------------------------------------------- commands
 
     def apply(self, commands_per_scene: Sequence[Sequence[Command | None]]) -> None:
@@ -518,13 +580,15 @@ class BatchSim:
                 f"{len(commands_per_scene)} command lists for {self.batch_size} scenes"
             )
         for b, commands in enumerate(commands_per_scene):
-            if len(commands) != self.n_vehicles:
-                raise ValueError(
-                    f"scene {b}: {len(commands)} commands for {self.n_vehicles} vehicles"
-                )
-            for row, command in enumerate(commands):
-                if command is not None:
-                    self._apply_one(b, row, command)
+            self.apply_scene(b, commands)
+
+    def apply_scene(self, b: int, commands: Sequence[Command | None]) -> None:
+        """Scene ``b``'s per-row commands for the coming policy step (as `apply`)."""
+        if len(commands) != self.n_vehicles:
+            raise ValueError(f"scene {b}: {len(commands)} commands for {self.n_vehicles} vehicles")
+        for row, command in enumerate(commands):
+            if command is not None:
+                self._apply_one(b, row, command)
 
     def _set_target_lane(self, b: int, row: int, lane: int) -> None:
         self.target_lanes[b, row] = int(np.clip(lane, 0, self.lane_count - 1))
@@ -572,6 +636,7 @@ class BatchSim:
                 self._step()
                 self._collide()
                 self.frames += 1
+                self.scene_frames += 1
 
     def _gather(self, values: NDArray[Any], index: IntArray) -> NDArray[Any]:
         """``values[b, index[b, k, s]]`` for ``values`` of shape (B, N); index -1 reads row 0."""
@@ -890,7 +955,7 @@ class BatchSim:
             crashed=self.crashed[b],
             lane_count=self.lane_count,
             lane_width=self.lane_width,
-            time=self.time,
+            time=int(self.scene_frames[b]) * self.frame_dt,
         )
 
     def speed(self, b: int, row: int) -> float:

@@ -321,8 +321,12 @@ def test_bench_train_runs(tmp_path):
     )
     assert out.returncode == 0, out.stderr
     table = json.loads((tmp_path / "b.json").read_text())
-    assert set(table["steps_per_s"]) == {"ribppo-s", "ppo", "sb3_ppo_cnn"}
-    assert "Stable-Baselines3 PPO, CnnPolicy" in out.stdout
+    rows = {f"{a}@{s}" for a in ("ribppo-s", "ppo") for s in ("highway", "numpy_batched")}
+    assert set(table["steps_per_s"]) == rows | {"sb3_ppo_cnn@highway", "sb3_ppo_cnn@numpy"}
+    assert table["ratios"]["sb3_ppo_cnn@highway"] == 1.0
+    assert table["observation"] == [12, 64, 90]  # ppo's image: 4 frames x 3 channels, res_y 0.25
+    assert out.stdout.count("Stable-Baselines3 PPO, CnnPolicy") == 2
+    assert "numpy, 8 envs batched" in out.stdout
 
 
 def test_main_job_trains_evaluates_and_writes_the_report(tmp_path):

@@ -1,0 +1,157 @@
+"""`BatchedVectorEnv`: the ego's Gymnasium view of B scenes that share one batched simulator.
+
+A `gymnasium.vector.SyncVectorEnv` (same-step autoreset) whose sub-envs run on the numpy
+simulator (``simulator = "numpy"``) and share one `marl_ribppo.sim.BatchSim`: each sub-env's
+scene is one row of the batch (`marl_ribppo.sim.SceneBackend`). A step runs every sub-env's
+`HighwayParallelEnv.step_begin` (actions checked, the ego's stack and the HDV policies
+give their commands), then the frames of all B scenes in one vectorised call, then every
+sub-env's ``step_end`` (risk, reward, observation, info) and the autoreset of the sub-envs
+whose episode ended. Everything a sub-env computes outside the frames is its own, so the
+results are those of a `SyncVectorEnv` of the same envs stepped one by one on their own
+`marl_ribppo.sim.NumpyBackend` (tests/env/test_vector_env.py checks it step for step).
+
+The sub-envs must all be built from one scenario road (lanes, lane width, length, speed
+limit, simulation frequency, frames per step, vehicle count). Their outermost layer must
+offer ``step_begin`` / ``step_end``: `marl_ribppo.env.gym_env.EgoHighwayEnv` does, and so
+does the trainer's `marl_ribppo.ppo.envs.EpisodeMetrics` wrapper. ``reconfigure`` is not
+supported on a batched sub-env (the batch is sized for one road and one vehicle count).
+
+    >>> from marl_ribppo.env.vector import batched_vector_env
+    >>> envs = batched_vector_env("normal", num_envs=8, seed=0)  # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from copy import deepcopy
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.vector import SyncVectorEnv
+from gymnasium.vector.utils import concatenate, iterate
+
+from marl_ribppo.sim import BatchSim, SceneBackend
+
+
+def _parallel_of(env: gym.Env[Any, Any]) -> Any:
+    par = getattr(env.unwrapped, "par_env", None)
+    if par is None:
+        raise TypeError(
+            f"BatchedVectorEnv needs marl_ribppo ego envs (gym_env); got {type(env.unwrapped).__name__}"
+        )
+    return par
+
+
+class BatchedVectorEnv(SyncVectorEnv):
+    """B ego envs stepped in lockstep on one `BatchSim` (see the module docstring)."""
+
+    def __init__(self, env_fns: Sequence[Callable[[], gym.Env[Any, Any]]], copy: bool = True):
+        from gymnasium.vector import AutoresetMode
+
+        super().__init__(env_fns, copy=copy, autoreset_mode=AutoresetMode.SAME_STEP)
+        for env in self.envs:
+            if not (hasattr(env, "step_begin") and hasattr(env, "step_end")):
+                raise TypeError(
+                    f"BatchedVectorEnv: the sub-env's outer layer {type(env).__name__} has no "
+                    "step_begin/step_end; wrap gym_env only in wrappers that pass them on "
+                    "(EpisodeMetrics does)"
+                )
+        pars = [_parallel_of(env) for env in self.envs]
+        configs = [par.config for par in pars]
+        not_numpy = [i for i, c in enumerate(configs) if c.simulator != "numpy"]
+        if not_numpy:
+            raise ValueError(
+                f"BatchedVectorEnv steps the numpy simulator only; sub-envs {not_numpy} use "
+                f"simulator = {configs[not_numpy[0]].simulator!r} (pass simulator='numpy')"
+            )
+
+        def road(c: Any) -> tuple[Any, ...]:
+            return (
+                c.lane_count,
+                c.lane_width,
+                c.road_length,
+                c.speed_limit,
+                c.simulation_frequency,
+                c.frames_per_step,
+                len(c.hdv),
+            )
+
+        differ = [i for i, c in enumerate(configs) if road(c) != road(configs[0])]
+        if differ:
+            raise ValueError(
+                "BatchedVectorEnv: every sub-env needs the same road, simulation frequency, "
+                f"frames per step and vehicle count; sub-envs {differ} differ from sub-env 0"
+            )
+        first = configs[0]
+        self.frames_per_step = int(first.frames_per_step)
+        self.sim = BatchSim(
+            first.lane_count,
+            first.lane_width,
+            first.road_length,
+            first.speed_limit,
+            first.simulation_frequency,
+        )
+        self.sim.allocate(len(pars), 1 + len(first.hdv))
+        for b, par in enumerate(pars):
+            par.use_backend(SceneBackend(self.sim, b))
+
+    def step(self, actions: Any) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """Every sub-env's step, the frames of all scenes in one call (module docstring)."""
+        for env, action in zip(self.envs, iterate(self.action_space, actions), strict=True):
+            env.step_begin(action)  # type: ignore[attr-defined]
+        self.sim.step_frames(self.frames_per_step)
+        infos: dict[str, Any] = {}
+        for i, env in enumerate(self.envs):
+            (
+                self._env_obs[i],
+                self._rewards[i],
+                self._terminations[i],
+                self._truncations[i],
+                env_info,
+            ) = env.step_end()  # type: ignore[attr-defined]
+            if self._terminations[i] or self._truncations[i]:
+                infos = self._add_info(
+                    infos, {"final_obs": self._env_obs[i], "final_info": env_info}, i
+                )
+                self._env_obs[i], env_info = env.reset()
+            infos = self._add_info(infos, env_info, i)
+        self._observations = concatenate(
+            self.single_observation_space, self._env_obs, self._observations
+        )
+        self._autoreset_envs = np.logical_or(self._terminations, self._truncations)
+        return (
+            deepcopy(self._observations) if self.copy else self._observations,
+            np.copy(self._rewards),
+            np.copy(self._terminations),
+            np.copy(self._truncations),
+            infos,
+        )
+
+
+def batched_vector_env(
+    scenario: Any = "normal",
+    num_envs: int = 8,
+    *,
+    seed: int | None = None,
+    max_cycles: int | None = None,
+    **overrides: Any,
+) -> BatchedVectorEnv:
+    """``num_envs`` ego envs of ``scenario`` on one batched numpy simulator.
+
+    Sub-env ``i`` is ``gym_env(scenario, seed=seed + i, simulator="numpy", **overrides)``
+    (``seed`` None: unseeded). Reset with ``seed=`` to reseed every sub-env.
+    """
+    from marl_ribppo.env.gym_env import gym_env
+
+    overrides = {**overrides, "simulator": "numpy"}
+
+    def thunk(i: int) -> Callable[[], gym.Env[Any, Any]]:
+        return lambda: gym_env(
+            scenario,
+            seed=None if seed is None else seed + i,
+            max_cycles=max_cycles,
+            **overrides,
+        )
+
+    return BatchedVectorEnv([thunk(i) for i in range(num_envs)])

@@ -1,0 +1,152 @@
+"""`BatchedVectorEnv`: B ego envs on one batched numpy simulator, against the same envs
+stepped one by one (`SyncVectorEnv` of `gym_env(..., simulator="numpy")`), step for step,
+autoresets and final observations included; and what it refuses."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import torch
+from gymnasium.vector import SyncVectorEnv
+from test_numpy_simulator import assert_same
+
+import marl_ribppo
+from marl_ribppo.actions import Action
+from marl_ribppo.env.backend import Spawn
+from marl_ribppo.hdv import IDMParams, Meta
+from marl_ribppo.sim import BatchSim, SceneBackend
+
+vector_module = pytest.importorskip("gymnasium.vector")
+if not hasattr(vector_module, "AutoresetMode"):
+    pytest.skip(
+        "gymnasium < 1.1 has no AutoresetMode (same-step autoreset)", allow_module_level=True
+    )
+AutoresetMode = vector_module.AutoresetMode
+
+from marl_ribppo.env.vector import BatchedVectorEnv, batched_vector_env  # noqa: E402
+
+RIBPPO_S = {"shield": {"mode": "mask"}, "ego": {"observation": "risk_image"}}
+
+
+def thunks(scenario: str, n: int, **overrides: Any) -> list[Any]:
+    def make(i: int) -> Any:
+        return lambda: marl_ribppo.gym_env(
+            scenario, seed=100 + i, max_cycles=8, simulator="numpy", **overrides
+        )
+
+    return [make(i) for i in range(n)]
+
+
+@pytest.mark.parametrize(
+    ("scenario", "overrides"),
+    [("normal", RIBPPO_S), ("cut_in", {}), ("dense", {"ego": {"action": "continuous"}})],
+)
+def test_a_batch_steps_as_its_envs_do_one_by_one(scenario, overrides):
+    fns = thunks(scenario, 4, **overrides)
+    one_by_one = SyncVectorEnv(fns, autoreset_mode=AutoresetMode.SAME_STEP)
+    batched = BatchedVectorEnv(fns)
+    assert batched.sim.batch_size == 4
+    assert all(isinstance(env.unwrapped.par_env._backend, SceneBackend) for env in batched.envs)
+    out = {"single": one_by_one.reset(seed=5), "batch": batched.reset(seed=5)}
+    assert_same(out["single"], out["batch"], "reset")
+    rng = np.random.default_rng(0)
+    endings = 0
+    for step in range(30):  # episodes of at most 8 steps: every env resets several times
+        if batched.single_action_space.shape == ():
+            actions = rng.integers(0, 5, size=4)
+        else:
+            actions = rng.uniform(-1, 1, size=(4, 2)).astype(np.float32)
+        out = {"single": one_by_one.step(actions), "batch": batched.step(actions)}
+        assert_same(out["single"], out["batch"], f"step {step}")
+        endings += int(np.sum(out["batch"][2] | out["batch"][3]))
+    assert endings >= 8
+    one_by_one.close()
+    batched.close()
+
+
+def spawns(x0: float, speeds: tuple[float, ...]) -> list[Spawn]:
+    return [
+        Spawn(x0 + 20.0 * k, k % 3, v, IDMParams(), "ego" if k == 0 else "hdv")
+        for k, v in enumerate(speeds)
+    ]
+
+
+def test_resetting_one_scene_leaves_the_others_and_starts_as_a_fresh_batch_of_one():
+    road = (3, 4.0, 1000.0, 30.0, 10)
+    batch = BatchSim(*road)
+    batch.allocate(3, 4)
+    for b in range(3):
+        batch.reset_scene(b, spawns(10.0 * b, (20.0, 22.0, 25.0, 18.0)), seed=b)
+    batch.apply_scene(1, [Meta(Action.FASTER), None, None, None])
+    batch.step_frames(7)
+    before = [batch.traffic_state(b) for b in (0, 2)]
+    fresh = spawns(50.0, (15.0, 24.0, 21.0, 26.0))
+    batch.reset_scene(1, fresh, seed=9)
+    assert batch.traffic_state(1).time == 0.0 and batch.traffic_state(0).time == 7 * (1 / 10)
+    for b, state in zip((0, 2), before, strict=True):
+        np.testing.assert_array_equal(batch.traffic_state(b).x, state.x)
+    alone = BatchSim(*road)
+    alone.reset([fresh], [9])
+    batch.step_frames(12)
+    alone.step_frames(12)
+    for name in ("x", "y", "vx", "vy", "heading", "crashed"):
+        np.testing.assert_array_equal(
+            getattr(batch.traffic_state(1), name), getattr(alone.traffic_state(0), name)
+        )
+    assert batch.traffic_state(1).time == alone.traffic_state(0).time == 12 * (1 / 10)
+    with pytest.raises(ValueError, match="3 spawns, the batch holds 4 vehicles"):
+        batch.reset_scene(0, fresh[:3])
+    with pytest.raises(IndexError, match="scene 3 out of range"):
+        batch.reset_scene(3, fresh)
+
+
+def test_a_scene_of_a_batch_does_not_step_alone():
+    envs = batched_vector_env("normal", 2, seed=0)
+    envs.reset(seed=0)
+    par = envs.envs[0].unwrapped.par_env
+    with pytest.raises(RuntimeError, match="step it through its BatchedVectorEnv"):
+        par.step({"ego_0": 1})
+    envs.close()
+
+
+def test_what_a_batch_refuses():
+    with pytest.raises(ValueError, match="numpy simulator only; sub-envs \\[0, 1\\]"):
+        BatchedVectorEnv([lambda: marl_ribppo.gym_env("normal")] * 2)
+    mixed = [
+        lambda: marl_ribppo.gym_env("normal", simulator="numpy"),
+        lambda: marl_ribppo.gym_env("dense", simulator="numpy"),
+    ]
+    if marl_ribppo.load_scenario("normal").hdv != marl_ribppo.load_scenario("dense").hdv:
+        with pytest.raises(ValueError, match="sub-envs \\[1\\] differ from sub-env 0"):
+            BatchedVectorEnv(mixed)
+
+
+def test_training_on_a_batch_is_training_on_worker_processes(tmp_path: Path):
+    from marl_ribppo.ppo.config import TrainConfig
+    from marl_ribppo.ppo.envs import make_env_fn, make_vector_env
+    from marl_ribppo.ppo.trainer import train
+
+    config = TrainConfig(
+        algo="ppo", total_steps=48, num_envs=2, num_steps=12, seed=3, simulator="numpy"
+    )
+    overrides = config.env_overrides()
+    envs = make_vector_env(config.scenario, overrides, False, 2, seed=0)
+    assert isinstance(envs, BatchedVectorEnv)
+    envs.close()
+    for name in ("batched", "workers"):
+        (tmp_path / name).mkdir()
+    train(config, tmp_path / "batched")
+    # the same run on two worker processes (AsyncVectorEnv), the trainer's highway-env path
+    env_seed = config.seed * 10_007 + 1
+    fns = [make_env_fn(config.scenario, overrides, False, None, env_seed + i) for i in range(2)]
+    train(config, tmp_path / "workers", env_fns=fns)
+    a = torch.load(tmp_path / "batched" / "checkpoint.pt", weights_only=False)["model"]
+    b = torch.load(tmp_path / "workers" / "checkpoint.pt", weights_only=False)["model"]
+    assert a.keys() == b.keys()
+    for key in a:
+        torch.testing.assert_close(a[key], b[key], rtol=0, atol=0, msg=key)
+    rows = (tmp_path / "batched" / "metrics.csv").read_text().splitlines()
+    assert len(rows) > 3
