@@ -314,6 +314,11 @@ def _add_experiment(sub: argparse._SubParsersAction) -> None:
     add_simulator_argument(
         p, "as the spec's scenarios say; given, it joins the spec's [env_overrides]"
     )
+    p.add_argument(
+        "--report-only",
+        action="store_true",
+        help="train nothing: rewrite results.json and results.md from the finished runs",
+    )
     p.set_defaults(func=cmd_experiment)
 
 
@@ -340,9 +345,14 @@ def cmd_experiment(args: argparse.Namespace) -> int:
 
     _positive("--workers", args.workers)
     spec = _with_simulator(load_spec(args.spec), args.simulator)
-    result = run_study(
-        spec, args.out, workers=args.workers, backend=args.backend, address=args.address
-    )
+    if args.report_only:
+        from marl_ribppo.study.runner import report_study
+
+        result = report_study(spec, args.out)
+    else:
+        result = run_study(
+            spec, args.out, workers=args.workers, backend=args.backend, address=args.address
+        )
     print(
         f"experiment {spec.name}: {result.done}/{result.runs} runs done, "
         f"{len(result.failed)} failed, results in {result.results}"

@@ -9,6 +9,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -223,3 +224,69 @@ def test_a_study_evaluates_with_the_sampled_policy_when_its_spec_says_so(tmp_pat
     # the identity holds the evaluation policy: the greedy spec is another study
     greedy = load_spec(write_spec(tmp_path, text))
     assert greedy.identity() != spec.identity()
+
+
+def test_report_only_rewrites_the_aggregate_and_trains_nothing(tmp_path: Path, capsys) -> None:
+    spec_path = write_spec(tmp_path)
+    out = tmp_path / "study"
+    run_study(load_spec(spec_path), out, max_runs=0)
+    (out / "results.md").unlink()
+    capsys.readouterr()
+    assert main(["experiment", str(spec_path), "--out", str(out), "--report-only"]) == 0
+    assert "0/4 runs done" in capsys.readouterr().out
+    assert (out / "results.md").is_file() and not (out / "runs" / "normal" / "ppo").exists()
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert main(["experiment", str(spec_path), "--out", str(empty), "--report-only"]) != 0
+    assert "holds no study (study.json missing)" in capsys.readouterr().err
+
+
+def _metric(per_seed: dict[str, float]) -> dict[str, Any]:
+    values = list(per_seed.values())
+    mean = sum(values) / len(values)
+    return {
+        "mean": mean,
+        "ci_low": mean - 1,
+        "ci_high": mean + 1,
+        "seeds": len(values),
+        "per_seed": per_seed,
+    }
+
+
+def _cell(ret: float, speed: float, collisions: list[float]) -> dict[str, Any]:
+    seeds = [str(i) for i in range(len(collisions))]
+    return {
+        "return_raw": _metric({s: ret for s in seeds}),
+        "mean_speed": _metric({s: speed for s in seeds}),
+        "speed_var": _metric({s: 2.0 for s in seeds}),
+        "collisions_per_100_episodes": _metric(dict(zip(seeds, collisions, strict=True))),
+    }
+
+
+def test_the_comparison_with_the_paper_ranks_as_the_paper_does_or_says_it_does_not() -> None:
+    from marl_ribppo.study.paper import compare_with_paper, ranking
+
+    assert ranking({"a": 1.0, "b": 3.0, "c": 2.0}, True) == ["b", "c", "a"]
+    assert ranking({"a": 1.0, "b": 3.0, "c": 2.0}, False) == ["a", "c", "b"]
+    results = {
+        "study": {"eval_episodes": 50},
+        "normal": {
+            # the paper: return ribppo-s 35 > ppo-s 27 > ppo 20, as here
+            "ribppo-s": _cell(60.0, 23.5, [0.0, 0.0]),
+            "ppo-s": _cell(50.0, 21.0, [2.0, 4.0]),  # 1 and 2 collisions of 50
+            "ppo": _cell(40.0, 22.0, [6.0, 0.0]),
+        },
+    }
+    text = compare_with_paper(results)
+    lines = {ln.split(":")[0]: ln for ln in text.splitlines() if ln.startswith("- by ")}
+    assert lines["- by return (raw R_t)"].endswith("**the paper's order**")
+    # ours ribppo-s 23.5 > ppo 22 > ppo-s 21; the paper ribppo-s 23 > ppo-s 20 > ppo 19
+    assert lines["- by mean speed [m/s]"].endswith("**not the paper's order**")
+    # ours 0 < 3 (ppo-s) = 3 (ppo); the paper 0.04 < 0.06 (ppo) < 0.1 (ppo-s)
+    assert "ribppo-s (0) > ppo-s (3) > ppo (3)" in lines["- by collisions / 100 episodes"]
+    assert "| ribppo-s | 2 | 60.00 [59.00, 61.00] | 35 |" in text
+    assert "Fewer than two of ribppo-s, dqn, a2c, ddpg, sb3-ppo" in text
+    assert "23.50 m/s" in text and "0 collisions in 100 episodes: **met**." in text
+    results["normal"]["ribppo-s"] = _cell(60.0, 23.5, [2.0, 0.0])
+    assert "1 collisions in 100 episodes: **not met**." in compare_with_paper(results)
+    assert "No finished runs on `dense` yet." in compare_with_paper(results, "dense")

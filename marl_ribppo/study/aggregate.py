@@ -6,7 +6,9 @@ evaluation episodes) and ``wall_clock_s`` (training plus evaluation time of the 
 averaged over the seeds with a 95% Student-t interval, with the number of seeds and each
 seed's value. Two more top-level keys: ``"failed"`` (the runs that raised, with the first
 line of their error) and ``"study"`` (the spec's name, identity and budget). Scenario keys
-are the scenario names (the file stem for a TOML path).
+are the scenario names (the file stem for a TOML path). The paper's own study (spec
+``paper``) gets a last section in ``results.md``: its results beside the paper's
+(`marl_ribppo.study.paper`).
 """
 
 from __future__ import annotations
@@ -132,5 +134,10 @@ def write_results(spec: StudySpec, out: Path) -> Path:
     from marl_ribppo.rundir import write_json_atomically
 
     path = write_json_atomically(out / RESULTS_JSON, results, indent=2)
-    (out / RESULTS_MD).write_text(format_results(results), encoding="utf-8")
+    text = format_results(results)
+    if spec.name == "paper":
+        from marl_ribppo.study.paper import compare_with_paper
+
+        text += "\n" + compare_with_paper(results)
+    (out / RESULTS_MD).write_text(text, encoding="utf-8")
     return path

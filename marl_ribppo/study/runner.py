@@ -152,6 +152,23 @@ def run_study(
     return StudyResult(out, len(runs), done, failed, results, time.perf_counter() - t0)
 
 
+def report_study(spec: StudySpec, out: Path) -> StudyResult:
+    """Rewrite ``results.json`` and ``results.md`` from the runs finished so far, training
+    nothing (``experiment --report-only``); ``out`` must hold this study."""
+    from marl_ribppo.rundir import locked
+    from marl_ribppo.study.aggregate import write_results
+
+    t0 = time.perf_counter()
+    if not _check_study_dir(out, spec):
+        raise ConfigError(f"{out}: holds no study ({STUDY_FILE} missing); nothing to report")
+    with locked(out, "study"):
+        results = write_results(spec, out)
+    runs = spec.runs()
+    failed = [r.name for r in runs if (out / r.relative_dir / ERROR_FILE).is_file()]
+    done = sum(1 for r in runs if (out / r.relative_dir / EVAL_FILE).is_file())
+    return StudyResult(out, len(runs), done, failed, results, time.perf_counter() - t0)
+
+
 def _run_pool(
     spec: StudySpec,
     out: Path,
