@@ -1,9 +1,12 @@
 """``marl-ribppo bench``: speed measured side by side with a reference in the same run.
 
 `bench_env` times policy steps per second of this env (every vehicle an agent, and scripted
-HDVs) and of highway-env's own ``highway-v0`` configured with the same lanes, number of
-vehicles and simulation / policy frequencies (all vehicles controlled with its MultiAgent
-action and observation, and one controlled vehicle), and reports the ratios.
+HDVs; with scripted HDVs also on the numpy simulator, one scene and a batch of `BATCH`
+scenes in a `BatchedVectorEnv`, counted in scene-steps) and of highway-env's own
+``highway-v0`` configured with the same lanes, number of vehicles and simulation / policy
+frequencies (all vehicles controlled with its MultiAgent action and observation, and one
+controlled vehicle), and reports the ratios. The numpy rows do the scripted-HDV row's work
+per step, the ego's MPC included.
 """
 
 from __future__ import annotations
@@ -24,10 +27,14 @@ def _best_rate(run: Callable[[], tuple[int, float]], repeats: int) -> float:
     return best
 
 
-def _time_ours(scenario: str, hdv_policy: str, steps: int, seed: int) -> tuple[int, float]:
+def _time_ours(
+    scenario: str, hdv_policy: str, steps: int, seed: int, simulator: str = "highway"
+) -> tuple[int, float]:
     from marl_ribppo.env.parallel import HighwayParallelEnv
+    from marl_ribppo.scenario import load_scenario
 
-    env = HighwayParallelEnv(scenario, hdv_policy=hdv_policy)
+    config = load_scenario(scenario, simulator=simulator)
+    env = HighwayParallelEnv(config, hdv_policy=hdv_policy)
     rng = np.random.default_rng(seed)
     env.reset(seed=seed)
     elapsed, done = 0.0, 0
@@ -43,6 +50,28 @@ def _time_ours(scenario: str, hdv_policy: str, steps: int, seed: int) -> tuple[i
         done += 1
     env.close()
     return done, elapsed
+
+
+def _time_batched(scenario: str, batch: int, steps: int, seed: int) -> tuple[int, float]:
+    """Scene-steps (policy steps of every scene) of ``batch`` ego envs with scripted HDVs
+    on one batched numpy simulator, and the seconds they took."""
+    from marl_ribppo.env.vector import batched_vector_env
+
+    envs = batched_vector_env(scenario, batch, seed=seed, hdv_policy="idm")
+    rng = np.random.default_rng(seed)
+    envs.reset(seed=seed)
+    elapsed = 0.0
+    for _ in range(steps):
+        actions = rng.integers(5, size=batch)
+        t0 = time.perf_counter()
+        envs.step(actions)  # a scene whose episode ends is reset inside the step, and timed
+        elapsed += time.perf_counter() - t0
+    envs.close()
+    return steps * batch, elapsed
+
+
+BATCH = 64
+"""Scenes of `bench_env`'s batched numpy row."""
 
 
 def _time_highway_env(
@@ -116,7 +145,12 @@ def bench_env(
         "highway_env_one_controlled": _best_rate(
             lambda: _time_highway_env(lanes, vehicles, sim_hz, pol_hz, False, steps, seed), repeats
         ),
+        "numpy_b1": _best_rate(lambda: _time_ours(scenario, "idm", steps, seed, "numpy"), repeats),
+        "numpy_b64": _best_rate(
+            lambda: _time_batched(scenario, BATCH, max(1, steps // 8), seed), repeats
+        ),
     }
+    one = rates["highway_env_one_controlled"]
     return {
         "scenario": config.name,
         "vehicles": vehicles,
@@ -128,12 +162,15 @@ def bench_env(
         "ratios": {
             "all_agents_vs_highway_env_all_controlled": rates["ours_all_agents"]
             / rates["highway_env_all_controlled"],
-            "scripted_vs_highway_env_one_controlled": rates["ours_scripted_hdvs"]
-            / rates["highway_env_one_controlled"],
+            "scripted_vs_highway_env_one_controlled": rates["ours_scripted_hdvs"] / one,
+            "numpy_b1_vs_highway_env_one_controlled": rates["numpy_b1"] / one,
+            "numpy_b64_vs_highway_env_one_controlled": rates["numpy_b64"] / one,
         },
         "targets": {
             "all_agents_vs_highway_env_all_controlled": 3.0,
             "scripted_vs_highway_env_one_controlled": 1.0,
+            "numpy_b1_vs_highway_env_one_controlled": 10.0,
+            "numpy_b64_vs_highway_env_one_controlled": 100.0,
         },
     }
 
@@ -151,11 +188,19 @@ def format_table(table: dict[str, Any]) -> str:
         f"{'highway-v0, every vehicle controlled':<44} {r['highway_env_all_controlled']:>9.1f}",
         f"{'marl-ribppo, scripted HDVs (ego only)':<44} {r['ours_scripted_hdvs']:>9.1f}",
         f"{'highway-v0, one controlled vehicle':<44} {r['highway_env_one_controlled']:>9.1f}",
+        f"{'marl-ribppo, scripted HDVs, numpy B = 1':<44} {r['numpy_b1']:>9.1f}",
+        f"{f'marl-ribppo, scripted HDVs, numpy B = {BATCH}':<44} {r['numpy_b64']:>9.1f}"
+        "  (scene-steps/s)",
         f"{'ratio':<44} {'value':>9} {'target':>7}",
     ]
     for key, label in (
         ("all_agents_vs_highway_env_all_controlled", "all agents / highway-v0 all controlled"),
         ("scripted_vs_highway_env_one_controlled", "scripted HDVs / highway-v0 one controlled"),
+        ("numpy_b1_vs_highway_env_one_controlled", "numpy B = 1 / highway-v0 one controlled"),
+        (
+            "numpy_b64_vs_highway_env_one_controlled",
+            f"numpy B = {BATCH} / highway-v0 one controlled",
+        ),
     ):
         ok = "ok" if q[key] >= t[key] else "BELOW TARGET"
         lines.append(f"{label:<44} {q[key]:>8.2f}x {t[key]:>6.1f}x  {ok}")

@@ -93,8 +93,12 @@ def test_bench_env_runs_and_prints_ratios(tmp_path):
         "highway_env_all_controlled",
         "ours_scripted_hdvs",
         "highway_env_one_controlled",
+        "numpy_b1",
+        "numpy_b64",
     }
     assert all(v > 0 for v in table["steps_per_s"].values())
+    assert "numpy B = 64" in out.stdout and "(scene-steps/s)" in out.stdout
+    assert set(table["ratios"]) == set(table["targets"])
 
 
 def test_plot_risk_field_writes_a_png(tmp_path):
