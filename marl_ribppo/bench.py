@@ -6,7 +6,8 @@ scenes in a `BatchedVectorEnv`, counted in scene-steps) and of highway-env's own
 ``highway-v0`` configured with the same lanes, number of vehicles and simulation / policy
 frequencies (all vehicles controlled with its MultiAgent action and observation, and one
 controlled vehicle), and reports the ratios. The numpy rows do the scripted-HDV row's work
-per step, the ego's MPC included.
+per step, the ego's MPC included (OSQP per scene; for the batch also the batched
+interior-point solver, ``mpc.solver = "ipm"``).
 """
 
 from __future__ import annotations
@@ -52,12 +53,15 @@ def _time_ours(
     return done, elapsed
 
 
-def _time_batched(scenario: str, batch: int, steps: int, seed: int) -> tuple[int, float]:
+def _time_batched(
+    scenario: str, batch: int, steps: int, seed: int, solver: str = "osqp"
+) -> tuple[int, float]:
     """Scene-steps (policy steps of every scene) of ``batch`` ego envs with scripted HDVs
-    on one batched numpy simulator, and the seconds they took."""
+    on one batched numpy simulator, the ego's MPC solved by ``solver``, and the seconds
+    they took."""
     from marl_ribppo.env.vector import batched_vector_env
 
-    envs = batched_vector_env(scenario, batch, seed=seed, hdv_policy="idm")
+    envs = batched_vector_env(scenario, batch, seed=seed, hdv_policy="idm", mpc={"solver": solver})
     rng = np.random.default_rng(seed)
     envs.reset(seed=seed)
     elapsed = 0.0
@@ -149,6 +153,9 @@ def bench_env(
         "numpy_b64": _best_rate(
             lambda: _time_batched(scenario, BATCH, max(1, steps // 8), seed), repeats
         ),
+        "numpy_b64_ipm": _best_rate(
+            lambda: _time_batched(scenario, BATCH, max(1, steps // 8), seed, "ipm"), repeats
+        ),
     }
     one = rates["highway_env_one_controlled"]
     return {
@@ -165,12 +172,14 @@ def bench_env(
             "scripted_vs_highway_env_one_controlled": rates["ours_scripted_hdvs"] / one,
             "numpy_b1_vs_highway_env_one_controlled": rates["numpy_b1"] / one,
             "numpy_b64_vs_highway_env_one_controlled": rates["numpy_b64"] / one,
+            "numpy_b64_ipm_vs_highway_env_one_controlled": rates["numpy_b64_ipm"] / one,
         },
         "targets": {
             "all_agents_vs_highway_env_all_controlled": 3.0,
             "scripted_vs_highway_env_one_controlled": 1.0,
             "numpy_b1_vs_highway_env_one_controlled": 10.0,
             "numpy_b64_vs_highway_env_one_controlled": 100.0,
+            "numpy_b64_ipm_vs_highway_env_one_controlled": 100.0,
         },
     }
 
@@ -191,6 +200,8 @@ def format_table(table: dict[str, Any]) -> str:
         f"{'marl-ribppo, scripted HDVs, numpy B = 1':<44} {r['numpy_b1']:>9.1f}",
         f"{f'marl-ribppo, scripted HDVs, numpy B = {BATCH}':<44} {r['numpy_b64']:>9.1f}"
         "  (scene-steps/s)",
+        f"{'  the same, batched MPC (mpc.solver = ipm)':<44} {r['numpy_b64_ipm']:>9.1f}"
+        "  (scene-steps/s)",
         f"{'ratio':<44} {'value':>9} {'target':>7}",
     ]
     for key, label in (
@@ -201,6 +212,7 @@ def format_table(table: dict[str, Any]) -> str:
             "numpy_b64_vs_highway_env_one_controlled",
             f"numpy B = {BATCH} / highway-v0 one controlled",
         ),
+        ("numpy_b64_ipm_vs_highway_env_one_controlled", "  the same, mpc.solver = ipm"),
     ):
         ok = "ok" if q[key] >= t[key] else "BELOW TARGET"
         lines.append(f"{label:<44} {q[key]:>8.2f}x {t[key]:>6.1f}x  {ok}")

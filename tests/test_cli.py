@@ -95,6 +95,7 @@ def test_bench_env_runs_and_prints_ratios(tmp_path):
         "highway_env_one_controlled",
         "numpy_b1",
         "numpy_b64",
+        "numpy_b64_ipm",
     }
     assert all(v > 0 for v in table["steps_per_s"].values())
     assert "numpy B = 64" in out.stdout and "(scene-steps/s)" in out.stdout

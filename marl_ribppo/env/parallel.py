@@ -64,7 +64,7 @@ from marl_ribppo.hdv import (
     make_policy,
     policy_names,
 )
-from marl_ribppo.mpc import LongitudinalMPC
+from marl_ribppo.mpc import LongitudinalMPC, MPCRequest, MPCResult, solve_many
 from marl_ribppo.mpc.params import MPCParams, effective_front_speed
 from marl_ribppo.observations import ImageObservation, KinematicsObservation
 from marl_ribppo.reward import components_array, reward_components
@@ -190,6 +190,11 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         self._state: TrafficState | None = None
         self._previous: TrafficState | None = None
         """The state before the step in progress (between `step_begin` and `step_end`)."""
+        self._pending_commands: list[Command | None] | None = None
+        self._mpc_request: tuple[MPCRequest, int] | None = None
+        self.defer_mpc = False
+        """Whether `step_begin` leaves the ego's MPC solve to the caller (`mpc_request`,
+        `step_begin_finish`), as a batched vector env does."""
         self._context: PolicyContext | None = None
         self._cycles = 0
         self._stats = EpisodeStats()
@@ -345,6 +350,8 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         self._mpc.reset()  # cold start: an episode's solves never depend on the previous one
         self._state = state
         self._previous = None
+        self._pending_commands = None
+        self._mpc_request = None
         self._context = PolicyContext(
             rng=rng, policy_period=1.0 / cfg.policy_frequency, observe=self._observe_row
         )
@@ -404,7 +411,9 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
             raise RuntimeError("step_begin needs a live episode: call reset() first")
         self._validate_actions(actions)
         self._previous = self._state
-        self._backend.apply(self._commands(self._state, actions))
+        self._pending_commands = self._commands(self._state, actions)
+        if self._mpc_request is None or not self.defer_mpc:
+            self.step_begin_finish()
 
     def step_end(
         self,
@@ -538,7 +547,7 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
             self.config.reward,
         )
 
-    def _ego_command(self, state: TrafficState, action: Any) -> Command:
+    def _ego_command(self, state: TrafficState, action: Any) -> Command | None:
         if self.is_continuous(EGO):
             a = self._continuous(action, EGO)
             return Control(ACCEL_RANGE * a[0], STEER_RANGE * a[1])
@@ -560,17 +569,44 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
             self._lane_change_started = wanted != target_lane
             target_lane = wanted
         gap, front_speed = self._ego_front(state, target_lane, self.config.mpc)
-        result = self._mpc.solve(
+        request = self._mpc.prepare(
             speed=self._backend.speed(0),
             prev_acceleration=self._prev_accel,
             target_speed=self._target_speed,
             front_gap=gap,
             front_speed=front_speed,
         )
-        self._prev_accel = result.acceleration
-        self._mpc_fallback = result.used_fallback
-        self._stats.mpc_fallbacks += int(result.used_fallback)
-        return Accelerate(result.acceleration, target_lane)
+        self._mpc_request = (request, target_lane)
+        return None  # the MPC's acceleration, once solved (`step_begin_finish`)
+
+    @property
+    def mpc_request(self) -> MPCRequest | None:
+        """The ego's MPC solve this step still waits for (between `step_begin` and
+        `step_begin_finish` when the MPC is deferred), None if none."""
+        return None if self._mpc_request is None else self._mpc_request[0]
+
+    def step_begin_finish(self, result: MPCResult | None = None) -> None:
+        """Complete `step_begin`: the ego's command from its MPC ``result`` (solved here when
+        None), then every vehicle's command to the simulator.
+
+        `step_begin` calls it itself unless the env's MPC solves are deferred
+        (``defer_mpc``): a `marl_ribppo.env.vector.BatchedVectorEnv` solves the MPCs of all
+        its envs in one call (`marl_ribppo.mpc.solve_many`) and hands each its result.
+        """
+        commands = self._pending_commands
+        if commands is None:
+            raise RuntimeError("step_begin_finish without step_begin")
+        if self._mpc_request is not None:
+            request, target_lane = self._mpc_request
+            if result is None:
+                result = solve_many([self._mpc], [request])[0]
+            self._prev_accel = result.acceleration
+            self._mpc_fallback = result.used_fallback
+            self._stats.mpc_fallbacks += int(result.used_fallback)
+            commands[0] = Accelerate(result.acceleration, target_lane)
+            self._mpc_request = None
+        self._pending_commands = None
+        self._backend.apply(commands)
 
     @staticmethod
     def _ego_front(

@@ -6,7 +6,10 @@ scene is one row of the batch (`marl_ribppo.sim.SceneBackend`). A step runs ever
 `HighwayParallelEnv.step_begin` (actions checked, the ego's stack and the HDV policies
 give their commands), then the frames of all B scenes in one vectorised call, then every
 sub-env's ``step_end`` (risk, reward, observation, info) and the autoreset of the sub-envs
-whose episode ended. Everything a sub-env computes outside the frames is its own, so the
+whose episode ended. Between the two halves the ego MPCs of all sub-envs are solved in one
+call (`marl_ribppo.mpc.solve_many`): one batched interior-point solve for all scenes with
+``[mpc] solver = "ipm"``, one OSQP solve each with the default ``"osqp"``. Everything a
+sub-env computes outside the frames and that solve is its own, so the
 results are those of a `SyncVectorEnv` of the same envs stepped one by one on their own
 `marl_ribppo.sim.NumpyBackend` (tests/env/test_vector_env.py checks it step for step).
 
@@ -31,6 +34,7 @@ import numpy as np
 from gymnasium.vector import SyncVectorEnv
 from gymnasium.vector.utils import concatenate, iterate
 
+from marl_ribppo.mpc import solve_many
 from marl_ribppo.sim import BatchSim, SceneBackend
 
 
@@ -95,11 +99,20 @@ class BatchedVectorEnv(SyncVectorEnv):
         self.sim.allocate(len(pars), 1 + len(first.hdv))
         for b, par in enumerate(pars):
             par.use_backend(SceneBackend(self.sim, b))
+            par.defer_mpc = True
+        self._pars = pars
 
     def step(self, actions: Any) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         """Every sub-env's step, the frames of all scenes in one call (module docstring)."""
         for env, action in zip(self.envs, iterate(self.action_space, actions), strict=True):
             env.step_begin(action)  # type: ignore[attr-defined]
+        waiting = [par for par in self._pars if par.mpc_request is not None]
+        if waiting:
+            results = solve_many(
+                [par._mpc for par in waiting], [par.mpc_request for par in waiting]
+            )
+            for par, result in zip(waiting, results, strict=True):
+                par.step_begin_finish(result)
         self.sim.step_frames(self.frames_per_step)
         infos: dict[str, Any] = {}
         for i, env in enumerate(self.envs):

@@ -76,6 +76,12 @@ class MPCParams:
     """Weight of ``(a_k - a_{k-1})^2`` [1/(m/s^2)^2]."""
     w_slack: float = param(1000.0, lo=0.0)
     """Weight of the gap slack ``sigma`` [m], penalised by ``w_slack * (sigma^2 + sigma)``."""
+    solver: str = param("osqp", choices=("osqp", "ipm"))
+    """What solves the program: OSQP (``osqp``, the default, polished to the active set), or
+    the batched interior-point method of `marl_ribppo.mpc.batched` (``ipm``), which a
+    `marl_ribppo.env.vector.BatchedVectorEnv` runs once per step for all its scenes. The
+    two agree to about 1e-4 m/s^2 on the applied acceleration (tests/test_mpc_batched.py);
+    a program the interior-point method does not solve goes to OSQP."""
 
     def __post_init__(self) -> None:
         check_bounds(self, "MPCParams")

@@ -113,10 +113,14 @@ from __future__ import annotations
 
 import math
 import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from marl_ribppo.config import ConfigError
+from marl_ribppo.mpc.batched import BatchedQP
 from marl_ribppo.mpc.fast import DirectQP, FastPathUnavailable, assign_parameters
 from marl_ribppo.mpc.params import (
     ACCEPTED_STATUSES,
@@ -251,6 +255,14 @@ class LongitudinalMPC:
                 )
             self._params_stale = True  # the construction probes overwrote the values
         self._write_parameters()
+        self._batched: BatchedQP | None = None
+        if self.params.solver == "ipm":
+            if self._direct is None:
+                raise ConfigError(
+                    "mpc.solver = 'ipm' needs the compiled program of the fast path, which "
+                    "this cvxpy / OSQP install does not give; use mpc.solver = 'osqp'"
+                )
+            self._batched = BatchedQP(self._direct)
 
     @property
     def problem(self) -> cp.Problem:
@@ -302,11 +314,22 @@ class LongitudinalMPC:
             ValueError: if an input is NaN or infinite (``front_gap`` may be ``+inf``;
                 ``front_speed`` must be finite only when it is used).
         """
-        import cvxpy as cp
+        request = self.prepare(speed, prev_acceleration, target_speed, front_gap, front_speed)
+        if self._batched is not None:
+            return solve_many([self], [request])[0]
+        return self._solve_prepared(request)
 
-        speed, prev_acceleration, target_speed, front_gap, front_speed = self._check_inputs(
-            speed, prev_acceleration, target_speed, front_gap, front_speed
-        )
+    def prepare(
+        self,
+        speed: float,
+        prev_acceleration: float,
+        target_speed: float,
+        front_gap: float = float("inf"),
+        front_speed: float = 0.0,
+    ) -> MPCRequest:
+        """`solve`'s inputs checked and turned into the program's parameter vector."""
+        args = self._check_inputs(speed, prev_acceleration, target_speed, front_gap, front_speed)
+        speed, prev_acceleration, target_speed, front_gap, front_speed = args
         gap_active = self.front_gap_constraint and math.isfinite(front_gap)
         self._set_parameters(
             speed,
@@ -315,7 +338,15 @@ class LongitudinalMPC:
             min(front_gap, FAR_GAP) if gap_active else FAR_GAP,
             front_speed if gap_active else 0.0,
         )
-        args = (speed, prev_acceleration, target_speed, front_gap, front_speed)
+        return MPCRequest(args, self._p.copy())
+
+    def _solve_prepared(self, request: MPCRequest) -> MPCResult:
+        """Solve a prepared request with OSQP (its Clarabel retry and the fallback rule)."""
+        import cvxpy as cp
+
+        args = request.args
+        self._p[:] = request.p
+        self._params_stale = True
         a_plan: FloatArray | None
         v_plan: FloatArray | None
         try:
@@ -344,10 +375,21 @@ class LongitudinalMPC:
                     a_plan, v_plan = self._a.value, self._v.value
         except cp.error.SolverError as exc:
             return self.fallback(*args, reason=f"solver error: {exc}")
+        return self._finish(args, status, a_plan, v_plan)
+
+    def _finish(
+        self,
+        args: tuple[float, float, float, float, float],
+        status: str,
+        a_plan: FloatArray | None,
+        v_plan: FloatArray | None,
+    ) -> MPCResult:
+        """The result of a solve: its first acceleration within the bounds, or the fallback."""
         if status not in ACCEPTED_STATUSES:
             return self.fallback(*args, reason=f"solver status {status}")
         if a_plan is None or v_plan is None or not np.isfinite(a_plan[0]):
             return self.fallback(*args, reason="no finite acceleration in the solution")
+        prev_acceleration = args[1]
         p = self.params
         prev = _clip(prev_acceleration, p.a_min, p.a_max)
         low = max(p.a_min, prev - p.jerk_step)
@@ -457,6 +499,48 @@ class LongitudinalMPC:
         if self._params_stale:
             assign_parameters(self._parameters, self._p)
             self._params_stale = False
+
+
+@dataclass(frozen=True, eq=False)
+class MPCRequest:
+    """One prepared solve (`LongitudinalMPC.prepare`): the checked inputs and the program's
+    stacked parameter vector."""
+
+    args: tuple[float, float, float, float, float]
+    """(speed, prev_acceleration, target_speed, front_gap, front_speed), checked."""
+    p: FloatArray = field(repr=False)
+    """The parameter vector of the program (`marl_ribppo.mpc.fast`)."""
+
+
+def solve_many(mpcs: Sequence[LongitudinalMPC], requests: Sequence[MPCRequest]) -> list[MPCResult]:
+    """Each controller's prepared request solved; one batched call for those on ``ipm``.
+
+    Controllers on ``ipm`` must have the same parameters and gap setting (they share the
+    first one's `BatchedQP`, the same program); a program the interior-point method does
+    not solve is handed to its controller's OSQP path. A controller's result does not
+    depend on the others in the call.
+    """
+    if len(mpcs) != len(requests):
+        raise ValueError(f"{len(mpcs)} controllers for {len(requests)} requests")
+    results: list[MPCResult | None] = [None] * len(mpcs)
+    batched = [i for i, mpc in enumerate(mpcs) if mpc._batched is not None]
+    for i, mpc in enumerate(mpcs):
+        if mpc._batched is None:
+            results[i] = mpc._solve_prepared(requests[i])
+    if batched:
+        first = mpcs[batched[0]]
+        key = (first.params, first.front_gap_constraint)
+        if any((mpcs[i].params, mpcs[i].front_gap_constraint) != key for i in batched):
+            raise ValueError("solve_many: controllers on 'ipm' must share parameters")
+        qp = first._batched
+        assert qp is not None
+        converged, a_plan, v_plan, _ = qp.solve(np.stack([requests[i].p for i in batched]))
+        for row, i in enumerate(batched):
+            if converged[row]:
+                results[i] = mpcs[i]._finish(requests[i].args, "optimal", a_plan[row], v_plan[row])
+            else:
+                results[i] = mpcs[i]._solve_prepared(requests[i])
+    return [r for r in results if r is not None]
 
 
 def _clip(value: float, low: float, high: float) -> float:

@@ -62,7 +62,9 @@ class TrainConfig:
     scenario: str = param("normal", doc="scenario name or TOML path to train on")
     total_steps: int = param(50_000, lo=1, doc="total environment steps (all envs together)")
     seed: int = param(0, lo=0, doc="seed of torch, numpy and the environments")
-    num_envs: int = param(2, lo=1, hi=64, doc="environments: worker processes on highway-env, one batch on numpy")
+    num_envs: int = param(
+        2, lo=1, hi=64, doc="environments: worker processes on highway-env, one batch on numpy"
+    )
     num_steps: int = param(128, lo=1, doc="steps per environment per rollout")
     learning_rate: float = param(2.5e-4, lo=0.0, lo_open=True, doc="Adam learning rate")
     anneal_lr: bool = param(True, doc="anneal the learning rate linearly to 0")

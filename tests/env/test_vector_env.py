@@ -42,7 +42,12 @@ def thunks(scenario: str, n: int, **overrides: Any) -> list[Any]:
 
 @pytest.mark.parametrize(
     ("scenario", "overrides"),
-    [("normal", RIBPPO_S), ("cut_in", {}), ("dense", {"ego": {"action": "continuous"}})],
+    [
+        ("normal", RIBPPO_S),
+        ("cut_in", {}),
+        ("dense", {"ego": {"action": "continuous"}}),
+        ("cut_in", {"mpc": {"solver": "ipm"}}),  # one batched MPC solve per step
+    ],
 )
 def test_a_batch_steps_as_its_envs_do_one_by_one(scenario, overrides):
     fns = thunks(scenario, 4, **overrides)
