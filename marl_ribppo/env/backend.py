@@ -26,6 +26,8 @@ ROLE_COLORS = {
     "agent": (150, 90, 220),
 }
 """Colours the renderer draws each role in."""
+WRECK_COLOR = (255, 100, 100)
+"""Colour of a crashed vehicle, whatever its role (highway-env's own red)."""
 
 
 @dataclass(frozen=True)

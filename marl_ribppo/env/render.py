@@ -45,7 +45,7 @@ from highway_env.road.road import Road  # noqa: E402
 from highway_env.vehicle.graphics import VehicleGraphics  # noqa: E402
 from highway_env.vehicle.kinematics import Vehicle  # noqa: E402
 
-from marl_ribppo.env.backend import ROLE_COLORS  # noqa: E402
+from marl_ribppo.env.backend import ROLE_COLORS, WRECK_COLOR  # noqa: E402
 from marl_ribppo.env.highway import HighwayBackend, road_network  # noqa: E402
 from marl_ribppo.sim import NumpyBackend  # noqa: E402
 from marl_ribppo.state import TrafficState  # noqa: E402
@@ -108,6 +108,10 @@ class Renderer:
         self.surface.move_display_window_to(centre)
         RoadGraphics.display(road, self.surface)
         for vehicle in vehicles:  # RoadGraphics.display_traffic without the history
+            if vehicle.crashed:
+                # highway-env reads a vehicle's own colour before its crashed flag, so the
+                # role colour would hide a wreck; a crash lasts, so its colour can stay.
+                vehicle.color = WRECK_COLOR
             VehicleGraphics.display(vehicle, self.surface, offscreen=True)
         if self.window is not None:
             self.window.blit(self.surface, (0, 0))

@@ -208,14 +208,26 @@ def evaluate(
 
         save_gif(gif, frames, base.par_env.config.policy_frequency)
     report: dict[str, Any] = summarise(records, seed)
-    report.update(episodes=episodes, algo=config.algo, scenario=str(name), seed=seed, policy=mode)
+    report.update(
+        episodes=episodes,
+        algo=config.algo,
+        scenario=str(name),
+        seed=seed,
+        policy=mode,
+        simulator=base.par_env.config.simulator,
+    )
     return report
 
 
 def format_report(report: dict[str, Any]) -> str:
     lines = [
         f"evaluate: algo {report['algo']}, scenario {report['scenario']}, {report['episodes']} episodes, seed {report['seed']}"
-        + (f", policy {report['policy']}" if report.get("policy", "greedy") != "greedy" else ""),
+        + (f", policy {report['policy']}" if report.get("policy", "greedy") != "greedy" else "")
+        + (
+            f", simulator {report['simulator']}"
+            if report.get("simulator", "highway") != "highway"
+            else ""
+        ),
         f"{'metric':<22} {'mean':>10} {'95% CI':>23}",
     ]
     for key in METRICS:

@@ -20,6 +20,7 @@ from pettingzoo.test import parallel_api_test
 
 import marl_ribppo
 from marl_ribppo.config import ConfigError
+from marl_ribppo.env.backend import WRECK_COLOR
 from marl_ribppo.env.highway import HighwayBackend
 from marl_ribppo.sim import NumpyBackend
 
@@ -153,11 +154,16 @@ def test_render_on_numpy_draws_the_frames_highway_env_draws():
         )
         env.reset(seed=5)
         shots = [env.render()]
+        wrecks = [bool(env.traffic_state().crashed.any())]
         for _ in range(4):
             env.step({a: 3 for a in env.agents})  # FASTER: crashes in dense traffic
             shots.append(env.render())
+            wrecks.append(bool(env.traffic_state().crashed.any()))
         env.close()
         frames[sim] = np.stack(shots)
+        # wrecks are drawn in WRECK_COLOR, whatever their role; nothing else is
+        red = [bool((shot == np.array(WRECK_COLOR, np.uint8)).all(axis=-1).any()) for shot in shots]
+        assert red == wrecks and wrecks[-1] and not wrecks[0], (red, wrecks)
     assert frames["numpy"].shape == frames["highway"].shape == (5, 150, 600, 3)
     assert frames["numpy"].dtype == np.uint8 and frames["numpy"].max() > 0
     assert len(np.unique(frames["numpy"].reshape(-1, 3), axis=0)) > 4  # road, lines, cars

@@ -59,7 +59,8 @@ def test_every_algorithm_trains_and_evaluates(tmp_path, algo, capsys):
         == 0
     )
     report = json.loads(report_path.read_text())
-    assert set(report) == {*METRICS, "episodes", "algo", "scenario", "seed", "policy"}
+    assert set(report) == {*METRICS, "episodes", "algo", "scenario", "seed", "policy", "simulator"}
+    assert report["simulator"] == "highway"
     assert (report["episodes"], report["algo"], report["scenario"], report["seed"]) == (
         2,
         algo,
@@ -354,6 +355,7 @@ def test_train_and_evaluate_on_the_numpy_simulator(tmp_path, capsys):
         path = tmp_path / f"eval{len(flags)}.json"
         assert main(["evaluate", str(run), "--episodes", "2", *flags, "--json", str(path)]) == 0
         reports[len(flags)] = json.loads(path.read_text())
+    assert (reports[0].pop("simulator"), reports[2].pop("simulator")) == ("numpy", "highway")
     assert reports[0] == reports[2]  # the same episodes on either simulator
     capsys.readouterr()
     assert main(["train", "--resume", str(run), "--simulator", "highway"]) == 2
