@@ -49,6 +49,7 @@ Workers
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import math
 import sys
@@ -160,6 +161,9 @@ class CampaignConfig:
         simulator is the one the evaluations run on, however it was chosen."""
         data = dataclasses.asdict(self)
         data["simulator"] = self.effective_simulator()
+        data["scenario_sha256"] = scenario_digest(
+            resolve_base(self.scenario, get_family(self.family, self.adversary))
+        )
         for key, default in IDENTITY_DEFAULTS.items():
             if data[key] == default:
                 del data[key]  # a campaign with the defaults keeps its old record
@@ -440,6 +444,17 @@ class Campaign:
             print(text, file=self.log, flush=True)
 
 
+SCENARIO_DIGEST = "scenario_sha256"
+"""The identity's key for the digest of the resolved base scenario, so that a campaign
+whose scenario file was edited is not resumed as if it were the same."""
+
+
+def scenario_digest(scenario: Mapping[str, Any]) -> str:
+    """sha256 of a resolved scenario dict (keys sorted, as JSON)."""
+    text = json.dumps(scenario, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
 def _check_dir(out: Path, config: CampaignConfig) -> bool:
     """True when DIR holds this campaign already; a `ConfigError` when it holds another."""
     path = out / CAMPAIGN_FILE
@@ -458,9 +473,15 @@ def _check_dir(out: Path, config: CampaignConfig) -> bool:
     def shown(data: Mapping[str, Any], key: str) -> Any:
         return data.get(key, IDENTITY_DEFAULTS.get(key))  # a field left out: its default
 
+    keys = set(saved) | set(mine)
+    if SCENARIO_DIGEST not in saved:
+        keys.discard(SCENARIO_DIGEST)  # recorded before campaigns kept the scenario's digest
     diffs = [
         f"{k} {shown(saved, k)!r} -> {shown(mine, k)!r}"
-        for k in sorted(set(saved) | set(mine))
+        if k != SCENARIO_DIGEST
+        else "the scenario's content changed since the campaign started "
+        f"(sha256 {str(saved.get(k))[:12]} -> {str(mine.get(k))[:12]})"
+        for k in sorted(keys)
         if saved.get(k) != mine.get(k)
     ]
     if diffs:

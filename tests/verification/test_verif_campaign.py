@@ -215,3 +215,40 @@ def test_failure_rate_estimators():
     # Uniform proposals have weight 1: the estimate is the plain failure fraction.
     est = importance_estimate([True, False, False, False], [0.0] * 4)
     assert est["mean"] == pytest.approx(0.25) and est["effective_samples"] == pytest.approx(4.0)
+
+
+def test_a_campaign_whose_scenario_file_changed_is_not_resumed(tmp_path):
+    import tomli_w
+
+    from marl_ribppo.scenario import load_scenario
+
+    scenario = tmp_path / "scene.toml"
+    data = load_scenario("cut_in").to_dict()
+    scenario.write_text(tomli_w.dumps(data))
+    out = tmp_path / "campaign"
+
+    def config() -> CampaignConfig:
+        return CampaignConfig(
+            family="cut_in",
+            sampler="random",
+            budget=2,
+            seed=0,
+            out=str(out),
+            scenario=str(scenario),
+            workers=1,
+            max_counterexamples=0,
+        )
+
+    run_campaign(config(), log=None, max_new=1)  # interrupted after one evaluation
+    saved = json.loads((out / "campaign.json").read_text())
+    assert len(saved["scenario_sha256"]) == 64
+    data["ego"]["speed"] = [21.0, 22.0]  # an edit that changes every evaluation
+    scenario.write_text(tomli_w.dumps(data))
+    before = (out / "evaluations.jsonl").read_text()
+    with pytest.raises(ConfigError, match="the scenario's content changed since the campaign"):
+        run_campaign(config(), log=None)
+    assert (out / "evaluations.jsonl").read_text() == before  # nothing touched
+    # a campaign recorded before the digest existed resumes as before
+    saved.pop("scenario_sha256")
+    (out / "campaign.json").write_text(json.dumps(saved))
+    assert run_campaign(config(), log=None).evaluations == 2
