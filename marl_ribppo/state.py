@@ -145,6 +145,51 @@ class TrafficState:
         crashed.setflags(write=False)
         set_(self, "crashed", crashed)
 
+    @classmethod
+    def trusted(
+        cls,
+        x: FloatArray,
+        y: FloatArray,
+        vx: FloatArray,
+        vy: FloatArray,
+        heading: FloatArray,
+        length: FloatArray,
+        width: FloatArray,
+        ax: FloatArray,
+        crashed: NDArray[np.bool_],
+        lane_count: int,
+        lane_width: float,
+        time: float,
+    ) -> TrafficState:
+        """A state from a simulator's own arrays, built without the checks of the
+        constructor: every per-vehicle array already 1-D, of one length, finite, of the
+        field's dtype, with lengths and widths > 0 (`marl_ribppo.sim.BatchSim` holds its
+        state so). The result is the state the constructor gives for the same arrays:
+        copies made read-only, ``lane`` from ``y``."""
+        state = object.__new__(cls)
+        set_ = object.__setattr__
+        set_(state, "lane_count", int(lane_count))
+        set_(state, "lane_width", float(lane_width))
+        set_(state, "time", float(time))
+        for name, value, dtype in (
+            ("x", x, np.float64),
+            ("y", y, np.float64),
+            ("vx", vx, np.float64),
+            ("vy", vy, np.float64),
+            ("heading", heading, np.float64),
+            ("length", length, np.float64),
+            ("width", width, np.float64),
+            ("ax", ax, np.float64),
+            ("crashed", crashed, bool),
+        ):
+            arr = np.array(value, dtype=dtype, copy=True)
+            arr.setflags(write=False)
+            set_(state, name, arr)
+        lane = state.lane_of(state.y)
+        lane.setflags(write=False)
+        set_(state, "lane", lane)
+        return state
+
     def _checked_lanes(self, n: int) -> NDArray[np.int64]:
         """Given lane labels: whole numbers in [0, lane_count), one per vehicle."""
         raw = _as_float("lane", self.lane, n)

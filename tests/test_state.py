@@ -76,3 +76,26 @@ def test_states_are_not_comparable_by_value():
     b = TrafficState(x=[0], y=[0], vx=[1])
     assert a != b and a == a
     assert isinstance(hash(a), int)
+
+
+def test_a_trusted_state_is_the_state_the_constructor_builds() -> None:
+    rng = np.random.default_rng(0)
+    fields = {
+        "x": rng.uniform(0, 200, 6),
+        "y": rng.uniform(-1, 9, 6),
+        "vx": rng.uniform(0, 30, 6),
+        "vy": rng.uniform(-1, 1, 6),
+        "heading": rng.uniform(-0.2, 0.2, 6),
+        "length": np.full(6, 5.0),
+        "width": np.full(6, 2.0),
+        "ax": rng.uniform(-3, 3, 6),
+        "crashed": rng.random(6) < 0.3,
+    }
+    checked = TrafficState(**fields, lane_count=3, lane_width=4.0, time=1.5)
+    trusted = TrafficState.trusted(**fields, lane_count=3, lane_width=4.0, time=1.5)
+    for name in (*fields, "lane"):
+        a, b = getattr(checked, name), getattr(trusted, name)
+        assert a.dtype == b.dtype and np.array_equal(a, b) and not b.flags.writeable, name
+    assert (trusted.lane_count, trusted.lane_width, trusted.time) == (3, 4.0, 1.5)
+    fields["x"][0] = -1.0  # copies: the state does not follow its inputs
+    assert trusted.x[0] == checked.x[0] != -1.0

@@ -943,7 +943,7 @@ class BatchSim:
         is the acceleration last applied)."""
         heading = self.heading[b]
         speed = self.speeds[b]
-        return TrafficState(
+        return TrafficState.trusted(
             x=self.x[b],
             y=self.y[b],
             vx=speed * np.cos(heading),
