@@ -13,6 +13,7 @@ def test_quick_start_runs():
     exec(compile(blocks[0], "README.md", "exec"), namespace)
     assert namespace["state"].n_vehicles == 5
     assert namespace["par"].max_cycles == 100
+    assert namespace["obs"].shape[0] == 64 and namespace["rewards"].shape == (64,)
 
 
 def test_setup_commands_are_the_ci_ones():
