@@ -155,6 +155,7 @@ def test_fast_path_is_disabled_when_the_matrices_depend_on_the_parameters(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     monkeypatch.setattr(mpc_fast, "_same_matrix", lambda first, second: False)
+    monkeypatch.setattr(mpc_fast, "_COMPILED", {})  # compile afresh: no cached program
     with pytest.warns(RuntimeWarning, match="fast path disabled"):
         mpc = LongitudinalMPC()
     assert not mpc.fast
@@ -271,3 +272,22 @@ def test_controller_pickles_as_its_construction_arguments():
     assert copy.params == mpc.params and copy.front_gap_constraint is False
     mpc.reset()
     assert copy.solve(22.0, 1.0, 25.0).acceleration == mpc.solve(22.0, 1.0, 25.0).acceleration
+
+
+def test_controllers_of_one_program_share_its_compiled_data(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.setattr(mpc_fast, "_COMPILED", {})
+    calls = []
+    compile_ = mpc_fast.DirectQP._compile
+    monkeypatch.setattr(
+        mpc_fast.DirectQP, "_compile", lambda self, *a: (calls.append(1), compile_(self, *a))
+    )
+    first, second = LongitudinalMPC(), LongitudinalMPC()
+    other = LongitudinalMPC(MPCParams(w_jerk=1.0))
+    assert len(calls) == 2  # once for the default program, once for the other weights
+    assert first._direct.M is second._direct.M and first._direct.M is not other._direct.M
+    assert first._direct.solver is not second._direct.solver  # each its own OSQP (warm start)
+    for args in ((20.0, 0.0, 25.0, 30.0, 18.0), (5.0, -2.0, 0.0), (30.0, 1.0, 30.0, 8.0, 25.0)):
+        a, b = first.solve(*args), second.solve(*args)
+        assert a.acceleration == b.acceleration and np.array_equal(a.speeds, b.speeds)

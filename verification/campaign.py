@@ -76,10 +76,12 @@ from marl_ribppo.scenario import SIMULATORS
 from verification.evaluate import (
     Evaluation,
     EvaluationRequest,
+    batchable,
     make_request,
     on_simulator,
     resolve_base,
     run_request,
+    run_requests,
 )
 from verification.families import ManoeuvreFamily, get_family, longitudinal_families
 from verification.replay import counterexample_record, load_counterexample, write_counterexample
@@ -273,18 +275,30 @@ class _Pool:
         if self._ray is not None:
             yield from self._run_ray(requests)
             return
+        batched = [i for i, r in enumerate(requests) if batchable(r)]
+        single = [i for i, r in enumerate(requests) if not batchable(r)]
         if self.executor is None:
-            for i, r in enumerate(requests):
-                yield i, run_request(r)
+            for i in single:
+                yield i, run_request(requests[i])
+            if batched:
+                yield from zip(batched, run_requests([requests[i] for i in batched]), strict=True)
             return
-        futures: dict[Future[Evaluation], int] = {
-            self.executor.submit(run_request, r): i for i, r in enumerate(requests)
+        # Requests on the numpy simulator go in one batch per worker, the others one by one.
+        chunks = [batched[k :: self.workers] for k in range(self.workers)]
+        futures: dict[Future[Any], list[int]] = {
+            self.executor.submit(run_requests, [requests[i] for i in chunk]): chunk
+            for chunk in chunks
+            if chunk
         }
+        futures.update({self.executor.submit(run_request, requests[i]): [i] for i in single})
         pending_f = set(futures)
         while pending_f:
             done_f, pending_f = wait(pending_f, return_when=FIRST_COMPLETED)
-            for f in sorted(done_f, key=lambda fut: futures[fut]):
-                yield futures[f], f.result()
+            for f in sorted(done_f, key=lambda fut: futures[fut][0]):
+                result = f.result()
+                yield from zip(
+                    futures[f], result if isinstance(result, list) else [result], strict=True
+                )
 
     def _run_ray(self, requests: Sequence[EvaluationRequest]) -> Iterator[tuple[int, Evaluation]]:
         """At most ``workers`` tasks in flight (on a cluster too: ``--workers`` is the
@@ -443,6 +457,9 @@ class Campaign:
         if self.log is not None:
             print(text, file=self.log, flush=True)
 
+
+NUMPY_BATCH = 16
+"""Evaluations a worker runs as one batch on the numpy simulator (`run_requests`)."""
 
 SCENARIO_DIGEST = "scenario_sha256"
 """The identity's key for the digest of the resolved base scenario, so that a campaign
@@ -674,6 +691,8 @@ class _Search:
         config = self.camp.config
         path = self.camp.out / EVALUATIONS_FILE
         batch = max(1, 2 * config.workers)
+        if config.effective_simulator() == "numpy":
+            batch = NUMPY_BATCH * config.workers  # scenes stepped together, per worker
         index = 0
         with path.open("a", encoding="utf-8") as handle:
             while index < config.budget:

@@ -72,6 +72,116 @@ def ego_target_lane(env: Any) -> int:
     return int(env.ego_target_lane())
 
 
+class _Episode:
+    """One evaluation episode, stepped one policy step at a time (`run_episode`), or in
+    two halves around the simulation frames when it is one scene of a batch
+    (`run_episodes`)."""
+
+    def __init__(
+        self,
+        config: ScenarioConfig,
+        seed: int,
+        ego: EgoDriver,
+        adversaries: Sequence[int],
+        render: bool,
+        backend: Any = None,
+    ) -> None:
+        from marl_ribppo.env.parallel import HighwayParallelEnv
+        from marl_ribppo.shield import SafetyShield
+
+        if config.external_hdvs:
+            raise ConfigError(
+                "the falsification scenario has HDV agents (policy 'external'); every HDV "
+                "must be scripted"
+            )
+        self.config = config
+        self.env = env = HighwayParallelEnv(config, render_mode="rgb_array" if render else None)
+        if backend is not None:
+            env.use_backend(backend)
+            env.defer_mpc = True
+        self.shield = SafetyShield(config.shield_params) if config.shield.mode != "off" else None
+        self.continuous = env.is_continuous(EGO)
+        self.adversaries = adversaries
+        self.render = render
+        self.obs, self.infos = env.reset(seed=int(seed))
+        self.ego = ego
+        ego.reset()
+        self.frames: list[np.ndarray] = []
+        if render:
+            self.frames.append(np.asarray(env.render()))
+        self.states = [env.traffic_state()]
+        self.proposed: list[int] = []
+        self.executed: list[int] = []
+        self.reasons: list[str] = []
+        self.targets: list[int] = []
+
+    @property
+    def live(self) -> bool:
+        return EGO in self.env.agents
+
+    def _decide(self) -> Any:
+        """The ego's action at the current state, with the shield's decision recorded."""
+        state = self.env.traffic_state()
+        target = ego_target_lane(self.env)
+        action = self.ego.act(self.obs[EGO], self.infos[EGO], state, target)
+        if self.continuous:
+            self.proposed.append(-1)
+            self.executed.append(-1)
+            self.reasons.append("ok")
+        else:
+            a = int(action)
+            self.proposed.append(a)
+            if self.shield is not None:
+                decision = self.shield.check(state, a, target_lane=target)
+                self.executed.append(int(decision.action))
+                self.reasons.append(decision.reason.value)
+            else:
+                self.executed.append(a)
+                self.reasons.append("ok")
+        self.targets.append(target)
+        self._time = state.time
+        return action
+
+    def _record(self, outputs: tuple[Any, ...]) -> None:
+        from marl_ribppo.env.parallel import SHIELD_REASONS
+
+        self.obs, _, _, _, self.infos = outputs
+        if self.shield is not None and not self.continuous:
+            reported = SHIELD_REASONS[self.infos[EGO]["shield_reason"]].value
+            if reported != self.reasons[-1]:  # pragma: no cover - guards the bookkeeping
+                raise RuntimeError(
+                    f"the trace's shield decision ({self.reasons[-1]}) differs from the env's "
+                    f"({reported}) at t = {self._time:.1f} s"
+                )
+        self.states.append(self.env.traffic_state())
+        if self.render:
+            self.frames.append(np.asarray(self.env.render()))
+
+    def step(self) -> None:
+        """One policy step of an episode on its own simulator."""
+        self._record(self.env.step({EGO: self._decide()}))
+
+    def begin(self) -> None:
+        """The first half of a batched step (the ego's MPC solve left to the batch)."""
+        self.env.step_begin({EGO: self._decide()})
+
+    def end(self) -> None:
+        """The second half of a batched step, once the batch's frames are simulated."""
+        self._record(self.env.step_end())
+
+    def trace(self) -> Trace:
+        self.env.close()
+        return Trace(
+            states=tuple(self.states),
+            proposed=tuple(self.proposed),
+            executed=tuple(self.executed),
+            shield_reason=tuple(self.reasons),
+            target_lane=tuple(self.targets),
+            policy_period=1.0 / self.config.policy_frequency,
+            adversaries=tuple(int(i) + 1 for i in self.adversaries),
+        )
+
+
 def run_episode(
     config: ScenarioConfig,
     seed: int,
@@ -84,68 +194,84 @@ def run_episode(
 
     ``adversaries`` are HDV indices of the scenario (stored as rows, index + 1).
     """
-    from marl_ribppo.env.parallel import SHIELD_REASONS, HighwayParallelEnv
-    from marl_ribppo.shield import SafetyShield
+    episode = _Episode(config, seed, ego, adversaries, render)
+    while episode.live:
+        episode.step()
+    return episode.trace(), episode.frames
 
-    if config.external_hdvs:
-        raise ConfigError(
-            "the falsification scenario has HDV agents (policy 'external'); every HDV must be "
-            "scripted"
-        )
-    env = HighwayParallelEnv(config, render_mode="rgb_array" if render else None)
-    shield = SafetyShield(config.shield_params) if config.shield.mode != "off" else None
-    continuous = env.is_continuous(EGO)
-    obs, infos = env.reset(seed=int(seed))
-    ego.reset()
-    frames: list[np.ndarray] = []
-    if render:
-        frames.append(np.asarray(env.render()))
-    states = [env.traffic_state()]
-    proposed: list[int] = []
-    executed: list[int] = []
-    reasons: list[str] = []
-    targets: list[int] = []
-    while EGO in env.agents:
-        state = env.traffic_state()
-        target = ego_target_lane(env)
-        action = ego.act(obs[EGO], infos[EGO], state, target)
-        if continuous:
-            proposed.append(-1)
-            executed.append(-1)
-            reasons.append("ok")
-        else:
-            a = int(action)
-            proposed.append(a)
-            if shield is not None:
-                decision = shield.check(state, a, target_lane=target)
-                executed.append(int(decision.action))
-                reasons.append(decision.reason.value)
-            else:
-                executed.append(a)
-                reasons.append("ok")
-        targets.append(target)
-        obs, _, _, _, infos = env.step({EGO: action})
-        if shield is not None and not continuous:
-            reported = SHIELD_REASONS[infos[EGO]["shield_reason"]].value
-            if reported != reasons[-1]:  # pragma: no cover - guards the trace's bookkeeping
-                raise RuntimeError(
-                    f"the trace's shield decision ({reasons[-1]}) differs from the env's "
-                    f"({reported}) at t = {state.time:.1f} s"
-                )
-        states.append(env.traffic_state())
-        if render:
-            frames.append(np.asarray(env.render()))
-    env.close()
-    trace = Trace(
-        states=tuple(states),
-        proposed=tuple(proposed),
-        executed=tuple(executed),
-        shield_reason=tuple(reasons),
-        target_lane=tuple(targets),
-        policy_period=1.0 / config.policy_frequency,
-        adversaries=tuple(int(i) + 1 for i in adversaries),
+
+def _batch_key(config: ScenarioConfig) -> tuple[Any, ...] | None:
+    """What scenes must share to be stepped as one batch; None off the numpy simulator."""
+    if config.simulator != "numpy":
+        return None
+    return (
+        config.lane_count,
+        config.lane_width,
+        config.road_length,
+        config.speed_limit,
+        config.simulation_frequency,
+        config.frames_per_step,
+        len(config.hdv),
     )
-    return trace, frames
+
+
+def run_episodes(
+    items: Sequence[tuple[ScenarioConfig, int, EgoDriver, Sequence[int]]],
+) -> list[Trace]:
+    """The traces of several episodes ``(config, seed, ego, adversaries)``.
+
+    Episodes on the numpy simulator that share a road and a vehicle count run in lockstep
+    as the scenes of one `marl_ribppo.sim.BatchSim`: every live episode decides and gives
+    its commands (`HighwayParallelEnv.step_begin`), the ego MPCs of all of them are solved
+    in one call (`marl_ribppo.mpc.solve_many`), the frames of all scenes are simulated at
+    once, and every episode observes and records (`step_end`). Each trace is the one
+    `run_episode` gives for the same inputs (an episode's numbers do not depend on the
+    others of the batch); the others run one by one.
+    """
+    from marl_ribppo.mpc import solve_many
+    from marl_ribppo.sim import BatchSim, SceneBackend
+
+    traces: list[Trace | None] = [None] * len(items)
+    groups: dict[tuple[Any, ...], list[int]] = {}
+    for i, (config, seed, ego, adversaries) in enumerate(items):
+        key = _batch_key(config)
+        if key is None:
+            traces[i] = run_episode(config, seed, ego, adversaries=adversaries)[0]
+        else:
+            groups.setdefault(key, []).append(i)
+    for key, members in groups.items():
+        first = items[members[0]][0]
+        sim = BatchSim(
+            first.lane_count,
+            first.lane_width,
+            first.road_length,
+            first.speed_limit,
+            first.simulation_frequency,
+        )
+        sim.allocate(len(members), 1 + len(first.hdv))
+        episodes = [
+            _Episode(*items[i][:2], items[i][2], items[i][3], False, SceneBackend(sim, b))
+            for b, i in enumerate(members)
+        ]
+        frames = int(key[5])
+        while True:
+            live = [episode for episode in episodes if episode.live]
+            if not live:
+                break
+            for episode in live:
+                episode.begin()
+            waiting = [(e.env, e.env.mpc_request) for e in live]
+            pending = [(env, request) for env, request in waiting if request is not None]
+            if pending:
+                results = solve_many([env._mpc for env, _ in pending], [r for _, r in pending])
+                for (env, _), result in zip(pending, results, strict=True):
+                    env.step_begin_finish(result)
+            sim.step_frames(frames)  # a finished scene runs on unread: its state is kept
+            for episode in live:
+                episode.end()
+        for i, episode in zip(members, episodes, strict=True):
+            traces[i] = episode.trace()
+    return [t for t in traces if t is not None]
 
 
 @dataclass(frozen=True)
@@ -252,6 +378,27 @@ def run_request(request: EvaluationRequest) -> Evaluation:
     return evaluate_trace(
         trace, request.spec, SpecParams.from_dict(request.spec_params), request.feedback
     )
+
+
+def run_requests(requests: Sequence[EvaluationRequest]) -> list[Evaluation]:
+    """Run several requests; those on the numpy simulator as one batch (`run_episodes`).
+    Each evaluation is the one `run_request` gives."""
+    configs = [load_scenario(r.scenario) for r in requests]
+    traces = run_episodes(
+        [
+            (config, r.seed, request_ego(r, config), r.adversaries)
+            for r, config in zip(requests, configs, strict=True)
+        ]
+    )
+    return [
+        evaluate_trace(trace, r.spec, SpecParams.from_dict(r.spec_params), r.feedback)
+        for r, trace in zip(requests, traces, strict=True)
+    ]
+
+
+def batchable(request: EvaluationRequest) -> bool:
+    """Whether the request runs on the numpy simulator (so can join a batch)."""
+    return str(request.scenario.get("simulator", "highway")) == "numpy"
 
 
 def make_request(

@@ -37,6 +37,7 @@ to the releases that suite has passed on).
 
 from __future__ import annotations
 
+from collections.abc import Hashable
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -48,6 +49,14 @@ if TYPE_CHECKING:
     import cvxpy as cp
 
 FloatArray = NDArray[np.float64]
+
+
+_COMPILED_FIELDS = ("accel_index", "speed_index", "P", "A", "base", "M", "n", "n_eq", "_lower")
+_COMPILED: dict[Hashable, dict[str, Any]] = {}
+"""The compiled data of the programs built so far in this process, by the key the
+controller passes (its parameters and gap setting): compiling probes cvxpy once per
+parameter entry (about 0.15 s), the same for every controller of the same program. The
+arrays are only read (each solve builds its own vectors), so controllers share them."""
 
 
 class FastPathUnavailable(Exception):
@@ -74,6 +83,7 @@ class DirectQP:
         accel: cp.Variable,
         speed: cp.Variable,
         p_setup: FloatArray,
+        cache_key: Hashable | None = None,
     ) -> None:
         import cvxpy as cp
 
@@ -89,7 +99,14 @@ class DirectQP:
         self._status_map: dict[int, str] = {int(k): str(v) for k, v in CvxOSQP.STATUS_MAP.items()}
         self._solved = int(osqp.SolverStatus.OSQP_SOLVED)
         try:
-            self._compile(problem, parameters, accel, speed)
+            compiled = _COMPILED.get(cache_key) if cache_key is not None else None
+            if compiled is None:
+                self._compile(problem, parameters, accel, speed)
+                if cache_key is not None:
+                    _COMPILED[cache_key] = {name: getattr(self, name) for name in _COMPILED_FIELDS}
+            else:
+                for name, value in compiled.items():
+                    setattr(self, name, value)
         except (
             AttributeError,
             IndexError,

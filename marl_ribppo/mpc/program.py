@@ -246,7 +246,14 @@ class LongitudinalMPC:
         self._direct: DirectQP | None = None
         if fast:
             try:
-                self._direct = DirectQP(self._problem, self._parameters, a, v, self._p_idle)
+                self._direct = DirectQP(
+                    self._problem,
+                    self._parameters,
+                    a,
+                    v,
+                    self._p_idle,
+                    cache_key=(self.params, self.front_gap_constraint),
+                )
             except FastPathUnavailable as exc:
                 warnings.warn(
                     f"LongitudinalMPC: fast path disabled, solving through cvxpy ({exc})",

@@ -252,3 +252,35 @@ def test_a_campaign_whose_scenario_file_changed_is_not_resumed(tmp_path):
     saved.pop("scenario_sha256")
     (out / "campaign.json").write_text(json.dumps(saved))
     assert run_campaign(config(), log=None).evaluations == 2
+
+
+def test_a_batched_numpy_campaign_records_what_highway_env_records(tmp_path):
+    """On the numpy simulator a worker runs its evaluations as one batch (`run_requests`);
+    the simulators agree to the bit, and so do the two campaigns, evaluation by evaluation."""
+
+    def records(simulator: str, workers: int, sampler: str) -> list[dict]:
+        out = tmp_path / f"{simulator}_{workers}_{sampler}"
+        config = CampaignConfig(
+            family="cut_in",
+            sampler=sampler,
+            budget=20,
+            seed=3,
+            out=str(out),
+            shield="off",
+            spec="no_collision",
+            workers=workers,
+            max_counterexamples=0,
+            simulator=simulator,
+        )
+        run_campaign(config, log=None)
+        lines = (out / "evaluations.jsonl").read_text().splitlines()
+        keep = ("index", "point", "robustness", "trace_hash", "failed")
+        rows = [{k: json.loads(line).get(k) for k in keep} for line in lines]
+        return sorted(rows, key=lambda r: r["index"])  # written in completion order
+
+    for sampler in ("random", "cem"):
+        reference = records("highway", 1, sampler)
+        assert len(reference) == 20
+        assert records("numpy", 1, sampler) == reference
+    assert records("numpy", 2, "cem") == reference
+    assert any(r["failed"] for r in reference) and not all(r["failed"] for r in reference)
