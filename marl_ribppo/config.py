@@ -300,7 +300,7 @@ def from_mapping(cls: type[T], data: Mapping[str, Any], where: str = "") -> T:
     """Build the dataclass ``cls`` from ``data``, checking keys, types and bounds."""
     if not isinstance(data, Mapping):
         raise ConfigError(f"{where or cls.__name__}: must be a table, got {type(data).__name__}")
-    hints = _hints(cls)
+    hints = _hints(cls)  # type: ignore[arg-type]
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}  # type: ignore[arg-type]
     kwargs: dict[str, Any] = {}
     for key, value in data.items():

@@ -179,6 +179,16 @@ class RunEgo:
             return int(action.reshape(()).item())
         return action
 
+    @property
+    def batches(self) -> bool:
+        """Whether `act_batch` runs one forward pass for many episodes (our greedy PPO
+        policies; the Stable-Baselines3 baselines act one by one)."""
+        return callable(getattr(self.policy, "act_batch", None))
+
+    def act_batch(self, obs: list[Any], infos: list[dict[str, Any]]) -> list[Any]:
+        """The actions of several episodes at once, each the one `act` gives."""
+        return list(self.policy.act_batch(obs, infos))  # type: ignore[attr-defined]
+
 
 @functools.lru_cache(maxsize=4)
 def _run_ego(path: str) -> RunEgo:

@@ -119,11 +119,13 @@ class _Episode:
     def live(self) -> bool:
         return EGO in self.env.agents
 
-    def _decide(self) -> Any:
-        """The ego's action at the current state, with the shield's decision recorded."""
+    def _decide(self, action: Any = None) -> Any:
+        """The ego's action at the current state (``action`` when the batch chose it
+        already), with the shield's decision recorded."""
         state = self.env.traffic_state()
         target = ego_target_lane(self.env)
-        action = self.ego.act(self.obs[EGO], self.infos[EGO], state, target)
+        if action is None:
+            action = self.ego.act(self.obs[EGO], self.infos[EGO], state, target)
         if self.continuous:
             self.proposed.append(-1)
             self.executed.append(-1)
@@ -161,9 +163,9 @@ class _Episode:
         """One policy step of an episode on its own simulator."""
         self._record(self.env.step({EGO: self._decide()}))
 
-    def begin(self) -> None:
+    def begin(self, action: Any = None) -> None:
         """The first half of a batched step (the ego's MPC solve left to the batch)."""
-        self.env.step_begin({EGO: self._decide()})
+        self.env.step_begin({EGO: self._decide(action)})
 
     def end(self) -> None:
         """The second half of a batched step, once the batch's frames are simulated."""
@@ -215,6 +217,23 @@ def _batch_key(config: ScenarioConfig) -> tuple[Any, ...] | None:
     )
 
 
+def _batched_actions(live: Sequence[_Episode]) -> list[Any]:
+    """The actions of the episodes whose ego decides for many at once (a trained run's
+    greedy policy: one forward pass for all the episodes it drives), None for the others."""
+    actions: list[Any] = [None] * len(live)
+    groups: dict[int, list[int]] = {}
+    for i, episode in enumerate(live):
+        if getattr(episode.ego, "batches", False):
+            groups.setdefault(id(episode.ego), []).append(i)
+    for rows in groups.values():
+        ego = live[rows[0]].ego
+        obs = [live[i].obs[EGO] for i in rows]
+        infos = [live[i].infos[EGO] for i in rows]
+        for i, action in zip(rows, ego.act_batch(obs, infos), strict=True):  # type: ignore[attr-defined]
+            actions[i] = action
+    return actions
+
+
 def run_episodes(
     items: Sequence[tuple[ScenarioConfig, int, EgoDriver, Sequence[int]]],
 ) -> list[Trace]:
@@ -258,8 +277,8 @@ def run_episodes(
             live = [episode for episode in episodes if episode.live]
             if not live:
                 break
-            for episode in live:
-                episode.begin()
+            for episode, action in zip(live, _batched_actions(live), strict=True):
+                episode.begin(action)
             waiting = [(e.env, e.env.mpc_request) for e in live]
             pending = [(env, request) for env, request in waiting if request is not None]
             if pending:

@@ -56,6 +56,12 @@ def restore_agent(path: Path, config: TrainConfig, data: dict[str, Any]) -> Any:
     return agent
 
 
+TIE_MARGIN = 1e-3
+"""Logit gap below which `TorchPolicy.act_batch` recomputes a row alone: a batched forward
+pass rounds differently from a single one (by about 1e-6 here), which can only change the
+greedy action when the two best logits are that close."""
+
+
 class TorchPolicy:
     """Our PPO variants: the most likely action allowed by the shield's mask (if any), or,
     with ``mode="sample"``, a draw from the masked policy from a generator that `reset`
@@ -75,20 +81,41 @@ class TorchPolicy:
         if seed is not None:
             self.generator.manual_seed(int(seed))
 
-    def act(self, obs: np.ndarray, info: dict[str, Any]) -> int:
-        if tuple(obs.shape) != self.obs_shape:
-            raise CheckpointError(
-                f"the checkpoint expects observations of shape {self.obs_shape}, the env gives {tuple(obs.shape)}"
-            )
-        x = torch.as_tensor(obs, dtype=torch.float32)[None]
-        mask = info.get("action_mask")
-        m = None if mask is None else torch.as_tensor(np.asarray(mask, dtype=bool))[None]
+    def _logits(self, obs: list[np.ndarray], infos: list[dict[str, Any]]) -> torch.Tensor:
+        for o in obs:
+            if tuple(o.shape) != self.obs_shape:
+                raise CheckpointError(
+                    f"the checkpoint expects observations of shape {self.obs_shape}, the env gives {tuple(o.shape)}"
+                )
+        x = torch.as_tensor(np.stack(obs), dtype=torch.float32)
+        masks = [info.get("action_mask") for info in infos]
+        m = None
+        if any(mask is not None for mask in masks):
+            m = torch.as_tensor(np.stack([np.asarray(mask, dtype=bool) for mask in masks]))
         with torch.no_grad():
             logits, _ = self.agent(x, mask=m)  # masked logits are MASKED_LOGIT
+        return logits
+
+    def act(self, obs: np.ndarray, info: dict[str, Any]) -> int:
+        logits = self._logits([obs], [info])
         if self.mode == "sample":
             probs = torch.softmax(logits, dim=-1)
             return int(torch.multinomial(probs, 1, generator=self.generator).item())
         return int(torch.argmax(logits, dim=-1).item())
+
+    def act_batch(self, obs: list[np.ndarray], infos: list[dict[str, Any]]) -> list[int]:
+        """The greedy actions of several observations in one forward pass, each the one
+        `act` gives alone: a row whose two best logits are closer than `TIE_MARGIN` (where
+        the batch's rounding could decide) is recomputed alone."""
+        if self.mode != "greedy":
+            raise ValueError("act_batch is for the greedy policy (sampling draws in order)")
+        logits = self._logits(obs, infos)
+        top = torch.topk(logits, 2, dim=-1).values if logits.shape[1] > 1 else None
+        actions = [int(a) for a in torch.argmax(logits, dim=-1)]
+        for i in range(len(obs)):
+            if top is not None and float(top[i, 0] - top[i, 1]) < TIE_MARGIN:
+                actions[i] = self.act(obs[i], infos[i])
+        return actions
 
 
 class SB3Policy:

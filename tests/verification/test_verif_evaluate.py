@@ -3,6 +3,7 @@
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from marl_ribppo import Action, TrafficState
@@ -119,3 +120,31 @@ def test_a_trained_run_drives_the_ego_with_its_own_observation(tiny_run):
     first = evaluate_point("cut_in", POINT, seed=1, ego=str(tiny_run), shield="on")
     again = evaluate_point("cut_in", POINT, seed=1, ego=str(tiny_run), shield="on")
     assert first.trace_hash == again.trace_hash and first.steps > 0
+
+
+def test_a_batch_of_evaluations_with_a_trained_ego_is_each_evaluation_alone(tiny_run):
+    """On the numpy simulator `run_requests` steps the episodes together and asks the trained
+    policy for all of them in one forward pass; every evaluation stays `run_request`'s."""
+    from verification.evaluate import make_request, run_request, run_requests
+    from verification.families import get_family
+
+    fam = get_family("cut_in")
+    rng = np.random.default_rng(5)
+    requests = [
+        make_request(
+            "cut_in",
+            fam.from_unit(rng.random(fam.ndim)),
+            seed=k,
+            ego=str(tiny_run),
+            simulator="numpy",
+        )
+        for k in range(6)
+    ]
+    alone = [run_request(r) for r in requests]
+    together = run_requests(requests)
+    assert [e.trace_hash for e in together] == [e.trace_hash for e in alone]
+    assert [e.robustness for e in together] == [e.robustness for e in alone]
+    policy = make_ego(str(tiny_run)).policy
+    obs = [rng.random(policy.obs_shape).astype(np.float32) for _ in range(5)]
+    infos = [{"action_mask": np.array([1, 1, k % 2, 1, 1], bool)} for k in range(5)]
+    assert policy.act_batch(obs, infos) == [policy.act(o, i) for o, i in zip(obs, infos, strict=True)]
