@@ -75,6 +75,16 @@ from marl_ribppo.shield import SafetyShield, ShieldReason
 from marl_ribppo.sim import NumpyBackend
 from marl_ribppo.state import TrafficState
 
+StepOutputs = tuple[
+    dict[str, np.ndarray],
+    dict[str, float],
+    dict[str, bool],
+    dict[str, bool],
+    dict[str, dict[str, Any]],
+]
+"""What `HighwayParallelEnv.step` returns: observations, rewards, terminations,
+truncations and infos, each by agent name."""
+
 EGO = "ego_0"
 ACCEL_RANGE = 5.0  # [m/s^2] continuous actions map [-1, 1] to [-5, 5] (highway-env's range)
 STEER_RANGE = math.pi / 4  # [rad] continuous actions map [-1, 1] to [-pi/4, pi/4]
@@ -370,15 +380,7 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
 
     # ------------------------------------------------------------------ step
 
-    def step(
-        self, actions: Mapping[str, Any]
-    ) -> tuple[
-        dict[str, np.ndarray],
-        dict[str, float],
-        dict[str, bool],
-        dict[str, bool],
-        dict[str, dict[str, Any]],
-    ]:
+    def step(self, actions: Mapping[str, Any]) -> StepOutputs:
         """One policy step: validate, command, simulate, measure, observe (see the module doc)."""
         if self._state is None:
             raise RuntimeError("the episode has not started: call reset() first")
@@ -417,13 +419,7 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
 
     def step_end(
         self,
-    ) -> tuple[
-        dict[str, np.ndarray],
-        dict[str, float],
-        dict[str, bool],
-        dict[str, bool],
-        dict[str, dict[str, Any]],
-    ]:
+    ) -> StepOutputs:
         """The second half of `step`, once the frames are simulated: measure, observe."""
         previous = self._previous
         if previous is None:
@@ -502,15 +498,7 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         goal = self.config.goal_distance > 0 and distance >= self.config.goal_distance
         stats.goal_reached = bool(goal)
 
-    def _outputs(
-        self, new: TrafficState
-    ) -> tuple[
-        dict[str, np.ndarray],
-        dict[str, float],
-        dict[str, bool],
-        dict[str, bool],
-        dict[str, dict[str, Any]],
-    ]:
+    def _outputs(self, new: TrafficState) -> StepOutputs:
         """Observations, rewards, terminations, truncations and infos of the live agents;
         the agents that are done leave."""
         live = list(self.agents)
