@@ -190,6 +190,12 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
         help="repeat each measurement, report the best (default: 3)",
     )
     p.add_argument("--json", type=Path, default=None, help="also write the table as JSON")
+    p.add_argument(
+        "--families",
+        default=None,
+        metavar="F1,F2",
+        help="falsify: manoeuvre families to measure, comma-separated, or 'all' (default: all)",
+    )
     p.set_defaults(func=cmd_bench)
 
 
@@ -199,15 +205,19 @@ def cmd_bench(args: argparse.Namespace) -> int:
     _positive("--steps", args.steps)
     _positive("--repeats", args.repeats)
     check_output_file(args.json, "--json")
+    if args.families is not None and args.target != "falsify":
+        from marl_ribppo.config import ConfigError
+
+        raise ConfigError(f"--families: only with 'bench falsify', not {args.target!r}")
     from marl_ribppo import bench
 
     if args.target == "env":
         table = bench.bench_env(args.scenario, steps=args.steps, repeats=args.repeats)
         print(bench.format_table(table))
     elif args.target == "falsify":
-        from verification.cli import bench_falsify, format_falsify_table
+        from verification.cli import bench_falsify, format_falsify_table, parse_families
 
-        table = bench_falsify()
+        table = bench_falsify(families=parse_families(args.families))
         print(format_falsify_table(table))
     elif args.target == "shield":
         from marl_ribppo.shield.benchmark import bench_shield, format_shield_table

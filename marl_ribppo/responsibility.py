@@ -170,6 +170,67 @@ def front_gaps(st: Stacked, lane_width: float = 4.0) -> tuple[FloatArray, FloatA
     return gap, closing
 
 
+class BodyContact(NamedTuple):
+    """`body_contact` of a record: each of shape (T, n - 1)."""
+
+    clearance: FloatArray
+    """Separation of the ego's body from every other vehicle's body [m] (< 0: overlap)."""
+    time_to_contact: FloatArray
+    """When the bodies would touch, moving on at their current velocities [s] (inf: never)."""
+
+
+def body_contact(st: Stacked) -> BodyContact:
+    """Clearance between the rotated bodies and their constant-velocity time to contact.
+
+    Bodies are the rectangles the simulators' collision test uses (length along the
+    heading, width across). On each of the four axes ``a`` (both bodies' heading directions
+    and their normals, at angle ``alpha``) the centres are ``d_a = (p_j - p_0) . a`` apart,
+    the two projections reach ``R_a = sum_i L_i / 2 |cos(h_i - alpha)| + W_i / 2 |sin(h_i -
+    alpha)|`` and the relative velocity is ``w_a = (v_j - v_0) . a``.
+
+    ``clearance = max_a (|d_a| - R_a)``: positive exactly when the rectangles are apart
+    (separating axis theorem), equal to `clearance` for vehicles along the road.
+    ``time_to_contact``: translated at their velocities, the bodies overlap on axis ``a``
+    while ``|d_a + w_a t| <= R_a``, an interval of ``t``; they touch at the earliest
+    ``t >= 0`` common to the four intervals (exact for translations: the four axes are the
+    normals of both rectangles), inf when there is none (they pass or drift apart), 0 while
+    they overlap. So a vehicle beside the ego that keeps its distance, or one the ego is
+    leaving sideways, has no time to contact, however close.
+    """
+    h0 = np.broadcast_to(st.heading[:, :1], st.heading[:, 1:].shape)
+    hj = st.heading[:, 1:]
+    dx = st.x[:, 1:] - st.x[:, :1]
+    dy = st.y[:, 1:] - st.y[:, :1]
+    wx = st.vx[:, 1:] - st.vx[:, :1]
+    wy = st.vy[:, 1:] - st.vy[:, :1]
+    l0, w0 = 0.5 * st.length[:, :1], 0.5 * st.width[:, :1]
+    lj, wj = 0.5 * st.length[:, 1:], 0.5 * st.width[:, 1:]
+    separation = np.full(dx.shape, -np.inf)
+    enter = np.zeros(dx.shape)
+    leave = np.full(dx.shape, np.inf)
+    for alpha in (h0, h0 + 0.5 * np.pi, hj, hj + 0.5 * np.pi):
+        ca, sa = np.cos(alpha), np.sin(alpha)
+        reach = (
+            l0 * np.abs(np.cos(h0 - alpha))
+            + w0 * np.abs(np.sin(h0 - alpha))
+            + lj * np.abs(np.cos(hj - alpha))
+            + wj * np.abs(np.sin(hj - alpha))
+        )
+        d = dx * ca + dy * sa
+        w = wx * ca + wy * sa
+        separation = np.maximum(separation, np.abs(d) - reach)
+        still = np.abs(w) < 1e-12
+        inside = np.abs(d) <= reach
+        safe_w = np.where(still, 1.0, w)
+        t1, t2 = (-reach - d) / safe_w, (reach - d) / safe_w
+        lo = np.where(still, np.where(inside, -np.inf, np.inf), np.minimum(t1, t2))
+        hi = np.where(still, np.where(inside, np.inf, -np.inf), np.maximum(t1, t2))
+        enter = np.maximum(enter, lo)
+        leave = np.minimum(leave, hi)
+    ttc = np.where(enter <= leave, enter, np.inf)
+    return BodyContact(np.asarray(separation), np.asarray(ttc))
+
+
 @dataclass(frozen=True)
 class Collision:
     """The ego's first collision in a trace."""

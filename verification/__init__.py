@@ -10,7 +10,7 @@ Public names::
     GreedyEgo, greedy_action, make_ego                  # the ego under test
     evaluate_point(family, point, scenario, seed, ego, shield, spec) -> Evaluation
     evaluate_commands(family, commands, ...) -> Evaluation
-    SAMPLERS, Sampler, Proposal, Outcome, make_sampler  # random sobol cem annealing hypothesis cvxpy
+    SAMPLERS, Sampler, Proposal, Outcome, make_sampler  # random sobol cem annealing hypothesis bayes cvxpy
     CampaignConfig, run_campaign(config) -> CampaignResult
     replay(file, gif=None) -> bool, replay_counterexample, load_counterexample
     counterexample_tests(folder)                        # verification.pytest_plugin

@@ -166,6 +166,7 @@ class CampaignConfig:
         data["scenario_sha256"] = scenario_digest(
             resolve_base(self.scenario, get_family(self.family, self.adversary))
         )
+        data[ROBUSTNESS_MARGIN] = SpecParams.from_dict(self.spec_params).robustness
         for key, default in IDENTITY_DEFAULTS.items():
             if data[key] == default:
                 del data[key]  # a campaign with the defaults keeps its old record
@@ -461,6 +462,28 @@ class Campaign:
 NUMPY_BATCH = 16
 """Evaluations a worker runs as one batch on the numpy simulator (`run_requests`)."""
 
+ROBUSTNESS_MARGIN = "robustness_margin"
+"""The identity's key for the specs' robustness margin (`SpecParams.robustness`)."""
+
+
+def legacy_margin(config: CampaignConfig) -> CampaignConfig:
+    """``config`` with the ``clearance`` margin when its directory holds a campaign
+    recorded before campaigns kept their margin (their robustness values are clearances),
+    unless the margin is given; otherwise ``config`` itself."""
+    path = Path(config.out) / CAMPAIGN_FILE
+    if "robustness" in config.spec_params or not path.is_file():
+        return config
+    try:
+        saved = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError):
+        return config  # `_check_dir` reports it
+    if not isinstance(saved, dict) or ROBUSTNESS_MARGIN in saved:
+        return config
+    return dataclasses.replace(
+        config, spec_params={**config.spec_params, "robustness": "clearance"}
+    )
+
+
 SCENARIO_DIGEST = "scenario_sha256"
 """The identity's key for the digest of the resolved base scenario, so that a campaign
 whose scenario file was edited is not resumed as if it were the same."""
@@ -486,6 +509,14 @@ def _check_dir(out: Path, config: CampaignConfig) -> bool:
     except json.JSONDecodeError:
         raise ConfigError(f"{path}: malformed campaign file") from None
     mine = json.loads(json.dumps(config.identity()))
+    if ROBUSTNESS_MARGIN not in saved:
+        # Recorded before the specs' robustness sloped: such a campaign goes on with the
+        # clearance margin its records hold (`legacy_margin`).
+        mine.pop(ROBUSTNESS_MARGIN, None)
+        params = dict(mine.get("spec_params", {}))
+        if params.get("robustness") == "clearance":
+            params.pop("robustness")
+            mine["spec_params"] = params
 
     def shown(data: Mapping[str, Any], key: str) -> Any:
         return data.get(key, IDENTITY_DEFAULTS.get(key))  # a field left out: its default
@@ -523,6 +554,7 @@ def run_campaign(
     campaign resumes from there when run again).
     """
     t0 = time.perf_counter()
+    config = legacy_margin(config)
     camp = Campaign(config, sys.stderr if log == "stderr" else log)
     check_output_dir(camp.out, "--out")
     _check_dir(camp.out, config)  # read-only checks first: bad input changes nothing

@@ -10,8 +10,8 @@ Exit codes: 0 success (``replay``: the trace hash matches), 1 ``replay``: the ha
 nearest valid name, a budget below 1, a malformed or tampered replay file).
 
 `bench_falsify` measures evaluations per second with 1 and 2 workers and the evaluations
-each sampler needs to its first counterexample against the weakened stack; it returns a
-JSON-ready dict that `format_falsify_table` prints.
+each sampler needs to its first counterexample against the weakened stack, per family; it
+returns a JSON-ready dict that `format_falsify_table` prints.
 """
 
 from __future__ import annotations
@@ -118,8 +118,9 @@ def add_falsify_parser(subparsers: Any) -> argparse.ArgumentParser:
         default=[],
         metavar="NAME=VALUE",
         help="a parameter of the sampler (cem: population, elite_fraction, smoothing, "
-        "init_std, min_std; cvxpy: accel_min, accel_max, jerk_max, plausibility, "
-        "min_plausibility, softmin, tolerance, max_iterations); repeatable",
+        "init_std, min_std; bayes: initial, candidates, local_scale, xi; cvxpy: accel_min, "
+        "accel_max, jerk_max, plausibility, min_plausibility, softmin, tolerance, "
+        "max_iterations); repeatable",
     )
     _add_simulator(
         p,
@@ -429,9 +430,26 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 BENCH_FAMILY = "tailgate"
 BENCH_SPEC = "no_collision"
-BENCH_SAMPLERS = ("random", "sobol", "cem", "annealing", "hypothesis", "cvxpy")
+BENCH_SAMPLERS = ("random", "sobol", "cem", "annealing", "hypothesis", "bayes", "cvxpy")
 """The benchmark's problem: a tailgater behind the unshielded greedy ego. Collisions need a
 short following distance and a high gain together (about 2% of the box)."""
+BENCH_FAMILIES = ("tailgate", "cut_in", "brake_check", "squeeze", "target_lane_cut")
+"""The families ``bench falsify`` measures by default (every manoeuvre family)."""
+
+
+def parse_families(text: str | None) -> tuple[str, ...]:
+    """``--families``: comma-separated family ids, or ``all`` (None: `BENCH_FAMILIES`); an
+    unknown id is a `ConfigError` naming the nearest one."""
+    from verification.families import FAMILIES
+
+    if text is None or text.strip() == "all":
+        return BENCH_FAMILIES
+    names = tuple(n.strip() for n in text.split(",") if n.strip())
+    if not names:
+        raise ConfigError("--families: give one or more families (comma-separated) or 'all'")
+    for name in names:
+        _choice("family", name, list(FAMILIES))
+    return names
 
 
 def bench_falsify(
@@ -444,19 +462,31 @@ def bench_falsify(
     scenario: str | None = None,
     shield: str = "off",
     spec_params: dict[str, Any] | None = None,
+    families: Sequence[str] | None = None,
 ) -> dict[str, Any]:
     """Falsification benchmark against the weakened stack (``shield off``).
 
     Throughput: evaluations per second of ``throughput_evaluations`` random points with 1
-    and with 2 workers (same points, measured one after the other in this process).
-    Search: for each sampler and seed, the evaluations up to and including the first
-    counterexample (``budget`` when none is found, counted as a censored run).
+    and with 2 workers (same points, measured one after the other in this process), on the
+    first family; 0 skips it (and the Ray rows).
+    Search: for each family (``families``, default ``(family,)``), sampler and seed, the
+    evaluations up to and including the first counterexample (``budget`` + 1 when none is
+    found, counted as a censored run); ``cvxpy`` only on the longitudinal families.
+    ``table["samplers"]`` holds the first family's rows, ``table["by_family"]`` every
+    family's.
     """
     from verification.campaign import CampaignConfig, run_campaign
+    from verification.families import get_family
 
+    names = tuple(families) if families is not None else (family,)
+    if not names:
+        raise ConfigError("bench_falsify: give at least one family")
+    if scenario is not None and len(names) > 1:
+        raise ConfigError("bench_falsify: a scenario goes with one family, not several")
     tmp = Path(tempfile.mkdtemp(prefix="bench_falsify_"))
     table: dict[str, Any] = {
-        "family": family,
+        "family": names[0],
+        "families": list(names),
         "spec": spec,
         "shield": shield,
         "spec_params": dict(spec_params or {}),
@@ -465,58 +495,63 @@ def bench_falsify(
         "scenario": scenario,
     }
     try:
-        throughput = {}
-        for workers in (1, 2):
-            config = CampaignConfig(
-                family=family,
-                sampler="random",
-                budget=throughput_evaluations,
-                seed=0,
-                out=str(tmp / f"throughput_{workers}"),
-                scenario=scenario,
-                spec=spec,
-                shield=shield,
-                workers=workers,
-                max_counterexamples=0,
-                spec_params=dict(spec_params or {}),
-            )
-            start = time.perf_counter()
-            outcome = run_campaign(config, log=None)
-            throughput[str(workers)] = outcome.new_evaluations / (time.perf_counter() - start)
-        table["evaluations_per_second"] = throughput
-        table["ray_evaluations_per_second"] = _ray_throughput(config, tmp)
-        from verification.families import get_family
-
-        rows = {}
-        longitudinal = get_family(family).longitudinal is not None
-        for name in samplers:
-            if name == "cvxpy" and not longitudinal:
-                continue
-            counts: list[int] = []
-            found = 0
-            for seed in seeds:
+        table["evaluations_per_second"] = None
+        table["ray_evaluations_per_second"] = None
+        if throughput_evaluations > 0:
+            throughput = {}
+            for workers in (1, 2):
                 config = CampaignConfig(
-                    family=family,
-                    sampler=name,
-                    budget=budget,
-                    seed=seed,
-                    out=str(tmp / f"{name}_{seed}"),
+                    family=names[0],
+                    sampler="random",
+                    budget=throughput_evaluations,
+                    seed=0,
+                    out=str(tmp / f"throughput_{workers}"),
                     scenario=scenario,
                     spec=spec,
                     shield=shield,
-                    workers=1,
+                    workers=workers,
                     max_counterexamples=0,
                     spec_params=dict(spec_params or {}),
                 )
-                count = first_counterexample(config)
-                counts.append(count)
-                found += int(count <= budget)
-            rows[name] = {
-                "evaluations_to_first": counts,
-                "mean": sum(counts) / len(counts),
-                "found": found,
-            }
-        table["samplers"] = rows
+                start = time.perf_counter()
+                outcome = run_campaign(config, log=None)
+                throughput[str(workers)] = outcome.new_evaluations / (time.perf_counter() - start)
+            table["evaluations_per_second"] = throughput
+            table["ray_evaluations_per_second"] = _ray_throughput(config, tmp)
+        by_family: dict[str, dict[str, Any]] = {}
+        for fam in names:
+            rows = {}
+            longitudinal = get_family(fam).longitudinal is not None
+            for name in samplers:
+                if name == "cvxpy" and not longitudinal:
+                    continue
+                counts: list[int] = []
+                found = 0
+                for seed in seeds:
+                    config = CampaignConfig(
+                        family=fam,
+                        sampler=name,
+                        budget=budget,
+                        seed=seed,
+                        out=str(tmp / f"{fam}_{name}_{seed}"),
+                        scenario=scenario,
+                        spec=spec,
+                        shield=shield,
+                        workers=1,
+                        max_counterexamples=0,
+                        spec_params=dict(spec_params or {}),
+                    )
+                    count = first_counterexample(config)
+                    counts.append(count)
+                    found += int(count <= budget)
+                rows[name] = {
+                    "evaluations_to_first": counts,
+                    "mean": sum(counts) / len(counts),
+                    "found": found,
+                }
+            by_family[fam] = rows
+        table["by_family"] = by_family
+        table["samplers"] = by_family[names[0]]
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return table
@@ -587,26 +622,88 @@ def _ray_line(ray: dict[str, float] | None) -> str:
     )
 
 
-def format_falsify_table(table: dict[str, Any]) -> str:
-    """The benchmark as text: throughput, then evaluations to the first counterexample."""
-    eps = table["evaluations_per_second"]
+def _ratio(base: float | None, mean: float) -> str:
+    return f"{base / mean:.1f}x" if base and mean else "-"
+
+
+def _sampler_rows(rows: dict[str, Any], budget: int) -> list[str]:
+    """One line per sampler: evaluations to the first counterexample per seed, the mean and
+    random's mean over it."""
     lines = [
-        f"falsification benchmark: family {table['family']}, spec {table['spec']}, shield "
-        f"{table['shield']}, budget {table['budget']}, seeds {table['seeds']}",
-        f"evaluations per second: 1 worker {eps['1']:.2f}, 2 workers {eps['2']:.2f} "
-        f"(x{eps['2'] / eps['1']:.2f})",
-        _ray_line(table.get("ray_evaluations_per_second")),
-        f"{'sampler':<12} {'to first counterexample (per seed)':<38} {'mean':>8} {'vs random':>10}",
+        f"{'sampler':<12} {'to first counterexample (per seed)':<38} {'mean':>8} {'vs random':>10}"
     ]
-    rows = table["samplers"]
     base = rows.get("random", {}).get("mean")
     for name, row in rows.items():
         per_seed = ", ".join(
-            str(c) if c <= table["budget"] else f">{table['budget']}"
-            for c in row["evaluations_to_first"]
+            str(c) if c <= budget else f">{budget}" for c in row["evaluations_to_first"]
         )
-        ratio = f"{base / row['mean']:.1f}x" if base and row["mean"] else "-"
-        lines.append(f"{name:<12} {per_seed:<38} {row['mean']:>8.1f} {ratio:>10}")
+        lines.append(
+            f"{name:<12} {per_seed:<38} {row['mean']:>8.1f} {_ratio(base, row['mean']):>10}"
+        )
+    return lines
+
+
+def _summary(by_family: dict[str, dict[str, Any]]) -> list[str]:
+    """Mean evaluations to the first counterexample, sampler by family, and the best
+    sampler's ratio to random per family."""
+    families = list(by_family)
+    samplers: list[str] = []
+    for rows in by_family.values():
+        samplers += [n for n in rows if n not in samplers]
+    width = max(16, *(len(f) + 2 for f in families))
+    lines = [
+        "mean evaluations to the first counterexample (vs random):",
+        f"{'sampler':<12}" + "".join(f"{f:>{width}}" for f in families),
+    ]
+    for name in samplers:
+        cells = []
+        for fam in families:
+            rows = by_family[fam]
+            if name not in rows:
+                cells.append(f"{'-':>{width}}")
+                continue
+            mean = rows[name]["mean"]
+            ratio = _ratio(rows.get("random", {}).get("mean"), mean)
+            cells.append(f"{f'{mean:.1f} ({ratio})':>{width}}")
+        lines.append(f"{name:<12}" + "".join(cells))
+    best = []
+    for fam in families:
+        rows = by_family[fam]
+        others = {n: r["mean"] for n, r in rows.items() if n != "random"}
+        base = rows.get("random", {}).get("mean")
+        if not others or not base:
+            best.append(f"{'-':>{width}}")
+            continue
+        name = min(others, key=lambda n: others[n])
+        best.append(f"{f'{name} {_ratio(base, others[name])}':>{width}}")
+    lines.append(f"{'best':<12}" + "".join(best))
+    return lines
+
+
+def format_falsify_table(table: dict[str, Any]) -> str:
+    """The benchmark as text: throughput, then evaluations to the first counterexample per
+    family (and, for several families, a sampler-by-family summary)."""
+    by_family = table.get("by_family") or {table["family"]: table["samplers"]}
+    families = list(by_family)
+    what = f"family {families[0]}" if len(families) == 1 else f"families {', '.join(families)}"
+    lines = [
+        f"falsification benchmark: {what}, spec {table['spec']}, shield {table['shield']}, "
+        f"budget {table['budget']}, seeds {table['seeds']}"
+    ]
+    eps = table.get("evaluations_per_second")
+    if eps:
+        where = "" if len(families) == 1 else f" (family {families[0]})"
+        lines += [
+            f"evaluations per second{where}: 1 worker {eps['1']:.2f}, 2 workers "
+            f"{eps['2']:.2f} (x{eps['2'] / eps['1']:.2f})",
+            _ray_line(table.get("ray_evaluations_per_second")),
+        ]
+    for fam in families:
+        if len(families) > 1:
+            lines.append(f"family {fam}:")
+        lines += _sampler_rows(by_family[fam], table["budget"])
+    if len(families) > 1:
+        lines += _summary(by_family)
     lines.append(
         "(a run that finds nothing counts as budget + 1; 'vs random': random's mean / this mean)"
     )
@@ -627,6 +724,12 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--budget", type=int, default=300)
     bench.add_argument("--seeds", type=int, default=5, help="seeds 0..N-1 (default: 5)")
     bench.add_argument("--json", type=Path, default=None, help="also write the table as JSON")
+    bench.add_argument(
+        "--families",
+        default=None,
+        metavar="F1,F2",
+        help="families to measure, comma-separated, or 'all' (default: all)",
+    )
     bench.set_defaults(func=cmd_bench)
     return parser
 
@@ -634,7 +737,11 @@ def build_parser() -> argparse.ArgumentParser:
 def cmd_bench(args: argparse.Namespace) -> int:
     if args.budget < 1 or args.seeds < 1:
         return _error("--budget and --seeds must be >= 1")
-    table = bench_falsify(seeds=tuple(range(args.seeds)), budget=args.budget)
+    table = bench_falsify(
+        seeds=tuple(range(args.seeds)),
+        budget=args.budget,
+        families=parse_families(args.families),
+    )
     print(format_falsify_table(table))
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)

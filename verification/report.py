@@ -10,7 +10,7 @@ Failure rate of the family's box (the probability that a uniformly drawn point f
   with a normal 95% interval from the weighted indicators' standard error (without any
   failure: ``[0, 1 - 0.025^(1/ESS)]``, the exact upper end for no failure in the effective
   sample size ``ESS = (sum w)^2 / sum w^2``, a heuristic);
-- the optimisers (``annealing``, ``hypothesis``, ``cvxpy``) are no sampling design: no
+- the optimisers (``annealing``, ``hypothesis``, ``bayes``, ``cvxpy``) are no sampling design: no
   estimate, only the counts.
 
 matplotlib is imported inside the plotting functions.

@@ -17,6 +17,8 @@ id             what it does
 ``annealing``  ``scipy.optimize.dual_annealing`` on the robustness, ``maxfun`` = budget
 ``hypothesis`` Hypothesis as a search engine: ``@given`` over the box (``st.floats``),
                ``target(-robustness)``, generate + target + shrink phases, no database
+``bayes``      Bayesian optimisation: a Gaussian process (Matern 5/2, numpy) fitted to the
+               robustness, next point by expected improvement; a Sobol' design first
 ``cvxpy``      worst-case longitudinal acceleration sequence of the adversary, a convex
                program re-solved against the ego's latest closed-loop trajectory
 =============  =============================================================================
@@ -435,6 +437,171 @@ class HypothesisSampler(_ThreadedSampler):
             pass
 
 
+# --------------------------------------------------------------------------- Bayesian
+
+
+@dataclass(frozen=True)
+class BayesParams:
+    """Bayesian optimisation settings (in the unit cube of the box)."""
+
+    initial: int = param(5, lo=1, hi=10_000)
+    """Points of the initial design (scrambled Sobol', seeded) before the model is used."""
+    candidates: int = param(1000, lo=10, hi=1_000_000)
+    """Uniform candidate points per step; as many again are drawn around the best points."""
+    local_scale: float = param(0.05, lo=1e-4, hi=1.0)
+    """Standard deviation of the candidates drawn around the best points (unit cube)."""
+    xi: float = param(0.01, lo=0.0, hi=10.0)
+    """Exploration offset of the expected improvement (standardised units)."""
+
+    def __post_init__(self) -> None:
+        check_bounds(self, "bayes")
+
+
+def _matern52(a: FloatArray, b: FloatArray, lengths: FloatArray, amplitude: float) -> FloatArray:
+    """Matern 5/2 kernel with one length scale per dimension."""
+    d = a[:, None, :] / lengths - b[None, :, :] / lengths
+    r = np.sqrt(np.maximum(np.sum(d * d, axis=-1), 0.0))
+    s5 = math.sqrt(5.0) * r
+    return np.asarray(amplitude * (1.0 + s5 + 5.0 / 3.0 * r * r) * np.exp(-s5))
+
+
+class _GaussianProcess:
+    """Zero-mean GP on standardised outputs; hyperparameters by maximum marginal likelihood
+    (L-BFGS-B over log length scales, log amplitude and log noise, warm-started)."""
+
+    BOUNDS = ((math.log(0.02), math.log(5.0)), (math.log(0.05), math.log(20.0)))
+    NOISE = (math.log(1e-6), math.log(0.5))
+
+    def __init__(self, d: int) -> None:
+        self.theta = np.array([math.log(0.3)] * d + [0.0, math.log(1e-3)])
+        self.d = d
+
+    def _unpack(self, theta: FloatArray) -> tuple[FloatArray, float, float]:
+        return np.exp(theta[: self.d]), float(np.exp(theta[self.d])), float(np.exp(theta[-1]))
+
+    def _nll(self, theta: FloatArray, x: FloatArray, y: FloatArray) -> float:
+        lengths, amplitude, noise = self._unpack(theta)
+        k = _matern52(x, x, lengths, amplitude) + (noise + 1e-9) * np.eye(len(x))
+        try:
+            chol = np.linalg.cholesky(k)
+        except np.linalg.LinAlgError:
+            return 1e10
+        alpha = np.linalg.solve(chol.T, np.linalg.solve(chol, y))
+        return float(0.5 * y @ alpha + np.log(np.diag(chol)).sum())
+
+    def fit(self, x: FloatArray, y: FloatArray, tune: bool = True) -> None:
+        """Condition on ``(x, y)``; with ``tune``, first refit the hyperparameters."""
+        from scipy.optimize import minimize
+
+        bounds = [self.BOUNDS[0]] * self.d + [self.BOUNDS[1], self.NOISE]
+        start = np.clip(self.theta, [b[0] for b in bounds], [b[1] for b in bounds])
+        self.theta = start
+        if tune:
+            result = minimize(
+                self._nll,
+                start,
+                args=(x, y),
+                method="L-BFGS-B",
+                bounds=bounds,
+                options={"maxiter": 50},
+            )
+            if np.all(np.isfinite(result.x)) and result.fun < self._nll(start, x, y):
+                self.theta = np.asarray(result.x)
+        lengths, amplitude, noise = self._unpack(self.theta)
+        k = _matern52(x, x, lengths, amplitude) + (noise + 1e-9) * np.eye(len(x))
+        self.x = x
+        self.chol = np.linalg.cholesky(k)
+        self.alpha = np.linalg.solve(self.chol.T, np.linalg.solve(self.chol, y))
+
+    def predict(self, z: FloatArray) -> tuple[FloatArray, FloatArray]:
+        lengths, amplitude, _ = self._unpack(self.theta)
+        ks = _matern52(z, self.x, lengths, amplitude)
+        mean = ks @ self.alpha
+        v = np.linalg.solve(self.chol, ks.T)
+        var = np.maximum(amplitude - np.sum(v * v, axis=0), 1e-12)
+        return mean, np.sqrt(var)
+
+
+class BayesSampler(Sampler):
+    """Bayesian optimisation: a Gaussian process with expected improvement (numpy, scipy).
+
+    The first ``initial`` points are a scrambled Sobol' design (seeded). Then, one point at a
+    time: the robustness values, compressed by ``sign(r) log(1 + |r|)`` and standardised,
+    are fitted by a GP (Matern 5/2, one length scale per dimension, amplitude and noise by
+    maximum marginal likelihood, refitted at each of the first 40 points and then at every
+    tenth); the next point is the candidate with the highest expected
+    improvement over the lowest value so far, among ``candidates`` uniform points and as
+    many Gaussian perturbations (sd ``local_scale``) of the five lowest points, all drawn
+    from ``default_rng(seed)``. Deterministic in the seed and the outcomes told.
+    """
+
+    name = "bayes"
+    Params = BayesParams
+    params: BayesParams
+
+    def __init__(
+        self,
+        family: ManoeuvreFamily,
+        budget: int,
+        seed: int,
+        params: BayesParams | None = None,
+        policy_period: float = 0.5,
+    ) -> None:
+        super().__init__(family, budget, seed, params, policy_period)
+        from scipy.stats import qmc
+
+        d = family.ndim
+        self.rng = np.random.default_rng(seed)
+        engine = qmc.Sobol(d=d, scramble=True, seed=np.random.default_rng(seed))
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)
+            self._design = list(engine.random(self.params.initial))
+        self.gp = _GaussianProcess(d)
+        self.x: list[FloatArray] = []
+        self.y: list[float] = []
+        self._asked = 0
+
+    def _next_point(self) -> FloatArray:
+        p, d = self.params, self.family.ndim
+        x = np.stack(self.x)
+        r = np.asarray(self.y)
+        y = np.sign(r) * np.log1p(np.abs(r))
+        scale = float(y.std())
+        y = (y - y.mean()) / (scale if scale > 1e-12 else 1.0)
+        n = len(x)
+        self.gp.fit(x, y, tune=n <= 40 or n % 10 == 0)
+        best = np.argsort(y, kind="stable")[:5]
+        uniform = self.rng.random((p.candidates, d))
+        around = x[best][self.rng.integers(0, len(best), p.candidates)]
+        local = np.clip(around + p.local_scale * self.rng.standard_normal((p.candidates, d)), 0, 1)
+        z = np.concatenate([uniform, local])
+        mean, sd = self.gp.predict(z)
+        from scipy.stats import norm
+
+        gain = float(y.min()) - mean - p.xi
+        score = gain / sd
+        ei = gain * norm.cdf(score) + sd * norm.pdf(score)
+        return np.asarray(z[int(np.argmax(ei))])
+
+    def ask(self, n: int) -> list[Proposal]:
+        if self._asked > len(self.x):
+            raise RuntimeError(f"{self.name}: ask() called again before tell()")
+        if self._design:
+            batch, self._design = self._design[:n], self._design[n:]
+        else:
+            batch = [self._next_point()]
+        self._asked += len(batch)
+        return [Proposal(point=self._to_point(u)) for u in batch]
+
+    def tell(self, proposals: Sequence[Proposal], outcomes: Sequence[Outcome]) -> None:
+        for prop, out in zip(proposals, outcomes, strict=True):
+            assert prop.point is not None
+            self.x.append((np.asarray(prop.point) - self.low) / (self.high - self.low))
+            self.y.append(float(out.robustness))
+
+
 # --------------------------------------------------------------------------- cvxpy
 
 
@@ -673,6 +840,7 @@ SAMPLERS: dict[str, type[Sampler]] = {
         CEMSampler,
         AnnealingSampler,
         HypothesisSampler,
+        BayesSampler,
         CvxpySampler,
     )
 }

@@ -7,11 +7,12 @@ counterexample. The geometry and the responsibility rules live in
 
 Specs (`SPECS`)
     ``no_collision``
-        No collision of the ego. Robustness: the smallest clearance between the ego and any
-        other vehicle over the trace (`clearance`, metres, at least 1e-3) when the ego never
-        crashes; ``-(1e-3 + v_close * dt)`` when it does, with ``v_close`` the norm of the
-        relative velocity of the ego and its collision partner just before the impact and
-        ``dt`` the policy period (the distance closed in one policy step, metres).
+        No collision of the ego. Robustness without a collision: the *near-miss margin*
+        ``m`` below (metres, at most ``gap_cap``, at least 1e-9 for ``"sloped"`` and 1e-3
+        for ``"clearance"``); with one,
+        ``-(1e-3 + v_close * dt)``, with ``v_close`` the norm of the relative velocity of
+        the ego and its collision partner just before the impact and ``dt`` the policy
+        period (the distance closed in one policy step, metres).
     ``min_gap``
         The ego's front gap never falls below ``SpecParams.gap_threshold`` (2 m).
         Robustness: ``min_k gap_k - gap_threshold``, the gap capped at ``gap_cap`` (100 m).
@@ -27,12 +28,33 @@ Specs (`SPECS`)
     ``not_at_fault``
         The ego is never responsible for a collision, by the RSS-style rules of
         `responsibility` (see its docstring and docs/verification.md). Robustness:
-        ``floor + c_min`` without a collision (``c_min`` the smallest clearance, >= 0);
-        ``floor * m / (m + scale)``, in (0, floor), for a collision another vehicle is
-        responsible for (``m > 0`` its responsibility margin); ``m - 1e-3 < 0`` for a
-        collision the ego is responsible for (``m <= 0``). The value is continuous where
-        the responsibility flips (m = 0) and where a near miss becomes a collision the
-        other is clearly responsible for (large m, c_min = 0).
+        ``floor + max(m, 0)`` without a collision (``m`` the near-miss margin, capped at
+        ``gap_cap``); ``floor * r / (r + scale)``, in (0, floor), for a collision another
+        vehicle is responsible for (``r > 0`` its responsibility margin); ``r - 1e-3 < 0``
+        for a collision the ego is responsible for (``r <= 0``). The value is continuous
+        where the responsibility flips (r = 0) and where a near miss becomes a collision
+        the other is clearly responsible for (large r, m = 0).
+
+Near-miss margin (``SpecParams.robustness``)
+    ``"sloped"`` (the default)::
+
+        m = min_{k, j} c_kj * min(1, ttc_kj / ttc_horizon) ** 2
+
+    over the states ``k`` and the other vehicles ``j``, with ``c_kj`` the clearance between
+    the ego's body and ``j``'s (the rotated rectangles, `body_contact`, metres) and
+    ``ttc_kj`` the time until the two bodies would touch if both kept their velocities
+    (inf when they would not; ``ttc_horizon`` 4 s). A pair that is not on course to touch
+    within the horizon counts with its clearance; a closer one, or one closing faster,
+    counts less, quadratically in its time to contact. So ``m > 0`` exactly when no body
+    touches another (``c > 0`` implies ``ttc > 0``), it falls continuously to 0 as a near
+    miss tightens, and a vehicle closing in at 8 m/s from 8 m (ttc 1 s: 8 * (1/4)^2 =
+    0.5 m) scores below one keeping its distance 2 m beside the ego (2 m, normal traffic
+    in the next lane): the search sees a slope towards the collision where the smallest
+    clearance is a plateau.
+    ``"clearance"``: ``m = min_{k, j} c_kj`` with the axis-aligned boxes around the bodies
+    (`clearance`), the robustness before the sloped margin existed. Those boxes overlap
+    for a body at an angle (a lane change) without any contact, which pins ``m`` at
+    1e-3 for many traces without a collision.
 """
 
 from __future__ import annotations
@@ -49,10 +71,12 @@ from marl_ribppo.config import ConfigError, check_bounds, nearest_key, param
 from marl_ribppo.responsibility import (
     RULES,
     TINY,
+    BodyContact,
     Collision,
     Responsibility,
     ResponsibilityParams,
     Stacked,
+    body_contact,
     clearance,
     ego_collision,
     front_gaps,
@@ -62,7 +86,13 @@ from verification.trace import Trace
 
 FloatArray = NDArray[np.float64]
 
+MARGINS = ("sloped", "clearance")
+"""The near-miss margins of ``no_collision`` and ``not_at_fault`` (module docstring)."""
+SLOPED_FLOOR = 1e-9
+"""[m] The smallest ``no_collision`` robustness without a collision, ``"sloped"`` margin."""
+
 __all__ = [
+    "MARGINS",
     "RULES",
     "SPECS",
     "Collision",
@@ -70,11 +100,13 @@ __all__ = [
     "ResponsibilityParams",
     "SpecParams",
     "SpecResult",
+    "body_contact",
     "check_spec",
     "clearance",
     "ego_collision",
     "front_gaps",
     "get_spec",
+    "near_miss",
     "responsibility",
     "robustness",
 ]
@@ -92,6 +124,13 @@ class SpecParams:
     """Smallest time to collision ``min_ttc`` accepts [s]."""
     ttc_cap: float = param(10.0, lo=0.1, hi=100.0, unit="s")
     """TTC used while not closing in [s]."""
+    robustness: str = param(
+        "sloped", choices=MARGINS, doc="near-miss margin of no_collision and not_at_fault"
+    )
+    """Near-miss margin without a collision: ``"sloped"`` (clearance weighted by the time to
+    contact) or ``"clearance"`` (the smallest box clearance, as before)."""
+    ttc_horizon: float = param(4.0, lo=0.0, lo_open=True, hi=100.0, unit="s")
+    """``"sloped"``: a pair's clearance counts in full from this time to contact on [s]."""
     responsibility: ResponsibilityParams = field(default_factory=ResponsibilityParams)
 
     def __post_init__(self) -> None:
@@ -133,6 +172,33 @@ def _min_clearance(st: Stacked) -> float:
     return float(clearance(st).min())
 
 
+def near_miss(st: Stacked, params: SpecParams | None = None) -> tuple[float, dict[str, Any]]:
+    """The near-miss margin ``m`` of the module docstring [m] (inf without other vehicles)
+    and what decided it (JSON-ready: the smallest clearance, and for ``"sloped"`` the step,
+    the vehicle row, its clearance and its time to contact)."""
+    p = params or SpecParams()
+    if st.x.shape[1] < 2:
+        return math.inf, {"min_clearance": math.inf}
+    if p.robustness == "clearance":
+        c_min = _min_clearance(st)
+        return c_min, {"min_clearance": round(c_min, 6)}
+    contact: BodyContact = body_contact(st)
+    c, ttc = contact.clearance, contact.time_to_contact
+    weighted = c * np.minimum(1.0, ttc / p.ttc_horizon) ** 2
+    k, j = np.unravel_index(int(np.argmin(weighted)), weighted.shape)
+    m = float(weighted[k, j])
+    t_kj = float(ttc[k, j])
+    return m, {
+        "min_clearance": round(float(c.min()), 6),
+        "near_miss": {
+            "step": int(k),
+            "partner_row": int(j) + 1,
+            "clearance": round(float(c[k, j]), 6),
+            "time_to_contact": round(t_kj, 6) if math.isfinite(t_kj) else None,
+        },
+    }
+
+
 def _collision_detail(collision: Collision | None) -> dict[str, Any]:
     if collision is None:
         return {"collision": False}
@@ -150,9 +216,10 @@ def no_collision(trace: Trace, params: SpecParams | None = None) -> SpecResult:
     collision = ego_collision(trace)
     detail = _collision_detail(collision)
     if collision is None:
-        c_min = _min_clearance(trace.stacked)
-        value = max(min(c_min, (params or SpecParams()).gap_cap), TINY)
-        return SpecResult(value, detail | {"min_clearance": round(c_min, 6)})
+        p = params or SpecParams()
+        m, why = near_miss(trace.stacked, p)
+        floor = TINY if p.robustness == "clearance" else SLOPED_FLOOR
+        return SpecResult(max(min(m, p.gap_cap), floor), detail | why)
     return SpecResult(-(TINY + collision.closing_speed * trace.policy_period), detail)
 
 
@@ -186,9 +253,8 @@ def not_at_fault(trace: Trace, params: SpecParams | None = None) -> SpecResult:
     verdict = responsibility(trace, rp)
     detail = _collision_detail(verdict.collision) | {"rule": verdict.rule}
     if verdict.collision is None:
-        c_min = _min_clearance(trace.stacked)
-        value = rp.floor + min(max(c_min, 0.0), p.gap_cap)
-        return SpecResult(value, detail | {"min_clearance": round(c_min, 6)})
+        m, why = near_miss(trace.stacked, p)
+        return SpecResult(rp.floor + min(max(m, 0.0), p.gap_cap), detail | why)
     m = verdict.margin
     detail |= {"margin": round(m, 6), "ego_at_fault": verdict.ego_at_fault}
     if m > 0.0:

@@ -284,3 +284,41 @@ def test_a_batched_numpy_campaign_records_what_highway_env_records(tmp_path):
         assert records("numpy", 1, sampler) == reference
     assert records("numpy", 2, "cem") == reference
     assert any(r["failed"] for r in reference) and not all(r["failed"] for r in reference)
+
+
+def test_a_campaign_recorded_before_the_sloped_margin_goes_on_with_the_clearance(tmp_path):
+    def config(out, **spec_params):
+        return CampaignConfig(
+            family="tailgate",
+            sampler="random",
+            budget=4,
+            seed=1,
+            out=str(out),
+            shield="off",
+            spec="no_collision",
+            workers=1,
+            max_counterexamples=0,
+            spec_params=spec_params,
+        )
+
+    def robustness(out):
+        lines = (out / "evaluations.jsonl").read_text().splitlines()
+        return sorted((r["index"], r["robustness"]) for r in map(json.loads, lines))
+
+    reference = tmp_path / "clearance"
+    run_campaign(config(reference, robustness="clearance"), log=None)
+    sloped = tmp_path / "sloped"
+    run_campaign(config(sloped), log=None)
+    assert json.loads((sloped / "campaign.json").read_text())["robustness_margin"] == "sloped"
+    assert robustness(sloped) != robustness(reference)  # the margins differ on these scenes
+    old = tmp_path / "old"
+    run_campaign(config(old, robustness="clearance"), log=None, max_new=2)
+    saved = json.loads((old / "campaign.json").read_text())
+    for key in ("robustness_margin", "scenario_sha256"):  # as campaigns were recorded before
+        saved.pop(key)
+    saved["spec_params"] = {}
+    (old / "campaign.json").write_text(json.dumps(saved))
+    run_campaign(config(old), log=None)  # resumed without naming a margin
+    assert robustness(old) == robustness(reference)
+    with pytest.raises(ConfigError, match="holds a different campaign"):
+        run_campaign(config(old, robustness="sloped"), log=None)

@@ -8,6 +8,7 @@ import json
 import pytest
 
 from marl_ribppo.cli import main
+from marl_ribppo.config import ConfigError
 from verification import cli
 from verification.replay import checksum
 
@@ -102,6 +103,59 @@ def test_the_benchmark_table_formats_what_it_measured():
     assert table["samplers"]["random"]["evaluations_to_first"][0] <= 9
     text = cli.format_falsify_table(table)
     assert "evaluations per second" in text and "random" in text and "cem" in text
+    assert table["by_family"] == {"cut_in": table["samplers"]}
+    assert "family cut_in," in text.splitlines()[0]  # one family: the table as before
+    assert "summary" not in text and "best" not in text
+
+
+def rows(**means):
+    return {
+        name: {"evaluations_to_first": [m, m], "mean": float(m), "found": 2}
+        for name, m in means.items()
+    }
+
+
+def test_the_benchmark_table_puts_every_family_beside_random():
+    table = {
+        "family": "tailgate",
+        "families": ["tailgate", "cut_in"],
+        "spec": "no_collision",
+        "shield": "off",
+        "budget": 300,
+        "seeds": [0, 1],
+        "evaluations_per_second": None,
+        "by_family": {
+            "tailgate": rows(random=40, cem=4, cvxpy=301),
+            "cut_in": rows(random=2, cem=1),
+        },
+    }
+    text = cli.format_falsify_table(table)
+    lines = text.splitlines()
+    assert lines[0].startswith("falsification benchmark: families tailgate, cut_in, spec")
+    assert "evaluations per second" not in text  # not measured
+    assert "family tailgate:" in lines and "family cut_in:" in lines
+    assert any(line.split()[:2] == ["cvxpy", ">300,"] for line in lines)
+    summary = lines.index("mean evaluations to the first counterexample (vs random):")
+    assert lines[summary + 1].split() == ["sampler", "tailgate", "cut_in"]
+    assert lines[summary + 2].split() == ["random", "40.0", "(1.0x)", "2.0", "(1.0x)"]
+    assert lines[summary + 3].split() == ["cem", "4.0", "(10.0x)", "1.0", "(2.0x)"]
+    assert lines[summary + 4].split() == ["cvxpy", "301.0", "(0.1x)", "-"]
+    assert lines[summary + 5].split() == ["best", "cem", "10.0x", "cem", "2.0x"]
+
+
+def test_families_are_named_like_everywhere_else(capsys):
+    assert cli.parse_families(None) == cli.BENCH_FAMILIES == cli.parse_families("all")
+    assert cli.parse_families("tailgate, cut_in") == ("tailgate", "cut_in")
+    with pytest.raises(ConfigError, match="did you mean 'tailgate'"):
+        cli.parse_families("tailgat")
+    with pytest.raises(ConfigError, match="give one or more families"):
+        cli.parse_families(",")
+    assert main(["bench", "falsify", "--families", "tailgat"]) == 2
+    assert "unknown family 'tailgat'; did you mean 'tailgate'" in capsys.readouterr().err
+    assert main(["bench", "env", "--families", "cut_in"]) == 2
+    assert "--families: only with 'bench falsify'" in capsys.readouterr().err
+    with pytest.raises(ConfigError, match="a scenario goes with one family"):
+        cli.bench_falsify(families=("cut_in", "tailgate"), scenario="cut_in")
 
 
 NUMPY_FALSIFY = ["falsify", "--family", "cut_in", "--sampler", "random", "--budget", "8"]

@@ -147,4 +147,6 @@ def test_a_batch_of_evaluations_with_a_trained_ego_is_each_evaluation_alone(tiny
     policy = make_ego(str(tiny_run)).policy
     obs = [rng.random(policy.obs_shape).astype(np.float32) for _ in range(5)]
     infos = [{"action_mask": np.array([1, 1, k % 2, 1, 1], bool)} for k in range(5)]
-    assert policy.act_batch(obs, infos) == [policy.act(o, i) for o, i in zip(obs, infos, strict=True)]
+    assert policy.act_batch(obs, infos) == [
+        policy.act(o, i) for o, i in zip(obs, infos, strict=True)
+    ]

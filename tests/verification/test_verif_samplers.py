@@ -105,7 +105,7 @@ def test_the_protocol_is_enforced_for_threaded_samplers():
 def test_unknown_sampler_names_the_nearest():
     with pytest.raises(ConfigError, match="did you mean 'sobol'"):
         sampler_class("sobl")
-    assert set(SAMPLERS) == {"random", "sobol", "cem", "annealing", "hypothesis", "cvxpy"}
+    assert set(SAMPLERS) == {"random", "sobol", "cem", "annealing", "hypothesis", "cvxpy", "bayes"}
     with pytest.raises(ConfigError, match="no longitudinal adversary"):
         CvxpySampler(get_family("cut_in"), 10, 0)
 
