@@ -49,3 +49,29 @@ def test_fixed_policies_print_one_line_each_and_the_reward_override_counts(capsy
         "speed_range": [20.0, 30.0],
         "collision": 3.0,
     }
+
+
+def test_the_per_family_benchmark_writes_its_tables_and_reads_them_back(tmp_path, capsys) -> None:
+    script = ROOT / "docs" / "verification" / "bench_families.py"
+    module = runpy.run_path(str(script), run_name="script")
+    argv = [
+        "--families",
+        "brake_check",
+        "--margins",
+        "clearance,sloped",
+        "--samplers",
+        "random,sobol",
+        "--seeds",
+        "1",
+        "--budget",
+        "3",
+        "--out",
+        str(tmp_path),
+    ]
+    assert module["main"](argv) == 0
+    first = capsys.readouterr().out
+    files = sorted(p.name for p in tmp_path.iterdir())
+    assert files == [f"no_collision_off_{m}_brake_check.json" for m in ("clearance", "sloped")]
+    assert first.count("== margin") == 2 and "random" in first and "sobol" in first
+    assert module["main"](argv) == 0  # read back, not measured again
+    assert capsys.readouterr().out == first
