@@ -468,7 +468,8 @@ def bench_falsify(
 
     Throughput: evaluations per second of ``throughput_evaluations`` random points with 1
     and with 2 workers (same points, measured one after the other in this process), on the
-    first family; 0 skips it (and the Ray rows).
+    first family, on highway-env (and on Ray where installed) and on the numpy simulator
+    (its campaigns batch each worker's evaluations); 0 skips it.
     Search: for each family (``families``, default ``(family,)``), sampler and seed, the
     evaluations up to and including the first counterexample (``budget`` + 1 when none is
     found, counted as a censored run); ``cvxpy`` only on the longitudinal families.
@@ -497,27 +498,37 @@ def bench_falsify(
     try:
         table["evaluations_per_second"] = None
         table["ray_evaluations_per_second"] = None
+        table["numpy_evaluations_per_second"] = None
         if throughput_evaluations > 0:
-            throughput = {}
-            for workers in (1, 2):
-                config = CampaignConfig(
-                    family=names[0],
-                    sampler="random",
-                    budget=throughput_evaluations,
-                    seed=0,
-                    out=str(tmp / f"throughput_{workers}"),
-                    scenario=scenario,
-                    spec=spec,
-                    shield=shield,
-                    workers=workers,
-                    max_counterexamples=0,
-                    spec_params=dict(spec_params or {}),
+            for simulator in ("highway", "numpy"):
+                throughput = {}
+                for workers in (1, 2):
+                    config = CampaignConfig(
+                        family=names[0],
+                        sampler="random",
+                        budget=throughput_evaluations,
+                        seed=0,
+                        out=str(tmp / f"throughput_{simulator}_{workers}"),
+                        scenario=scenario,
+                        spec=spec,
+                        shield=shield,
+                        workers=workers,
+                        max_counterexamples=0,
+                        spec_params=dict(spec_params or {}),
+                        simulator=simulator,
+                    )
+                    start = time.perf_counter()
+                    outcome = run_campaign(config, log=None)
+                    elapsed = time.perf_counter() - start
+                    throughput[str(workers)] = outcome.new_evaluations / elapsed
+                    if simulator == "highway" and workers == 2:
+                        table["ray_evaluations_per_second"] = _ray_throughput(config, tmp)
+                key = (
+                    "evaluations_per_second"
+                    if simulator == "highway"
+                    else "numpy_evaluations_per_second"
                 )
-                start = time.perf_counter()
-                outcome = run_campaign(config, log=None)
-                throughput[str(workers)] = outcome.new_evaluations / (time.perf_counter() - start)
-            table["evaluations_per_second"] = throughput
-            table["ray_evaluations_per_second"] = _ray_throughput(config, tmp)
+                table[key] = throughput
         by_family: dict[str, dict[str, Any]] = {}
         for fam in names:
             rows = {}
@@ -698,6 +709,13 @@ def format_falsify_table(table: dict[str, Any]) -> str:
             f"{eps['2']:.2f} (x{eps['2'] / eps['1']:.2f})",
             _ray_line(table.get("ray_evaluations_per_second")),
         ]
+        fast = table.get("numpy_evaluations_per_second")
+        if fast:
+            lines.append(
+                f"evaluations per second on the numpy simulator (batched): 1 worker "
+                f"{fast['1']:.2f}, 2 workers {fast['2']:.2f} (x{fast['2'] / eps['2']:.2f} "
+                "highway-env's with 2 workers)"
+            )
     for fam in families:
         if len(families) > 1:
             lines.append(f"family {fam}:")

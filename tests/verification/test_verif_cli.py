@@ -100,9 +100,11 @@ def test_the_benchmark_table_formats_what_it_measured():
         throughput_evaluations=4,
     )
     assert set(table["evaluations_per_second"]) == {"1", "2"}
+    assert set(table["numpy_evaluations_per_second"]) == {"1", "2"}
     assert table["samplers"]["random"]["evaluations_to_first"][0] <= 9
     text = cli.format_falsify_table(table)
     assert "evaluations per second" in text and "random" in text and "cem" in text
+    assert "on the numpy simulator (batched): 1 worker" in text
     assert table["by_family"] == {"cut_in": table["samplers"]}
     assert "family cut_in," in text.splitlines()[0]  # one family: the table as before
     assert "summary" not in text and "best" not in text
