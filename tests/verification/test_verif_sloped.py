@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
+from test_verif_specs import DT, straight
 
 from marl_ribppo import TrafficState
 from marl_ribppo.config import ConfigError
@@ -17,18 +18,8 @@ from verification.specs import ResponsibilityParams, SpecParams, check_spec, rob
 from verification.strategies import traffic_states
 from verification.trace import Trace
 
-DT = 0.5
 FLOOR = ResponsibilityParams().floor
 CLEARANCE = SpecParams(robustness="clearance")
-
-
-def straight(n_steps, x0, v, lane_y):
-    """x, y, vx arrays for vehicles at constant speed in fixed lanes, shape (T, n)."""
-    t = np.arange(n_steps + 1)[:, None] * DT
-    x = np.asarray(x0, float)[None, :] + np.asarray(v, float)[None, :] * t
-    y = np.broadcast_to(np.asarray(lane_y, float), x.shape).copy()
-    vx = np.broadcast_to(np.asarray(v, float), x.shape).copy()
-    return x, y, vx
 
 
 def follow(make_trace, closing, final_gap=3.0, steps=4, v_front=20.0):
