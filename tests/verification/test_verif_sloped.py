@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
-from test_verif_specs import DT, straight
+from test_verif_specs import DT, one_state_trace, straight
 
 from marl_ribppo import TrafficState
 from marl_ribppo.config import ConfigError
@@ -148,17 +148,6 @@ def test_negative_exactly_with_a_collision(make_trace, params):
     hit = make_trace(x, y, vx, crashed=crash_at(x, 5))
     assert robustness(hit, "no_collision", params) < 0.0
     assert 0.0 < robustness(hit, "not_at_fault", params) < FLOOR
-
-
-def one_state_trace(state, dt=DT):
-    return Trace(
-        states=(state,),
-        proposed=(),
-        executed=(),
-        shield_reason=(),
-        target_lane=(),
-        policy_period=dt,
-    )
 
 
 def moved(state, t):
