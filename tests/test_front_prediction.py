@@ -109,3 +109,37 @@ def test_the_gap_constraint_predicts_a_wreck_stopped_and_a_braking_car_by_its_ch
     # Braking at 4 m/s^2 it stops at exactly T = 5 s, 50 m on: 10 m/s over the horizon.
     assert front(scene(False, -4.0), 1, mpc) == pytest.approx((35.0, 10.0))
     assert front(scene(False, -4.0), 1, constant) == pytest.approx((35.0, 20.0))
+
+
+def test_the_emergency_brake_meets_a_wreck_inside_the_stopping_distance_at_once():
+    import marl_ribppo
+    from marl_ribppo.actions import Action
+    from marl_ribppo.hdv import Accelerate
+    from marl_ribppo.state import TrafficState
+
+    def command(gap: float, crashed: bool, **mpc):
+        env = marl_ribppo.parallel_env("normal", mpc=mpc, seed=0)
+        env.reset(seed=0)
+        env._prev_accel = 0.0
+        state = TrafficState(
+            x=[0.0, 5.0 + gap], y=[4.0, 4.0], vx=[25.0, 5.0], crashed=[False, crashed]
+        )
+        return env._ego_command(state, int(Action.IDLE)), env
+
+    # 25 m/s stops in 5 + 25^2 / 12 = 57.1 m at a_min = -6 m/s^2
+    cmd, env = command(40.0, True, emergency_brake=True)
+    assert isinstance(cmd, Accelerate) and cmd.acceleration == -6.0
+    assert env.episode_summary()["emergency_brakes"] == 1
+    # outside the stopping distance, a moving front vehicle, or the option off: the MPC plans
+    # (its first step is jerk-bounded: at most 8 m/s^3 x 0.5 s = 4 m/s^2 below 0)
+    for gap, crashed, on in ((70.0, True, True), (40.0, False, True), (40.0, True, False)):
+        cmd, env = command(gap, crashed, emergency_brake=on)
+        assert cmd is None and env.mpc_request is not None
+        assert env.episode_summary()["emergency_brakes"] == 0
+    # the front-gap constraint off (the ablations without a safety layer): no emergency
+    env = marl_ribppo.parallel_env(
+        "normal", mpc={"emergency_brake": True}, ego={"front_gap_constraint": False}, seed=0
+    )
+    env.reset(seed=0)
+    state = TrafficState(x=[0.0, 45.0], y=[4.0, 4.0], vx=[25.0, 5.0], crashed=[False, True])
+    assert env._ego_command(state, int(Action.IDLE)) is None

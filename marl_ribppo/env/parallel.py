@@ -557,6 +557,12 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
             self._lane_change_started = wanted != target_lane
             target_lane = wanted
         gap, front_speed = self._ego_front(state, target_lane, self.config.mpc)
+        if self._emergency(state, target_lane, gap):
+            accel = self.config.mpc.a_min
+            self._prev_accel = accel
+            self._mpc_fallback = False
+            self._stats.emergency_brakes += 1
+            return Accelerate(accel, target_lane)
         request = self._mpc.prepare(
             speed=self._backend.speed(0),
             prev_acceleration=self._prev_accel,
@@ -566,6 +572,21 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         )
         self._mpc_request = (request, target_lane)
         return None  # the MPC's acceleration, once solved (`step_begin_finish`)
+
+    def _emergency(self, state: TrafficState, target_lane: int, gap: float) -> bool:
+        """Whether the MPC's emergency brake applies (`MPCParams.emergency_brake`): the
+        front vehicle of the gap constraint is a wreck inside the stopping distance."""
+        mpc = self.config.mpc
+        if not (mpc.emergency_brake and self.config.ego.front_gap_constraint):
+            return False
+        if not math.isfinite(gap):
+            return False
+        lanes = sorted({int(state.lane[0]), int(target_lane)})
+        front, _ = front_in_corridors(state, lanes, 0)
+        if front == NO_VEHICLE or not bool(state.crashed[front]):
+            return False
+        speed = float(state.vx[0])
+        return gap < mpc.gap_min + speed * speed / (2.0 * abs(mpc.a_min))
 
     @property
     def mpc_request(self) -> MPCRequest | None:

@@ -23,6 +23,8 @@ class EpisodeStats:
     """Steps after which the ego's lane index changed."""
     goal_reached: bool = False
     mpc_fallbacks: int = 0
+    emergency_brakes: int = 0
+    """Steps the MPC's emergency brake commanded (`MPCParams.emergency_brake`)."""
     risky_time: float = 0.0
     """Time the ego's risk exceeded the scenario's ``risk_threshold`` [s]."""
     shield: dict[str, int] = field(default_factory=lambda: dict.fromkeys(SHIELD_REASON_KEYS, 0))
@@ -39,6 +41,7 @@ class EpisodeStats:
             "lane_changes": self.lane_changes,
             "goal_reached": self.goal_reached,
             "mpc_fallbacks": self.mpc_fallbacks,
+            "emergency_brakes": self.emergency_brakes,
             "risky_time_s": self.risky_time,
             "risky_time_fraction": self.risky_time / max(time, 1e-9),
             "shield_interventions": sum(self.shield.values()),
