@@ -151,21 +151,24 @@ class CampaignConfig:
     def __post_init__(self) -> None:
         check_bounds(self, "campaign")
 
-    def effective_simulator(self) -> str:
-        """The simulator the evaluations run on: ``simulator``, or the base scenario's."""
+    def _base(self) -> dict[str, Any]:
+        """The resolved base scenario."""
+        return resolve_base(self.scenario, get_family(self.family, self.adversary))
+
+    def effective_simulator(self, base: Mapping[str, Any] | None = None) -> str:
+        """The simulator the evaluations run on: ``simulator``, or the base scenario's
+        (``base``, resolved here when not given)."""
         if self.simulator is not None:
             return self.simulator
-        base = resolve_base(self.scenario, get_family(self.family, self.adversary))
-        return str(base.get("simulator", "highway"))
+        return str((base if base is not None else self._base()).get("simulator", "highway"))
 
     def identity(self) -> dict[str, Any]:
         """The fields that define the campaign's results (what resuming must match); the
         simulator is the one the evaluations run on, however it was chosen."""
         data = dataclasses.asdict(self)
-        data["simulator"] = self.effective_simulator()
-        data["scenario_sha256"] = scenario_digest(
-            resolve_base(self.scenario, get_family(self.family, self.adversary))
-        )
+        base = self._base()
+        data["simulator"] = self.effective_simulator(base)
+        data["scenario_sha256"] = scenario_digest(base)
         data[ROBUSTNESS_MARGIN] = SpecParams.from_dict(self.spec_params).robustness
         for key, default in IDENTITY_DEFAULTS.items():
             if data[key] == default:

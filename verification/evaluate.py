@@ -75,7 +75,7 @@ def ego_target_lane(env: Any) -> int:
 class _Episode:
     """One evaluation episode, stepped one policy step at a time (`run_episode`), or in
     two halves around the simulation frames when it is one scene of a batch
-    (`run_episodes`)."""
+    (``batch``: the `BatchSim` and the scene's row; `run_episodes`)."""
 
     def __init__(
         self,
@@ -84,7 +84,7 @@ class _Episode:
         ego: EgoDriver,
         adversaries: Sequence[int],
         render: bool,
-        backend: Any = None,
+        batch: tuple[Any, int] | None = None,
     ) -> None:
         from marl_ribppo.env.parallel import HighwayParallelEnv
         from marl_ribppo.shield import SafetyShield
@@ -96,9 +96,10 @@ class _Episode:
             )
         self.config = config
         self.env = env = HighwayParallelEnv(config, render_mode="rgb_array" if render else None)
-        if backend is not None:
-            env.use_backend(backend)
-            env.defer_mpc = True
+        if batch is not None:
+            from marl_ribppo.env.vector import join_batch
+
+            join_batch(env, *batch)
         self.shield = SafetyShield(config.shield_params) if config.shield.mode != "off" else None
         self.continuous = env.is_continuous(EGO)
         self.adversaries = adversaries
@@ -202,21 +203,6 @@ def run_episode(
     return episode.trace(), episode.frames
 
 
-def _batch_key(config: ScenarioConfig) -> tuple[Any, ...] | None:
-    """What scenes must share to be stepped as one batch; None off the numpy simulator."""
-    if config.simulator != "numpy":
-        return None
-    return (
-        config.lane_count,
-        config.lane_width,
-        config.road_length,
-        config.speed_limit,
-        config.simulation_frequency,
-        config.frames_per_step,
-        len(config.hdv),
-    )
-
-
 def _batched_actions(live: Sequence[_Episode]) -> list[Any]:
     """The actions of the episodes whose ego decides for many at once (a trained run's
     greedy policy: one forward pass for all the episodes it drives), None for the others."""
@@ -247,45 +233,28 @@ def run_episodes(
     `run_episode` gives for the same inputs (an episode's numbers do not depend on the
     others of the batch); the others run one by one.
     """
-    from marl_ribppo.mpc import solve_many
-    from marl_ribppo.sim import BatchSim, SceneBackend
+    from marl_ribppo.env.vector import batch_for, batch_key, finish_step_begins
 
     traces: list[Trace | None] = [None] * len(items)
     groups: dict[tuple[Any, ...], list[int]] = {}
     for i, (config, seed, ego, adversaries) in enumerate(items):
-        key = _batch_key(config)
+        key = batch_key(config)
         if key is None:
             traces[i] = run_episode(config, seed, ego, adversaries=adversaries)[0]
         else:
             groups.setdefault(key, []).append(i)
-    for key, members in groups.items():
+    for members in groups.values():
         first = items[members[0]][0]
-        sim = BatchSim(
-            first.lane_count,
-            first.lane_width,
-            first.road_length,
-            first.speed_limit,
-            first.simulation_frequency,
-        )
-        sim.allocate(len(members), 1 + len(first.hdv))
-        episodes = [
-            _Episode(*items[i][:2], items[i][2], items[i][3], False, SceneBackend(sim, b))
-            for b, i in enumerate(members)
-        ]
-        frames = int(key[5])
+        sim = batch_for(first, len(members))
+        episodes = [_Episode(*items[i], False, (sim, b)) for b, i in enumerate(members)]
         while True:
             live = [episode for episode in episodes if episode.live]
             if not live:
                 break
             for episode, action in zip(live, _batched_actions(live), strict=True):
                 episode.begin(action)
-            waiting = [(e.env, e.env.mpc_request) for e in live]
-            pending = [(env, request) for env, request in waiting if request is not None]
-            if pending:
-                results = solve_many([env._mpc for env, _ in pending], [r for _, r in pending])
-                for (env, _), result in zip(pending, results, strict=True):
-                    env.step_begin_finish(result)
-            sim.step_frames(frames)  # a finished scene runs on unread: its state is kept
+            finish_step_begins([episode.env for episode in live])
+            sim.step_frames(first.frames_per_step)  # a finished scene runs on, unread
             for episode in live:
                 episode.end()
         for i, episode in zip(members, episodes, strict=True):

@@ -417,9 +417,7 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         if self._mpc_request is None or not self.defer_mpc:
             self.step_begin_finish()
 
-    def step_end(
-        self,
-    ) -> StepOutputs:
+    def step_end(self) -> StepOutputs:
         """The second half of `step`, once the frames are simulated: measure, observe."""
         previous = self._previous
         if previous is None:
@@ -556,8 +554,9 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
             wanted = min(max(target_lane + meta.lane_delta, 0), self.config.lane_count - 1)
             self._lane_change_started = wanted != target_lane
             target_lane = wanted
-        gap, front_speed = self._ego_front(state, target_lane, self.config.mpc)
-        if self._emergency(state, target_lane, gap):
+        front, gap = self._front_row(state, target_lane)
+        gap, front_speed = self._front_prediction(state, front, gap, self.config.mpc)
+        if self._emergency(state, front, gap):
             accel = self.config.mpc.a_min
             self._prev_accel = accel
             self._mpc_fallback = False
@@ -573,16 +572,13 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         self._mpc_request = (request, target_lane)
         return None  # the MPC's acceleration, once solved (`step_begin_finish`)
 
-    def _emergency(self, state: TrafficState, target_lane: int, gap: float) -> bool:
+    def _emergency(self, state: TrafficState, front: int, gap: float) -> bool:
         """Whether the MPC's emergency brake applies (`MPCParams.emergency_brake`): the
-        front vehicle of the gap constraint is a wreck inside the stopping distance."""
+        front vehicle of the gap constraint (row ``front``, ``gap`` ahead) is a wreck inside
+        the stopping distance."""
         mpc = self.config.mpc
         if not (mpc.emergency_brake and self.config.ego.front_gap_constraint):
             return False
-        if not math.isfinite(gap):
-            return False
-        lanes = sorted({int(state.lane[0]), int(target_lane)})
-        front, _ = front_in_corridors(state, lanes, 0)
         if front == NO_VEHICLE or not bool(state.crashed[front]):
             return False
         speed = float(state.vx[0])
@@ -630,8 +626,20 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         fast it is still sliding, since the deceleration a crash gives it is not yet in
         ``ax`` the step it happens.
         """
+        front, gap = HighwayParallelEnv._front_row(state, target_lane)
+        return HighwayParallelEnv._front_prediction(state, front, gap, mpc)
+
+    @staticmethod
+    def _front_row(state: TrafficState, target_lane: int) -> tuple[int, float]:
+        """The row of the MPC's front vehicle (`NO_VEHICLE` if none) and the gap to it."""
         lanes = sorted({int(state.lane[0]), int(target_lane)})
-        front, gap = front_in_corridors(state, lanes, 0)
+        return front_in_corridors(state, lanes, 0)
+
+    @staticmethod
+    def _front_prediction(
+        state: TrafficState, front: int, gap: float, mpc: MPCParams | None
+    ) -> tuple[float, float]:
+        """`_ego_front` for the front vehicle in row ``front`` at ``gap``."""
         if front == NO_VEHICLE:
             return math.inf, 0.0
         speed = float(state.vx[front])

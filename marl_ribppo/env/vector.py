@@ -34,8 +34,59 @@ import numpy as np
 from gymnasium.vector import SyncVectorEnv
 from gymnasium.vector.utils import concatenate, iterate
 
+from marl_ribppo.env.parallel import HighwayParallelEnv
 from marl_ribppo.mpc import solve_many
+from marl_ribppo.scenario import ScenarioConfig
 from marl_ribppo.sim import BatchSim, SceneBackend
+
+
+def batch_key(config: ScenarioConfig) -> tuple[Any, ...] | None:
+    """What the scenes of one batch must share: the road, the clocks and the vehicle count
+    (None off the numpy simulator, which cannot batch)."""
+    if config.simulator != "numpy":
+        return None
+    return (
+        config.lane_count,
+        config.lane_width,
+        config.road_length,
+        config.speed_limit,
+        config.simulation_frequency,
+        config.frames_per_step,
+        len(config.hdv),
+    )
+
+
+def batch_for(config: ScenarioConfig, scenes: int) -> BatchSim:
+    """A `BatchSim` of ``config``'s road with room for ``scenes`` scenes of its vehicles,
+    each to be filled by its env's reset (`join_batch`)."""
+    sim = BatchSim(
+        config.lane_count,
+        config.lane_width,
+        config.road_length,
+        config.speed_limit,
+        config.simulation_frequency,
+    )
+    sim.allocate(scenes, 1 + len(config.hdv))
+    return sim
+
+
+def join_batch(env: HighwayParallelEnv, sim: BatchSim, b: int) -> None:
+    """Make ``env`` scene ``b`` of ``sim`` from its next reset on, its MPC solve left to
+    whoever steps the batch (`finish_step_begins`)."""
+    env.use_backend(SceneBackend(sim, b))
+    env.defer_mpc = True
+
+
+def finish_step_begins(envs: Sequence[HighwayParallelEnv]) -> None:
+    """Complete the `HighwayParallelEnv.step_begin` of every env of a batch: the MPC solves
+    they wait for in one call (`marl_ribppo.mpc.solve_many`), each env given its result."""
+    waiting = [(env, env.mpc_request) for env in envs]
+    pending = [(env, request) for env, request in waiting if request is not None]
+    if not pending:
+        return
+    results = solve_many([env._mpc for env, _ in pending], [request for _, request in pending])
+    for (env, _), result in zip(pending, results, strict=True):
+        env.step_begin_finish(result)
 
 
 def _parallel_of(env: gym.Env[Any, Any]) -> Any:
@@ -70,49 +121,24 @@ class BatchedVectorEnv(SyncVectorEnv):
                 f"simulator = {configs[not_numpy[0]].simulator!r} (pass simulator='numpy')"
             )
 
-        def road(c: Any) -> tuple[Any, ...]:
-            return (
-                c.lane_count,
-                c.lane_width,
-                c.road_length,
-                c.speed_limit,
-                c.simulation_frequency,
-                c.frames_per_step,
-                len(c.hdv),
-            )
-
-        differ = [i for i, c in enumerate(configs) if road(c) != road(configs[0])]
+        keys = [batch_key(c) for c in configs]
+        differ = [i for i, key in enumerate(keys) if key != keys[0]]
         if differ:
             raise ValueError(
                 "BatchedVectorEnv: every sub-env needs the same road, simulation frequency, "
                 f"frames per step and vehicle count; sub-envs {differ} differ from sub-env 0"
             )
-        first = configs[0]
-        self.frames_per_step = int(first.frames_per_step)
-        self.sim = BatchSim(
-            first.lane_count,
-            first.lane_width,
-            first.road_length,
-            first.speed_limit,
-            first.simulation_frequency,
-        )
-        self.sim.allocate(len(pars), 1 + len(first.hdv))
+        self.frames_per_step = int(configs[0].frames_per_step)
+        self.sim = batch_for(configs[0], len(pars))
         for b, par in enumerate(pars):
-            par.use_backend(SceneBackend(self.sim, b))
-            par.defer_mpc = True
+            join_batch(par, self.sim, b)
         self._pars = pars
 
     def step(self, actions: Any) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         """Every sub-env's step, the frames of all scenes in one call (module docstring)."""
         for env, action in zip(self.envs, iterate(self.action_space, actions), strict=True):
             env.step_begin(action)  # type: ignore[attr-defined]
-        waiting = [par for par in self._pars if par.mpc_request is not None]
-        if waiting:
-            results = solve_many(
-                [par._mpc for par in waiting], [par.mpc_request for par in waiting]
-            )
-            for par, result in zip(waiting, results, strict=True):
-                par.step_begin_finish(result)
+        finish_step_begins(self._pars)
         self.sim.step_frames(self.frames_per_step)
         infos: dict[str, Any] = {}
         for i, env in enumerate(self.envs):

@@ -322,9 +322,7 @@ class LongitudinalMPC:
                 ``front_speed`` must be finite only when it is used).
         """
         request = self.prepare(speed, prev_acceleration, target_speed, front_gap, front_speed)
-        if self._batched is not None:
-            return solve_many([self], [request])[0]
-        return self._solve_prepared(request)
+        return solve_many([self], [request])[0]
 
     def prepare(
         self,

@@ -173,8 +173,7 @@ def evaluate(
     from marl_ribppo.scenario import simulator_overrides
 
     config = load_run_config(run_dir)
-    mode = policy
-    driver = load_policy(run_dir, config, mode)
+    driver = load_policy(run_dir, config, policy)
     name = scenario or config.scenario
     overrides = deep_merge(
         eval_overrides(config, shield, front_gap), simulator_overrides(simulator)
@@ -213,7 +212,7 @@ def evaluate(
         algo=config.algo,
         scenario=str(name),
         seed=seed,
-        policy=mode,
+        policy=policy,
         simulator=base.par_env.config.simulator,
     )
     return report

@@ -147,9 +147,7 @@ def run_study(
         else:
             _run_pool(spec, out, todo, names, workers, progress)
         results = write_results(spec, out)
-    failed = [r.name for r in runs if (out / r.relative_dir / ERROR_FILE).is_file()]
-    done = sum(1 for r in runs if (out / r.relative_dir / EVAL_FILE).is_file())
-    return StudyResult(out, len(runs), done, failed, results, time.perf_counter() - t0)
+    return _study_result(spec, out, results, t0)
 
 
 def report_study(spec: StudySpec, out: Path) -> StudyResult:
@@ -163,6 +161,11 @@ def report_study(spec: StudySpec, out: Path) -> StudyResult:
         raise ConfigError(f"{out}: holds no study ({STUDY_FILE} missing); nothing to report")
     with locked(out, "study"):
         results = write_results(spec, out)
+    return _study_result(spec, out, results, t0)
+
+
+def _study_result(spec: StudySpec, out: Path, results: Path, t0: float) -> StudyResult:
+    """What the study directory holds now: runs done and failed, the aggregate's path."""
     runs = spec.runs()
     failed = [r.name for r in runs if (out / r.relative_dir / ERROR_FILE).is_file()]
     done = sum(1 for r in runs if (out / r.relative_dir / EVAL_FILE).is_file())
