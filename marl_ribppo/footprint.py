@@ -17,6 +17,11 @@ neighbours and the specs' front gaps all read the vehicles that occupy a lane, t
 bodies' extents along the road (`longitudinal_gap`). The nearest-centre ``lane`` label of a
 `TrafficState` is not what they trust: a wreck labelled with the neighbouring lane still
 blocks the ego's.
+
+The ego's own body counts the same way. The lanes it guards ahead (`guarded_lanes`) are
+every lane its body reaches into, plus the lane its controller heads for: half-way through a
+lane change it still guards the lane it is leaving, until its body has left that corridor,
+although its label has already moved on.
 """
 
 from __future__ import annotations
@@ -56,6 +61,32 @@ def occupants(state: TrafficState, lanes: Iterable[int], hy: FloatArray | None =
         centre = lane * state.lane_width
         out |= (state.y + hy > centre - half) & (state.y - hy < centre + half)
     return out
+
+
+def body_lanes(state: TrafficState, row: int = 0) -> tuple[int, ...]:
+    """The lanes of the road whose corridors ``row``'s body reaches into, ascending.
+
+    A vehicle centred in its lane occupies that lane alone; one straddling a lane line, or
+    at an angle, occupies two. Empty for a body wholly off the road.
+    """
+    _, hy = half_extents(state.length[row], state.width[row], state.heading[row])
+    half = 0.5 * state.lane_width
+    low, high = float(state.y[row] - hy), float(state.y[row] + hy)
+    return tuple(
+        lane
+        for lane in range(state.lane_count)
+        if high > lane * state.lane_width - half and low < lane * state.lane_width + half
+    )
+
+
+def guarded_lanes(state: TrafficState, target_lane: int | None = None) -> tuple[int, ...]:
+    """The lanes the ego guards ahead, ascending: those its body occupies (`body_lanes`),
+    its lane label's and ``target_lane`` (the lane its controller heads for), if given."""
+    lanes = set(body_lanes(state, 0))
+    lanes.add(int(state.lane[0]))
+    if target_lane is not None:
+        lanes.add(int(target_lane))
+    return tuple(sorted(lanes))
 
 
 def longitudinal_gap(state: TrafficState, front: int, rear: int = 0) -> float:

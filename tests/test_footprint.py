@@ -13,7 +13,9 @@ from hypothesis import strategies as st
 from marl_ribppo.actions import Action
 from marl_ribppo.footprint import (
     NO_VEHICLE,
+    body_lanes,
     corridor_neighbours,
+    guarded_lanes,
     front_in_corridors,
     half_extents,
     longitudinal_gap,
@@ -120,7 +122,7 @@ def scenes_with_bodies(draw):
     n = draw(st.integers(1, 6))
     xs = [0.0] + [draw(st.sampled_from([-1, 1])) * (12.0 + 14.0 * k) for k in range(n)]
     ys = [draw(st.floats(-1.5, 9.5))] + [draw(st.floats(-1.9, 9.9)) for _ in range(n)]
-    headings = [0.0] + [
+    headings = [draw(st.sampled_from([0.0, draw(st.floats(-0.3, 0.3))]))] + [
         draw(st.sampled_from([0.0, draw(st.floats(-math.pi, math.pi))])) for _ in range(n)
     ]
     vx = [draw(st.floats(0.0, 35.0)) for _ in range(n + 1)]
@@ -138,3 +140,83 @@ def test_the_fused_shield_agrees_with_the_reference_on_rotated_bodies(state, act
     assert (fast.action, fast.allowed, fast.reason) == (slow.action, slow.allowed, slow.reason)
     for a, b in ((fast.gap_margin, slow.gap_margin), (fast.risk, slow.risk)):
         assert (math.isnan(a) and math.isnan(b)) or a == pytest.approx(b, rel=1e-9, abs=1e-9)
+
+
+@pytest.mark.parametrize(
+    ("y", "heading", "lanes"),
+    [
+        (4.0, 0.0, (1,)),  # centred: [3, 5] inside lane 1's [2, 6]
+        (2.0, 0.0, (0, 1)),  # on the line: [1, 3]
+        (5.1, 0.0, (1, 2)),  # [4.1, 6.1] reaches 0.1 m over the line at 6
+        (5.0, 0.0, (1,)),  # [4, 6] touches the line only
+        (4.0, 0.5, (0, 1, 2)),  # hy = (5 sin 0.5 + 2 cos 0.5) / 2 = 2.076: [1.92, 6.08]
+        (-5.0, 0.0, ()),  # wholly off the road
+    ],
+)
+def test_the_lanes_a_body_occupies_by_hand(y, heading, lanes):
+    state = TrafficState(x=[0.0], y=[y], vx=[20.0], heading=[heading])
+    assert body_lanes(state, 0) == lanes
+
+
+def test_the_guarded_lanes_keep_the_lane_a_straddling_ego_leaves():
+    # Half-way from lane 0 to lane 1, just past the line: its label is lane 1 already, its
+    # target lane 1, its body [1.1, 3.1] still reaches 0.9 m into lane 0.
+    state = TrafficState(x=[0.0], y=[2.1], vx=[20.0])
+    assert state.lane[0] == 1
+    assert guarded_lanes(state, 1) == (0, 1)
+    assert guarded_lanes(state, 2) == (0, 1, 2)  # a caller's target is always guarded
+    assert guarded_lanes(TrafficState(x=[0.0], y=[4.0], vx=[20.0])) == (1,)
+
+
+def test_a_wreck_in_the_lane_a_straddling_ego_leaves_still_blocks_it():
+    """The squeeze campaigns' failure: the ego swerves from lane 0 toward lane 1 away from a
+    wreck in lane 0; its label flips to lane 1 before its body has left lane 0. The wreck
+    stays the MPC's front vehicle and the shield's lane-keeping front vehicle. (The wreck,
+    at 0.3 rad, spans y in [-1.69, 1.69]: lane 0 alone.)"""
+    from marl_ribppo.env.parallel import HighwayParallelEnv
+
+    state = TrafficState(
+        x=[0.0, 20.0], y=[2.1, 0.0], vx=[19.5, 0.0], heading=[-0.05, 0.3], crashed=[False, True]
+    )
+    assert state.lane.tolist() == [1, 0]
+    front, gap = HighwayParallelEnv._front_row(state, 1)
+    assert front == 1 and gap == pytest.approx(longitudinal_gap(state, 1))
+    shield = SafetyShield()
+    decision = shield.check(state, Action.IDLE, target_lane=1)
+    assert not decision.allowed and decision.action is Action.SLOWER
+    assert reference_check(state, Action.IDLE, target_lane=1).allowed is False
+    # Once its body has left lane 0 ([2.1, 4.1] at y = 3.1), the wreck no longer counts.
+    clear = state.replace(y=np.array([3.1, 0.0]), heading=np.array([0.0, 0.3]))
+    assert HighwayParallelEnv._front_row(clear, 1)[0] == NO_VEHICLE
+    assert shield.check(clear, Action.IDLE, target_lane=1).allowed
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    ego_y=st.floats(-1.9, 9.9),
+    ego_heading=st.floats(-0.4, 0.4),
+    other_y=st.floats(-1.9, 9.9),
+    other_heading=st.floats(-math.pi, math.pi),
+    target=st.sampled_from([None, 0, 1, 2]),
+)
+def test_a_body_beside_the_ego_body_is_always_in_a_guarded_lane(
+    ego_y, ego_heading, other_y, other_heading, target
+):
+    """Whatever the labels say: a vehicle ahead whose lateral extent overlaps the ego's (both
+    centres on the road) occupies a lane the ego guards, so it is the MPC's front vehicle.
+    The overlap is an open interval on the road, so some lane's corridor holds part of it,
+    and that corridor then holds part of both bodies."""
+    state = TrafficState(
+        x=[0.0, 30.0],
+        y=[ego_y, other_y],
+        vx=[20.0, 10.0],
+        heading=[ego_heading, other_heading],
+    )
+    _, hy = half_extents(state.length, state.width, state.heading)
+    overlap = min(ego_y + hy[0], other_y + hy[1]) - max(ego_y - hy[0], other_y - hy[1])
+    lanes = guarded_lanes(state, target)
+    assert int(state.lane[0]) in lanes and (target is None or target in lanes)
+    assert set(body_lanes(state, 0)) <= set(lanes)
+    if overlap > 1e-9:
+        assert occupants(state, lanes)[1]
+        assert front_in_corridors(state, lanes)[0] == 1

@@ -143,3 +143,39 @@ def test_the_emergency_brake_meets_a_wreck_inside_the_stopping_distance_at_once(
     env.reset(seed=0)
     state = TrafficState(x=[0.0, 45.0], y=[4.0, 4.0], vx=[25.0, 5.0], crashed=[False, True])
     assert env._ego_command(state, int(Action.IDLE)) is None
+
+
+def test_the_emergency_brake_holds_once_begun_and_ends_when_the_wreck_is_out_of_the_path():
+    import marl_ribppo
+    from marl_ribppo.actions import Action
+    from marl_ribppo.hdv import Accelerate
+    from marl_ribppo.state import TrafficState
+
+    env = marl_ribppo.parallel_env("normal", mpc={"emergency_brake": True}, seed=0)
+    env.reset(seed=0)
+
+    def command(**fields):
+        # the ego in lane 1 at 20 m/s (stops in 5 + 400 / 12 = 38.3 m), the wreck 30 m
+        # ahead (bumper to bumper: 25 m) in lane 1, a moving car 15 m ahead in lane 0
+        scene = {
+            "x": [0.0, 30.0, 15.0],
+            "y": [4.0, 4.0, 0.0],
+            "vx": [20.0, 0.0, 20.0],
+            "crashed": [False, True, False],
+        }
+        scene.update(fields)
+        return env._ego_command(TrafficState(**scene), int(Action.IDLE))
+
+    assert command().acceleration == -6.0  # begins: the wreck is the front vehicle
+    # The moving car cuts in between (lane 1, now the front vehicle): the brake holds.
+    cmd = command(y=[4.0, 4.0, 4.0])
+    assert isinstance(cmd, Accelerate) and cmd.acceleration == -6.0
+    # The wreck slid out of the ego's path (into lane 0 alone): the MPC plans again.
+    assert command(y=[4.0, 0.0, 4.0]) is None
+    assert env.episode_summary()["emergency_brakes"] == 2
+    # Ended is ended: with the car in front again, no brake without a wreck in reach.
+    assert command(y=[4.0, 4.0, 4.0]) is None
+    # A new episode forgets it.
+    assert command().acceleration == -6.0
+    env.reset(seed=0)
+    assert command(y=[4.0, 4.0, 4.0]) is None

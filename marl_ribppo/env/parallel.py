@@ -50,7 +50,7 @@ from marl_ribppo.actions import Action
 from marl_ribppo.env.backend import Backend, Spawn
 from marl_ribppo.env.highway import HighwayBackend
 from marl_ribppo.env.stats import EpisodeStats
-from marl_ribppo.footprint import NO_VEHICLE, front_in_corridors
+from marl_ribppo.footprint import NO_VEHICLE, front_in_corridors, guarded_lanes, occupants
 from marl_ribppo.hdv import (
     EXTERNAL,
     Accelerate,
@@ -356,6 +356,7 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         self._desired_speed = float(rng.uniform(*ego.desired_speed))
         self._target_speed = self._desired_speed
         self._prev_accel = 0.0
+        self._emergency_row = NO_VEHICLE  # the wreck an emergency brake holds for
         self._mpc_fallback = False
         self._mpc.reset()  # cold start: an episode's solves never depend on the previous one
         self._state = state
@@ -556,7 +557,7 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
             target_lane = wanted
         front, gap = self._front_row(state, target_lane)
         gap, front_speed = self._front_prediction(state, front, gap, self.config.mpc)
-        if self._emergency(state, front, gap):
+        if self._emergency(state, front, gap, target_lane):
             accel = self.config.mpc.a_min
             self._prev_accel = accel
             self._mpc_fallback = False
@@ -572,17 +573,31 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         self._mpc_request = (request, target_lane)
         return None  # the MPC's acceleration, once solved (`step_begin_finish`)
 
-    def _emergency(self, state: TrafficState, front: int, gap: float) -> bool:
-        """Whether the MPC's emergency brake applies (`MPCParams.emergency_brake`): the
-        front vehicle of the gap constraint (row ``front``, ``gap`` ahead) is a wreck inside
-        the stopping distance."""
+    def _emergency(self, state: TrafficState, front: int, gap: float, target_lane: int) -> bool:
+        """Whether the MPC's emergency brake applies (`MPCParams.emergency_brake`).
+
+        It begins when the front vehicle of the gap constraint (row ``front``, ``gap``
+        ahead) is a wreck inside the stopping distance ``gap_min + v^2 / (2 |a_min|)``. Once
+        begun it holds, whatever the front vehicle is, while that wreck is still ahead of
+        the ego's centre in a lane the ego guards and the ego still moves; the episode's
+        reset ends it.
+        """
         mpc = self.config.mpc
         if not (mpc.emergency_brake and self.config.ego.front_gap_constraint):
             return False
-        if front == NO_VEHICLE or not bool(state.crashed[front]):
-            return False
         speed = float(state.vx[0])
-        return gap < mpc.gap_min + speed * speed / (2.0 * abs(mpc.a_min))
+        if front != NO_VEHICLE and bool(state.crashed[front]):
+            if gap < mpc.gap_min + speed * speed / (2.0 * abs(mpc.a_min)):
+                self._emergency_row = front
+                return True
+        held = self._emergency_row
+        if held == NO_VEHICLE:
+            return False
+        in_path = bool(occupants(state, guarded_lanes(state, target_lane))[held])
+        if speed > 0.0 and in_path and float(state.x[held]) >= float(state.x[0]):
+            return True
+        self._emergency_row = NO_VEHICLE
+        return False
 
     @property
     def mpc_request(self) -> MPCRequest | None:
@@ -617,8 +632,9 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
     def _ego_front(
         state: TrafficState, target_lane: int, mpc: MPCParams | None = None
     ) -> tuple[float, float]:
-        """The MPC's front vehicle: the nearest ahead whose body occupies the ego's lane or
-        its target lane (`marl_ribppo.footprint`): (gap between the bodies [m], the speed
+        """The MPC's front vehicle: the nearest ahead whose body occupies a lane the ego
+        guards (its own, any its body reaches into, its target lane;
+        `marl_ribppo.footprint.guarded_lanes`): (gap between the bodies [m], the speed
         the gap constraint predicts it at).
 
         With ``mpc.front_prediction = "braking"`` a braking front vehicle is predicted at
@@ -631,9 +647,9 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
 
     @staticmethod
     def _front_row(state: TrafficState, target_lane: int) -> tuple[int, float]:
-        """The row of the MPC's front vehicle (`NO_VEHICLE` if none) and the gap to it."""
-        lanes = sorted({int(state.lane[0]), int(target_lane)})
-        return front_in_corridors(state, lanes, 0)
+        """The row of the MPC's front vehicle (`NO_VEHICLE` if none) and the gap to it: the
+        nearest ahead in the lanes the ego guards (`marl_ribppo.footprint.guarded_lanes`)."""
+        return front_in_corridors(state, guarded_lanes(state, target_lane), 0)
 
     @staticmethod
     def _front_prediction(

@@ -68,7 +68,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from marl_ribppo.actions import Action
 from marl_ribppo.config import ConfigError, check_bounds, param
-from marl_ribppo.footprint import corridor_neighbours, state_extents
+from marl_ribppo.footprint import corridor_neighbours, guarded_lanes, state_extents
 from marl_ribppo.risk.fields import RiskParams, dynamic_risk, static_risk
 from marl_ribppo.selection import NO_VEHICLE, SelectionParams, select_surrounding
 from marl_ribppo.state import TrafficState
@@ -275,7 +275,9 @@ class SafetyShield:
     the ego's lane controller is heading for; it differs from ``state.lane[0]`` while a
     lane change is under way. A lane change moves it by one (as the env does), and the
     lane-keeping gap is then checked in both lanes. Without it the ego is taken to be
-    keeping its lane ``state.lane[0]``.
+    keeping its lane ``state.lane[0]``. Every lane the ego's body reaches into is checked
+    too (`marl_ribppo.footprint.guarded_lanes`): a straddling ego still guards the lane it
+    is leaving.
     """
 
     def __init__(self, params: ShieldParams | None = None) -> None:
@@ -290,7 +292,7 @@ class SafetyShield:
         self._step = smooth_step(u)
         self._step.setflags(write=False)
         self._one_minus_step_col = np.concatenate((1.0 - self._step, 1.0 - self._step))[:, None]
-        self._layouts: dict[tuple[int, int, int, float], _Layout] = {}
+        self._layouts: dict[tuple[int, int, tuple[int, ...], int, float], _Layout] = {}
 
     def __repr__(self) -> str:
         return f"SafetyShield({self.params!r})"
@@ -451,12 +453,15 @@ class SafetyShield:
         """Which lane rows the pass scans, cached per (ego lane, base lane, road)."""
         ego_lane = int(state.lane[0])
         base = ego_lane if target_lane is None else int(target_lane)
-        key = (ego_lane, base, state.lane_count, state.lane_width)
+        keep = guarded_lanes(state, base)
+        key = (ego_lane, base, keep, state.lane_count, state.lane_width)
         layout = self._layouts.get(key)
         if layout is None:
             if len(self._layouts) > 256:  # odd target lanes from a caller: stay bounded
                 self._layouts.clear()
-            layout = _make_layout(ego_lane, base, state.lane_count, state.lane_width, self._step)
+            layout = _make_layout(
+                ego_lane, base, state.lane_count, state.lane_width, self._step, keep
+            )
             self._layouts[key] = layout
         return layout
 
@@ -640,7 +645,8 @@ class _Layout(NamedTuple):
     keep_col: IntArray
     """Lanes of the lane-keeping check, shape (K, 1)."""
     keep_rows: tuple[int, ...]
-    """Rows of lane_col checked for lane keeping: the own lane and the lane under way."""
+    """Rows of lane_col checked for lane keeping: the own lane, the lanes the ego's body
+    occupies and the lane under way (`marl_ribppo.footprint.guarded_lanes`)."""
     adjacent: list[int]
     """Rows of the ego's adjacent lanes that exist (the selection rule's lanes)."""
     lat_end: FloatArray
@@ -662,14 +668,20 @@ class _Layout(NamedTuple):
 
 
 def _make_layout(
-    ego_lane: int, base: int, lane_count: int, lane_width: float, step: FloatArray
+    ego_lane: int,
+    base: int,
+    lane_count: int,
+    lane_width: float,
+    step: FloatArray,
+    keep: tuple[int, ...],
 ) -> _Layout:
     lanes = [ego_lane]
-    for extra in (ego_lane - 1, ego_lane + 1, base - 1, base + 1, base):
+    for extra in (ego_lane - 1, ego_lane + 1, base - 1, base + 1, base, *keep):
         if extra not in lanes:
             lanes.append(extra)
     row = {ln: i for i, ln in enumerate(lanes)}
-    keep_lanes = [ego_lane] if base == ego_lane else [ego_lane, base]
+    # The lanes the ego guards ahead: its label's, its body's and the one it heads for.
+    keep_lanes = [ego_lane, *(ln for ln in keep if ln != ego_lane)]
     # Rows 1 and 2 are the ego's left and right lanes; keep those that exist.
     adjacent = [row[ln] for ln in (ego_lane - 1, ego_lane + 1) if 0 <= ln < lane_count]
     lane_col = np.array(lanes, dtype=np.int64)[:, None]

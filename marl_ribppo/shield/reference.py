@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 
 from marl_ribppo.actions import Action
-from marl_ribppo.footprint import corridor_neighbours, state_extents
+from marl_ribppo.footprint import corridor_neighbours, guarded_lanes, state_extents
 from marl_ribppo.risk.fields import dynamic_risk, static_risk
 from marl_ribppo.selection import NO_VEHICLE, select_surrounding
 from marl_ribppo.shield.core import ShieldDecision, ShieldParams, ShieldReason
@@ -86,9 +86,7 @@ def _front_margin(state: TrafficState, params: ShieldParams, lane: int, t: float
 def reference_lane_keeping_margin(
     state: TrafficState, params: ShieldParams, target_lane: int | None = None
 ) -> float:
-    lanes = {int(state.lane[0])}
-    if target_lane is not None:
-        lanes.add(int(target_lane))
+    lanes = guarded_lanes(state, target_lane)
     return min(_front_margin(state, params, lane, 0.0) for lane in lanes)
 
 
