@@ -86,9 +86,22 @@ class RobustConfig:
         doc="what steps every round's training, campaign and evaluation: highway or numpy "
         "(None: as the scenarios say)",
     )
+    scene: dict[str, Any] = param(
+        default_factory=dict,
+        doc="scenario keys set in every scene of the run (the ego's training scenes, the "
+        "adversaries', the campaigns' and the evaluations'), e.g. "
+        '{ mpc = { front_prediction = "constant_speed" } }',
+    )
 
     def __post_init__(self) -> None:
         check_bounds(self, "robust")
+        if self.scene:
+            from marl_ribppo.scenario import load_scenario
+
+            try:
+                load_scenario("normal", **self.scene)
+            except ConfigError as exc:
+                raise ConfigError(f"robust.scene: {exc}") from None
         if self.address is not None and self.backend != "ray":
             raise ConfigError("robust.address: only with backend ray (--backend ray)")
         from marl_ribppo.ppo.config import PPO_ALGOS
@@ -145,7 +158,29 @@ class RobustConfig:
             data.pop(key, None)
         if data.get("simulator") is None:
             data.pop("simulator", None)  # a run without it keeps its old record
+        if not data.get("scene"):
+            data.pop("scene", None)  # likewise
         return json.loads(json.dumps(data))
+
+    def scene_file(self, out: Path, name: str) -> str:
+        """The scenario ``name`` as this run's scenes use it: ``name`` itself without
+        ``scene``, else the path of ``out/scenes/<stem>.toml``, the scenario with ``scene``
+        merged in (written on first use; a family's base scenario, the adversaries' scene
+        and ``normal`` are what a run needs)."""
+        if not self.scene:
+            return name
+        import tomli_w
+
+        from marl_ribppo.scenario import load_scenario
+
+        path = out / "scenes" / f"{Path(name).stem}.toml"
+        if not path.is_file():
+            path.parent.mkdir(parents=True, exist_ok=True)
+            text = tomli_w.dumps(load_scenario(name, **self.scene).to_dict())
+            partial = path.with_suffix(".toml.partial")
+            partial.write_text(text, encoding="utf-8")
+            os.replace(partial, path)
+        return str(path)
 
 
 # --------------------------------------------------------------------------- the mixture
@@ -378,7 +413,7 @@ def _round(config: RobustConfig, out: Path, k: int) -> None:
         mixture_env_fn(
             pool,
             config.mixture,
-            ego_config.env_overrides(),
+            deep_merge(config.scene, ego_config.env_overrides()),
             ego_config.variant.balanced,
             config.seed * 1_000 + 100 * k + i,
             ego_config.max_cycles or None,
@@ -394,7 +429,7 @@ def _round(config: RobustConfig, out: Path, k: int) -> None:
         {
             **config.adversary_train,
             "ego": str(ego_dir),
-            "scenario": config.adversary_scenario,
+            "scenario": config.scene_file(out, config.adversary_scenario),
             "hdvs": list(config.adversary_hdvs),
             "total_steps": config.adversary_steps,
             "seed": config.seed + k,
@@ -405,8 +440,12 @@ def _round(config: RobustConfig, out: Path, k: int) -> None:
     adv_resume = (adversary_dir / "checkpoint.pt").is_file()
     if not adv_resume or _adversary_steps(adversary_dir) < adv.total_steps:
         adversary_run(adv, adversary_dir, resume=adv_resume)
+    from verification.families import get_family
+
+    base = get_family(config.campaign_family).base_scenario
     campaign = CampaignConfig(
         family=config.campaign_family,
+        scenario=config.scene_file(out, base) if config.scene else None,
         sampler=config.campaign_sampler,
         budget=config.campaign_budget,
         seed=config.seed + k,
@@ -419,7 +458,12 @@ def _round(config: RobustConfig, out: Path, k: int) -> None:
     )
     run_campaign(campaign, log=None)
     report = {
-        "idm": evaluate(ego_dir, config.eval_episodes, seed=50_000 + k),
+        "idm": evaluate(
+            ego_dir,
+            config.eval_episodes,
+            scenario=config.scene_file(out, "normal") if config.scene else None,
+            seed=50_000 + k,
+        ),
         "adversary": evaluate_adversary(adversary_dir, config.eval_episodes, seed=60_000 + k),
     }
     (folder / "eval.json").write_text(json.dumps(report, indent=2) + "\n")

@@ -32,6 +32,8 @@ max_cycles = 10
 num_envs = 1
 num_steps = 32
 max_cycles = 10
+[scene.mpc]
+front_prediction = "constant_speed"
 """
 
 
@@ -84,6 +86,29 @@ def test_two_tiny_rounds_killed_and_resumed(tmp_path: Path, capsys) -> None:
     kinds = {o.kind for o in pool}
     assert {"idm", "families", "adversaries"} <= kinds
     assert len([o for o in pool_for(out, 1) if o.kind == "adversaries"]) == 0
+    # `scene` reached every scene of the run: the adversaries', the campaigns', the
+    # evaluations' (and, through the same overrides, the ego's training scenes).
+    import tomllib
+
+    def prediction(path: Path) -> str:
+        return tomllib.loads(path.read_text())["mpc"]["front_prediction"]
+
+    assert sorted(p.name for p in (out / "scenes").iterdir()) == [
+        "adversary.toml",
+        "cut_in.toml",
+        "normal.toml",
+    ]
+    for path in (out / "scenes").iterdir():
+        assert prediction(path) == "constant_speed"
+    for k in (1, 2):
+        assert prediction(out / f"round_{k}" / "adversary" / "scenario.toml") == "constant_speed"
+        campaign = json.loads((out / f"round_{k}" / "campaign" / "campaign.json").read_text())
+        assert campaign["scenario"] == str(out / "scenes" / "cut_in.toml")
+    assert all(
+        o.scenario["mpc"]["front_prediction"] == "constant_speed"
+        for o in pool
+        if o.scenario is not None
+    )
 
 
 def test_a_directory_of_another_configuration_is_refused(tmp_path: Path, capsys) -> None:
@@ -126,6 +151,8 @@ def test_the_mixture_draws_opponents_by_weight_and_seed() -> None:
         ({"train": {"seed": 3}}, "robust.train.seed"),
         ({"train": {"anneal_start": 5}}, "robust.train.anneal_start"),
         ({"train": {"num_envs": 0}}, "num_envs"),
+        ({"scene": {"mpc": {"front_predictoin": "braking"}}}, "robust.scene: .*front_predictoin"),
+        ({"scene": {"mpc": {"front_prediction": "psychic"}}}, "robust.scene: .*front_prediction"),
     ],
 )
 def test_bad_configurations_are_one_line_errors(data, names) -> None:
@@ -162,3 +189,14 @@ def test_the_simulator_reaches_the_ego_the_adversary_and_the_identity() -> None:
     assert config.ego_config(2).env_overrides()["simulator"] == "numpy"
     with pytest.raises(ConfigError, match="simulator"):
         config_from_mapping({"simulator": "bullet"})
+
+
+def test_scene_keys_reach_the_mixture_and_leave_old_identities_alone() -> None:
+    plain = config_from_mapping({})
+    assert "scene" not in plain.identity()  # a run recorded before `scene` resumes
+    scene = {"mpc": {"front_prediction": "constant_speed"}}
+    config = config_from_mapping({"scene": scene})
+    assert config.identity()["scene"] == scene
+    env = MixtureEnv([Opponent("idm", "idm")], {"idm": 1.0}, {"ego": {}, **scene}, seed=0)
+    env.reset(seed=0)
+    assert env.env.par_env.config.mpc.front_prediction == "constant_speed"
