@@ -38,7 +38,10 @@ Order of the checks and fallbacks
       OFF_ROAD (the target lane is left of lane 0 or right of the last lane), TARGET_GAP
       (at the end of the manoeuvre the ego would be closer than the lane-keeping distance
       to the vehicle now nearest ahead in the target lane), LANE_CHANGE_RISK
-      (``R_total > R_safe``). A vetoed lane change becomes IDLE, or SLOWER when IDLE would
+      (``R_total > R_safe``), TARGET_REAR_GAP (the vehicle now nearest behind in the target
+      lane would have to brake harder than ``rear_brake`` to keep ``min_gap`` behind the
+      ego, now or at the end; `ShieldParams.rear_margin`; with ``rear_check`` on, the
+      default, an addition to the paper's checks, so it comes last). A vetoed lane change becomes IDLE, or SLOWER when IDLE would
       break the lane-keeping gap, so the returned action always passes its own check.
     ``R_total`` is computed for every on-road lane change, also one vetoed by TARGET_GAP,
     so that it can be logged.
@@ -93,6 +96,9 @@ class ShieldReason(StrEnum):
     """The lane change's cumulative risk R_total exceeds R_safe (Eq. (16))."""
     TARGET_GAP = "target_gap"
     """After the lane change the gap to the target lane's front vehicle would be too short."""
+    TARGET_REAR_GAP = "target_rear_gap"
+    """The target lane's rear vehicle would have to brake harder than ``rear_brake`` (or
+    could not stop at all) behind the ego (`ShieldParams.rear_check`)."""
     LANE_KEEPING_GAP = "lane_keeping_gap"
     """The gap to the front vehicle is below the safe distance: FASTER / IDLE become SLOWER."""
 
@@ -182,6 +188,12 @@ class ShieldParams:
     """RSS rule: smallest braking the rear car applies after the response time [m/s^2]."""
     rss_brake_max: float = param(8.0, lo=0.0, lo_open=True, hi=20.0, unit="m/s^2")
     """RSS rule: largest braking the front car may apply [m/s^2]."""
+    rear_check: bool = param(True)
+    """Check the target lane's rear vehicle too (`rear_margin`; not in the paper, whose
+    rear vehicle counts through the risk field alone)."""
+    rear_brake: float = param(4.0, lo=0.0, lo_open=True, hi=20.0, unit="m/s^2")
+    """Rear check: the hardest braking a lane change may demand of the target lane's rear
+    vehicle [m/s^2] (MOBIL's safe deceleration b_safe)."""
 
     def __post_init__(self) -> None:
         check_bounds(self, "ShieldParams")
@@ -190,6 +202,20 @@ class ShieldParams:
                 f"ShieldParams.rss_brake_max: must be >= rss_brake_min ({self.rss_brake_min}), "
                 f"got {self.rss_brake_max}"
             )
+
+    def rear_margin(self, gap_now: float, gap_end: float, v_ego: float, v_rear: float) -> float:
+        """The rear check's margin [m], >= 0 when the lane change passes it.
+
+        ``min(gap_now, gap_end) - min_gap - c^2 / (2 rear_brake)``, with the gaps between the
+        bodies now and at the end of the manoeuvre, and ``c = max(v_rear - v_ego, 0)`` the
+        speed the rear vehicle closes at: it can brake at ``rear_brake`` from its closing
+        speed to the ego's and still keep ``min_gap``. ``inf`` with the check off.
+        """
+        if not self.rear_check:
+            return _INF
+        closing = v_rear - v_ego if v_rear > v_ego else 0.0
+        gap = gap_now if gap_now < gap_end else gap_end
+        return gap - self.min_gap - closing * closing / (2.0 * self.rear_brake)
 
     def x_r(self, speed: float) -> float:
         """The paper's x_r [m] at ego speed ``speed`` [m/s]: half the manoeuvre's length."""
@@ -228,8 +254,9 @@ class ShieldDecision:
     gap_margin: float
     """Relevant gap minus required distance [m], >= 0 when safe, inf with nothing ahead.
 
-    For an on-road lane change: the target lane's gap at the end of the manoeuvre; for
-    the other actions and OFF_ROAD: the lane-keeping gap now.
+    For an on-road lane change: the target lane's gap at the end of the manoeuvre (its
+    rear-vehicle margin when TARGET_REAR_GAP vetoed it); for the other actions and
+    OFF_ROAD: the lane-keeping gap now.
     """
 
 
@@ -263,6 +290,8 @@ class _Scan(NamedTuple):
     """R_total of the lane change to base - 1 and base + 1."""
     target_margin: list[float]
     """Target-lane gap margin at the end of each lane change [m]."""
+    rear_margin: list[float]
+    """The target lane's rear-vehicle margin of each lane change [m] (`rear_margin`)."""
     on_road: tuple[bool, bool]
     weights: FloatArray
     """Risk sets as 0 / 1 per vehicle, shape (2N, n): rows :N left, N: right."""
@@ -431,7 +460,10 @@ class SafetyShield:
     def _lane_change_ok(self, scan: _Scan, k: int) -> bool:
         # Written so that a NaN risk or margin (a state whose numbers are not finite) fails.
         return (
-            scan.on_road[k] and scan.target_margin[k] >= 0.0 and scan.risk[k] <= self.params.r_safe
+            scan.on_road[k]
+            and scan.target_margin[k] >= 0.0
+            and scan.rear_margin[k] >= 0.0
+            and scan.risk[k] <= self.params.r_safe
         )
 
     def _lane_change_decision(self, scan: _Scan, a: Action) -> ShieldDecision:
@@ -445,6 +477,9 @@ class SafetyShield:
             return ShieldDecision(fallback, False, ShieldReason.TARGET_GAP, risk, margin)
         if not risk <= self.params.r_safe:
             return ShieldDecision(fallback, False, ShieldReason.LANE_CHANGE_RISK, risk, margin)
+        rear = scan.rear_margin[k]
+        if not rear >= 0.0:
+            return ShieldDecision(fallback, False, ShieldReason.TARGET_REAR_GAP, risk, rear)
         return ShieldDecision(a, True, ShieldReason.OK, risk, margin)
 
     # ------------------------------------------------------------------ the fused pass
@@ -574,16 +609,25 @@ class SafetyShield:
             dvn = v0 - v_hdv
         totals = self._risk_totals(state, dx, dvn, weights, layout.lat_end)
 
-        # Target gap at the end of the manoeuvre (t = T: sample row N - 1).
+        # Target gaps at the end of the manoeuvre (t = T: sample row N - 1 of each half).
         margins = [_INF, _INF]
-        end = n_t - 1
+        rear_margins = [_INF, _INF]
         for k, row in enumerate(layout.target_rows):
+            if not layout.on_road[k]:
+                continue
+            end = k * n_t + n_t - 1
             f = bfronts[row]
-            if f != NO_VEHICLE and layout.on_road[k]:
+            if f != NO_VEHICLE:
                 gap_end = -float(dx[end, f]) - hx_l[f] - hx_l[0]
                 v_front = vx_l[f] if v_hdv.ndim == 1 else float(v_hdv[end, f])
                 margins[k] = gap_end - p.safe_distance(v0, v_front)
-        return _Scan(lk_margin, totals, margins, layout.on_road, weights)
+            r = brears[row]
+            if r != NO_VEHICLE and p.rear_check:
+                gap_now = -rel_l[r] - hx_l[r] - hx_l[0]
+                gap_end = float(dx[end, r]) - hx_l[r] - hx_l[0]
+                v_rear = vx_l[r] if v_hdv.ndim == 1 else float(v_hdv[end, r])
+                rear_margins[k] = p.rear_margin(gap_now, gap_end, v0, v_rear)
+        return _Scan(lk_margin, totals, margins, rear_margins, layout.on_road, weights)
 
     def _risk_totals(
         self,

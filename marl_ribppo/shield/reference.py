@@ -83,6 +83,21 @@ def _front_margin(state: TrafficState, params: ShieldParams, lane: int, t: float
     return gap - params.safe_distance(v0, fv)
 
 
+def _rear_margin(state: TrafficState, params: ShieldParams, lane: int, t: float) -> float:
+    """`ShieldParams.rear_margin` for the nearest vehicle now behind occupying ``lane``,
+    now and predicted to ``t``; inf when there is none."""
+    _, rear = corridor_neighbours(state, lane, 0)
+    if rear == NO_VEHICLE:
+        return math.inf
+    hx, _ = state_extents(state)
+    v0 = float(state.vx[0])
+    rx, _, rv = _predict(state, rear, t, params.prediction)
+    reach = float(hx[rear]) + float(hx[0])
+    gap_now = float(state.x[0]) - float(state.x[rear]) - reach
+    gap_end = (float(state.x[0]) + v0 * t) - rx - reach
+    return params.rear_margin(gap_now, gap_end, v0, rv)
+
+
 def reference_lane_keeping_margin(
     state: TrafficState, params: ShieldParams, target_lane: int | None = None
 ) -> float:
@@ -117,6 +132,9 @@ def reference_check(
         return ShieldDecision(fallback, False, ShieldReason.TARGET_GAP, risk, margin)
     if risk > p.r_safe:
         return ShieldDecision(fallback, False, ShieldReason.LANE_CHANGE_RISK, risk, margin)
+    rear = _rear_margin(state, p, target, p.duration)
+    if rear < 0.0:
+        return ShieldDecision(fallback, False, ShieldReason.TARGET_REAR_GAP, risk, rear)
     return ShieldDecision(a, True, ShieldReason.OK, risk, margin)
 
 

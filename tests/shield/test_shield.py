@@ -75,6 +75,43 @@ def test_slow_vehicle_close_ahead_turns_faster_and_idle_into_slower() -> None:
     assert slower.gap_margin == d.gap_margin
 
 
+def test_a_rear_vehicle_the_risk_field_lets_through_is_vetoed_by_the_rear_check() -> None:
+    """The campaigns' lane change beside a fast car: the ego at 7 m/s pulls out into a lane
+    where a car at 23 m/s is alongside, its centre 1.8 m behind. It overtakes within the
+    manoeuvre, so the paper's risk sum (2.24) passes it. The rear check: the gap between
+    the bodies is 1.8 - 5 = -3.2 m now and 1.8 + (7 - 23) 1.05 - 5 = -20 m at the end, and
+    the rear car would need 16^2 / (2 * 4) = 32 m beyond min_gap to brake to the ego's speed."""
+    state = TrafficState(x=[0.0, -1.8], y=[4.0, 8.0], vx=[7.0, 23.0])
+    paper = SafetyShield(ShieldParams(rear_check=False))
+    assert paper.check(state, Action.LANE_RIGHT).allowed
+    d = SHIELD.check(state, Action.LANE_RIGHT)
+    assert d.reason is ShieldReason.TARGET_REAR_GAP and d.action is Action.IDLE
+    assert d.risk == pytest.approx(2.2419, abs=1e-4) and d.risk <= SHIELD.params.r_safe
+    assert d.gap_margin == pytest.approx(-20.0 - 5.0 - 16.0**2 / 8.0)
+    slow_way = reference_check(state, Action.LANE_RIGHT)
+    assert (slow_way.reason, slow_way.gap_margin) == (d.reason, d.gap_margin)
+    assert not SHIELD.mask(state)[Action.LANE_RIGHT]
+    # A rear car no faster than the ego needs only min_gap (5 m) between the bodies.
+    for rear_x, allowed in ((-10.1, True), (-9.9, False)):
+        slow = TrafficState(x=[0.0, rear_x], y=[4.0, 8.0], vx=[7.0, 7.0])
+        assert SHIELD.check(slow, Action.LANE_RIGHT).allowed is allowed
+        assert paper.check(slow, Action.LANE_RIGHT).allowed
+
+
+@pytest.mark.parametrize(
+    ("gap_now", "gap_end", "v_ego", "v_rear", "expected"),
+    [
+        (30.0, 20.0, 20.0, 30.0, 20.0 - 5.0 - 100.0 / 8.0),  # closing at 10 m/s
+        (10.0, 12.0, 22.0, 20.0, 10.0 - 5.0),  # the ego faster: the gap now counts
+        (-3.0, 8.0, 30.0, 20.0, -3.0 - 5.0),  # beside it now: vetoed however fast
+    ],
+)
+def test_the_rear_margin_by_hand(gap_now, gap_end, v_ego, v_rear, expected) -> None:
+    p = ShieldParams()
+    assert p.rear_margin(gap_now, gap_end, v_ego, v_rear) == pytest.approx(expected)
+    assert ShieldParams(rear_check=False).rear_margin(gap_now, gap_end, v_ego, v_rear) == math.inf
+
+
 def test_lane_keeping_gap_just_enough_passes() -> None:
     gap = 5.0 + 1.0 * V  # exactly the headway distance: >= passes
     d = SHIELD.check(scene((gap + 5.0, 1, V)), Action.FASTER)
@@ -355,6 +392,7 @@ def test_defaults() -> None:
         8.0,
     )
     assert p.prediction == "constant_velocity" and p.lane_keeping == "headway"
+    assert p.rear_check and p.rear_brake == 4.0
 
 
 def test_bad_direction_and_action() -> None:
