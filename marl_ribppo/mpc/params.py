@@ -76,13 +76,14 @@ class MPCParams:
     """Weight of ``(a_k - a_{k-1})^2`` [1/(m/s^2)^2]."""
     w_slack: float = param(1000.0, lo=0.0)
     """Weight of the gap slack ``sigma`` [m], penalised by ``w_slack * (sigma^2 + sigma)``."""
-    emergency_brake: bool = param(False)
+    emergency_brake: bool = param(True)
     """Brake at ``a_min`` at once, without the jerk bound, when the front vehicle (as the
     gap constraint sees it) is a wreck closer than the ego's stopping distance
-    ``gap_min + v^2 / (2 |a_min|)``; only with the front-gap constraint on. Off by default:
-    the jerk bound then lets the command reach ``a_min`` only a step later, which RSS's
-    proper response to a wreck inside the stopping distance (5 m/s^2 on average after
-    0.5 s) does not allow for (docs/adversarial.md 6.6-6.7)."""
+    ``gap_min + v^2 / (2 |a_min|)``, and hold it while that wreck stays ahead in a lane the
+    ego guards; only with the front-gap constraint on. Without it (false, the behaviour
+    before it existed) the jerk bound lets the command reach ``a_min`` only a step later,
+    which RSS's proper response to a wreck inside the stopping distance (5 m/s^2 on average
+    after 0.5 s) does not allow for (docs/adversarial.md 6.6-6.7)."""
     solver: str = param("osqp", choices=("osqp", "ipm"))
     """What solves the program: OSQP (``osqp``, the default, polished to the active set), or
     the batched interior-point method of `marl_ribppo.mpc.batched` (``ipm``), which a
