@@ -99,6 +99,10 @@ class ShieldReason(StrEnum):
     TARGET_REAR_GAP = "target_rear_gap"
     """The target lane's rear vehicle would have to brake harder than ``rear_brake`` (or
     could not stop at all) behind the ego (`ShieldParams.rear_check`)."""
+    BEYOND_LANE = "beyond_lane"
+    """A vehicle in the lane beyond the target lane is alongside the ego during the
+    manoeuvre, so that both could move into the target lane at once
+    (`ShieldParams.beyond_check`)."""
     LANE_KEEPING_GAP = "lane_keeping_gap"
     """The gap to the front vehicle is below the safe distance: FASTER / IDLE become SLOWER."""
 
@@ -194,6 +198,10 @@ class ShieldParams:
     rear_brake: float = param(4.0, lo=0.0, lo_open=True, hi=20.0, unit="m/s^2")
     """Rear check: the hardest braking a lane change may demand of the target lane's rear
     vehicle [m/s^2] (MOBIL's safe deceleration b_safe)."""
+    beyond_check: bool = param(True)
+    """Check the lane beyond the target lane too: its nearest vehicles ahead and behind
+    must stay at least ``min_gap`` clear of the ego along the road, from now to the end
+    of the manoeuvre (not in the paper)."""
 
     def __post_init__(self) -> None:
         check_bounds(self, "ShieldParams")
@@ -292,6 +300,8 @@ class _Scan(NamedTuple):
     """Target-lane gap margin at the end of each lane change [m]."""
     rear_margin: list[float]
     """The target lane's rear-vehicle margin of each lane change [m] (`rear_margin`)."""
+    beyond_margin: list[float]
+    """The lane beyond's margin of each lane change [m] (`ShieldParams.beyond_check`)."""
     on_road: tuple[bool, bool]
     weights: FloatArray
     """Risk sets as 0 / 1 per vehicle, shape (2N, n): rows :N left, N: right."""
@@ -463,6 +473,7 @@ class SafetyShield:
             scan.on_road[k]
             and scan.target_margin[k] >= 0.0
             and scan.rear_margin[k] >= 0.0
+            and scan.beyond_margin[k] >= 0.0
             and scan.risk[k] <= self.params.r_safe
         )
 
@@ -480,6 +491,9 @@ class SafetyShield:
         rear = scan.rear_margin[k]
         if not rear >= 0.0:
             return ShieldDecision(fallback, False, ShieldReason.TARGET_REAR_GAP, risk, rear)
+        beyond = scan.beyond_margin[k]
+        if not beyond >= 0.0:
+            return ShieldDecision(fallback, False, ShieldReason.BEYOND_LANE, risk, beyond)
         return ShieldDecision(a, True, ShieldReason.OK, risk, margin)
 
     # ------------------------------------------------------------------ the fused pass
@@ -627,7 +641,22 @@ class SafetyShield:
                 gap_end = float(dx[end, r]) - hx_l[r] - hx_l[0]
                 v_rear = vx_l[r] if v_hdv.ndim == 1 else float(v_hdv[end, r])
                 rear_margins[k] = p.rear_margin(gap_now, gap_end, v0, v_rear)
-        return _Scan(lk_margin, totals, margins, rear_margins, layout.on_road, weights)
+        beyond_margins = [_INF, _INF]
+        if p.beyond_check:
+            for k, far in enumerate(layout.beyond_rows):
+                if far is None or not layout.on_road[k]:
+                    continue
+                half = dx[k * n_t : (k + 1) * n_t]
+                for c in (bfronts[far], brears[far]):
+                    if c == NO_VEHICLE:
+                        continue
+                    # |x_AV - x_c| over the samples and now, minus both half-lengths.
+                    apart = min(float(np.abs(half[:, c]).min()), abs(rel_l[c]))
+                    margin = apart - hx_l[c] - hx_l[0] - p.min_gap
+                    beyond_margins[k] = min(beyond_margins[k], margin)
+        return _Scan(
+            lk_margin, totals, margins, rear_margins, beyond_margins, layout.on_road, weights
+        )
 
     def _risk_totals(
         self,
@@ -697,6 +726,8 @@ class _Layout(NamedTuple):
     """Centre of the target lane times the smooth-step s(u_i), left then right, (2N, 1)."""
     target_rows: tuple[int, int]
     """Their rows in lane_col."""
+    beyond_rows: tuple[int | None, int | None]
+    """Rows of the lanes beyond the targets (base - 2, base + 2), None off the road."""
     on_road: tuple[bool, bool]
     """Whether each target lane exists."""
     band: tuple[float, float]
@@ -723,6 +754,10 @@ def _make_layout(
     for extra in (ego_lane - 1, ego_lane + 1, base - 1, base + 1, base, *keep):
         if extra not in lanes:
             lanes.append(extra)
+    beyond = tuple(ln if 0 <= ln < lane_count else None for ln in (base - 2, base + 2))
+    for far in beyond:
+        if far is not None and far not in lanes:
+            lanes.append(far)
     row = {ln: i for i, ln in enumerate(lanes)}
     # The lanes the ego guards ahead: its label's, its body's and the one it heads for.
     keep_lanes = [ego_lane, *(ln for ln in keep if ln != ego_lane)]
@@ -742,6 +777,10 @@ def _make_layout(
             :, None
         ],
         target_rows=(row[base - 1], row[base + 1]),
+        beyond_rows=(
+            None if beyond[0] is None else row[beyond[0]],
+            None if beyond[1] is None else row[beyond[1]],
+        ),
         on_road=(0 <= base - 1 < lane_count, 0 <= base + 1 < lane_count),
         band=((ego_lane - 0.5) * lane_width, (ego_lane + 0.5) * lane_width),
         band_low=np.asarray(lane_col * lane_width - half, dtype=np.float64),

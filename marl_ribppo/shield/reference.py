@@ -98,6 +98,27 @@ def _rear_margin(state: TrafficState, params: ShieldParams, lane: int, t: float)
     return params.rear_margin(gap_now, gap_end, v0, rv)
 
 
+def _beyond_margin(state: TrafficState, params: ShieldParams, target: int, delta: int) -> float:
+    """The lane beyond ``target`` (``target + delta``): how far, less ``min_gap``, its
+    nearest vehicles ahead and behind (by body) stay clear of the ego along the road, now
+    and at every sample time; inf when there is none or no such lane."""
+    beyond = target + delta
+    if not (params.beyond_check and 0 <= beyond < state.lane_count):
+        return math.inf
+    hx, _ = state_extents(state)
+    x0, v0 = float(state.x[0]), float(state.vx[0])
+    times = [0.0] + [params.duration * i / params.n_samples for i in range(1, params.n_samples + 1)]
+    margin = math.inf
+    for c in corridor_neighbours(state, beyond, 0):
+        if c == NO_VEHICLE:
+            continue
+        for t in times:
+            cx = float(state.x[c]) if t == 0.0 else _predict(state, c, t, params.prediction)[0]
+            apart = abs(x0 + v0 * t - cx) - float(hx[c]) - float(hx[0])
+            margin = min(margin, apart - params.min_gap)
+    return margin
+
+
 def reference_lane_keeping_margin(
     state: TrafficState, params: ShieldParams, target_lane: int | None = None
 ) -> float:
@@ -135,6 +156,9 @@ def reference_check(
     rear = _rear_margin(state, p, target, p.duration)
     if rear < 0.0:
         return ShieldDecision(fallback, False, ShieldReason.TARGET_REAR_GAP, risk, rear)
+    beyond = _beyond_margin(state, p, target, a.lane_delta)
+    if beyond < 0.0:
+        return ShieldDecision(fallback, False, ShieldReason.BEYOND_LANE, risk, beyond)
     return ShieldDecision(a, True, ShieldReason.OK, risk, margin)
 
 

@@ -99,6 +99,34 @@ def test_a_rear_vehicle_the_risk_field_lets_through_is_vetoed_by_the_rear_check(
 
 
 @pytest.mark.parametrize(
+    ("beyond", "margin"),
+    [
+        ((-2.5, 2, V), 2.5 - 5.0 - 5.0),  # alongside, centre 2.5 m behind: vetoed
+        ((16.0, 2, V), 16.0 - 5.0 - 5.0),  # 6 m clear of min_gap ahead: passes
+        ((-30.0, 2, V + 10.0), 30.0 - 10.5 - 5.0 - 5.0),  # closest at t = T, still clear
+        ((-22.0, 2, V + 10.0), 22.0 - 10.5 - 5.0 - 5.0),  # comes within 1.5 m: vetoed
+    ],
+)
+def test_a_vehicle_alongside_in_the_lane_beyond_vetoes_by_hand(beyond, margin) -> None:
+    """The squeeze campaigns' failure: the ego moves from lane 0 into lane 1 while a car in
+    lane 2 is alongside and moves into lane 1 too. The lane beyond's nearest vehicles must
+    stay min_gap clear of the ego's body along the road, now and over the manoeuvre."""
+    state = scene(beyond, ego_lane=0)
+    d = SHIELD.check(state, Action.LANE_RIGHT)
+    if margin < 0.0:
+        assert d.reason is ShieldReason.BEYOND_LANE and d.action is Action.IDLE
+        assert d.gap_margin == pytest.approx(margin)
+    else:
+        assert d.allowed
+    slow_way = reference_check(state, Action.LANE_RIGHT)
+    assert (slow_way.reason, slow_way.allowed) == (d.reason, d.allowed)
+    off = SafetyShield(ShieldParams(beyond_check=False))
+    assert off.check(state, Action.LANE_RIGHT).allowed
+    # The lane beyond lane 2 is off the road: a lane change into the last lane has none.
+    assert SHIELD.check(scene(ego_lane=1), Action.LANE_RIGHT).allowed
+
+
+@pytest.mark.parametrize(
     ("gap_now", "gap_end", "v_ego", "v_rear", "expected"),
     [
         (30.0, 20.0, 20.0, 30.0, 20.0 - 5.0 - 100.0 / 8.0),  # closing at 10 m/s
@@ -392,7 +420,7 @@ def test_defaults() -> None:
         8.0,
     )
     assert p.prediction == "constant_velocity" and p.lane_keeping == "headway"
-    assert p.rear_check and p.rear_brake == 4.0
+    assert p.rear_check and p.rear_brake == 4.0 and p.beyond_check
 
 
 def test_bad_direction_and_action() -> None:
