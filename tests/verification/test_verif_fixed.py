@@ -34,17 +34,48 @@ def call(argv):
 def test_the_fixed_folder_holds_the_pileups_and_the_straddle_cases():
     names = sorted(p.stem for p in FIXED.glob("*.json"))
     assert names == [
+        "beyond_lane_squeeze_cx00951",
         "pileup_seed0_cx00046",
         "pileup_seed1_cx00053",
         "pileup_seed2_cx00055",
+        "rear_gap_cut_in_cx00203",
         "straddle_lane_change",
         "straddle_no_mover",
         "straddle_wide_angle",
+        "wreck_straddle_squeeze_cx00464",
     ]
     for path in FIXED.glob("*.json"):
         record = load_counterexample(path)
         assert record["ego"] == "recorded" and record["robustness"] < 0.0
         assert record["detail"]["ego_at_fault"] is True
+
+
+@pytest.mark.parametrize(
+    ("name", "paper_shield"),
+    [
+        ("rear_gap_cut_in_cx00203", {"rear_check": False, "beyond_check": False}),
+        ("beyond_lane_squeeze_cx00951", {"beyond_check": False}),
+    ],
+)
+def test_without_the_check_that_fixed_it_the_recorded_failure_comes_back(name, paper_shield):
+    """The rear and lane-beyond checks are what fixed these two: with them off, the recorded
+    ego's episode is the recorded one again, to the trace hash, and fails."""
+    import dataclasses
+
+    from marl_ribppo.config import deep_merge
+    from verification.evaluate import evaluate_trace, trace_of
+    from verification.replay import request_of
+    from verification.specs import SpecParams
+
+    record = load_counterexample(FIXED / f"{name}.json")
+    request = request_of(record)
+    scenario = deep_merge(request.scenario, {"shield": {"params": paper_shield}})
+    request = dataclasses.replace(request, scenario=scenario)
+    trace, _ = trace_of(request)
+    evaluation = evaluate_trace(trace, request.spec, SpecParams.from_dict(request.spec_params))
+    assert evaluation.trace_hash == record["trace_hash"]
+    assert evaluation.robustness == pytest.approx(record["robustness"])
+    assert evaluation.detail["rule"] == record["detail"]["rule"]
 
 
 def test_check_spec_passes_a_fixed_file_that_no_longer_replays_exactly(capsys):
