@@ -200,3 +200,17 @@ def test_scene_keys_reach_the_mixture_and_leave_old_identities_alone() -> None:
     env = MixtureEnv([Opponent("idm", "idm")], {"idm": 1.0}, {"ego": {}, **scene}, seed=0)
     env.reset(seed=0)
     assert env.env.par_env.config.mpc.front_prediction == "constant_speed"
+
+
+@pytest.mark.parametrize(
+    "name",
+    ["robust.toml", "control.toml", "robust_constant_speed.toml", "control_constant_speed.toml"],
+)
+def test_the_documented_configurations_load(name) -> None:
+    import tomllib
+
+    path = Path(__file__).parents[2] / "docs" / "adversarial" / name
+    config = config_from_mapping(tomllib.loads(path.read_text()))
+    assert config.rounds == 3 and config.steps_per_round == 32_000
+    if "constant_speed" in name:
+        assert config.scene == {"mpc": {"front_prediction": "constant_speed"}}
