@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from gymnasium.vector import SyncVectorEnv
+from gymnasium.vector import AutoresetMode, SyncVectorEnv
 from pettingzoo.test import parallel_api_test
 
 import marl_ribppo
@@ -109,12 +109,7 @@ def test_the_parallel_env_is_the_same_on_both_simulators(scenario, options, seed
 
 @pytest.mark.parametrize("scenario", ["normal", "cut_in"])
 def test_the_gym_view_autoresets_alike_final_observations_included(scenario):
-    # same-step autoreset (the trainer's) is gymnasium 1.1's; the minimum-versions job has 1.0
-    vector_module = pytest.importorskip("gymnasium.vector")
-    if not hasattr(vector_module, "AutoresetMode"):
-        pytest.skip("gymnasium < 1.1 has no AutoresetMode (same-step autoreset)")
-    AutoresetMode = vector_module.AutoresetMode
-
+    # same-step autoreset, as the trainer steps its vector envs
     def vector(sim: str) -> SyncVectorEnv:
         def make() -> Any:
             return marl_ribppo.gym_env(scenario, max_cycles=6, simulator=sim)

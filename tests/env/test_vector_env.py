@@ -10,23 +10,15 @@ from typing import Any
 import numpy as np
 import pytest
 import torch
-from gymnasium.vector import SyncVectorEnv
+from gymnasium.vector import AutoresetMode, SyncVectorEnv
 from test_numpy_simulator import assert_same
 
 import marl_ribppo
 from marl_ribppo.actions import Action
 from marl_ribppo.env.backend import Spawn
+from marl_ribppo.env.vector import BatchedVectorEnv, batched_vector_env
 from marl_ribppo.hdv import IDMParams, Meta
 from marl_ribppo.sim import BatchSim, SceneBackend
-
-vector_module = pytest.importorskip("gymnasium.vector")
-if not hasattr(vector_module, "AutoresetMode"):
-    pytest.skip(
-        "gymnasium < 1.1 has no AutoresetMode (same-step autoreset)", allow_module_level=True
-    )
-AutoresetMode = vector_module.AutoresetMode
-
-from marl_ribppo.env.vector import BatchedVectorEnv, batched_vector_env  # noqa: E402
 
 RIBPPO_S = {"shield": {"mode": "mask"}, "ego": {"observation": "risk_image"}}
 
