@@ -220,10 +220,11 @@ def plot_matrix(matrix: dict[str, Any], out: Path, metric: str = "ego_at_fault_r
     egos, opponents = matrix["egos"], matrix["opponents"]
     values = np.array([[matrix["cells"][e][o][metric]["mean"] for o in opponents] for e in egos])
     fig, ax = plt.subplots(
-        figsize=(1.6 * len(opponents) + 2.5, 0.8 * len(egos) + 1.8), constrained_layout=True
+        figsize=(1.3 * len(opponents) + 4.0, 0.6 * len(egos) + 2.4), constrained_layout=True
     )
     top = max(1e-9, float(values.max()), 0.05)
-    image = ax.imshow(values, cmap="Reds", vmin=0.0, vmax=top)
+    # Cells as wide as the figure allows (square cells leave most of a wide figure blank).
+    image = ax.imshow(values, cmap="Reds", vmin=0.0, vmax=top, aspect="auto")
     ax.set_xticks(range(len(opponents)), [_short(o) for o in opponents], rotation=30, ha="right")
     ax.set_yticks(range(len(egos)), [_short(e) for e in egos])
     for i in range(len(egos)):
