@@ -235,7 +235,12 @@ def add_robust_parser(subparsers: Any) -> argparse.ArgumentParser:
         "resume. Exits 1 when a round failed.",
     )
     p.add_argument("--algo", default=None, help="the ego's algorithm (default: ribppo-s)")
-    p.add_argument("--rounds", type=int, default=None, help="rounds (default: 3)")
+    p.add_argument(
+        "--rounds",
+        type=int,
+        default=None,
+        help="rounds (default: 3); may grow when resuming a directory",
+    )
     p.add_argument("--steps-per-round", type=int, default=None, help="ego steps per round")
     p.add_argument("--adversary-steps", type=int, default=None, help="adversary steps per round")
     p.add_argument("--campaign-budget", type=int, default=None, help="campaign budget per round")

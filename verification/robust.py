@@ -317,7 +317,17 @@ def _check_dir(out: Path, config: RobustConfig) -> bool:
     except ValueError:
         raise ConfigError(f"{path}: malformed robust-training file") from None
     mine = config.identity()
-    diffs = [k for k in sorted(set(saved) | set(mine)) if saved.get(k) != mine.get(k)]
+    # ``rounds`` may grow: round k's settings do not depend on how many rounds follow it,
+    # so a finished run continues with more rounds (its record is updated once it does).
+    diffs = [
+        k for k in sorted(set(saved) | set(mine)) if k != "rounds" and saved.get(k) != mine.get(k)
+    ]
+    recorded = saved.get("rounds")
+    if isinstance(recorded, int) and config.rounds < recorded:
+        raise ConfigError(
+            f"{out}: holds a run of {recorded} rounds; --rounds may grow, not shrink "
+            f"(got {config.rounds})"
+        )
     if diffs:
         raise ConfigError(
             f"{out}: holds a different robust-training run (differs in {', '.join(diffs)}); "
@@ -368,8 +378,12 @@ def robust_train(config: RobustConfig, out: Path, log: TextIO | None = None) -> 
         _init_steps(config)
     with locked(out, "robust-training run"):
         record_provenance(out, "robust-train")
-        if not resumed:
-            (out / ROBUST_FILE).write_text(json.dumps(config.identity(), indent=2) + "\n")
+        record = json.dumps(config.identity(), indent=2) + "\n"
+        path = out / ROBUST_FILE
+        if not resumed or path.read_text(encoding="utf-8") != record:
+            partial = path.with_suffix(".json.partial")
+            partial.write_text(record, encoding="utf-8")
+            os.replace(partial, path)
         latest = None
         for k in range(1, config.rounds + 1):
             folder = out / f"round_{k}"

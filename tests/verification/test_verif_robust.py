@@ -1,5 +1,6 @@
-"""`marl-ribppo robust-train`: two tiny rounds, killed in the second and resumed; the
-mixture's pool grows with each round; a directory of another configuration is refused."""
+"""`marl-ribppo robust-train`: two tiny rounds, killed in the second and resumed, then grown
+by a third; the mixture's pool grows with each round; a directory of another configuration
+is refused."""
 
 import json
 import signal
@@ -110,16 +111,46 @@ def test_two_tiny_rounds_killed_and_resumed(tmp_path: Path, capsys) -> None:
         if o.scenario is not None
     )
 
+    # A finished run grows by a round: rounds 1-2 stay as they were, round 3 continues
+    # round 2's ego and trains against both earlier adversaries; the record says 3.
+    kept = {
+        p: p.read_bytes()
+        for k in (1, 2)
+        for p in (out / f"round_{k}").rglob("*")
+        if p.is_file() and "tensorboard" not in p.parts
+    }
+    spec.write_text(TINY.replace("rounds = 2", "rounds = 3"))
+    assert main(argv) == 0
+    assert "3/3 rounds done" in capsys.readouterr().out
+    assert all(p.read_bytes() == data for p, data in kept.items())
+    assert (out / "round_3" / "DONE").is_file()
+    assert load_checkpoint(out / "round_3" / "ego" / "checkpoint.pt")["global_step"] == 96
+    assert len([o for o in pool_for(out, 3) if o.kind == "adversaries"]) == 2
+    assert json.loads((out / "robust.json").read_text())["rounds"] == 3
 
-def test_a_directory_of_another_configuration_is_refused(tmp_path: Path, capsys) -> None:
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (
+            ["--rounds", "2", "--seed", "1"],
+            "holds a different robust-training run (differs in seed)",
+        ),
+        (["--rounds", "1"], "holds a run of 2 rounds; --rounds may grow, not shrink (got 1)"),
+    ],
+)
+def test_a_directory_of_another_configuration_is_refused(
+    tmp_path: Path, capsys, argv, message
+) -> None:
     out = tmp_path / "rob"
     out.mkdir()
     config = config_from_mapping({"rounds": 2})
     (out / "robust.json").write_text(json.dumps(config.identity()))
     before = (out / "robust.json").read_text()
-    assert main(["robust-train", "--rounds", "3", "--out", str(out)]) == 2
-    assert "holds a different robust-training run (differs in rounds)" in capsys.readouterr().err
+    assert main(["robust-train", *argv, "--out", str(out)]) == 2
+    assert message in capsys.readouterr().err
     assert (out / "robust.json").read_text() == before
+    assert sorted(p.name for p in out.iterdir()) == ["robust.json"]
 
 
 def test_the_mixture_draws_opponents_by_weight_and_seed() -> None:
@@ -204,7 +235,13 @@ def test_scene_keys_reach_the_mixture_and_leave_old_identities_alone() -> None:
 
 @pytest.mark.parametrize(
     "name",
-    ["robust.toml", "control.toml", "robust_constant_speed.toml", "control_constant_speed.toml"],
+    [
+        "robust.toml",
+        "control.toml",
+        "robust_constant_speed.toml",
+        "control_constant_speed.toml",
+        "robust_idm_heavy.toml",
+    ],
 )
 def test_the_documented_configurations_load(name) -> None:
     import tomllib
@@ -212,5 +249,12 @@ def test_the_documented_configurations_load(name) -> None:
     path = Path(__file__).parents[2] / "docs" / "adversarial" / name
     config = config_from_mapping(tomllib.loads(path.read_text()))
     assert config.rounds == 3 and config.steps_per_round == 32_000
-    if "constant_speed" in name:
+    if "constant_speed" in name or "idm_heavy" in name:
         assert config.scene == {"mpc": {"front_prediction": "constant_speed"}}
+    if "idm_heavy" in name:  # robust_constant_speed.toml but for the mixture
+        assert config.mixture == {
+            "idm": 0.6,
+            "families": 0.15,
+            "adversaries": 0.15,
+            "counterexamples": 0.1,
+        }
