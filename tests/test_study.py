@@ -16,7 +16,7 @@ import pytest
 from marl_ribppo.cli import main
 from marl_ribppo.config import ConfigError
 from marl_ribppo.ppo.evaluate import METRICS
-from marl_ribppo.study.runner import run_study
+from marl_ribppo.study.runner import SESSION_KEY, recover_timing, run_study
 from marl_ribppo.study.spec import load_spec, spec_from_mapping
 
 TINY = """
@@ -78,8 +78,15 @@ def test_a_tiny_study_killed_and_resumed(tmp_path: Path, capsys) -> None:
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     assert (second / "checkpoint.pt").is_file()
+    # The killed session left its start behind, and the resume counts it up to the
+    # checkpoint it kept.
+    began = json.loads((second / "timing.json").read_text())[SESSION_KEY]
+    kept = (second / "checkpoint.pt").stat().st_mtime - began
+    assert kept > 0
     capsys.readouterr()
     assert main(["experiment", str(spec_path), "--out", str(out)]) == 0
+    timing = json.loads((second / "timing.json").read_text())
+    assert SESSION_KEY not in timing and timing["train_seconds"] >= kept
     assert "4/4 runs done, 0 failed" in capsys.readouterr().out
     results = json.loads((out / "results.json").read_text())
     assert set(results) == {"normal", "failed", "study"}
@@ -290,3 +297,20 @@ def test_the_comparison_with_the_paper_ranks_as_the_paper_does_or_says_it_does_n
     results["normal"]["ribppo-s"] = _cell(60.0, 23.5, [2.0, 0.0])
     assert "1 collisions in 100 episodes: **not met**." in compare_with_paper(results)
     assert "No finished runs on `dense` yet." in compare_with_paper(results, "dense")
+
+
+def test_a_killed_session_is_counted_up_to_its_last_checkpoint(tmp_path: Path) -> None:
+    import os
+
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "checkpoint.pt").write_bytes(b"")
+    os.utime(run / "checkpoint.pt", (1_100.0, 1_100.0))
+    (run / "timing.json").write_text(json.dumps({"train_seconds": 5.0, SESSION_KEY: 1_000.0}))
+    assert recover_timing(run) == {"train_seconds": 105.0}
+    # A session that saved nothing kept nothing: its time goes to the one that redoes it.
+    (run / "timing.json").write_text(json.dumps({"train_seconds": 5.0, SESSION_KEY: 1_200.0}))
+    assert recover_timing(run) == {"train_seconds": 5.0}
+    # A finished session's timing is read as written.
+    (run / "timing.json").write_text(json.dumps({"train_seconds": 5.0, "eval_seconds": 1.0}))
+    assert recover_timing(run) == {"train_seconds": 5.0, "eval_seconds": 1.0}

@@ -29,6 +29,7 @@ starts again from what the driver last held (for a new run, from scratch).
 from __future__ import annotations
 
 import json
+import os
 import sys
 import time
 import traceback
@@ -44,6 +45,7 @@ from marl_ribppo.study.spec import Run, StudySpec, spec_from_mapping
 STUDY_FILE = "study.json"
 EVAL_FILE = "eval.json"
 TIMING_FILE = "timing.json"
+SESSION_KEY = "session_started"  # timing.json while a run trains: when its session began
 ERROR_FILE = "error.txt"
 
 
@@ -324,15 +326,22 @@ def execute_run(spec_data: dict[str, Any], out: str, run: Run, scenario: str) ->
     spec = spec_from_mapping(spec_data)
     run_dir = Path(out) / run.relative_dir
     error_file = run_dir / ERROR_FILE
-    timing = _read_timing(run_dir)
+    timing = recover_timing(run_dir)
+    session: float | None = None
     try:
         config = spec.train_config(Run(scenario, run.algo, run.seed))
         started = time.perf_counter()
-        if not holds_run(run_dir):
-            train_run(config, run_dir, quiet=True)
-        elif completed_steps(run_dir, config) < config.total_steps:
-            train_run(config, run_dir, resume=True, quiet=True)
-        timing["train_seconds"] = timing.get("train_seconds", 0.0) + time.perf_counter() - started
+        if not holds_run(run_dir) or completed_steps(run_dir, config) < config.total_steps:
+            # Marked first, so that a kill with no chance to write (SIGKILL, SIGTERM)
+            # still leaves what the next resume needs to count this session.
+            run_dir.mkdir(parents=True, exist_ok=True)
+            session = time.time()
+            _write_timing(run_dir, {**timing, SESSION_KEY: session})
+            train_run(config, run_dir, resume=holds_run(run_dir), quiet=True)
+            session = None
+            timing["train_seconds"] = (
+                timing.get("train_seconds", 0.0) + time.perf_counter() - started
+            )
         started = time.perf_counter()
         report = evaluate(run_dir, spec.eval_episodes, seed=spec.eval_seed, policy=spec.eval_policy)
         timing["eval_seconds"] = time.perf_counter() - started
@@ -341,6 +350,8 @@ def execute_run(spec_data: dict[str, Any], out: str, run: Run, scenario: str) ->
         error_file.unlink(missing_ok=True)
         return None
     except (KeyboardInterrupt, TrainingInterrupted):
+        if session is not None:  # counted by the resume, from the checkpoint just saved
+            timing[SESSION_KEY] = session
         raise  # an interruption, not a failure: the run resumes from its checkpoint
     except Exception as exc:  # a crashed run is recorded; the study goes on
         run_dir.mkdir(parents=True, exist_ok=True)
@@ -348,7 +359,7 @@ def execute_run(spec_data: dict[str, Any], out: str, run: Run, scenario: str) ->
         return f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
     finally:
         if run_dir.is_dir():
-            (run_dir / TIMING_FILE).write_text(json.dumps(timing, indent=1) + "\n")
+            _write_timing(run_dir, timing)
 
 
 def _read_timing(run_dir: Path) -> dict[str, float]:
@@ -357,3 +368,26 @@ def _read_timing(run_dir: Path) -> dict[str, float]:
         return {k: float(v) for k, v in data.items()}
     except (OSError, ValueError, TypeError, AttributeError):
         return {}
+
+
+def _write_timing(run_dir: Path, timing: dict[str, float]) -> None:
+    path = run_dir / TIMING_FILE
+    partial = path.with_suffix(".json.partial")
+    partial.write_text(json.dumps(timing, indent=1) + "\n", encoding="utf-8")
+    os.replace(partial, path)
+
+
+def recover_timing(run_dir: Path) -> dict[str, float]:
+    """The run's timing, with the training time of a session that was killed before it could
+    write it: from the session's start (``SESSION_KEY``, in wall-clock seconds) to the last
+    write of the trained files, the progress the resume keeps (what came after it is
+    trained again, and counted in the session that does)."""
+    timing = _read_timing(run_dir)
+    began = timing.pop(SESSION_KEY, None)
+    if began is not None:
+        from marl_ribppo.ppo.runs import TRAINED_FILES
+
+        written = [(run_dir / f).stat().st_mtime for f in TRAINED_FILES if (run_dir / f).is_file()]
+        if written and max(written) > began:
+            timing["train_seconds"] = timing.get("train_seconds", 0.0) + max(written) - began
+    return timing
