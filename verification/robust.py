@@ -306,12 +306,13 @@ class RobustResult:
     """The latest finished round's ego."""
 
 
-def _check_dir(out: Path, config: RobustConfig) -> bool:
+def _check_dir(out: Path, config: RobustConfig) -> None:
+    """Refuse a directory of another run (read-only: bad input changes nothing)."""
     path = out / ROBUST_FILE
     if not path.is_file():
         if any(out.glob("round_*")):
             raise ConfigError(f"{out}: has rounds but no {ROBUST_FILE}; use another --out")
-        return False
+        return
     try:
         saved = json.loads(path.read_text(encoding="utf-8"))
     except ValueError:
@@ -322,18 +323,17 @@ def _check_dir(out: Path, config: RobustConfig) -> bool:
     diffs = [
         k for k in sorted(set(saved) | set(mine)) if k != "rounds" and saved.get(k) != mine.get(k)
     ]
+    if diffs:
+        raise ConfigError(
+            f"{out}: holds a different robust-training run (differs in {', '.join(diffs)}); "
+            "resume it with the same settings or choose another --out"
+        )
     recorded = saved.get("rounds")
     if isinstance(recorded, int) and config.rounds < recorded:
         raise ConfigError(
             f"{out}: holds a run of {recorded} rounds; --rounds may grow, not shrink "
             f"(got {config.rounds})"
         )
-    if diffs:
-        raise ConfigError(
-            f"{out}: holds a different robust-training run (differs in {', '.join(diffs)}); "
-            "resume it with the same settings or choose another --out"
-        )
-    return True
 
 
 def pool_for(out: Path, round_: int) -> list[Opponent]:
@@ -365,11 +365,16 @@ def pool_for(out: Path, round_: int) -> list[Opponent]:
 
 def robust_train(config: RobustConfig, out: Path, log: TextIO | None = None) -> RobustResult:
     """Run (or resume) every round (module docstring)."""
-    from marl_ribppo.rundir import check_output_dir, locked, record_provenance
+    from marl_ribppo.rundir import (
+        check_output_dir,
+        locked,
+        record_provenance,
+        write_json_atomically,
+    )
 
     stream = log if log is not None else sys.stderr
     check_output_dir(out, "--out")
-    resumed = _check_dir(out, config)
+    _check_dir(out, config)
     if config.init is not None:
         from marl_ribppo.ppo.runs import holds_run
 
@@ -378,12 +383,8 @@ def robust_train(config: RobustConfig, out: Path, log: TextIO | None = None) -> 
         _init_steps(config)
     with locked(out, "robust-training run"):
         record_provenance(out, "robust-train")
-        record = json.dumps(config.identity(), indent=2) + "\n"
-        path = out / ROBUST_FILE
-        if not resumed or path.read_text(encoding="utf-8") != record:
-            partial = path.with_suffix(".json.partial")
-            partial.write_text(record, encoding="utf-8")
-            os.replace(partial, path)
+        # Written on every start: a resume that grew `rounds` leaves the new count.
+        write_json_atomically(out / ROBUST_FILE, config.identity(), indent=2)
         latest = None
         for k in range(1, config.rounds + 1):
             folder = out / f"round_{k}"

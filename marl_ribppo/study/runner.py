@@ -29,7 +29,6 @@ starts again from what the driver last held (for a new run, from scratch).
 from __future__ import annotations
 
 import json
-import os
 import sys
 import time
 import traceback
@@ -371,10 +370,9 @@ def _read_timing(run_dir: Path) -> dict[str, float]:
 
 
 def _write_timing(run_dir: Path, timing: dict[str, float]) -> None:
-    path = run_dir / TIMING_FILE
-    partial = path.with_suffix(".json.partial")
-    partial.write_text(json.dumps(timing, indent=1) + "\n", encoding="utf-8")
-    os.replace(partial, path)
+    from marl_ribppo.rundir import write_json_atomically
+
+    write_json_atomically(run_dir / TIMING_FILE, timing, indent=1)
 
 
 def recover_timing(run_dir: Path) -> dict[str, float]:
