@@ -258,6 +258,13 @@ def _add_plot(sub: argparse._SubParsersAction) -> None:
         "runs", nargs="*", type=Path, help="run directories ('curves'), a study directory ('study')"
     )
     p.add_argument("--out", type=Path, default=None, help="output PNG (default: <figure>.png)")
+    p.add_argument(
+        "--rollout",
+        type=Path,
+        default=None,
+        help="'study' only: the run that drives Figs. 12-13 (default: the study's "
+        "normal/ribppo-s/seed_0; it needs its checkpoint)",
+    )
     p.set_defaults(func=cmd_plot)
 
 
@@ -266,6 +273,8 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
     if args.figure == "study":
         return _plot_study(args)
+    if args.rollout is not None:
+        _usage("--rollout is for 'plot study' only")
     out = args.out or Path(f"{args.figure.replace('-', '_')}.png")
     check_output_file(out, "--out")
     if args.figure == "curves" and not args.runs:
@@ -296,7 +305,9 @@ def _plot_study(args: argparse.Namespace) -> int:
     if len(args.runs) != 1 or not args.runs[0].is_dir():
         _usage("'plot study' needs one study directory (marl-ribppo experiment --out DIR)")
     check_output_dir(args.out, "--out")
-    written, skipped = plot_study(args.runs[0], args.out)
+    if args.rollout is not None and not (args.rollout / "config.toml").is_file():
+        _usage(f"--rollout {args.rollout}: not a run directory (no config.toml)")
+    written, skipped = plot_study(args.runs[0], args.out, rollout=args.rollout)
     for path in written:
         print(f"wrote {path}")
     for reason in skipped:

@@ -115,6 +115,23 @@ def test_a_tiny_study_killed_and_resumed(tmp_path: Path, capsys) -> None:
         path = tmp_path / "figs" / f"{name}.png"
         assert path.is_file() and path.stat().st_size > 5000, name
     assert "skipped fig10" not in printed  # RIBPPO-S alone still makes the baselines panel
+    # A study rebuilt from its small files has no checkpoints: Figs. 12-13 are skipped
+    # with the reason, or drawn from the run named by --rollout.
+    seed_0 = out / "runs/normal/ribppo-s/seed_0"
+    (seed_0 / "checkpoint.pt").rename(tmp_path / "kept.pt")
+    assert main(["plot", "study", str(out), "--out", str(tmp_path / "figs2")]) == 0
+    printed = capsys.readouterr().out
+    assert printed.count("has no checkpoint (a study's small files keep none)") == 2
+    assert (tmp_path / "figs2" / "fig9_variants_reward.png").is_file()
+    assert not (tmp_path / "figs2" / "fig12_long_100m.png").exists()
+    seed_1 = str(out / "runs/normal/ribppo-s/seed_1")
+    figs3 = tmp_path / "figs3"
+    assert main(["plot", "study", str(out), "--out", str(figs3), "--rollout", seed_1]) == 0
+    assert (figs3 / "fig12_long_100m.png").stat().st_size > 5000
+    assert main(["plot", "study", str(out), "--rollout", str(seed_0)]) == 2
+    assert "no checkpoint" in capsys.readouterr().err
+    assert main(["plot", "study", str(out), "--rollout", str(tmp_path)]) == 2
+    assert "not a run directory" in capsys.readouterr().err
 
 
 def test_a_run_that_crashes_is_recorded_and_the_rest_go_on(

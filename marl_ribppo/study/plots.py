@@ -8,8 +8,10 @@
 - ``fig10_baselines.png``, ``fig11_baselines_reward.png`` (Figs. 10, 11): the same for
   RIBPPO-S against the DQN, A2C, DDPG and PPO baselines;
 - ``fig12_long_100m.png``, ``fig13_long_200m.png`` (Figs. 12, 13): the seed-0 ``normal``
-  RIBPPO-S run driving ``long_100m`` and ``long_200m``, top-down snapshots every 0.5 s from
-  0 to 3 s.
+  RIBPPO-S run (or the run given as ``rollout``) driving ``long_100m`` and ``long_200m``,
+  top-down snapshots every 0.5 s from 0 to 3 s. They need the run's checkpoint, which a
+  study directory rebuilt from its small files lacks: then they are skipped (the default
+  run) or refused (a ``rollout`` named by the caller).
 
 Every curve plots the raw R_t, so that variants trained on the balanced reward stay
 comparable. A figure whose runs are missing is skipped and named in the returned list.
@@ -98,16 +100,20 @@ def _bars(ax: Any, results: dict[str, Any], scenario: str, algos: tuple[str, ...
 
 
 def plot_study(
-    study: Path, out: Path | None = None, bins: int = 20
+    study: Path, out: Path | None = None, bins: int = 20, rollout: Path | None = None
 ) -> tuple[list[Path], list[str]]:
     """Draw the figures of the module docstring into ``out`` (default ``DIR/figures``);
-    returns the files written and the figures skipped (with why)."""
+    returns the files written and the figures skipped (with why).
+
+    ``rollout``: the run for Figs. 12-13 (default ``DIR/runs/normal/ribppo-s/seed_0``); a
+    named run without a checkpoint raises `CheckpointError`."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     from marl_ribppo.config import ConfigError
+    from marl_ribppo.ppo.checkpoint import CHECKPOINT, load_checkpoint
 
     results_path = study / "results.json"
     if not results_path.is_file():
@@ -136,12 +142,23 @@ def plot_study(
         else:
             skipped.append(f"{name}: no evaluated runs of {', '.join(algos)} on normal")
         plt.close(fig)
-    run = study / "runs" / "normal" / "ribppo-s" / "seed_0"
-    for name, scenario in (("fig12_long_100m", "long_100m"), ("fig13_long_200m", "long_200m")):
-        if not (run / "config.toml").is_file():
-            skipped.append(f"{name}: no normal/ribppo-s/seed_0 run")
-            continue
-        written.append(plot_rollout(run, scenario, folder / f"{name}.png"))
+    rollouts = (("fig12_long_100m", "long_100m"), ("fig13_long_200m", "long_200m"))
+    run = rollout or study / "runs" / "normal" / "ribppo-s" / "seed_0"
+    why = None
+    if rollout is not None:
+        load_checkpoint(run / CHECKPOINT)  # a named run must have one: refuse early
+    elif not (run / "config.toml").is_file():
+        why = "no normal/ribppo-s/seed_0 run"
+    elif not (run / CHECKPOINT).is_file():
+        why = (
+            "normal/ribppo-s/seed_0 has no checkpoint (a study's small files keep none); "
+            "retrain it in place with 'marl-ribppo experiment', or name a run with --rollout"
+        )
+    for name, scenario in rollouts:
+        if why is None:
+            written.append(plot_rollout(run, scenario, folder / f"{name}.png"))
+        else:
+            skipped.append(f"{name}: {why}")
     return written, skipped
 
 
