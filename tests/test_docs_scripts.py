@@ -75,3 +75,31 @@ def test_the_per_family_benchmark_writes_its_tables_and_reads_them_back(tmp_path
     assert first.count("== margin") == 2 and "random" in first and "sobol" in first
     assert module["main"](argv) == 0  # read back, not measured again
     assert capsys.readouterr().out == first
+
+
+def test_collisions_describes_each_crash_of_a_driver_that_never_brakes(capsys) -> None:
+    from marl_ribppo.study.spec import Run, load_spec
+
+    script = ROOT / "docs" / "study" / "collisions.py"
+    module = runpy.run_path(str(script), run_name="script")
+
+    class Faster:
+        def reset(self, seed: int) -> None:
+            pass
+
+        def act(self, obs, info) -> int:
+            return 3  # FASTER: nothing but the MPC's speed tracking controls the speed
+
+    config = load_spec("paper").train_config(Run("normal", "ribppo-s", 0))
+    crashes = module["main"](None, 2, 10000, 5.0, Faster(), config)
+    lines = capsys.readouterr().out.strip().splitlines()
+    # Episode 0 reaches its time limit; episode 1 runs into its leader.
+    assert [c.episode for c in crashes] == [1]
+    (crash,) = crashes
+    assert lines == [crash.line(), lines[-1]]
+    assert lines[-1].startswith("1 collisions in 2 episodes (rear_end 1); 1 with the ego at fault")
+    assert (crash.kind, crash.rule, crash.ego_at_fault) == ("rear_end", "rear_end", True)
+    assert crash.actions == "F" * 10 and not crash.braking()  # 5 s at 2 Hz
+    # FASTER raises the target by 2 m/s a step, faster than the ego can follow
+    assert crash.peak_target > crash.peak_speed >= crash.ego_speed > crash.partner_speed
+    assert crash.peak_target <= 40.0 and crash.gap_before > 0.0

@@ -1,0 +1,166 @@
+"""Where a trained ego's evaluation episodes end in a collision, and what led to each.
+
+It replays the greedy evaluation of a run (episode k from seed SEED + k, the policy, the
+scenario and the safety stack of the run, as ``marl-ribppo evaluate`` and the study roll
+them out) and prints one line per episode that ends in an ego collision:
+
+- the time, the contact's kind (``rear_end`` or ``lateral``) and the responsibility rule
+  that judged it (`marl_ribppo.responsibility.responsibility`), and whether the ego is at
+  fault;
+- the ego's speed and the partner's just before the impact, and the gap to the vehicle
+  ahead in the ego's lane ``--window`` seconds before it;
+- the ego's peak speed and its peak target speed (the speed FASTER / SLOWER set for the
+  MPC) over that window;
+- the meta-actions of the last ``--window`` seconds (L left, I idle, R right, F faster,
+  S slower).
+
+A summary line counts the collisions, the rules and the episodes in which the ego asked
+for SLOWER at every one of its last four steps before the impact:
+
+    python docs/study/collisions.py RUN_DIR [--episodes 100] [--seed 10000] [--window 5]
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from marl_ribppo import Action
+from marl_ribppo.env.gym_env import gym_env
+from marl_ribppo.ppo.config import TrainConfig, load_run_config
+from marl_ribppo.ppo.evaluate import eval_overrides
+from marl_ribppo.responsibility import StateHistory, responsibility
+from marl_ribppo.state import TrafficState
+
+LETTERS = {Action.LANE_LEFT: "L", Action.IDLE: "I", Action.LANE_RIGHT: "R"}
+LETTERS |= {Action.FASTER: "F", Action.SLOWER: "S"}
+BRAKING_STEPS = 4
+
+
+class Driver(Protocol):
+    def reset(self, seed: int) -> None: ...
+
+    def act(self, obs: Any, info: dict[str, Any]) -> Any: ...
+
+
+@dataclass(frozen=True)
+class Crash:
+    episode: int
+    time: float
+    kind: str
+    rule: str
+    ego_at_fault: bool
+    ego_speed: float
+    partner_speed: float
+    gap_before: float
+    """Gap [m] to the vehicle ahead in the ego's lane ``window`` s before the impact."""
+    peak_speed: float
+    peak_target: float
+    actions: str
+
+    def braking(self) -> bool:
+        """SLOWER at every one of the last `BRAKING_STEPS` steps before the impact."""
+        return self.actions.endswith("S" * BRAKING_STEPS)
+
+    def line(self) -> str:
+        fault = "ego at fault" if self.ego_at_fault else "other at fault"
+        return (
+            f"episode {self.episode:3d} t={self.time:5.1f}s {self.kind:<8} {self.rule:<14} "
+            f"{fault:<14} ego {self.ego_speed:5.2f} m/s, partner {self.partner_speed:5.2f} m/s; "
+            f"gap before {self.gap_before:6.1f} m; peak speed {self.peak_speed:5.2f}, "
+            f"peak target {self.peak_target:5.2f} m/s; actions {self.actions}"
+        )
+
+
+def gap_ahead(state: TrafficState) -> float:
+    """Bumper-to-bumper gap [m] to the nearest vehicle ahead in the ego's lane (inf if none)."""
+    ahead = (state.lane == state.lane[0]) & (state.x > state.x[0])
+    ahead[0] = False
+    gaps = state.x - state.x[0] - 0.5 * (state.length + state.length[0])
+    return float(np.min(np.where(ahead, gaps, np.inf)))
+
+
+def episode(env: Any, driver: Driver, seed: int, index: int, window: float) -> Crash | None:
+    """Roll one episode out; its `Crash`, or None if the ego did not collide."""
+    obs, info = env.reset(seed=seed)
+    driver.reset(seed)
+    states = [env.traffic_state()]
+    targets: list[float] = []
+    actions: list[int] = []
+    while True:
+        action = int(driver.act(obs, info))
+        obs, _, terminated, truncated, info = env.step(action)
+        actions.append(action)
+        targets.append(float(info["target_speed"]))
+        states.append(env.traffic_state())
+        if terminated or truncated:
+            break
+    period = 1.0 / env.par_env.config.policy_frequency
+    verdict = responsibility(StateHistory(tuple(states), period))
+    if verdict.collision is None:
+        return None
+    k = verdict.collision.step
+    before = states[max(k - 1, 0)]
+    lookback = max(k - round(window / period), 0)
+    return Crash(
+        episode=index,
+        time=float(states[k].time),
+        kind=verdict.collision.kind,
+        rule=verdict.rule,
+        ego_at_fault=verdict.ego_at_fault,
+        ego_speed=float(before.vx[0]),
+        partner_speed=float(before.vx[verdict.collision.partner]),
+        gap_before=gap_ahead(states[lookback]),
+        peak_speed=max(float(s.vx[0]) for s in states[lookback:k]),
+        peak_target=max(targets[lookback:k]),
+        actions="".join(LETTERS[Action(a)] for a in actions[lookback:k]),
+    )
+
+
+def main(
+    run: Path,
+    episodes: int = 100,
+    seed: int = 10000,
+    window: float = 5.0,
+    driver: Driver | None = None,
+    config: TrainConfig | None = None,
+) -> list[Crash]:
+    """Print and return the crashes of ``episodes`` evaluation episodes of ``run`` (or of
+    ``driver`` under ``config``'s scenario and safety stack)."""
+    from marl_ribppo.ppo.policy import load_policy
+
+    config = config or load_run_config(run)
+    driver = driver or load_policy(run, config, "greedy")
+    env = gym_env(
+        config.scenario, max_cycles=config.max_cycles or None, **eval_overrides(config, None)
+    )
+    crashes = []
+    for k in range(episodes):
+        crash = episode(env, driver, seed + k, k, window)
+        if crash is not None:
+            print(crash.line(), flush=True)
+            crashes.append(crash)
+    env.close()
+    rules = ", ".join(f"{r} {n}" for r, n in Counter(c.rule for c in crashes).most_common())
+    print(
+        f"{len(crashes)} collisions in {episodes} episodes ({rules or 'none'}); "
+        f"{sum(c.ego_at_fault for c in crashes)} with the ego at fault; "
+        f"{sum(c.braking() for c in crashes)} after SLOWER at each of the last "
+        f"{BRAKING_STEPS} steps"
+    )
+    return crashes
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("run", type=Path, help="a run directory (marl-ribppo train)")
+    parser.add_argument("--episodes", type=int, default=100)
+    parser.add_argument("--seed", type=int, default=10000)
+    parser.add_argument("--window", type=float, default=5.0, help="seconds before the impact")
+    args = parser.parse_args()
+    main(args.run, args.episodes, args.seed, args.window)
