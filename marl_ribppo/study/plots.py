@@ -152,7 +152,8 @@ def plot_study(
     elif not (run / CHECKPOINT).is_file():
         why = (
             "normal/ribppo-s/seed_0 has no checkpoint (a study's small files keep none); "
-            "retrain it in place with 'marl-ribppo experiment', or name a run with --rollout"
+            "remove that run directory and rerun 'marl-ribppo experiment' to retrain it, "
+            "or name a run with --rollout"
         )
     for name, scenario in rollouts:
         if why is None:
