@@ -135,7 +135,7 @@ def plot_study(
     for name, algos in (("fig9_variants_reward", VARIANTS), ("fig11_baselines_reward", BASELINES)):
         fig, ax = plt.subplots(figsize=(6, 4), constrained_layout=True)
         if _bars(ax, results, "normal", algos):
-            ax.set_title("return after convergence, normal (mean, 95% interval over seeds)")
+            ax.set_title("return after convergence, normal\n(mean, 95% interval over seeds)")
             path = folder / f"{name}.png"
             fig.savefig(path, dpi=100)
             written.append(path)
