@@ -28,8 +28,10 @@ Per-episode means use Student's t interval.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -166,13 +168,47 @@ def evaluate(
 
     ``simulator`` (``highway`` / ``numpy``) overrides the simulator; None evaluates on the
     run's own (its ``simulator`` setting, by default the scenario's)."""
+    config = load_run_config(run_dir)
+    with torch_threads(config.torch_threads):
+        return _evaluate(
+            run_dir, config, episodes, scenario, seed, shield, gif, front_gap, simulator, policy
+        )
+
+
+@contextlib.contextmanager
+def torch_threads(n: int) -> Iterator[None]:
+    """Run the block with ``n`` torch intra-op threads (the run's ``torch_threads``, as in
+    training), then restore the caller's count. With torch's default of one thread per core,
+    a greedy evaluation beside other busy processes was about 8 times slower here
+    (``marl-ribppo evaluate RUN --episodes 2`` beside a two-run study: 80 s against 10 s)."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
+def _evaluate(
+    run_dir: Path,
+    config: TrainConfig,
+    episodes: int,
+    scenario: str | None,
+    seed: int,
+    shield: str | None,
+    gif: Path | None,
+    front_gap: str | None,
+    simulator: str | None,
+    policy: str,
+) -> dict[str, Any]:
     from marl_ribppo.config import deep_merge
     from marl_ribppo.env.gym_env import gym_env
     from marl_ribppo.ppo.envs import EpisodeMetrics
     from marl_ribppo.ppo.policy import load_policy
     from marl_ribppo.scenario import simulator_overrides
 
-    config = load_run_config(run_dir)
     driver = load_policy(run_dir, config, policy)
     name = scenario or config.scenario
     overrides = deep_merge(

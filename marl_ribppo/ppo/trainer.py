@@ -192,12 +192,12 @@ def train(
     environments (one thunk per env, each building an `EpisodeMetrics`-wrapped ego env with
     the variant's observation), for training on a mixture of scenes (robust training).
     """
+    torch.set_num_threads(config.torch_threads)  # the baselines' too: no oversubscription
     if config.variant.network == "sb3":
         from marl_ribppo.ppo.baselines import train_sb3
 
         return train_sb3(config, run_dir, resume=resume)
 
-    torch.set_num_threads(config.torch_threads)
     seed_everything(config.seed)
     checkpoint = load_checkpoint(run_dir / CHECKPOINT, config.algo) if resume else None
     start_update = int(checkpoint["update"]) + 1 if checkpoint else 1

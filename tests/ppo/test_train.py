@@ -362,6 +362,33 @@ def test_train_and_evaluate_on_the_numpy_simulator(tmp_path, capsys):
     assert "these settings differ from it: simulator" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("algo", ["ppo", "a2c"])
+def test_training_and_evaluation_use_the_runs_torch_threads(tmp_path, monkeypatch, algo):
+    """One intra-op thread (the default `torch_threads`) in training, the baselines' too,
+    and in evaluation, whatever the caller had; evaluation gives the caller's count back."""
+    import marl_ribppo.ppo.policy as policy_module
+    from marl_ribppo.ppo.evaluate import evaluate
+
+    run = tmp_path / algo
+    torch.set_num_threads(2)
+    assert main(["train", "--algo", algo, "--out", str(run), *TINY]) == 0
+    assert torch.get_num_threads() == 1
+    seen: list[int] = []
+    load = policy_module.load_policy
+
+    def recording(*args, **kwargs):
+        driver = load(*args, **kwargs)
+        act = driver.act
+        driver.act = lambda obs, info: (seen.append(torch.get_num_threads()), act(obs, info))[1]
+        return driver
+
+    monkeypatch.setattr(policy_module, "load_policy", recording)
+    torch.set_num_threads(2)
+    evaluate(run, 1, seed=5)
+    assert seen and set(seen) == {1}
+    assert torch.get_num_threads() == 2
+
+
 @pytest.mark.parametrize("algo", ["ppo-s", "a2c"])
 def test_sampled_evaluation_is_seeded_per_episode_and_draws_from_the_policy(tmp_path, algo):
     """--policy sample: same seed, same report; its actions are draws, not the argmax."""
