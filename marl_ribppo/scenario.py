@@ -82,6 +82,11 @@ class EgoConfig:
     """Largest target speed FASTER can reach [m/s]."""
     speed_step: float = param(2.0, lo=0.1, hi=10.0, unit="m/s")
     """Change of the MPC's target speed per FASTER / SLOWER [m/s]."""
+    speed_step_from: str = param("target", choices=("target", "speed"))
+    """What FASTER / SLOWER step from: the current target speed ("target": repeated FASTER
+    winds the target up ahead of the speed, and as many SLOWER unwind it) or the ego's speed
+    ("speed": the new target is the speed plus or minus ``speed_step``, as highway-env's
+    MDPVehicle steps from the index of its current speed)."""
     action: str = param("discrete", choices=("discrete", "continuous"))
     """Ego actions: the five meta-actions, or normalised (acceleration, steering) in [-1, 1]^2."""
     observation: str = param("kinematics", choices=("kinematics", "risk_image", "scene_image"))

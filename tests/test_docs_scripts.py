@@ -99,7 +99,13 @@ def test_collisions_describes_each_crash_of_a_driver_that_never_brakes(capsys) -
     assert lines == [crash.line(), lines[-1]]
     assert lines[-1].startswith("1 collisions in 2 episodes (rear_end 1); 1 with the ego at fault")
     assert (crash.kind, crash.rule, crash.ego_at_fault) == ("rear_end", "rear_end", True)
-    assert crash.actions == "F" * 10 and not crash.braking()  # 5 s at 2 Hz
-    # FASTER raises the target by 2 m/s a step, faster than the ego can follow
+    assert crash.actions == "F" * 10  # 5 s at 2 Hz
+    # FASTER raises the target by 2 m/s a step, faster than the ego can follow; once the gap
+    # ahead is short, the shield's lane-keeping check turns each FASTER into SLOWER, and the
+    # target, wound up above the speed, comes down 2 m/s a step: too late
+    faster, slower = crash.executed.rstrip("S"), crash.executed[len(crash.executed.rstrip("S")) :]
+    assert faster == "F" * len(faster) and len(slower) >= 4 and crash.braking()
+    assert lines[0].endswith(f"actions {crash.actions} (after the shield {crash.executed})")
+    assert lines[-1].endswith("1 after SLOWER at each of the last 4 steps")
     assert crash.peak_target > crash.peak_speed >= crash.ego_speed > crash.partner_speed
     assert crash.peak_target <= 40.0 and crash.gap_before > 0.0

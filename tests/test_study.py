@@ -38,6 +38,9 @@ max_cycles = 12
 
 [env_overrides]
 duration = 8.0
+
+[env_overrides.ego]
+speed_step_from = "speed"
 """
 
 
@@ -51,7 +54,7 @@ def _default_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
-def test_a_tiny_study_killed_and_resumed(tmp_path: Path, capsys) -> None:
+def test_a_tiny_study_killed_and_resumed(tmp_path: Path, capsys, monkeypatch) -> None:
     spec_path = write_spec(tmp_path)
     out = tmp_path / "study"
     spec = load_spec(spec_path)
@@ -106,10 +109,22 @@ def test_a_tiny_study_killed_and_resumed(tmp_path: Path, capsys) -> None:
     # The overridden scenario every run trained on.
     config = (out / "runs/normal/ppo/seed_0/config.toml").read_text()
     assert "scenarios/normal.toml" in config
-    assert "duration = 8.0" in (out / "scenarios" / "normal.toml").read_text()
-    # Figures from the tiny study.
+    scenario = (out / "scenarios" / "normal.toml").read_text()
+    assert "duration = 8.0" in scenario and 'speed_step_from = "speed"' in scenario
+    # Figures from the tiny study; the rollouts drive the long scenarios with the spec's
+    # overrides, as the runs drove normal.
+    import marl_ribppo.env.gym_env as gym_module
+
+    built, real = [], gym_module.gym_env
+    monkeypatch.setattr(
+        gym_module, "gym_env", lambda *a, **k: built.append(real(*a, **k)) or built[-1]
+    )
     capsys.readouterr()
     assert main(["plot", "study", str(out), "--out", str(tmp_path / "figs")]) == 0
+    ego = [(e.par_env.config.name, e.par_env.config.ego.speed_step_from) for e in built]
+    assert ego == [("long_100m", "speed"), ("long_200m", "speed")]
+    assert {e.par_env.config.duration for e in built} == {8.0}
+    monkeypatch.undo()
     printed = capsys.readouterr().out
     for name in ("fig8_variants", "fig9_variants_reward", "fig12_long_100m", "fig13_long_200m"):
         path = tmp_path / "figs" / f"{name}.png"
@@ -177,7 +192,12 @@ def test_a_run_that_crashes_is_recorded_and_the_rest_go_on(
         (TINY.replace('"ribppo-s"', '"ribpo-s"'), "unknown algorithm 'ribpo-s'; did you mean"),
         (TINY.replace('["normal"]', '["nromal"]'), "unknown scenario 'nromal'; did you mean"),
         ("colour = 3\n" + TINY, "spec.colour: unknown key 'colour'"),
-        (TINY + "colour = 3\n", "spec.env_overrides: normal.toml: colour: unknown key"),
+        (
+            TINY.replace("duration = 8.0", "duration = 8.0\ncolour = 3"),
+            "spec.env_overrides: normal.toml: colour: unknown key",
+        ),
+        (TINY + "colour = 3\n", "spec.env_overrides: normal.toml: ego.colour: unknown key"),
+        (TINY.replace('= "speed"', '= "sped"'), "ego.speed_step_from: must be one of"),
         (TINY.replace("[train]", "[train]\nalgo = 'ppo'"), "spec.train.algo"),
         (TINY.replace("num_envs = 1", "num_envs = 0"), "num_envs"),
         (TINY.replace("duration = 8.0", "duration = -8.0"), "duration"),
@@ -213,6 +233,8 @@ def test_the_paper_spec_ships_inside_the_package() -> None:
     assert len(normal) == 5 * 5 + 4 * 3 and len(dense) == 3 * 3
     assert spec.train["front_gap"] == "off"  # the paper's MPC tracks the speed only
     assert spec.train_config(runs[0]).front_gap == "off"
+    # the ego's FASTER / SLOWER step from its speed, as highway-env's MDPVehicle
+    assert spec.env_overrides == {"ego": {"speed_step_from": "speed"}}
     with pytest.raises(ConfigError, match="paper"):
         load_spec("papper")
 

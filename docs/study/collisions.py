@@ -11,11 +11,12 @@ them out) and prints one line per episode that ends in an ego collision:
   ahead in the ego's lane ``--window`` seconds before it;
 - the ego's peak speed and its peak target speed (the speed FASTER / SLOWER set for the
   MPC) over that window;
-- the meta-actions of the last ``--window`` seconds (L left, I idle, R right, F faster,
-  S slower).
+- the meta-actions the driver asked for in the last ``--window`` seconds (L left, I idle,
+  R right, F faster, S slower), and, where the shield replaced some of them, the actions
+  that reached the MPC (a replacement is IDLE or SLOWER, told apart by the target speed).
 
-A summary line counts the collisions, the rules and the episodes in which the ego asked
-for SLOWER at every one of its last four steps before the impact:
+A summary line counts the collisions, the rules and the episodes in which the MPC got
+SLOWER at every one of the ego's last four steps before the impact:
 
     python docs/study/collisions.py RUN_DIR [--episodes 100] [--seed 10000] [--window 5]
 """
@@ -62,10 +63,13 @@ class Crash:
     peak_speed: float
     peak_target: float
     actions: str
+    """The meta-actions the driver asked for, one letter a step."""
+    executed: str
+    """The meta-actions that passed the shield: ``actions`` with its replacements."""
 
     def braking(self) -> bool:
-        """SLOWER at every one of the last `BRAKING_STEPS` steps before the impact."""
-        return self.actions.endswith("S" * BRAKING_STEPS)
+        """SLOWER reached the MPC at every one of the last `BRAKING_STEPS` steps."""
+        return self.executed.endswith("S" * BRAKING_STEPS)
 
     def line(self) -> str:
         fault = "ego at fault" if self.ego_at_fault else "other at fault"
@@ -74,6 +78,7 @@ class Crash:
             f"{fault:<14} ego {self.ego_speed:5.2f} m/s, partner {self.partner_speed:5.2f} m/s; "
             f"gap before {self.gap_before:6.1f} m; peak speed {self.peak_speed:5.2f}, "
             f"peak target {self.peak_target:5.2f} m/s; actions {self.actions}"
+            + (f" (after the shield {self.executed})" if self.executed != self.actions else "")
         )
 
 
@@ -91,11 +96,16 @@ def episode(env: Any, driver: Driver, seed: int, index: int, window: float) -> C
     driver.reset(seed)
     states = [env.traffic_state()]
     targets: list[float] = []
-    actions: list[int] = []
+    actions: list[str] = []
+    executed: list[str] = []
     while True:
         action = int(driver.act(obs, info))
+        before = float(info["target_speed"])
         obs, _, terminated, truncated, info = env.step(action)
-        actions.append(action)
+        actions.append(LETTERS[Action(action)])
+        executed.append(actions[-1])
+        if info["shield_intervened"]:  # the replacement: SLOWER lowers the target, IDLE not
+            executed[-1] = "S" if info["target_speed"] < before else "I"
         targets.append(float(info["target_speed"]))
         states.append(env.traffic_state())
         if terminated or truncated:
@@ -118,7 +128,8 @@ def episode(env: Any, driver: Driver, seed: int, index: int, window: float) -> C
         gap_before=gap_ahead(states[lookback]),
         peak_speed=max(float(s.vx[0]) for s in states[lookback:k]),
         peak_target=max(targets[lookback:k]),
-        actions="".join(LETTERS[Action(a)] for a in actions[lookback:k]),
+        actions="".join(actions[lookback:k]),
+        executed="".join(executed[lookback:k]),
     )
 
 
@@ -132,9 +143,12 @@ def main(
 ) -> list[Crash]:
     """Print and return the crashes of ``episodes`` evaluation episodes of ``run`` (or of
     ``driver`` under ``config``'s scenario and safety stack)."""
+    import torch
+
     from marl_ribppo.ppo.policy import load_policy
 
     config = config or load_run_config(run)
+    torch.set_num_threads(config.torch_threads)  # as in training and `evaluate`
     driver = driver or load_policy(run, config, "greedy")
     env = gym_env(
         config.scenario, max_cycles=config.max_cycles or None, **eval_overrides(config, None)

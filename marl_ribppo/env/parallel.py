@@ -9,7 +9,8 @@ Actions
     ``Discrete(5)`` meta-actions (`marl_ribppo.Action`) by default, or a normalised
     ``Box(-1, 1, (2,))`` (acceleration in [-5, 5] m/s^2, steering in [-pi/4, pi/4] rad) for
     the ego (``ego.action = "continuous"``) or the HDV agents (``hdv_action``). The ego's
-    meta-actions move the target speed (FASTER/SLOWER, by ``ego.speed_step``) and the
+    meta-actions move the target speed (FASTER/SLOWER, by ``ego.speed_step`` from the
+    current target or, with ``ego.speed_step_from = "speed"``, from the ego's speed) and the
     target lane of a longitudinal MPC (cvxpy, re-solved each policy step) and of
     highway-env's lane controller; a continuous ego action bypasses the MPC.
 
@@ -547,10 +548,11 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
                 self._stats.shield[decision.reason.value] += 1
             meta = decision.action
         cfg = self.config.ego
+        base = self._target_speed if cfg.speed_step_from == "target" else float(state.vx[0])
         if meta is Action.FASTER:
-            self._target_speed = min(self._target_speed + cfg.speed_step, cfg.max_speed)
+            self._target_speed = min(base + cfg.speed_step, cfg.max_speed)
         elif meta is Action.SLOWER:
-            self._target_speed = max(self._target_speed - cfg.speed_step, 0.0)
+            self._target_speed = max(base - cfg.speed_step, 0.0)
         elif meta.is_lane_change:
             wanted = min(max(target_lane + meta.lane_delta, 0), self.config.lane_count - 1)
             self._lane_change_started = wanted != target_lane

@@ -9,9 +9,10 @@
   RIBPPO-S against the DQN, A2C, DDPG and PPO baselines;
 - ``fig12_long_100m.png``, ``fig13_long_200m.png`` (Figs. 12, 13): the seed-0 ``normal``
   RIBPPO-S run (or the run given as ``rollout``) driving ``long_100m`` and ``long_200m``,
-  top-down snapshots every 0.5 s from 0 to 3 s. They need the run's checkpoint, which a
-  study directory rebuilt from its small files lacks: then they are skipped (the default
-  run) or refused (a ``rollout`` named by the caller).
+  top-down snapshots every 0.5 s from 0 to 3 s, with the study's ``env_overrides`` merged
+  into both scenarios as they are into the scenarios the runs trained on. They need the
+  run's checkpoint, which a study directory rebuilt from its small files lacks: then they
+  are skipped (the default run) or refused (a ``rollout`` named by the caller).
 
 Every curve plots the raw R_t, so that variants trained on the balanced reward stay
 comparable. A figure whose runs are missing is skipped and named in the returned list.
@@ -155,25 +156,44 @@ def plot_study(
             "remove that run directory and rerun 'marl-ribppo experiment' to retrain it, "
             "or name a run with --rollout"
         )
+    overrides = study_env_overrides(study)
     for name, scenario in rollouts:
         if why is None:
-            written.append(plot_rollout(run, scenario, folder / f"{name}.png"))
+            written.append(plot_rollout(run, scenario, folder / f"{name}.png", overrides=overrides))
         else:
             skipped.append(f"{name}: {why}")
     return written, skipped
 
 
+def study_env_overrides(study: Path) -> dict[str, Any]:
+    """The ``env_overrides`` of the spec in ``study``'s ``study.json`` (empty without one)."""
+    from marl_ribppo.study.runner import STUDY_FILE
+
+    path = study / STUDY_FILE
+    if not path.is_file():
+        return {}
+    return dict(json.loads(path.read_text(encoding="utf-8"))["spec"].get("env_overrides", {}))
+
+
 def plot_rollout(
-    run: Path, scenario: str, out: Path, seed: int = 0, until: float = 3.0, every: float = 0.5
+    run: Path,
+    scenario: str,
+    out: Path,
+    seed: int = 0,
+    until: float = 3.0,
+    every: float = 0.5,
+    overrides: dict[str, Any] | None = None,
 ) -> Path:
-    """The run's greedy ego on ``scenario``, top-down snapshots every ``every`` s (rounded to
-    whole policy steps) from 0 to ``until`` s."""
+    """The run's greedy ego on ``scenario`` (with the scenario keys ``overrides`` merged in,
+    under the run's own observation and safety stack), top-down snapshots every ``every`` s
+    (rounded to whole policy steps) from 0 to ``until`` s."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib.patches import Rectangle
 
+    from marl_ribppo.config import deep_merge
     from marl_ribppo.env.gym_env import gym_env
     from marl_ribppo.ppo.config import load_run_config
     from marl_ribppo.ppo.evaluate import eval_overrides
@@ -181,7 +201,7 @@ def plot_rollout(
 
     config = load_run_config(run)
     policy = load_policy(run, config)
-    env = gym_env(scenario, **eval_overrides(config, None))
+    env = gym_env(scenario, **deep_merge(overrides or {}, eval_overrides(config, None)))
     obs, info = env.reset(seed=seed)
     states = [env.traffic_state()]
     period = 1.0 / env.par_env.config.policy_frequency

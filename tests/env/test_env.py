@@ -251,6 +251,27 @@ def test_faster_and_slower_move_the_mpc_target_within_bounds():
     assert infos["ego_0"]["target_speed"] == 28.0
 
 
+def test_from_the_speed_faster_and_slower_step_from_the_ego_speed_not_the_target():
+    ego = {"speed_step": 2.0, "max_speed": 30.0, "desired_speed": 24.0, "speed": 22.0}
+    wound = parallel_env("normal", ego=ego)
+    relative = parallel_env("normal", ego=ego | {"speed_step_from": "speed"})
+    for env in (wound, relative):
+        env.reset(seed=0)
+    for _ in range(6):  # the MPC gains at most 3 m/s^2 x 0.5 s = 1.5 m/s a step
+        _, _, _, _, wound_infos = wound.step({"ego_0": int(Action.FASTER)})
+        speed = relative.traffic_state().vx[0]
+        _, _, _, _, infos = relative.step({"ego_0": int(Action.FASTER)})
+        assert infos["ego_0"]["target_speed"] == min(speed + 2.0, 30.0)
+    assert wound_infos["ego_0"]["target_speed"] == 30.0  # 24 + 6 x 2, capped
+    speed = relative.traffic_state().vx[0]
+    assert speed < 30.0 - 2.0  # so one SLOWER from the speed lands below the target
+    _, _, _, _, infos = relative.step({"ego_0": int(Action.SLOWER)})
+    assert infos["ego_0"]["target_speed"] == speed - 2.0
+    _, _, _, _, infos = wound.step({"ego_0": int(Action.SLOWER)})
+    assert infos["ego_0"]["target_speed"] == 28.0  # still above the speed
+    assert wound.traffic_state().vx[0] < 28.0
+
+
 def test_lane_change_action_moves_the_ego_and_is_counted():
     env = parallel_env({"name": "empty", "ego": {"lane": 1}}, max_cycles=8)
     env.reset(seed=0)
