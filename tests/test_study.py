@@ -147,6 +147,19 @@ def test_a_tiny_study_killed_and_resumed(tmp_path: Path, capsys, monkeypatch) ->
     assert "no checkpoint" in capsys.readouterr().err
     assert main(["plot", "study", str(out), "--rollout", str(tmp_path)]) == 2
     assert "not a run directory" in capsys.readouterr().err
+    # A rollout takes the overrides of its run's own study: none for a run outside a study,
+    # and a malformed study file is one error.
+    import shutil
+
+    from marl_ribppo.study.plots import run_env_overrides
+
+    overrides = {"duration": 8.0, "ego": {"speed_step_from": "speed"}}
+    assert run_env_overrides(Path(seed_1)) == overrides
+    shutil.copytree(seed_1, tmp_path / "loose")
+    assert run_env_overrides(tmp_path / "loose") == {}
+    (out / "study.json").write_text("{")
+    assert main(["plot", "study", str(out), "--out", str(figs3), "--rollout", seed_1]) == 2
+    assert "malformed study file" in capsys.readouterr().err
 
 
 def test_a_run_that_crashes_is_recorded_and_the_rest_go_on(

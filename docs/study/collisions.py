@@ -13,7 +13,7 @@ them out) and prints one line per episode that ends in an ego collision:
   MPC) over that window;
 - the meta-actions the driver asked for in the last ``--window`` seconds (L left, I idle,
   R right, F faster, S slower), and, where the shield replaced some of them, the actions
-  that reached the MPC (a replacement is IDLE or SLOWER, told apart by the target speed).
+  that reached the MPC (``infos["ego_0"]["executed_action"]``).
 
 A summary line counts the collisions, the rules and the episodes in which the MPC got
 SLOWER at every one of the ego's last four steps before the impact:
@@ -34,7 +34,7 @@ import numpy as np
 from marl_ribppo import Action
 from marl_ribppo.env.gym_env import gym_env
 from marl_ribppo.ppo.config import TrainConfig, load_run_config
-from marl_ribppo.ppo.evaluate import eval_overrides
+from marl_ribppo.ppo.evaluate import eval_overrides, torch_threads
 from marl_ribppo.responsibility import StateHistory, responsibility
 from marl_ribppo.state import TrafficState
 
@@ -100,12 +100,9 @@ def episode(env: Any, driver: Driver, seed: int, index: int, window: float) -> C
     executed: list[str] = []
     while True:
         action = int(driver.act(obs, info))
-        before = float(info["target_speed"])
         obs, _, terminated, truncated, info = env.step(action)
         actions.append(LETTERS[Action(action)])
-        executed.append(actions[-1])
-        if info["shield_intervened"]:  # the replacement: SLOWER lowers the target, IDLE not
-            executed[-1] = "S" if info["target_speed"] < before else "I"
+        executed.append(LETTERS[Action(info["executed_action"])])
         targets.append(float(info["target_speed"]))
         states.append(env.traffic_state())
         if terminated or truncated:
@@ -143,22 +140,20 @@ def main(
 ) -> list[Crash]:
     """Print and return the crashes of ``episodes`` evaluation episodes of ``run`` (or of
     ``driver`` under ``config``'s scenario and safety stack)."""
-    import torch
-
     from marl_ribppo.ppo.policy import load_policy
 
     config = config or load_run_config(run)
-    torch.set_num_threads(config.torch_threads)  # as in training and `evaluate`
     driver = driver or load_policy(run, config, "greedy")
     env = gym_env(
         config.scenario, max_cycles=config.max_cycles or None, **eval_overrides(config, None)
     )
     crashes = []
-    for k in range(episodes):
-        crash = episode(env, driver, seed + k, k, window)
-        if crash is not None:
-            print(crash.line(), flush=True)
-            crashes.append(crash)
+    with torch_threads(config.torch_threads):  # as in training and `evaluate`
+        for k in range(episodes):
+            crash = episode(env, driver, seed + k, k, window)
+            if crash is not None:
+                print(crash.line(), flush=True)
+                crashes.append(crash)
     env.close()
     rules = ", ".join(f"{r} {n}" for r, n in Counter(c.rule for c in crashes).most_common())
     print(

@@ -374,6 +374,7 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         self._start_x = float(state.x[0])
         self._stats = EpisodeStats()
         self._shield_reason = ShieldReason.OK
+        self._executed: Action | None = None
         self._lane_change_started = False
         self._measure_ego(state)
         observations = {a: self._observe(a, reset=True) for a in self.agents}
@@ -469,6 +470,7 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         scripted and learned policies'."""
         self._lane_change_started = False
         self._shield_reason = ShieldReason.OK
+        self._executed = None
         commands: list[Command | None] = [None] * state.n_vehicles
         for agent in self.agents:
             row = self._row[agent]
@@ -548,11 +550,15 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
                 self._stats.shield[decision.reason.value] += 1
             meta = decision.action
         cfg = self.config.ego
-        base = self._target_speed if cfg.speed_step_from == "target" else float(state.vx[0])
-        if meta is Action.FASTER:
-            self._target_speed = min(base + cfg.speed_step, cfg.max_speed)
+        self._executed = meta
+        if cfg.speed_step_from == "speed" and meta in (Action.FASTER, Action.SLOWER):
+            # as highway-env's MDPVehicle: a step from the speed the MPC is fed
+            step = cfg.speed_step if meta is Action.FASTER else -cfg.speed_step
+            self._target_speed = min(max(self._backend.speed(0) + step, 0.0), cfg.max_speed)
+        elif meta is Action.FASTER:
+            self._target_speed = min(self._target_speed + cfg.speed_step, cfg.max_speed)
         elif meta is Action.SLOWER:
-            self._target_speed = max(base - cfg.speed_step, 0.0)
+            self._target_speed = max(self._target_speed - cfg.speed_step, 0.0)
         elif meta.is_lane_change:
             wanted = min(max(target_lane + meta.lane_delta, 0), self.config.lane_count - 1)
             self._lane_change_started = wanted != target_lane
@@ -749,6 +755,7 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
                 lane_change_started=bool(self._lane_change_started),
                 shield_intervened=self._shield_reason is not ShieldReason.OK,
                 shield_reason=SHIELD_REASONS.index(self._shield_reason),
+                executed_action=-1 if self._executed is None else int(self._executed),
             )
             if self.config.shield.mode == "mask" and self._shield is not None:
                 target = self._backend.target_lane(0)

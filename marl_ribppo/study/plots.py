@@ -9,8 +9,8 @@
   RIBPPO-S against the DQN, A2C, DDPG and PPO baselines;
 - ``fig12_long_100m.png``, ``fig13_long_200m.png`` (Figs. 12, 13): the seed-0 ``normal``
   RIBPPO-S run (or the run given as ``rollout``) driving ``long_100m`` and ``long_200m``,
-  top-down snapshots every 0.5 s from 0 to 3 s, with the study's ``env_overrides`` merged
-  into both scenarios as they are into the scenarios the runs trained on. They need the
+  top-down snapshots every 0.5 s from 0 to 3 s, with the ``env_overrides`` of the run's own
+  study merged into both scenarios as they are into the scenarios its runs trained on. They need the
   run's checkpoint, which a study directory rebuilt from its small files lacks: then they
   are skipped (the default run) or refused (a ``rollout`` named by the caller).
 
@@ -156,7 +156,7 @@ def plot_study(
             "remove that run directory and rerun 'marl-ribppo experiment' to retrain it, "
             "or name a run with --rollout"
         )
-    overrides = study_env_overrides(study)
+    overrides = run_env_overrides(run) if why is None else {}
     for name, scenario in rollouts:
         if why is None:
             written.append(plot_rollout(run, scenario, folder / f"{name}.png", overrides=overrides))
@@ -165,14 +165,23 @@ def plot_study(
     return written, skipped
 
 
-def study_env_overrides(study: Path) -> dict[str, Any]:
-    """The ``env_overrides`` of the spec in ``study``'s ``study.json`` (empty without one)."""
+def run_env_overrides(run: Path) -> dict[str, Any]:
+    """The ``env_overrides`` of the study that ``run`` belongs to (``DIR/runs/<scenario>/
+    <algo>/seed_<k>`` reads ``DIR/study.json``); empty for a run outside a study."""
+    from marl_ribppo.config import ConfigError
     from marl_ribppo.study.runner import STUDY_FILE
 
-    path = study / STUDY_FILE
-    if not path.is_file():
+    parents = run.resolve().parents
+    path = parents[3] / STUDY_FILE if len(parents) > 3 and parents[2].name == "runs" else None
+    if path is None or not path.is_file():
         return {}
-    return dict(json.loads(path.read_text(encoding="utf-8"))["spec"].get("env_overrides", {}))
+    try:
+        overrides = json.loads(path.read_text(encoding="utf-8"))["spec"].get("env_overrides", {})
+    except (ValueError, KeyError, TypeError, AttributeError):
+        raise ConfigError(f"{path}: malformed study file") from None
+    if not isinstance(overrides, dict):
+        raise ConfigError(f"{path}: malformed study file (env_overrides is not a table)")
+    return overrides
 
 
 def plot_rollout(

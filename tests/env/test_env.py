@@ -257,19 +257,39 @@ def test_from_the_speed_faster_and_slower_step_from_the_ego_speed_not_the_target
     relative = parallel_env("normal", ego=ego | {"speed_step_from": "speed"})
     for env in (wound, relative):
         env.reset(seed=0)
+
+    def speed() -> float:  # along the heading: what the MPC is fed
+        return relative._backend.speed(0)
+
     for _ in range(6):  # the MPC gains at most 3 m/s^2 x 0.5 s = 1.5 m/s a step
         _, _, _, _, wound_infos = wound.step({"ego_0": int(Action.FASTER)})
-        speed = relative.traffic_state().vx[0]
+        before = speed()
         _, _, _, _, infos = relative.step({"ego_0": int(Action.FASTER)})
-        assert infos["ego_0"]["target_speed"] == min(speed + 2.0, 30.0)
+        assert infos["ego_0"]["target_speed"] == min(before + 2.0, 30.0)
+        assert infos["ego_0"]["executed_action"] == int(Action.FASTER)
     assert wound_infos["ego_0"]["target_speed"] == 30.0  # 24 + 6 x 2, capped
-    speed = relative.traffic_state().vx[0]
-    assert speed < 30.0 - 2.0  # so one SLOWER from the speed lands below the target
+    before = speed()
+    assert before < 30.0 - 2.0  # so one SLOWER from the speed lands below the target
     _, _, _, _, infos = relative.step({"ego_0": int(Action.SLOWER)})
-    assert infos["ego_0"]["target_speed"] == speed - 2.0
+    assert infos["ego_0"]["target_speed"] == before - 2.0
     _, _, _, _, infos = wound.step({"ego_0": int(Action.SLOWER)})
     assert infos["ego_0"]["target_speed"] == 28.0  # still above the speed
     assert wound.traffic_state().vx[0] < 28.0
+
+
+def test_from_the_speed_the_target_stays_within_zero_and_max_speed():
+    # starting at 35 m/s with max_speed 20: SLOWER from the speed would be 33
+    env = parallel_env(
+        "normal",
+        ego={"speed": 35.0, "max_speed": 20.0, "desired_speed": 20.0, "speed_step_from": "speed"},
+    )
+    env.reset(seed=0)
+    _, _, _, _, infos = env.step({"ego_0": int(Action.SLOWER)})
+    assert infos["ego_0"]["target_speed"] == 20.0
+    env = parallel_env("normal", ego={"speed": 1.0, "speed_step_from": "speed"})
+    env.reset(seed=0)
+    _, _, _, _, infos = env.step({"ego_0": int(Action.SLOWER)})
+    assert infos["ego_0"]["target_speed"] == 0.0
 
 
 def test_lane_change_action_moves_the_ego_and_is_counted():

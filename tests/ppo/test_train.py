@@ -370,6 +370,7 @@ def test_training_and_evaluation_use_the_runs_torch_threads(tmp_path, monkeypatc
     from marl_ribppo.ppo.evaluate import evaluate
 
     run = tmp_path / algo
+    caller = torch.get_num_threads()
     torch.set_num_threads(2)
     assert main(["train", "--algo", algo, "--out", str(run), *TINY]) == 0
     assert torch.get_num_threads() == 1
@@ -387,6 +388,7 @@ def test_training_and_evaluation_use_the_runs_torch_threads(tmp_path, monkeypatc
     evaluate(run, 1, seed=5)
     assert seen and set(seen) == {1}
     assert torch.get_num_threads() == 2
+    torch.set_num_threads(caller)
 
 
 @pytest.mark.parametrize("algo", ["ppo-s", "a2c"])

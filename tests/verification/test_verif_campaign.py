@@ -254,6 +254,25 @@ def test_a_campaign_whose_scenario_file_changed_is_not_resumed(tmp_path):
     assert run_campaign(config(), log=None).evaluations == 2
 
 
+def test_a_scenario_key_added_later_leaves_the_digest_as_it_was_at_its_default():
+    """A campaign recorded before ``ego.speed_step_from`` existed resumes: its digest was of
+    the scenario without the key, and the key at its default is left out of the digest."""
+    import copy
+    import hashlib
+
+    from marl_ribppo.scenario import load_scenario
+    from verification.campaign import scenario_digest
+
+    data = load_scenario("cut_in").to_dict()
+    assert data["ego"]["speed_step_from"] == "target"
+    legacy = copy.deepcopy(data)
+    del legacy["ego"]["speed_step_from"]
+    recorded = hashlib.sha256(json.dumps(legacy, sort_keys=True).encode("utf-8")).hexdigest()
+    assert scenario_digest(data) == recorded
+    data["ego"]["speed_step_from"] = "speed"  # another scenario: another digest
+    assert scenario_digest(data) != recorded
+
+
 def test_a_batched_numpy_campaign_records_what_highway_env_records(tmp_path):
     """On the numpy simulator a worker runs its evaluations as one batch (`run_requests`);
     the simulators agree to the bit, and so do the two campaigns, evaluation by evaluation."""
