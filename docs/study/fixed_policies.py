@@ -1,7 +1,8 @@
-"""Returns of three fixed policies under the paper study's settings and reward.
+"""Returns of three fixed policies under the settings of the paper study's first rounds.
 
 It drives the ego of a study run (``normal``, the shield as an action mask, the MPC's
-front-gap constraint off: the paper spec's settings for the shielded variants) on the
+front-gap constraint off: the paper spec's settings for the shielded variants; FASTER and
+SLOWER stepping from the previous target, as in the study's first two rounds) on the
 study's evaluation episodes (seeds 10000 + k) with three fixed policies, each falling back
 to the next allowed action when the mask forbids its first choice:
 

@@ -95,7 +95,9 @@ class TrainConfig:
         0, lo=0, doc="truncate training episodes after this many steps (0: the scenario's duration)"
     )
     checkpoint_every: int = param(5, lo=1, doc="write a checkpoint every this many updates")
-    torch_threads: int = param(1, lo=1, hi=64, doc="torch intra-op threads in the learner")
+    torch_threads: int = param(
+        1, lo=1, hi=64, doc="torch intra-op threads in training and evaluation"
+    )
     front_gap: str = param(
         "on",
         choices=("on", "off"),

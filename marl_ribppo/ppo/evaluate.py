@@ -178,9 +178,9 @@ def evaluate(
 @contextlib.contextmanager
 def torch_threads(n: int) -> Iterator[None]:
     """Run the block with ``n`` torch intra-op threads (the run's ``torch_threads``, as in
-    training), then restore the caller's count. With torch's default of one thread per core,
-    a greedy evaluation beside other busy processes was about 8 times slower here
-    (``marl-ribppo evaluate RUN --episodes 2`` beside a two-run study: 80 s against 10 s)."""
+    training), then restore the caller's count. Torch's default of one thread per core makes
+    a greedy evaluation several times slower beside other CPU-bound processes (docs/study.md,
+    "Where it stands")."""
     import torch
 
     before = torch.get_num_threads()
