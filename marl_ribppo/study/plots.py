@@ -10,9 +10,9 @@
 - ``fig12_long_100m.png``, ``fig13_long_200m.png`` (Figs. 12, 13): the seed-0 ``normal``
   RIBPPO-S run (or the run given as ``rollout``) driving ``long_100m`` and ``long_200m``,
   top-down snapshots every 0.5 s from 0 to 3 s, with the ``env_overrides`` of the run's own
-  study merged into both scenarios as they are into the scenarios its runs trained on. They need the
-  run's checkpoint, which a study directory rebuilt from its small files lacks: then they
-  are skipped (the default run) or refused (a ``rollout`` named by the caller).
+  study merged into both scenarios as they are into the scenarios its runs trained on. They
+  need the run's checkpoint, which a study directory rebuilt from its small files lacks:
+  then they are skipped (the default run) or refused (a ``rollout`` named by the caller).
 
 Every curve plots the raw R_t, so that variants trained on the balanced reward stay
 comparable. A figure whose runs are missing is skipped and named in the returned list.
