@@ -153,28 +153,6 @@ def eval_overrides(
     return deep_merge(overrides, safety_overrides(mode, front_gap=gap))
 
 
-def evaluate(
-    run_dir: Path,
-    episodes: int,
-    scenario: str | None = None,
-    seed: int = 0,
-    shield: str | None = None,
-    gif: Path | None = None,
-    front_gap: str | None = None,
-    simulator: str | None = None,
-    policy: str = "greedy",
-) -> dict[str, Any]:
-    """Evaluate the run in ``run_dir``; returns the JSON-ready report.
-
-    ``simulator`` (``highway`` / ``numpy``) overrides the simulator; None evaluates on the
-    run's own (its ``simulator`` setting, by default the scenario's)."""
-    config = load_run_config(run_dir)
-    with torch_threads(config.torch_threads):
-        return _evaluate(
-            run_dir, config, episodes, scenario, seed, shield, gif, front_gap, simulator, policy
-        )
-
-
 @contextlib.contextmanager
 def torch_threads(n: int) -> Iterator[None]:
     """Run the block with ``n`` torch intra-op threads (the run's ``torch_threads``, as in
@@ -191,67 +169,72 @@ def torch_threads(n: int) -> Iterator[None]:
         torch.set_num_threads(before)
 
 
-def _evaluate(
+def evaluate(
     run_dir: Path,
-    config: TrainConfig,
     episodes: int,
-    scenario: str | None,
-    seed: int,
-    shield: str | None,
-    gif: Path | None,
-    front_gap: str | None,
-    simulator: str | None,
-    policy: str,
+    scenario: str | None = None,
+    seed: int = 0,
+    shield: str | None = None,
+    gif: Path | None = None,
+    front_gap: str | None = None,
+    simulator: str | None = None,
+    policy: str = "greedy",
 ) -> dict[str, Any]:
+    """Evaluate the run in ``run_dir``; returns the JSON-ready report.
+
+    ``simulator`` (``highway`` / ``numpy``) overrides the simulator; None evaluates on the
+    run's own (its ``simulator`` setting, by default the scenario's)."""
     from marl_ribppo.config import deep_merge
     from marl_ribppo.env.gym_env import gym_env
     from marl_ribppo.ppo.envs import EpisodeMetrics
     from marl_ribppo.ppo.policy import load_policy
     from marl_ribppo.scenario import simulator_overrides
 
-    driver = load_policy(run_dir, config, policy)
-    name = scenario or config.scenario
-    overrides = deep_merge(
-        eval_overrides(config, shield, front_gap), simulator_overrides(simulator)
-    )
-    base = gym_env(
-        name,
-        max_cycles=config.max_cycles or None,
-        render_mode="rgb_array" if gif else None,
-        **overrides,
-    )
-    env = EpisodeMetrics(base, balanced=config.variant.balanced)
-    records: list[dict[str, float]] = []
-    frames: list[Any] = []
-    for k in range(episodes):
-        obs, info = env.reset(seed=seed + k)
-        driver.reset(seed + k)
-        record = gif is not None and k == 0
-        if record:
-            frames.append(base.render())
-        while True:
-            action = driver.act(obs, info)
-            obs, _, terminated, truncated, info = env.step(action)
+    config = load_run_config(run_dir)
+    with torch_threads(config.torch_threads):
+        driver = load_policy(run_dir, config, policy)
+        name = scenario or config.scenario
+        overrides = deep_merge(
+            eval_overrides(config, shield, front_gap), simulator_overrides(simulator)
+        )
+        base = gym_env(
+            name,
+            max_cycles=config.max_cycles or None,
+            render_mode="rgb_array" if gif else None,
+            **overrides,
+        )
+        env = EpisodeMetrics(base, balanced=config.variant.balanced)
+        records: list[dict[str, float]] = []
+        frames: list[Any] = []
+        for k in range(episodes):
+            obs, info = env.reset(seed=seed + k)
+            driver.reset(seed + k)
+            record = gif is not None and k == 0
             if record:
                 frames.append(base.render())
-            if terminated or truncated:
-                records.append(info["episode_metrics"])
-                break
-    env.close()
-    if gif is not None:
-        from marl_ribppo.gif import save_gif
+            while True:
+                action = driver.act(obs, info)
+                obs, _, terminated, truncated, info = env.step(action)
+                if record:
+                    frames.append(base.render())
+                if terminated or truncated:
+                    records.append(info["episode_metrics"])
+                    break
+        env.close()
+        if gif is not None:
+            from marl_ribppo.gif import save_gif
 
-        save_gif(gif, frames, base.par_env.config.policy_frequency)
-    report: dict[str, Any] = summarise(records, seed)
-    report.update(
-        episodes=episodes,
-        algo=config.algo,
-        scenario=str(name),
-        seed=seed,
-        policy=policy,
-        simulator=base.par_env.config.simulator,
-    )
-    return report
+            save_gif(gif, frames, base.par_env.config.policy_frequency)
+        report: dict[str, Any] = summarise(records, seed)
+        report.update(
+            episodes=episodes,
+            algo=config.algo,
+            scenario=str(name),
+            seed=seed,
+            policy=policy,
+            simulator=base.par_env.config.simulator,
+        )
+        return report
 
 
 def format_report(report: dict[str, Any]) -> str:

@@ -362,15 +362,24 @@ def test_train_and_evaluate_on_the_numpy_simulator(tmp_path, capsys):
     assert "these settings differ from it: simulator" in capsys.readouterr().err
 
 
+@pytest.fixture
+def caller_threads():
+    """Give the test process its torch thread count back, whatever the test does."""
+    caller = torch.get_num_threads()
+    yield caller
+    torch.set_num_threads(caller)
+
+
 @pytest.mark.parametrize("algo", ["ppo", "a2c"])
-def test_training_and_evaluation_use_the_runs_torch_threads(tmp_path, monkeypatch, algo):
+def test_training_and_evaluation_use_the_runs_torch_threads(
+    tmp_path, monkeypatch, caller_threads, algo
+):
     """One intra-op thread (the default `torch_threads`) in training, the baselines' too,
     and in evaluation, whatever the caller had; evaluation gives the caller's count back."""
     import marl_ribppo.ppo.policy as policy_module
     from marl_ribppo.ppo.evaluate import evaluate
 
     run = tmp_path / algo
-    caller = torch.get_num_threads()
     torch.set_num_threads(2)
     assert main(["train", "--algo", algo, "--out", str(run), *TINY]) == 0
     assert torch.get_num_threads() == 1
@@ -388,7 +397,6 @@ def test_training_and_evaluation_use_the_runs_torch_threads(tmp_path, monkeypatc
     evaluate(run, 1, seed=5)
     assert seen and set(seen) == {1}
     assert torch.get_num_threads() == 2
-    torch.set_num_threads(caller)
 
 
 @pytest.mark.parametrize("algo", ["ppo-s", "a2c"])
