@@ -31,12 +31,17 @@ def test_fixed_policies_print_one_line_each_and_the_reward_override_counts(capsy
     module = runpy.run_path(str(script), run_name="script")
     plain = module["main"](1)
     lines = capsys.readouterr().out.strip().splitlines()
-    assert [o.policy for o in plain] == ["faster", "idle", "slower"]
+    assert [o.policy for o in plain] == ["faster", "idle", "slower", "greedy"]
     assert lines == [o.line() for o in plain]
     for o in plain:
-        assert o.collisions in (0, 1) and 0.0 <= o.mean_speed <= 40.0
-    # SLOWER crawls: the slowest of the three, and it never collides on this episode
-    assert plain[2].mean_speed < plain[1].mean_speed and plain[2].collisions == 0
+        assert o.collisions in (0, 1) and 0.0 <= o.mean_speed <= 40.0 and o.speed_var >= 0.0
+    # SLOWER crawls: the slowest of them, and it never collides on this episode
+    assert plain[2].mean_speed == min(o.mean_speed for o in plain) and plain[2].collisions == 0
+    assert plain[1].lane_changes_per_km == 0.0  # IDLE keeps its lane
+    # always FASTER winds the target up and crashes into its leader when FASTER steps from
+    # the target (docs/study.md, "Why RIBPPO-S collided"); stepping from the speed, it doesn't
+    (from_speed,) = module["main"](1, speed_step_from="speed", policies=["faster"])
+    assert (plain[0].collisions, from_speed.collisions) == (1, 0)
     # a larger collision penalty lowers exactly the returns of the colliding policies
     harsher = module["main"](1, {"collision": 100.0})
     for a, b in zip(plain, harsher, strict=True):

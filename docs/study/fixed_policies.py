@@ -1,27 +1,33 @@
-"""Returns of three fixed policies under the settings of the paper study's first rounds.
+"""Returns of fixed and scripted policies under the paper study's settings.
 
 It drives the ego of a study run (``normal``, the shield as an action mask, the MPC's
-front-gap constraint off: the paper spec's settings for the shielded variants; FASTER and
-SLOWER stepping from the previous target, as in the study's first two rounds) on the
-study's evaluation episodes (seeds 10000 + k) with three fixed policies, each falling back
-to the next allowed action when the mask forbids its first choice:
+front-gap constraint off: the paper spec's settings for the shielded variants) on the
+study's evaluation episodes (seeds 10000 + k) with these policies, each falling back to the
+next allowed action when the mask forbids its first choice:
 
 - ``faster``: FASTER, else IDLE (what the collapsed greedy policies of docs/study.md do);
 - ``idle``: IDLE, else SLOWER (keeps its target speed and lane);
-- ``slower``: SLOWER, else IDLE (slows to a crawl).
+- ``slower``: SLOWER, else IDLE (slows to a crawl);
+- ``greedy``: the scripted greedy ego of ``marl_ribppo.egos`` (FASTER, or a lane change to
+  the lane with the longer gap and the faster leader), else IDLE, else SLOWER.
 
-For each it prints the mean undiscounted return, the mean return discounted with the
-trainer's gamma = 0.99, the collision episodes and the mean speed. A reward under which
-``faster`` earns more than ``idle`` makes crashing the better policy, whatever the learner:
+For each it prints the mean undiscounted return (the raw R_t), the mean return discounted
+with the trainer's gamma = 0.99, the collision episodes, and the mean speed, the speed
+variance and the lane changes per km as `marl-ribppo evaluate` computes them. A reward
+under which ``faster`` earns more than ``idle`` makes crashing the better policy, whatever
+the learner. FASTER and SLOWER step from the previous target (``--speed-step-from
+target``, the study's first two rounds) or from the ego's speed (``speed``, the spec as it
+ships):
 
     python docs/study/fixed_policies.py 30
     python docs/study/fixed_policies.py 30 --reward collision=3 --reward speed_range=20,30
+    python docs/study/fixed_policies.py 100 --speed-step-from speed
 """
 
 from __future__ import annotations
 
 import argparse
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -29,16 +35,26 @@ import numpy as np
 
 from marl_ribppo import Action
 from marl_ribppo.config import deep_merge
+from marl_ribppo.egos import greedy_action
 from marl_ribppo.env.gym_env import gym_env
-from marl_ribppo.ppo.evaluate import eval_overrides
+from marl_ribppo.ppo.envs import EpisodeMetrics
+from marl_ribppo.ppo.evaluate import eval_overrides, summarise
 from marl_ribppo.study.spec import Run, load_spec
 
-POLICIES = {
-    "faster": (Action.FASTER, Action.IDLE),
-    "idle": (Action.IDLE, Action.SLOWER),
-    "slower": (Action.SLOWER, Action.IDLE),
-}
 GAMMA = 0.99
+Chooser = Callable[[Any, Any], tuple[Action, ...]]
+"""(env.par_env, info) -> the policy's actions in order of preference."""
+
+POLICIES: dict[str, Chooser] = {
+    "faster": lambda par, info: (Action.FASTER, Action.IDLE),
+    "idle": lambda par, info: (Action.IDLE, Action.SLOWER),
+    "slower": lambda par, info: (Action.SLOWER, Action.IDLE),
+    "greedy": lambda par, info: (
+        greedy_action(par.traffic_state(), par.ego_target_lane()),
+        Action.IDLE,
+        Action.SLOWER,
+    ),
+}
 
 
 @dataclass(frozen=True)
@@ -49,11 +65,14 @@ class Outcome:
     collisions: int
     episodes: int
     mean_speed: float
+    speed_var: float
+    lane_changes_per_km: float
 
     def line(self) -> str:
         return (
             f"{self.policy:>6}: return {self.ret:7.2f}  discounted {self.discounted:6.2f}  "
             f"collisions {self.collisions}/{self.episodes}  mean speed {self.mean_speed:6.2f} m/s"
+            f"  speed variance {self.speed_var:6.2f}  lane changes {self.lane_changes_per_km:4.1f}/km"
         )
 
 
@@ -76,36 +95,45 @@ def choose(first_choices: tuple[Action, ...], mask: Any) -> int:
     return int(np.flatnonzero(mask)[0])
 
 
-def main(episodes: int, reward: dict[str, Any] | None = None) -> list[Outcome]:
+def main(
+    episodes: int,
+    reward: dict[str, Any] | None = None,
+    speed_step_from: str = "target",
+    policies: Sequence[str] = tuple(POLICIES),
+) -> list[Outcome]:
     spec = load_spec("paper")
     config = spec.train_config(Run("normal", "ppo-s", 0))
-    overrides = eval_overrides(config, None)
+    overrides = deep_merge(
+        eval_overrides(config, None), {"ego": {"speed_step_from": speed_step_from}}
+    )
     if reward:
         overrides = deep_merge(overrides, {"reward": reward})
-    env = gym_env("normal", **overrides)
+    env = EpisodeMetrics(gym_env("normal", **overrides), balanced=False)
+    par = env.unwrapped.par_env  # type: ignore[attr-defined]
     outcomes = []
-    for name, first_choices in POLICIES.items():
-        returns, discounted, speeds, collisions = [], [], [], 0
+    for name in policies:
+        policy = POLICIES[name]
+        discounted, records = [], []
         for k in range(episodes):
             _, info = env.reset(seed=spec.eval_seed + k)
-            done, ret, disc, weight = False, 0.0, 0.0, 1.0
+            done, disc, weight = False, 0.0, 1.0
             while not done:
-                action = choose(first_choices, info.get("action_mask"))
+                action = choose(policy(par, info), info.get("action_mask"))
                 _, r, terminated, truncated, info = env.step(action)
-                ret, disc, weight = ret + r, disc + weight * r, weight * GAMMA
+                disc, weight = disc + weight * r, weight * GAMMA
                 done = terminated or truncated
-            summary = env.par_env.episode_summary()
-            collisions += int(summary["collisions"] > 0)
-            returns.append(ret)
+            records.append(info["episode_metrics"])
             discounted.append(disc)
-            speeds.append(float(summary["mean_speed"]))
+        report = summarise(records, spec.eval_seed)
         outcome = Outcome(
             name,
-            float(np.mean(returns)),
+            report["return_raw"]["mean"],
             float(np.mean(discounted)),
-            collisions,
+            int(sum(r["collision"] for r in records)),
             episodes,
-            float(np.mean(speeds)),
+            report["mean_speed"]["mean"],
+            report["speed_var"]["mean"],
+            report["lane_changes_per_km"]["mean"],
         )
         print(outcome.line(), flush=True)
         outcomes.append(outcome)
@@ -117,5 +145,12 @@ if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("episodes", type=int, nargs="?", default=30)
     parser.add_argument("--reward", action="append", default=[], metavar="KEY=VALUE")
+    parser.add_argument("--speed-step-from", choices=("target", "speed"), default="target")
+    parser.add_argument("--policy", action="append", choices=tuple(POLICIES), default=None)
     args = parser.parse_args()
-    main(args.episodes, parse_reward(args.reward))
+    main(
+        args.episodes,
+        parse_reward(args.reward),
+        args.speed_step_from,
+        args.policy or tuple(POLICIES),
+    )
