@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import runpy
 import sys
 from pathlib import Path
@@ -50,6 +51,15 @@ def test_fixed_policies_print_one_line_each_and_the_reward_override_counts(capsy
             assert b.ret < a.ret - 50.0
         else:
             assert b.ret == a.ret
+    # Always SLOWER brakes at every step. Stepping from the target, the target after k steps
+    # is v_0 - 2k and runs ahead of a speed that lags it; stepping from the speed it is only
+    # v_k - 2: the first asks for more braking at every step, and ends slower.
+    from_target = module["speed_trace"]("slower", 8, "target")
+    from_speed_trace = module["speed_trace"]("slower", 8, "speed")
+    assert from_target[0] == from_speed_trace[0] and len(from_target) == 9
+    for trace in (from_target, from_speed_trace):
+        assert all(b < a for a, b in itertools.pairwise(trace))
+    assert from_target[-1] < from_speed_trace[-1] - 2.0
     assert module["parse_reward"](["speed_range=20,30", "collision=3"]) == {
         "speed_range": [20.0, 30.0],
         "collision": 3.0,

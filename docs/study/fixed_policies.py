@@ -22,6 +22,11 @@ ships):
     python docs/study/fixed_policies.py 30
     python docs/study/fixed_policies.py 30 --reward collision=3 --reward speed_range=20,30
     python docs/study/fixed_policies.py 100 --speed-step-from speed
+
+``--trace STEPS`` prints instead each policy's speed over the first STEPS steps (0.5 s each)
+of the first episode, which shows how hard SLOWER brakes and FASTER accelerates:
+
+    python docs/study/fixed_policies.py --trace 12 --policy slower --speed-step-from speed
 """
 
 from __future__ import annotations
@@ -95,12 +100,11 @@ def choose(first_choices: tuple[Action, ...], mask: Any) -> int:
     return int(np.flatnonzero(mask)[0])
 
 
-def main(
-    episodes: int,
-    reward: dict[str, Any] | None = None,
-    speed_step_from: str = "target",
-    policies: Sequence[str] = tuple(POLICIES),
-) -> list[Outcome]:
+def paper_env(
+    speed_step_from: str, reward: dict[str, Any] | None = None, scenario: str = "normal"
+) -> Any:
+    """The ego env of a shielded study run (``normal/ppo-s``), as the docstring says, on
+    ``scenario`` (a name or a TOML file; ``normal`` by default)."""
     spec = load_spec("paper")
     config = spec.train_config(Run("normal", "ppo-s", 0))
     overrides = deep_merge(
@@ -108,7 +112,35 @@ def main(
     )
     if reward:
         overrides = deep_merge(overrides, {"reward": reward})
-    env = EpisodeMetrics(gym_env("normal", **overrides), balanced=False)
+    return EpisodeMetrics(gym_env(scenario, **overrides), balanced=False)
+
+
+def speed_trace(policy: str, steps: int, speed_step_from: str = "target") -> list[float]:
+    """The ego's speed [m/s] at the start of the first evaluation episode and after each of
+    its first ``steps`` steps under ``policy`` (fewer if the episode ends sooner)."""
+    env = paper_env(speed_step_from)
+    par = env.unwrapped.par_env  # type: ignore[attr-defined]
+    _, info = env.reset(seed=load_spec("paper").eval_seed)
+    speeds = [float(par.traffic_state().vx[0])]
+    for _ in range(steps):
+        action = choose(POLICIES[policy](par, info), info.get("action_mask"))
+        _, _, terminated, truncated, info = env.step(action)
+        speeds.append(float(info["speed"]))
+        if terminated or truncated:
+            break
+    env.close()
+    return speeds
+
+
+def main(
+    episodes: int,
+    reward: dict[str, Any] | None = None,
+    speed_step_from: str = "target",
+    policies: Sequence[str] = tuple(POLICIES),
+    scenario: str = "normal",
+) -> list[Outcome]:
+    spec = load_spec("paper")
+    env = paper_env(speed_step_from, reward, scenario)
     par = env.unwrapped.par_env  # type: ignore[attr-defined]
     outcomes = []
     for name in policies:
@@ -147,10 +179,24 @@ if __name__ == "__main__":
     parser.add_argument("--reward", action="append", default=[], metavar="KEY=VALUE")
     parser.add_argument("--speed-step-from", choices=("target", "speed"), default="target")
     parser.add_argument("--policy", action="append", choices=tuple(POLICIES), default=None)
+    parser.add_argument("--scenario", default="normal", help="a scenario name or TOML file")
+    parser.add_argument(
+        "--trace",
+        type=int,
+        default=0,
+        metavar="STEPS",
+        help="print each policy's speed over the first STEPS steps of the first episode instead",
+    )
     args = parser.parse_args()
+    if args.trace:
+        for name in args.policy or tuple(POLICIES):
+            trace = speed_trace(name, args.trace, args.speed_step_from)
+            print(f"{name:>6}: " + " ".join(f"{v:.2f}" for v in trace))
+        raise SystemExit(0)
     main(
         args.episodes,
         parse_reward(args.reward),
         args.speed_step_from,
         args.policy or tuple(POLICIES),
+        args.scenario,
     )
