@@ -26,7 +26,8 @@ Risk set
 
 Lane keeping (Section VI, whose sentence breaks off at "a fixed safety")
     The bumper-to-bumper gap to the nearest vehicle ahead must be at least the safe distance
-    of `ShieldParams.safe_distance`: ``min_gap + time_headway * v`` (default) or RSS's
+    of `ShieldParams.safe_distance`: ``min_gap + time_headway * v`` (default), that plus
+    the distance braking at ``closing_brake`` takes to shed the closing speed, or RSS's
     longitudinal safe distance. The gap is taken in the ego's lane and, while a lane change
     is under way (``target_lane`` given and different), in the lane it is heading for too.
 
@@ -80,7 +81,7 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
 PREDICTIONS = ("constant_velocity", "constant_acceleration")
-LANE_KEEPING_RULES = ("headway", "rss")
+LANE_KEEPING_RULES = ("headway", "closing", "rss")
 _INF = math.inf
 _NAN = math.nan
 
@@ -179,11 +180,15 @@ class ShieldParams:
     selection: SelectionParams = param(default_factory=SelectionParams)
     """Which HDVs count for the ego (Section VII), the base of the risk set."""
     lane_keeping: str = param("headway", choices=LANE_KEEPING_RULES)
-    """Safe distance rule: "headway" (min_gap + time_headway v) or "rss"."""
+    """Safe distance rule: "headway" (min_gap + time_headway v), "closing" (headway plus the
+    distance to shed the closing speed at ``closing_brake``) or "rss"."""
     min_gap: float = param(5.0, lo=0.0, hi=1000.0, unit="m")
     """Headway rule: bumper-to-bumper gap required at standstill [m]."""
     time_headway: float = param(1.0, lo=0.0, hi=10.0, unit="s")
     """Headway rule: extra gap per m/s of ego speed [s]."""
+    closing_brake: float = param(2.0, lo=0.0, lo_open=True, hi=20.0, unit="m/s^2")
+    """Closing rule: the braking the ego is assumed to apply to match a slower front
+    vehicle's speed [m/s^2] (SLOWER stepping from the speed brakes at about 2 m/s^2)."""
     response_time: float = param(1.0, lo=0.0, hi=10.0, unit="s")
     """RSS rule: response time rho [s] (not the static field's exponent rho)."""
     rss_accel_max: float = param(3.5, lo=0.0, hi=20.0, unit="m/s^2")
@@ -232,11 +237,20 @@ class ShieldParams:
     def safe_distance(self, v_ego: float, v_front: float) -> float:
         """Bumper-to-bumper distance [m] the ego must keep to a front vehicle.
 
-        "headway": ``min_gap + time_headway * v_ego`` (``v_front`` unused); "rss":
-        `rss_safe_distance` with the ego as the rear car.
+        "headway": ``min_gap + time_headway * v_ego`` (``v_front`` unused); "closing":
+        that plus ``c^2 / (2 closing_brake)`` with ``c = max(v_ego - v_front, 0)``, the gap
+        the ego closes while it brakes at ``closing_brake`` to the front vehicle's speed
+        (held constant); "rss": `rss_safe_distance` with the ego as the rear car.
         """
         if self.lane_keeping == "headway":
             return self.min_gap + self.time_headway * v_ego
+        if self.lane_keeping == "closing":
+            closing = v_ego - v_front if v_ego > v_front else 0.0
+            return (
+                self.min_gap
+                + self.time_headway * v_ego
+                + closing * closing / (2.0 * self.closing_brake)
+            )
         return rss_safe_distance(
             v_ego,
             v_front,

@@ -225,6 +225,26 @@ def test_rss_lane_keeping_rule() -> None:
     assert d.gap_margin == pytest.approx(55.0 - rss_safe_distance(V, V))
 
 
+def test_closing_lane_keeping_rule() -> None:
+    closing = SafetyShield(ShieldParams(lane_keeping="closing"))
+    # A leader 12.5 m/s slower, 42 m between the bodies: the headway rule asks for
+    # 5 + 1 s x 25 m/s = 30 m; the closing rule adds 12.5^2 / (2 x 2 m/s^2) = 39.0625 m.
+    state = scene((47.0, 1, V - 12.5))
+    assert SHIELD.check(state, Action.IDLE).allowed
+    d = closing.check(state, Action.IDLE)
+    assert d.reason is ShieldReason.LANE_KEEPING_GAP and d.action is Action.SLOWER
+    assert d.gap_margin == pytest.approx(42.0 - (5.0 + 25.0 + 39.0625))
+    assert closing.check(state, Action.SLOWER).allowed
+    # As fast a leader, or a faster one: nothing to shed, the two rules agree.
+    for v_front in (V, V + 3.0):
+        same = scene((47.0, 1, v_front))
+        assert closing.check(same, Action.IDLE).gap_margin == pytest.approx(12.0)
+        assert SHIELD.check(same, Action.IDLE).gap_margin == pytest.approx(12.0)
+    p = ShieldParams(lane_keeping="closing", closing_brake=4.0, time_headway=1.5, min_gap=2.0)
+    assert p.safe_distance(30.0, 20.0) == pytest.approx(2.0 + 45.0 + 100.0 / 8.0)
+    assert p.safe_distance(20.0, 30.0) == pytest.approx(2.0 + 30.0)
+
+
 def test_no_hdvs_at_all() -> None:
     state = TrafficState(x=[0.0], y=[4.0], vx=[V])
     assert SHIELD.mask(state).tolist() == [True] * 5
@@ -317,7 +337,7 @@ def test_profile_sums_to_the_lane_change_risk() -> None:
 
 
 @pytest.mark.parametrize("prediction", ["constant_velocity", "constant_acceleration"])
-@pytest.mark.parametrize("rule", ["headway", "rss"])
+@pytest.mark.parametrize("rule", ["headway", "closing", "rss"])
 def test_reference_loop_matches_on_random_scenes(prediction: str, rule: str) -> None:
     params = ShieldParams(prediction=prediction, lane_keeping=rule)
     shield = SafetyShield(params)
@@ -382,6 +402,7 @@ def _assert_same(fast: ShieldDecision, slow: ShieldDecision, r_safe: float) -> N
         ({"min_gap": -1.0}, "min_gap"),
         ({"time_headway": "1s"}, "time_headway"),
         ({"rss_brake_min": 0.0}, "rss_brake_min"),
+        ({"closing_brake": 0.0}, "closing_brake"),
         ({"rss_brake_max": 3.0}, "rss_brake_max"),
         ({"risk": {"w_s": 1.0}}, "risk"),
         ({"selection": None}, "selection"),
