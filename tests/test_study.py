@@ -246,8 +246,12 @@ def test_the_paper_spec_ships_inside_the_package() -> None:
     assert len(normal) == 5 * 5 + 4 * 3 and len(dense) == 3 * 3
     assert spec.train["front_gap"] == "off"  # the paper's MPC tracks the speed only
     assert spec.train_config(runs[0]).front_gap == "off"
-    # the ego's FASTER / SLOWER step from its speed, as highway-env's MDPVehicle
-    assert spec.env_overrides == {"ego": {"speed_step_from": "speed"}}
+    # the ego's FASTER / SLOWER step from its speed, as highway-env's MDPVehicle, and the
+    # shield's lane keeping counts the closing speed
+    assert spec.env_overrides == {
+        "ego": {"speed_step_from": "speed"},
+        "shield": {"params": {"lane_keeping": "closing"}},
+    }
     with pytest.raises(ConfigError, match="paper"):
         load_spec("papper")
 

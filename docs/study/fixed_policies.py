@@ -17,11 +17,14 @@ variance and the lane changes per km as `marl-ribppo evaluate` computes them. A 
 under which ``faster`` earns more than ``idle`` makes crashing the better policy, whatever
 the learner. FASTER and SLOWER step from the previous target (``--speed-step-from
 target``, the study's first two rounds) or from the ego's speed (``speed``, the spec as it
-ships):
+ships). The shield's lane-keeping rule is ``--lane-keeping headway`` (the default, the
+study's first three rounds), ``closing`` (the spec as it ships) or ``rss``; ``--scenario``
+names another flow or a scenario file, whose other shield parameters count:
 
     python docs/study/fixed_policies.py 30
     python docs/study/fixed_policies.py 30 --reward collision=3 --reward speed_range=20,30
     python docs/study/fixed_policies.py 100 --speed-step-from speed
+    python docs/study/fixed_policies.py 100 --speed-step-from speed --lane-keeping closing
 
 ``--trace STEPS`` prints instead each policy's speed over the first STEPS steps (0.5 s each)
 of the first episode, which shows how hard SLOWER brakes and FASTER accelerates:
@@ -44,6 +47,7 @@ from marl_ribppo.egos import greedy_action
 from marl_ribppo.env.gym_env import gym_env
 from marl_ribppo.ppo.envs import EpisodeMetrics
 from marl_ribppo.ppo.evaluate import eval_overrides, summarise
+from marl_ribppo.shield.core import LANE_KEEPING_RULES
 from marl_ribppo.study.spec import Run, load_spec
 
 GAMMA = 0.99
@@ -101,14 +105,21 @@ def choose(first_choices: tuple[Action, ...], mask: Any) -> int:
 
 
 def paper_env(
-    speed_step_from: str, reward: dict[str, Any] | None = None, scenario: str = "normal"
+    speed_step_from: str,
+    reward: dict[str, Any] | None = None,
+    scenario: str = "normal",
+    lane_keeping: str = "headway",
 ) -> Any:
     """The ego env of a shielded study run (``normal/ppo-s``), as the docstring says, on
     ``scenario`` (a name or a TOML file; ``normal`` by default)."""
     spec = load_spec("paper")
     config = spec.train_config(Run("normal", "ppo-s", 0))
     overrides = deep_merge(
-        eval_overrides(config, None), {"ego": {"speed_step_from": speed_step_from}}
+        eval_overrides(config, None),
+        {
+            "ego": {"speed_step_from": speed_step_from},
+            "shield": {"params": {"lane_keeping": lane_keeping}},
+        },
     )
     if reward:
         overrides = deep_merge(overrides, {"reward": reward})
@@ -138,9 +149,10 @@ def main(
     speed_step_from: str = "target",
     policies: Sequence[str] = tuple(POLICIES),
     scenario: str = "normal",
+    lane_keeping: str = "headway",
 ) -> list[Outcome]:
     spec = load_spec("paper")
-    env = paper_env(speed_step_from, reward, scenario)
+    env = paper_env(speed_step_from, reward, scenario, lane_keeping)
     par = env.unwrapped.par_env  # type: ignore[attr-defined]
     outcomes = []
     for name in policies:
@@ -181,6 +193,9 @@ if __name__ == "__main__":
     parser.add_argument("--policy", action="append", choices=tuple(POLICIES), default=None)
     parser.add_argument("--scenario", default="normal", help="a scenario name or TOML file")
     parser.add_argument(
+        "--lane-keeping", choices=LANE_KEEPING_RULES, default="headway", help="the shield's rule"
+    )
+    parser.add_argument(
         "--trace",
         type=int,
         default=0,
@@ -199,4 +214,5 @@ if __name__ == "__main__":
         args.speed_step_from,
         args.policy or tuple(POLICIES),
         args.scenario,
+        args.lane_keeping,
     )
