@@ -304,6 +304,21 @@ def test_report_only_rewrites_the_aggregate_and_trains_nothing(tmp_path: Path, c
     assert "holds no study (study.json missing)" in capsys.readouterr().err
 
 
+def test_intervals_across_seeds_stop_at_zero_where_a_metric_cannot_be_negative() -> None:
+    from marl_ribppo.study.aggregate import _across_seeds
+
+    # Collisions 0, 0, 3 per 100 episodes: mean 1, sample sd sqrt(3), t(0.975, 2) = 4.3027;
+    # the half-width 4.3027 x sqrt(3) / sqrt(3) = 4.3027 would take the low end to -3.3.
+    per_seed = {0: 0.0, 1: 0.0, 2: 3.0}
+    cut = _across_seeds(per_seed)
+    assert cut["mean"] == pytest.approx(1.0)
+    assert cut["ci_low"] == 0.0 and cut["ci_high"] == pytest.approx(1.0 + 4.302653, rel=1e-6)
+    assert cut["seeds"] == 3 and cut["per_seed"] == {"0": 0.0, "1": 0.0, "2": 3.0}
+    # A return may be negative: its interval is the plain t interval.
+    signed = _across_seeds(per_seed, signed=True)
+    assert signed["ci_low"] == pytest.approx(1.0 - 4.302653, rel=1e-6)
+
+
 def _metric(per_seed: dict[str, float]) -> dict[str, Any]:
     values = list(per_seed.values())
     mean = sum(values) / len(values)

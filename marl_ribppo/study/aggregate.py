@@ -4,7 +4,9 @@
 "seeds", "per_seed"}``: every metric of ``marl-ribppo evaluate`` (each run's mean over its
 evaluation episodes) and ``wall_clock_s`` (training plus evaluation time of the run),
 averaged over the seeds with a 95% Student-t interval, with the number of seeds and each
-seed's value. Two more top-level keys: ``"failed"`` (the runs that raised, with the first
+seed's value. The interval of a metric that cannot be negative (every one but the two
+returns) is cut at 0: with few seeds and one run far from the others, the t interval of a
+collision count would otherwise reach below zero. Two more top-level keys: ``"failed"`` (the runs that raised, with the first
 line of their error) and ``"study"`` (the spec's name, identity and budget). Scenario keys
 are the scenario names (the file stem for a TOML path). The paper's own study (spec
 ``paper``) gets a last section in ``results.md``: its results beside the paper's
@@ -34,11 +36,17 @@ TABLE_METRICS = (
 )
 
 
-def _across_seeds(per_seed: dict[int, float]) -> dict[str, Any]:
+SIGNED_METRICS = frozenset({"return_raw", "return_train"})
+"""The metrics that can be negative; every other one's interval is cut at 0."""
+
+
+def _across_seeds(per_seed: dict[int, float], signed: bool = False) -> dict[str, Any]:
     from marl_ribppo.ppo.evaluate import mean_interval
 
     values = np.array(list(per_seed.values()), dtype=np.float64)
     out: dict[str, Any] = mean_interval(values)
+    if not signed:
+        out["ci_low"] = max(out["ci_low"], 0.0)
     out["seeds"] = len(per_seed)
     out["per_seed"] = {str(k): float(v) for k, v in sorted(per_seed.items())}
     return out
@@ -74,7 +82,10 @@ def collect(spec: StudySpec, out: Path) -> dict[str, Any]:
             )
     results: dict[str, Any] = {
         scenario: {
-            algo: {metric: _across_seeds(values) for metric, values in metrics.items()}
+            algo: {
+                metric: _across_seeds(values, metric in SIGNED_METRICS)
+                for metric, values in metrics.items()
+            }
             for algo, metrics in algos.items()
         }
         for scenario, algos in per.items()
