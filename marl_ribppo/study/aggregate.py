@@ -6,11 +6,11 @@ evaluation episodes) and ``wall_clock_s`` (training plus evaluation time of the 
 averaged over the seeds with a 95% Student-t interval, with the number of seeds and each
 seed's value. The interval of a metric that cannot be negative (every one but the two
 returns) is cut at 0: with few seeds and one run far from the others, the t interval of a
-collision count would otherwise reach below zero. Two more top-level keys: ``"failed"`` (the runs that raised, with the first
-line of their error) and ``"study"`` (the spec's name, identity and budget). Scenario keys
-are the scenario names (the file stem for a TOML path). The paper's own study (spec
-``paper``) gets a last section in ``results.md``: its results beside the paper's
-(`marl_ribppo.study.paper`).
+collision count would otherwise reach below zero. Two more top-level keys: ``"failed"``
+(the runs that raised, with the first line of their error) and ``"study"`` (the spec's
+name, identity and budget). Scenario keys are the scenario names (the file stem for a TOML
+path). The paper's own study (spec ``paper``) gets a last section in ``results.md``: its
+results beside the paper's (`marl_ribppo.study.paper`).
 """
 
 from __future__ import annotations
