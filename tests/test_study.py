@@ -342,10 +342,20 @@ def _cell(ret: float, speed: float, collisions: list[float]) -> dict[str, Any]:
 
 
 def test_the_comparison_with_the_paper_ranks_as_the_paper_does_or_says_it_does_not() -> None:
-    from marl_ribppo.study.paper import compare_with_paper, ranking
+    from marl_ribppo.study.paper import compare_with_paper, order_verdict, ranking
 
-    assert ranking({"a": 1.0, "b": 3.0, "c": 2.0}, True) == ["b", "c", "a"]
-    assert ranking({"a": 1.0, "b": 3.0, "c": 2.0}, False) == ["a", "c", "b"]
+    assert ranking({"a": 1.0, "b": 3.0, "c": 2.0}, True) == [["b"], ["c"], ["a"]]
+    assert ranking({"a": 1.0, "b": 3.0, "c": 2.0}, False) == [["a"], ["c"], ["b"]]
+    assert ranking({"a": 0.0, "b": 2.0, "c": 0.0}, False) == [["a", "c"], ["b"]]
+    paper = {"a": 0.04, "b": 0.1, "c": 0.06}  # lower is better: a > c > b
+    assert order_verdict({"a": 0.0, "b": 5.0, "c": 1.0}, paper, False) == "the paper's order"
+    assert (
+        order_verdict({"a": 0.0, "b": 5.0, "c": 0.0}, paper, False)
+        == "the paper's order but for ties (a = c)"
+    )
+    assert order_verdict({"a": 0.0, "b": 0.5, "c": 1.0}, paper, False) == "not the paper's order"
+    # a reversed pair outweighs a tie elsewhere
+    assert order_verdict({"a": 1.0, "b": 1.0, "c": 2.0}, paper, False) == "not the paper's order"
     results = {
         "study": {"eval_episodes": 50},
         "normal": {
@@ -361,7 +371,9 @@ def test_the_comparison_with_the_paper_ranks_as_the_paper_does_or_says_it_does_n
     # ours ribppo-s 23.5 > ppo 22 > ppo-s 21; the paper ribppo-s 23 > ppo-s 20 > ppo 19
     assert lines["- by mean speed [m/s]"].endswith("**not the paper's order**")
     # ours 0 < 3 (ppo-s) = 3 (ppo); the paper 0.04 < 0.06 (ppo) < 0.1 (ppo-s)
-    assert "ribppo-s (0) > ppo-s (3) > ppo (3)" in lines["- by collisions / 100 episodes"]
+    by_collisions = lines["- by collisions / 100 episodes"]
+    assert "ours ribppo-s (0) > ppo-s (3) = ppo (3); paper ribppo-s (0.04) > ppo" in by_collisions
+    assert by_collisions.endswith("**the paper's order but for ties (ppo = ppo-s)**")
     assert "| ribppo-s | 2 | 60.00 [59.00, 61.00] | 35 |" in text
     assert "Fewer than two of ribppo-s, dqn, a2c, ddpg, sb3-ppo" in text
     assert "23.50 m/s" in text and "0 collisions in 100 episodes: **met**." in text

@@ -10,8 +10,11 @@ episodes. The paper's PPO baseline of Figs. 10-11 is this project's ``sb3-ppo``;
 `compare_with_paper` writes, for each comparison, a table of the study's means next to the
 paper's values and the rankings by the three quantities the paper ranks algorithms by
 (reward, mean speed, collisions: higher, higher, lower is better), and says whether each
-ranking is the paper's. A ranking counts algorithms the study has results for; the paper's
-"below 0.04" for RIBPPO-S's collisions is taken as 0.04 in the ranking. The paper labels its
+ranking is the paper's. Equal means (most often 0 collisions) rank as a tie, ``a (0) = b (0)``:
+a ranking that reverses none of the paper's pairs but ties some of them is the paper's order
+but for those ties, and one that reverses a pair is not the paper's order. A ranking counts
+algorithms the study has results for; the paper's "below 0.04" for RIBPPO-S's collisions is
+taken as 0.04 in the ranking. The paper labels its
 collision figures per 100 episodes; they are shown as printed (values below 1 read more like
 a rate per episode), and a ranking does not depend on the unit.
 """
@@ -55,13 +58,41 @@ TARGET_SPEED = 23.0
 """RIBPPO-S's mean speed target on `normal` [m/s] (the paper's value)."""
 
 
-def ranking(values: dict[str, float], higher_is_better: bool) -> list[str]:
-    """Algorithms from best to worst (ties keep the given order)."""
-    return sorted(values, key=lambda a: -values[a] if higher_is_better else values[a])
+def ranking(values: dict[str, float], higher_is_better: bool) -> list[list[str]]:
+    """Algorithms from best to worst, in tiers of equal values (each tier in the given order)."""
+    tiers: list[list[str]] = []
+    for algo in sorted(values, key=lambda a: -values[a] if higher_is_better else values[a]):
+        if tiers and values[tiers[-1][0]] == values[algo]:
+            tiers[-1].append(algo)
+        else:
+            tiers.append([algo])
+    return tiers
 
 
-def _format_ranking(order: list[str], values: dict[str, float], fmt: str) -> str:
-    return " > ".join(f"{a} ({values[a]:{fmt}})" for a in order)
+def order_verdict(ours: dict[str, float], theirs: dict[str, float], higher_is_better: bool) -> str:
+    """Whether ``ours`` ranks each pair the way ``theirs`` does (module docstring).
+
+    One of "the paper's order", "the paper's order but for ties (a = b, ...)" and "not the
+    paper's order". A pair ``theirs`` ties is not checked.
+    """
+    sign = 1.0 if higher_is_better else -1.0
+    tied = []
+    for a in ours:
+        for b in ours:
+            if sign * (theirs[a] - theirs[b]) <= 0:
+                continue  # the paper ranks a above b only where this is positive
+            mine = sign * (ours[a] - ours[b])
+            if mine < 0:
+                return "not the paper's order"
+            if mine == 0:
+                tied.append(f"{a} = {b}")
+    if tied:
+        return f"the paper's order but for ties ({', '.join(tied)})"
+    return "the paper's order"
+
+
+def _format_ranking(tiers: list[list[str]], values: dict[str, float], fmt: str) -> str:
+    return " > ".join(" = ".join(f"{a} ({values[a]:{fmt}})" for a in tier) for tier in tiers)
 
 
 def compare_with_paper(results: dict[str, Any], scenario: str = "normal") -> str:
@@ -100,12 +131,11 @@ def compare_with_paper(results: dict[str, Any], scenario: str = "normal") -> str
                 continue
             ours = {a: float(ours_all[a][metric]["mean"]) for a in present if metric in ours_all[a]}
             theirs = {a: float(paper[a][key]) for a in ours}
-            same = ranking(ours, higher) == ranking(theirs, higher)
             fmt = ".3g"
             lines += [
                 f"- by {label}: ours {_format_ranking(ranking(ours, higher), ours, fmt)}; "
                 f"paper {_format_ranking(ranking(theirs, higher), theirs, fmt)}: "
-                + ("**the paper's order**" if same else "**not the paper's order**"),
+                f"**{order_verdict(ours, theirs, higher)}**",
             ]
         lines.append("")
     episodes = int(results["study"]["eval_episodes"])
