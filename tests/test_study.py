@@ -319,6 +319,41 @@ def test_intervals_across_seeds_stop_at_zero_where_a_metric_cannot_be_negative()
     assert signed["ci_low"] == pytest.approx(1.0 - 4.302653, rel=1e-6)
 
 
+def test_the_training_tables_average_each_tenth_over_the_evaluated_seeds(tmp_path: Path) -> None:
+    from marl_ribppo.study.aggregate import format_training, training_curves
+
+    spec = load_spec(write_spec(tmp_path))  # total_steps 32: tenths end at 3.2, 6.4, ... 32
+    out = tmp_path / "study"
+    rows = {
+        # (step, raw return, collision) of each training episode's end
+        "ppo/seed_0": [(1, 10.0, 0.0), (2, 20.0, 1.0), (30, 50.0, 0.0)],
+        "ppo/seed_1": [(3, 40.0, 0.0), (32, 70.0, 1.0)],
+        "ribppo-s/seed_0": [(5, 5.0, 0.0)],  # not evaluated: left out
+    }
+    for run, episodes in rows.items():
+        run_dir = out / "runs" / "normal" / run
+        run_dir.mkdir(parents=True)
+        lines = ["step,key,value"]
+        for step, ret, hit in episodes:
+            lines += [f"{step},charts/episodic_return_raw,{ret}", f"{step},safety/collision,{hit}"]
+        (run_dir / "metrics.csv").write_text("\n".join(lines) + "\n")
+        if run.startswith("ppo"):
+            (run_dir / "eval.json").write_text("{}")
+    curves = training_curves(spec, out)
+    assert set(curves) == {"normal"} and set(curves["normal"]) == {"ppo"}
+    cell = curves["normal"]["ppo"]
+    ret = cell["charts/episodic_return_raw"]
+    # first tenth [0, 3.2): seed 0 has 15 (10, 20), seed 1 has 40; the last (28.8, 32]: 50, 70
+    assert ret[0] == pytest.approx((15.0 + 40.0) / 2) and ret[9] == pytest.approx(60.0)
+    assert all(v != v for v in ret[1:9])  # no episode ended there: NaN
+    assert cell["safety/collision"][0] == pytest.approx((0.5 + 0.0) / 2)
+    assert cell["seeds"] == 2
+    text = format_training(curves, spec.total_steps)
+    assert "| algorithm | seeds | to 3 | to 6 |" in text and "| to 32 |" in text
+    assert "| ppo | 2 | 27.50 | - |" in text and text.count("| ppo | 2 |") == 2
+    assert "| ppo | 2 | 0.250 | - |" in text
+
+
 def _metric(per_seed: dict[str, float]) -> dict[str, Any]:
     values = list(per_seed.values())
     mean = sum(values) / len(values)

@@ -11,6 +11,12 @@ collision count would otherwise reach below zero. Two more top-level keys: ``"fa
 name, identity and budget). Scenario keys are the scenario names (the file stem for a TOML
 path). The paper's own study (spec ``paper``) gets a last section in ``results.md``: its
 results beside the paper's (`marl_ribppo.study.paper`).
+
+``results.md`` also shows how each algorithm trained (`training_curves`): the raw return
+and the collision rate of its training episodes in each tenth of the step budget, averaged
+over its evaluated seeds, read from the runs' ``metrics.csv``. Where the last tenths still
+climb, the budget ended before the curve flattened. These tables stay out of
+``results.json``, whose schema is the evaluated metrics.
 """
 
 from __future__ import annotations
@@ -103,6 +109,74 @@ def collect(spec: StudySpec, out: Path) -> dict[str, Any]:
     return results
 
 
+TRAINING_CURVES = (
+    ("charts/episodic_return_raw", "raw return R_t", ".2f"),
+    ("safety/collision", "collision rate", ".3f"),
+)
+"""(metrics.csv key, label, format) of the training tables in ``results.md``."""
+
+
+def training_curves(
+    spec: StudySpec, out: Path, parts: int = 10
+) -> dict[str, dict[str, dict[str, Any]]]:
+    """scenario -> algorithm -> ``{"seeds": n, key: [mean of part 1, ..., part parts]}``.
+
+    Each value is, for one of `TRAINING_CURVES`' keys, the mean over the algorithm's
+    evaluated seeds of each seed's mean over the training episodes that ended in that part
+    of ``[0, total_steps]`` (NaN where no seed has one). Runs without ``eval.json`` or
+    ``metrics.csv`` are left out.
+    """
+    import warnings
+
+    from marl_ribppo.ppo.plots import binned, read_metrics
+
+    edges = np.linspace(0.0, float(spec.total_steps), parts + 1)
+    per: dict[str, dict[str, list[dict[str, np.ndarray]]]] = defaultdict(lambda: defaultdict(list))
+    for run in spec.runs():
+        run_dir = out / run.relative_dir
+        if not (run_dir / "eval.json").is_file() or not (run_dir / "metrics.csv").is_file():
+            continue
+        series = read_metrics(run_dir)
+        per[Path(run.scenario).stem][run.algo].append(
+            {key: binned(*series[key], edges) for key, _, _ in TRAINING_CURVES if key in series}
+        )
+    curves: dict[str, dict[str, dict[str, Any]]] = {}
+    for scenario, algos in per.items():
+        for algo, runs in algos.items():
+            cell: dict[str, Any] = {"seeds": len(runs)}
+            for key, _, _ in TRAINING_CURVES:
+                rows = [r[key] for r in runs if key in r]
+                with warnings.catch_warnings():  # a part no seed reached is NaN, as intended
+                    warnings.simplefilter("ignore", RuntimeWarning)
+                    mean = np.nanmean(rows, axis=0) if rows else np.full(parts, np.nan)
+                cell[key] = [float(v) for v in mean]
+            curves.setdefault(scenario, {})[algo] = cell
+    return curves
+
+
+def format_training(curves: dict[str, dict[str, dict[str, Any]]], total_steps: int) -> str:
+    """Markdown: `training_curves` as one table per scenario and quantity."""
+    lines: list[str] = []
+    for scenario, algos in curves.items():
+        parts = len(next(iter(algos.values()))[TRAINING_CURVES[0][0]])
+        ends = [f"to {round(total_steps * (i + 1) / parts):,}" for i in range(parts)]
+        for key, label, fmt in TRAINING_CURVES:
+            lines += [
+                f"## Training on {scenario}: {label} by tenth of the budget",
+                "",
+                "Mean over the evaluated seeds of each seed's training episodes that ended in "
+                "each part of the budget (steps).",
+                "",
+                "| algorithm | seeds | " + " | ".join(ends) + " |",
+                "|---" * (parts + 2) + "|",
+            ]
+            for algo, cell in algos.items():
+                cells = ["-" if np.isnan(v) else f"{v:{fmt}}" for v in cell[key]]
+                lines.append(f"| {algo} | {cell['seeds']} | " + " | ".join(cells) + " |")
+            lines.append("")
+    return "\n".join(lines)
+
+
 def format_results(results: dict[str, Any]) -> str:
     """Markdown tables, one per scenario: mean [95% interval] over seeds."""
     study = results["study"]
@@ -146,6 +220,9 @@ def write_results(spec: StudySpec, out: Path) -> Path:
 
     path = write_json_atomically(out / RESULTS_JSON, results, indent=2)
     text = format_results(results)
+    curves = training_curves(spec, out)
+    if curves:
+        text += "\n" + format_training(curves, spec.total_steps)
     if spec.name == "paper":
         from marl_ribppo.study.paper import compare_with_paper
 
