@@ -256,6 +256,16 @@ def test_the_paper_spec_ships_inside_the_package() -> None:
         load_spec("papper")
 
 
+def test_the_front_gap_spec_is_the_paper_spec_with_the_constraint_on() -> None:
+    paper = load_spec("paper").to_dict()
+    front_gap = load_spec(Path(__file__).parents[1] / "docs/study/ribppo_front_gap_on.toml")
+    other = front_gap.to_dict()
+    assert other["train"] == {**paper["train"], "front_gap": "on"}
+    for key in ("env_overrides", "total_steps", "eval_episodes", "eval_seed", "eval_policy"):
+        assert other[key] == paper[key], key
+    assert [r.name for r in front_gap.runs()] == [f"normal/ribppo-s/seed_{k}" for k in range(5)]
+
+
 def test_specs_round_trip() -> None:
     spec = load_spec("paper")
     again = spec_from_mapping(spec.to_dict())
