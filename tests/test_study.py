@@ -314,6 +314,36 @@ def test_report_only_rewrites_the_aggregate_and_trains_nothing(tmp_path: Path, c
     assert "holds no study (study.json missing)" in capsys.readouterr().err
 
 
+def test_the_time_left_comes_from_the_finished_runs_timing(tmp_path: Path) -> None:
+    from marl_ribppo.study.runner import estimate_left
+
+    spec = load_spec(write_spec(tmp_path))  # normal/{ppo,ribppo-s}/seed_{0,1}
+    out = tmp_path / "study"
+    runs = spec.runs()
+    assert estimate_left(out, runs, 2) is None  # nothing finished: no pace yet
+
+    def finish(name: str, train: float, evaluation: float) -> None:
+        run_dir = out / "runs" / name
+        run_dir.mkdir(parents=True)
+        (run_dir / "eval.json").write_text("{}")
+        timing = {"train_seconds": train, "eval_seconds": evaluation}
+        (run_dir / "timing.json").write_text(json.dumps(timing))
+
+    finish("normal/ppo/seed_0", 100.0, 20.0)
+    # ribppo-s has no finished run: its two take the mean of every finished run, 120 s each,
+    # as ppo/seed_1 does: 360 s over 2 workers
+    assert estimate_left(out, runs, 2) == pytest.approx(180.0)
+    finish("normal/ribppo-s/seed_0", 290.0, 10.0)
+    # left: ppo/seed_1 (120) and ribppo-s/seed_1 (300)
+    assert estimate_left(out, runs, 2) == pytest.approx(210.0)
+    assert estimate_left(out, runs, 1) == pytest.approx(420.0)
+    assert estimate_left(out, runs, 8) == pytest.approx(210.0)  # two runs: two at a time
+    # a failed run is not waited for
+    (out / "runs/normal/ribppo-s/seed_1").mkdir(parents=True)
+    (out / "runs/normal/ribppo-s/seed_1/error.txt").write_text("boom")
+    assert estimate_left(out, runs, 2) == pytest.approx(120.0)
+
+
 def test_intervals_across_seeds_stop_at_zero_where_a_metric_cannot_be_negative() -> None:
     from marl_ribppo.study.aggregate import _across_seeds
 

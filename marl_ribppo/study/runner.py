@@ -12,7 +12,8 @@ resumes from it (a killed run continues at its last checkpoint); a run with a fu
 checkpoint but no evaluation is only evaluated. A run that raises writes ``error.txt``
 (the traceback), is listed under ``results.json["failed"]``, and the other runs go on; run
 again, it is retried. One line of progress per run start and end goes to stderr, with the
-study's count and the time left at the pace so far.
+study's count and the time left (`estimate_left`: from the wall clock in ``timing.json`` of
+the runs finished so far, in this session or an earlier one, shared among the workers).
 
 ``--workers W`` runs W runs at a time in worker processes (each with its own
 ``num_envs`` environment processes); the default, 1, runs them in this process.
@@ -138,7 +139,7 @@ def run_study(
         todo = [r for r in runs if not (out / r.relative_dir / EVAL_FILE).is_file()]
         if max_runs is not None:
             todo = todo[:max_runs]
-        progress = _Progress(len(runs), len(runs) - len(todo), stream)
+        progress = _Progress(len(runs), len(runs) - len(todo), stream, out, runs, workers)
         if backend == "ray":
             _run_ray(spec, out, todo, names, workers, progress, address)
         elif workers == 1:
@@ -283,32 +284,65 @@ def _replace_path(run_dir: Path, old: str, new: str) -> None:
                 path.write_text(text.replace(before, after), encoding="utf-8")
 
 
-class _Progress:
-    """One line per run start and end: the study's count and the time left at this pace."""
+def estimate_left(out: Path, runs: Sequence[Run], workers: int) -> float | None:
+    """Seconds until the runs of ``runs`` that are neither done nor failed are done, or None
+    while no run has finished.
 
-    def __init__(self, total: int, done: int, stream: TextIO) -> None:
+    Each left run is expected to take the mean wall clock (training plus evaluation, from
+    ``timing.json``) of the finished runs of its scenario and algorithm, else of its
+    algorithm, else of every finished run; ``workers`` of them run at a time. A run in
+    flight counts whole. The finished runs' times were measured under the study's own load,
+    so their sum over ``workers`` is the wall clock to expect.
+    """
+    seconds: dict[tuple[str, str], list[float]] = {}
+    left = []
+    for run in runs:
+        run_dir = out / run.relative_dir
+        if (run_dir / EVAL_FILE).is_file():
+            timing = _read_timing(run_dir)
+            total = timing.get("train_seconds", 0.0) + timing.get("eval_seconds", 0.0)
+            if total > 0:
+                seconds.setdefault((run.scenario, run.algo), []).append(total)
+        elif not (run_dir / ERROR_FILE).is_file():
+            left.append(run)
+    if not seconds:
+        return None
+    everything = [t for ts in seconds.values() for t in ts]
+    by_algo: dict[str, list[float]] = {}
+    for (_, algo), ts in seconds.items():
+        by_algo.setdefault(algo, []).extend(ts)
+    total = 0.0
+    for run in left:
+        ts = seconds.get((run.scenario, run.algo)) or by_algo.get(run.algo) or everything
+        total += sum(ts) / len(ts)
+    return total / max(1, min(workers, len(left)))
+
+
+class _Progress:
+    """One line per run start and end: the study's count and the time left (`estimate_left`)."""
+
+    def __init__(
+        self, total: int, done: int, stream: TextIO, out: Path, runs: Sequence[Run], workers: int
+    ) -> None:
         self.total, self.done, self.stream = total, done, stream
+        self.out, self.runs, self.workers = out, runs, workers
         self.failed = 0
-        self.t0 = time.perf_counter()
-        self.finished_here = 0
 
     def start(self, run: Run) -> None:
         self._say(f"experiment: [{self.done}/{self.total}] starting {run.name}")
 
     def end(self, run: Run, error: str | None) -> None:
-        self.finished_here += 1
         if error is None:
             self.done += 1
             verdict = "done"
         else:
             self.failed += 1
             verdict = f"FAILED ({error})"
-        elapsed = time.perf_counter() - self.t0
-        left = self.total - self.done - self.failed
-        eta = elapsed / self.finished_here * left
+        left = estimate_left(self.out, self.runs, self.workers)
+        eta = "" if left is None else f"; about {left / 60:.0f} min left"
         self._say(
-            f"experiment: [{self.done}/{self.total}] {run.name} {verdict}; {self.failed} failed; "
-            f"about {eta / 60:.0f} min left"
+            f"experiment: [{self.done}/{self.total}] {run.name} {verdict}; {self.failed} failed"
+            + eta
         )
 
     def _say(self, text: str) -> None:
