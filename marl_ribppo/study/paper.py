@@ -14,9 +14,9 @@ ranking is the paper's. Equal means (most often 0 collisions) rank as a tie, ``a
 a ranking that reverses none of the paper's pairs but ties some of them is the paper's order
 but for those ties, and one that reverses a pair is not the paper's order. A ranking counts
 algorithms the study has results for; the paper's "below 0.04" for RIBPPO-S's collisions is
-taken as 0.04 in the ranking. The paper labels its
-collision figures per 100 episodes; they are shown as printed (values below 1 read more like
-a rate per episode), and a ranking does not depend on the unit.
+taken as 0.04 in the ranking. The paper labels its collision figures per 100 episodes; they
+are shown as printed (values below 1 read more like a rate per episode), and a ranking does
+not depend on the unit.
 """
 
 from __future__ import annotations
