@@ -124,3 +124,45 @@ def test_collisions_describes_each_crash_of_a_driver_that_never_brakes(capsys) -
     assert lines[-1].endswith("1 after SLOWER at each of the last 4 steps")
     assert crash.peak_target > crash.peak_speed >= crash.ego_speed > crash.partner_speed
     assert crash.peak_target <= 40.0 and crash.gap_before > 0.0
+
+
+def test_the_results_page_is_what_the_committed_study_gives(tmp_path) -> None:
+    import gzip
+    import json
+    import shutil
+
+    from marl_ribppo.cli import main
+
+    committed = ROOT / "docs" / "study" / "paper"
+    # The committed aggregate is what --report-only makes of the committed runs.
+    study = tmp_path / "study"
+    shutil.copytree(committed / "runs", study / "runs")
+    shutil.copy(committed / "study.json", study)
+    for packed in study.rglob("metrics.csv.gz"):
+        packed.with_suffix("").write_bytes(gzip.decompress(packed.read_bytes()))
+        packed.unlink()
+    assert main(["experiment", "paper", "--out", str(study), "--report-only"]) == 0
+    for name in ("results.md", "results.json"):
+        assert (study / name).read_text() == (committed / name).read_text(), name
+    assert json.loads((ROOT / "docs" / "results.json").read_text()) == json.loads(
+        (committed / "results.json").read_text()
+    )
+    # docs/results.md's generated blocks are those of the committed study.
+    script = runpy.run_path(str(ROOT / "docs" / "study" / "results_page.py"), run_name="page")
+    assert script["main"](["--check"]) == 0
+
+
+def test_the_results_page_fills_its_blocks_and_names_a_missing_one() -> None:
+    import pytest
+
+    script = runpy.run_path(str(ROOT / "docs" / "study" / "results_page.py"), run_name="page")
+    assert script["_seeds"]([0, 1, 2, 4]) == "0-2 and 4"
+    assert script["_seeds"]([3, 1]) == "1 and 3"
+    assert script["_seeds"]([0, 1]) == "0, 1"
+    page = "a <!-- begin x -->\nold\n<!-- end x --> b\n<!-- begin y -->\n<!-- end y -->\n"
+    new = script["fill"](page, {"x": "new", "y": "why"})
+    assert (
+        new == "a <!-- begin x -->\nnew\n<!-- end x --> b\n<!-- begin y -->\nwhy\n<!-- end y -->\n"
+    )
+    with pytest.raises(SystemExit, match="no block z"):
+        script["fill"](page, {"x": "1", "z": "2"})
