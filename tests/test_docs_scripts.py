@@ -126,10 +126,21 @@ def test_collisions_describes_each_crash_of_a_driver_that_never_brakes(capsys) -
     assert crash.peak_target <= 40.0 and crash.gap_before > 0.0
 
 
+def _leaves(tree: object, path: str = "") -> dict[str, object]:
+    """A JSON value as {path: scalar}."""
+    if isinstance(tree, dict):
+        return {k: v for key, sub in tree.items() for k, v in _leaves(sub, f"{path}/{key}").items()}
+    if isinstance(tree, list):
+        return {k: v for i, sub in enumerate(tree) for k, v in _leaves(sub, f"{path}/{i}").items()}
+    return {path: tree}
+
+
 def test_the_results_page_is_what_the_committed_study_gives(tmp_path) -> None:
     import gzip
     import json
     import shutil
+
+    import pytest
 
     from marl_ribppo.cli import main
 
@@ -142,8 +153,16 @@ def test_the_results_page_is_what_the_committed_study_gives(tmp_path) -> None:
         packed.with_suffix("").write_bytes(gzip.decompress(packed.read_bytes()))
         packed.unlink()
     assert main(["experiment", "paper", "--out", str(study), "--report-only"]) == 0
-    for name in ("results.md", "results.json"):
-        assert (study / name).read_text() == (committed / name).read_text(), name
+    assert (study / "results.md").read_text() == (committed / "results.md").read_text()
+    # the same numbers to rounding (another machine's numpy may sum in another order)
+    remade = _leaves(json.loads((study / "results.json").read_text()))
+    kept = _leaves(json.loads((committed / "results.json").read_text()))
+    assert remade.keys() == kept.keys()
+    for key, value in kept.items():
+        if isinstance(value, float):
+            assert remade[key] == pytest.approx(value, rel=1e-9, abs=1e-12), key
+        else:
+            assert remade[key] == value, key
     assert json.loads((ROOT / "docs" / "results.json").read_text()) == json.loads(
         (committed / "results.json").read_text()
     )
