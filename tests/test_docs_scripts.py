@@ -144,25 +144,31 @@ def test_the_results_page_is_what_the_committed_study_gives(tmp_path) -> None:
 
     from marl_ribppo.cli import main
 
+    studies = {
+        "paper": "paper",
+        "ribppo_front_gap_on": str(ROOT / "docs" / "study" / "ribppo_front_gap_on.toml"),
+    }
+    for folder, spec in studies.items():
+        committed = ROOT / "docs" / "study" / folder
+        # The committed aggregate is what --report-only makes of the committed runs.
+        study = tmp_path / folder
+        shutil.copytree(committed / "runs", study / "runs")
+        shutil.copy(committed / "study.json", study)
+        for packed in study.rglob("metrics.csv.gz"):
+            packed.with_suffix("").write_bytes(gzip.decompress(packed.read_bytes()))
+            packed.unlink()
+        assert main(["experiment", spec, "--out", str(study), "--report-only"]) == 0
+        assert (study / "results.md").read_text() == (committed / "results.md").read_text()
+        # the same numbers to rounding (another machine's numpy may sum in another order)
+        remade = _leaves(json.loads((study / "results.json").read_text()))
+        kept = _leaves(json.loads((committed / "results.json").read_text()))
+        assert remade.keys() == kept.keys()
+        for key, value in kept.items():
+            if isinstance(value, float):
+                assert remade[key] == pytest.approx(value, rel=1e-9, abs=1e-12), key
+            else:
+                assert remade[key] == value, key
     committed = ROOT / "docs" / "study" / "paper"
-    # The committed aggregate is what --report-only makes of the committed runs.
-    study = tmp_path / "study"
-    shutil.copytree(committed / "runs", study / "runs")
-    shutil.copy(committed / "study.json", study)
-    for packed in study.rglob("metrics.csv.gz"):
-        packed.with_suffix("").write_bytes(gzip.decompress(packed.read_bytes()))
-        packed.unlink()
-    assert main(["experiment", "paper", "--out", str(study), "--report-only"]) == 0
-    assert (study / "results.md").read_text() == (committed / "results.md").read_text()
-    # the same numbers to rounding (another machine's numpy may sum in another order)
-    remade = _leaves(json.loads((study / "results.json").read_text()))
-    kept = _leaves(json.loads((committed / "results.json").read_text()))
-    assert remade.keys() == kept.keys()
-    for key, value in kept.items():
-        if isinstance(value, float):
-            assert remade[key] == pytest.approx(value, rel=1e-9, abs=1e-12), key
-        else:
-            assert remade[key] == value, key
     assert json.loads((ROOT / "docs" / "results.json").read_text()) == json.loads(
         (committed / "results.json").read_text()
     )

@@ -453,7 +453,7 @@ def test_the_comparison_with_the_paper_ranks_as_the_paper_does_or_says_it_does_n
     assert "Fewer than two of ribppo-s, dqn, a2c, ddpg, sb3-ppo" in text
     assert "23.50 m/s" in text and "0 collisions in 100 episodes: **met**." in text
     results["normal"]["ribppo-s"] = _cell(60.0, 23.5, [2.0, 0.0])
-    assert "1 collisions in 100 episodes: **not met**." in compare_with_paper(results)
+    assert "1 collision in 100 episodes: **not met**." in compare_with_paper(results)
     assert "No finished runs on `dense` yet." in compare_with_paper(results, "dense")
 
 

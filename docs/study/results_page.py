@@ -1,6 +1,7 @@
 """Fill the generated blocks of docs/results.md from a study's aggregate.
 
-    python docs/study/results_page.py [--study docs/study/paper] [--page docs/results.md] [--check]
+    python docs/study/results_page.py [--study docs/study/paper]
+        [--front-gap docs/study/ribppo_front_gap_on] [--page docs/results.md] [--check]
 
 The study directory holds what `marl-ribppo experiment paper --report-only` wrote
 (`results.md`, `results.json`) beside the finished runs' `runs/<scenario>/<algo>/seed_<k>/`
@@ -13,7 +14,9 @@ The study directory holds what `marl-ribppo experiment paper --report-only` wrot
 - `runs`: one row per finished run (evaluated metrics from `results.json`, training time
   from `timing.json`);
 - `training`: the tables of training return and collision rate by tenth of the budget;
-- `dense`: the study's table for the dense flow.
+- `dense`: the study's table for the dense flow;
+- `front_gap`: the runs of the front-gap study (`--front-gap`, a study directory of
+  `docs/study/ribppo_front_gap_on.toml`) and whether they meet RIBPPO-S's target.
 
 `--check` changes nothing and exits 1 if the page is not what the study gives.
 """
@@ -60,30 +63,39 @@ def _seeds(seeds: list[int]) -> str:
     return parts[0] if len(parts) == 1 else ", ".join(parts[:-1]) + " and " + parts[-1]
 
 
-def blocks(study: Path) -> dict[str, str]:
-    """The generated text of every block (module docstring)."""
-    report = sections((study / "results.md").read_text(encoding="utf-8"))
-    results = json.loads((study / "results.json").read_text(encoding="utf-8"))
+def _finished(results: dict) -> list[tuple[str, str, list[int]]]:
+    """(scenario, algorithm, seeds) of every cell of a study's results.json."""
     cells = {k: v for k, v in results.items() if k not in ("failed", "study")}
-    finished = [
+    return [
         (scenario, algo, sorted(int(k) for k in metrics["return_raw"]["per_seed"]))
         for scenario, algos in cells.items()
         for algo, metrics in algos.items()
     ]
+
+
+def _status(results: dict) -> str:
+    finished = _finished(results)
     done = sum(len(seeds) for _, _, seeds in finished)
-    which = "; ".join(f"`{s}/{a}` seeds {_seeds(seeds)}" for s, a, seeds in finished)
-    out = {"status": f"{done} of its {results['study']['runs']} runs are finished: {which}."}
+    which = "; ".join(
+        f"`{s}/{a}` seed{'s' if len(seeds) > 1 else ''} {_seeds(seeds)}" for s, a, seeds in finished
+    )
+    verb = "is" if done == 1 else "are"
+    text = f"{done} of its {results['study']['runs']} runs {verb} finished"
+    text += f": {which}." if finished else "."
     if results["failed"]:
-        out["status"] += " Failed: " + ", ".join(f"`{f['run']}`" for f in results["failed"]) + "."
-    for name, heading in SECTIONS.items():
-        out[name] = report.get(heading, "No finished runs yet.")
+        text += " Failed: " + ", ".join(f"`{f['run']}`" for f in results["failed"]) + "."
+    return text
+
+
+def _run_rows(study: Path, results: dict) -> str:
+    """One table row per finished run of ``study``."""
     rows = [
         "| run | return (raw) | mean speed [m/s] | speed variance | collisions / 100 episodes "
         "| lane changes / km | training [s] |",
         "|---|---|---|---|---|---|---|",
     ]
-    for scenario, algo, seeds in finished:
-        metrics = cells[scenario][algo]
+    for scenario, algo, seeds in _finished(results):
+        metrics = results[scenario][algo]
         for k in seeds:
             timing = json.loads(
                 (study / "runs" / scenario / algo / f"seed_{k}" / "timing.json").read_text()
@@ -98,7 +110,17 @@ def blocks(study: Path) -> dict[str, str]:
                 f"| {value('collisions_per_100_episodes'):g} "
                 f"| {value('lane_changes_per_km'):.1f} | {timing['train_seconds']:,.0f} |"
             )
-    out["runs"] = "\n".join(rows)
+    return "\n".join(rows)
+
+
+def blocks(study: Path, front_gap: Path | None = None) -> dict[str, str]:
+    """The generated text of every block (module docstring)."""
+    report = sections((study / "results.md").read_text(encoding="utf-8"))
+    results = json.loads((study / "results.json").read_text(encoding="utf-8"))
+    out = {"status": _status(results)}
+    for name, heading in SECTIONS.items():
+        out[name] = report.get(heading, "No finished runs yet.")
+    out["runs"] = _run_rows(study, results)
     training = [
         f"{heading.lstrip('# ')}:\n\n{body.split(chr(10) + chr(10), 1)[-1]}"
         for heading, body in report.items()
@@ -106,7 +128,25 @@ def blocks(study: Path) -> dict[str, str]:
     ]
     out["training"] = "\n\n".join(training) or "No finished runs yet."
     out["dense"] = report.get("## dense", "No finished runs on `dense` yet.")
+    if front_gap is not None:
+        out["front_gap"] = _front_gap(front_gap)
     return out
+
+
+def _front_gap(study: Path) -> str:
+    """The front-gap study's status, its runs, and the target line."""
+    from marl_ribppo.study.paper import target_lines
+
+    path = study / "results.json"
+    if not path.is_file():
+        return "None of its runs is finished yet."
+    results = json.loads(path.read_text(encoding="utf-8"))
+    text = [_status(results)]
+    if _finished(results):
+        episodes = int(results["study"]["eval_episodes"])
+        target = target_lines(results["normal"].get("ribppo-s"), "normal", episodes)
+        text += ["", _run_rows(study, results), "", *target[2:]]
+    return "\n".join(text).strip()
 
 
 def fill(page: str, generated: dict[str, str]) -> str:
@@ -120,11 +160,14 @@ def fill(page: str, generated: dict[str, str]) -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--study", type=Path, default=ROOT / "docs" / "study" / "paper")
+    parser.add_argument(
+        "--front-gap", type=Path, default=ROOT / "docs" / "study" / "ribppo_front_gap_on"
+    )
     parser.add_argument("--page", type=Path, default=ROOT / "docs" / "results.md")
     parser.add_argument("--check", action="store_true", help="exit 1 if the page is stale")
     args = parser.parse_args(argv)
     page = args.page.read_text(encoding="utf-8")
-    new = fill(page, blocks(args.study))
+    new = fill(page, blocks(args.study, args.front_gap))
     if args.check:
         if new != page:
             print(f"{args.page}: not what {args.study} gives; run {Path(__file__).name}")

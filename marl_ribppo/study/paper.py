@@ -139,11 +139,14 @@ def compare_with_paper(results: dict[str, Any], scenario: str = "normal") -> str
             ]
         lines.append("")
     episodes = int(results["study"]["eval_episodes"])
-    lines += _target_lines(ours_all.get("ribppo-s"), scenario, episodes)
+    lines += target_lines(ours_all.get("ribppo-s"), scenario, episodes)
     return "\n".join(lines)
 
 
-def _target_lines(ribppo: dict[str, Any] | None, scenario: str, episodes: int) -> list[str]:
+def target_lines(ribppo: dict[str, Any] | None, scenario: str, episodes: int) -> list[str]:
+    """Markdown: whether RIBPPO-S's cell of a study's ``results.json`` meets the target (at
+    least `TARGET_SPEED` with no collision in any of its seeds' ``episodes``); none without
+    a cell."""
     if ribppo is None:
         return []
     speed = ribppo["mean_speed"]
@@ -156,7 +159,8 @@ def _target_lines(ribppo: dict[str, Any] | None, scenario: str, episodes: int) -
         "",
         f"At least {TARGET_SPEED:g} m/s with 0 collisions over every evaluation episode: "
         f"{speed['mean']:.2f} m/s (95% [{speed['ci_low']:.2f}, {speed['ci_high']:.2f}], "
-        f"{speed['seeds']} seeds), {collisions} collisions in {total} episodes: "
+        f"{speed['seeds']} seed{'s' if speed['seeds'] != 1 else ''}), "
+        f"{collisions} collision{'s' if collisions != 1 else ''} in {total} episodes: "
         + ("**met**." if met else "**not met**."),
         "",
     ]
