@@ -13,7 +13,7 @@ checkpoint but no evaluation is only evaluated. A run that raises writes ``error
 (the traceback), is listed under ``results.json["failed"]``, and the other runs go on; run
 again, it is retried. One line of progress per run start and end goes to stderr, with the
 study's count and the time left (`estimate_left`: from the wall clock in ``timing.json`` of
-the runs finished so far, in this session or an earlier one, shared among the workers).
+the runs finished so far, by this invocation or an earlier one, shared among the workers).
 
 ``--workers W`` runs W runs at a time in worker processes (each with its own
 ``num_envs`` environment processes); the default, 1, runs them in this process.
