@@ -95,20 +95,16 @@ def _run_rows(study: Path, results: dict) -> str:
         "|---|---|---|---|---|---|---|",
     ]
     for scenario, algo, seeds in _finished(results):
-        metrics = results[scenario][algo]
         for k in seeds:
             timing = json.loads(
                 (study / "runs" / scenario / algo / f"seed_{k}" / "timing.json").read_text()
             )
-
-            def value(metric: str, seed: int = k, m: dict = metrics) -> float:
-                return float(m[metric]["per_seed"][str(seed)])
-
+            v = {m: float(c["per_seed"][str(k)]) for m, c in results[scenario][algo].items()}
             rows.append(
-                f"| `{scenario}/{algo}` seed {k} | {value('return_raw'):.2f} "
-                f"| {value('mean_speed'):.2f} | {value('speed_var'):.2f} "
-                f"| {value('collisions_per_100_episodes'):g} "
-                f"| {value('lane_changes_per_km'):.1f} | {timing['train_seconds']:,.0f} |"
+                f"| `{scenario}/{algo}` seed {k} | {v['return_raw']:.2f} "
+                f"| {v['mean_speed']:.2f} | {v['speed_var']:.2f} "
+                f"| {v['collisions_per_100_episodes']:g} "
+                f"| {v['lane_changes_per_km']:.1f} | {timing['train_seconds']:,.0f} |"
             )
     return "\n".join(rows)
 

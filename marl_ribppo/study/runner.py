@@ -139,7 +139,7 @@ def run_study(
         todo = [r for r in runs if not (out / r.relative_dir / EVAL_FILE).is_file()]
         if max_runs is not None:
             todo = todo[:max_runs]
-        progress = _Progress(len(runs), len(runs) - len(todo), stream, out, runs, workers)
+        progress = _Progress(runs, len(runs) - len(todo), stream, out, workers)
         if backend == "ray":
             _run_ray(spec, out, todo, names, workers, progress, address)
         elif workers == 1:
@@ -322,9 +322,9 @@ class _Progress:
     """One line per run start and end: the study's count and the time left (`estimate_left`)."""
 
     def __init__(
-        self, total: int, done: int, stream: TextIO, out: Path, runs: Sequence[Run], workers: int
+        self, runs: Sequence[Run], done: int, stream: TextIO, out: Path, workers: int
     ) -> None:
-        self.total, self.done, self.stream = total, done, stream
+        self.total, self.done, self.stream = len(runs), done, stream
         self.out, self.runs, self.workers = out, runs, workers
         self.failed = 0
 
