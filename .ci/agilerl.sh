@@ -4,12 +4,9 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-VENV="${CI_AGILERL_VENV:-$(mktemp -d)/venv}"
-python3 -m venv "$VENV"
-# shellcheck disable=SC1091
-. "$VENV/bin/activate"
-export PIP_DISABLE_PIP_VERSION_CHECK=1
-python -m pip install --quiet torch==2.13.0
+# shellcheck source=.ci/venv.sh
+. .ci/venv.sh
+fresh_venv "${CI_AGILERL_VENV:-}"
 python -m pip install --quiet -e ".[agilerl]" "pytest>=8"
 python -m pip list 2>/dev/null | grep -iE "^(agilerl|pettingzoo|gymnasium|supersuit) "
 python -m pytest -p no:cacheprovider tests/test_examples.py -k "agilerl or cleanrl"

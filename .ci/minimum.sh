@@ -4,12 +4,9 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-VENV="${CI_MIN_VENV:-$(mktemp -d)/venv}"
-python3 -m venv "$VENV"
-# shellcheck disable=SC1091
-. "$VENV/bin/activate"
-export PIP_DISABLE_PIP_VERSION_CHECK=1
-python -m pip install --quiet torch==2.13.0
+# shellcheck source=.ci/venv.sh
+. .ci/venv.sh
+fresh_venv "${CI_MIN_VENV:-}"
 python -m pip install --quiet -e . -c .ci/minimum-constraints.txt
 python -m pip install --quiet "pytest>=8" "pytest-xdist>=3.5"
 python -m pip list 2>/dev/null | grep -iE "^(numpy|scipy|gymnasium|pettingzoo|highway-env|cvxpy|stable.baselines3) "

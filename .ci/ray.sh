@@ -6,12 +6,10 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-VENV="${CI_RAY_VENV:-$(mktemp -d)/venv}"
-python3 -m venv "$VENV"
-# shellcheck disable=SC1091
-. "$VENV/bin/activate"
-export PIP_DISABLE_PIP_VERSION_CHECK=1 RAY_USAGE_STATS_ENABLED=0
-python -m pip install --quiet torch==2.13.0
+# shellcheck source=.ci/venv.sh
+. .ci/venv.sh
+fresh_venv "${CI_RAY_VENV:-}"
+export RAY_USAGE_STATS_ENABLED=0
 python -m pip install --quiet -e ".[ray,rllib]" "pytest>=8"
 python -m pip list 2>/dev/null | grep -iE "^(ray|gymnasium|pettingzoo) "
 python -m pytest -p no:cacheprovider tests/on_ray tests/verification/test_verif_remote.py \

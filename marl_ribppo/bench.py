@@ -414,6 +414,7 @@ def _sb3_rate(
     import stable_baselines3 as sb3
     from stable_baselines3.common.vec_env import DummyVecEnv
 
+    from marl_ribppo.ppo.baselines import quiet_sb3_logger
     from marl_ribppo.ppo.config import TrainConfig
     from marl_ribppo.ppo.envs import make_env_fn
 
@@ -432,6 +433,7 @@ def _sb3_rate(
         verbose=0,
         policy_kwargs={"normalize_images": False},
     )
+    model.set_logger(quiet_sb3_logger())
     t0 = time.perf_counter()
     model.learn(total_timesteps=steps)
     rate = steps / (time.perf_counter() - t0)

@@ -82,3 +82,47 @@ def test_the_minimum_versions_job_installs_the_declared_lower_bounds():
     for name, bound in lower.items():
         assert pinned[name] >= bound, name
         assert pinned[name].release[:2] == bound.release[:2], name
+
+
+FAKE_PYTHON3 = """#!/bin/sh
+# Stands in for python3: `-m venv DIR` makes DIR/bin/activate, `-m pip ...` logs its arguments.
+if [ "$2" = venv ]; then mkdir -p "$3/bin" && : > "$3/bin/activate"; fi
+if [ "$2" = pip ]; then echo "$@" >> "$PIP_LOG"; fi
+"""
+
+
+def _fresh_venv(tmp_path, arg):
+    bin_dir, tmp = tmp_path / "bin", tmp_path / "tmp"
+    bin_dir.mkdir()
+    tmp.mkdir()
+    fake = bin_dir / "python3"
+    fake.write_text(FAKE_PYTHON3)
+    fake.chmod(0o755)
+    (bin_dir / "python").symlink_to(fake)
+    script = (
+        f". .ci/venv.sh && fresh_venv {arg} && echo ${{CI_TMP_DIR:-none}}"
+        ' && if [ -n "${CI_TMP_DIR:-}" ]; then ls "$CI_TMP_DIR"; fi'
+    )
+    env = {
+        "PATH": f"{bin_dir}:/usr/bin:/bin",
+        "TMPDIR": str(tmp),
+        "PIP_LOG": str(tmp_path / "pip.log"),
+    }
+    out = subprocess.run(["bash", "-c", script], cwd=ROOT, env=env, capture_output=True, text=True)
+    return out, tmp, (tmp_path / "pip.log").read_text()
+
+
+def test_ci_removes_the_virtual_environment_it_made_itself(tmp_path):
+    out, tmp, pip_log = _fresh_venv(tmp_path, "")
+    assert out.returncode == 0, out.stderr
+    made, listing = out.stdout.split()
+    assert Path(made).parent == tmp and listing == "venv"  # there while the script ran...
+    assert list(tmp.iterdir()) == []  # ...and is gone once it exits
+    assert pip_log.split() == ["-m", "pip", "install", "--quiet", "torch==2.13.0"]
+
+
+def test_ci_keeps_a_virtual_environment_the_caller_names(tmp_path):
+    keep = tmp_path / "kept"
+    out, tmp, _ = _fresh_venv(tmp_path, str(keep))
+    assert out.returncode == 0 and out.stdout.split() == ["none"], out.stderr
+    assert (keep / "bin" / "activate").is_file() and list(tmp.iterdir()) == []

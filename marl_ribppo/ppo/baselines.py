@@ -24,6 +24,15 @@ from marl_ribppo.ppo.logging import MetricsLogger, Progress
 from marl_ribppo.ppo.policy import sb3_class
 
 
+def quiet_sb3_logger() -> Any:
+    """An SB3 logger that writes nowhere: our metrics go through `MetricsLogger`. Without
+    it, each ``learn`` makes an empty ``SB3-<date>`` folder in the system's temporary
+    directory, one per run and never removed."""
+    from stable_baselines3.common.logger import Logger
+
+    return Logger(folder=None, output_formats=[])
+
+
 def _model_kwargs(config: TrainConfig, env: Any) -> dict[str, Any]:
     common: dict[str, Any] = {
         "seed": config.seed,
@@ -110,6 +119,7 @@ def train_sb3(config: TrainConfig, run_dir: Path, resume: bool = False) -> Any:
             ) from None
     else:
         model = cls("MlpPolicy", env, **_model_kwargs(config, env))
+    model.set_logger(quiet_sb3_logger())
     start = int(model.num_timesteps)
     logger = MetricsLogger(run_dir)
     progress = Progress(config.total_steps, start=start)

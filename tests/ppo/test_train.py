@@ -4,6 +4,7 @@ import json
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 
 import pytest
@@ -30,8 +31,11 @@ TINY = [
 
 
 @pytest.mark.parametrize("algo", ALGOS)
-def test_every_algorithm_trains_and_evaluates(tmp_path, algo, capsys):
+def test_every_algorithm_trains_and_evaluates(tmp_path, algo, capsys, monkeypatch):
     run = tmp_path / algo
+    system_tmp = tmp_path / "system_tmp"
+    system_tmp.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(system_tmp))
     assert (
         main(
             [
@@ -50,6 +54,7 @@ def test_every_algorithm_trains_and_evaluates(tmp_path, algo, capsys):
         == 0
     )
     assert (run / "config.toml").is_file() and (run / "metrics.csv").is_file()
+    assert list(system_tmp.glob("SB3-*")) == []  # SB3's own logger folder is not made
     assert (
         run / ("sb3_model.zip" if algo in ("dqn", "a2c", "ddpg", "sb3-ppo") else "checkpoint.pt")
     ).is_file()
