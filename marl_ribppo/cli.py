@@ -265,6 +265,14 @@ def _add_plot(sub: argparse._SubParsersAction) -> None:
         help="'study' only: the run that drives Figs. 12-13 (default: the study's "
         "normal/ribppo-s/seed_0; it needs its checkpoint)",
     )
+    p.add_argument(
+        "--example-seeds",
+        type=int,
+        default=None,
+        metavar="N",
+        help="'study' only: Figs. 12-13 each show the first of reset seeds 0..N-1 (not "
+        "shown before) whose ego changes lane within 3 s (default: 20; at least 2)",
+    )
     p.set_defaults(func=cmd_plot)
 
 
@@ -273,8 +281,8 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
     if args.figure == "study":
         return _plot_study(args)
-    if args.rollout is not None:
-        _usage("--rollout is for 'plot study' only")
+    if args.rollout is not None or args.example_seeds is not None:
+        _usage("--rollout and --example-seeds are for 'plot study' only")
     out = args.out or Path(f"{args.figure.replace('-', '_')}.png")
     check_output_file(out, "--out")
     if args.figure == "curves" and not args.runs:
@@ -300,18 +308,25 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
 def _plot_study(args: argparse.Namespace) -> int:
     from marl_ribppo.rundir import check_output_dir
-    from marl_ribppo.study.plots import plot_study
+    from marl_ribppo.study.plots import EXAMPLE_SEEDS, plot_study
 
     if len(args.runs) != 1 or not args.runs[0].is_dir():
         _usage("'plot study' needs one study directory (marl-ribppo experiment --out DIR)")
     check_output_dir(args.out, "--out")
     if args.rollout is not None and not (args.rollout / "config.toml").is_file():
         _usage(f"--rollout {args.rollout}: not a run directory (no config.toml)")
-    written, skipped = plot_study(args.runs[0], args.out, rollout=args.rollout)
+    seeds = EXAMPLE_SEEDS if args.example_seeds is None else args.example_seeds
+    if seeds < 2:
+        _usage(f"--example-seeds: must be at least 2, got {seeds}")
+    written, skipped, notes = plot_study(
+        args.runs[0], args.out, rollout=args.rollout, example_seeds=seeds
+    )
     for path in written:
         print(f"wrote {path}")
     for reason in skipped:
         print(f"skipped {reason}")
+    for note in notes:
+        print(note)
     return 0
 
 

@@ -335,6 +335,16 @@ CLI_CASES = [
     CliCase("train_resume_missing", ("train", "--resume", "{tmp}/none"), "--resume"),
     CliCase("bench_zero_steps", ("bench", "env", "--steps", "0"), "--steps"),
     CliCase("plot_curves_without_runs", ("plot", "curves", "--out", "{tmp}/c.png"), "plot curves"),
+    CliCase(
+        "plot_example_seeds_not_for_curves",
+        ("plot", "curves", "{tmp}", "--example-seeds", "3"),
+        "--example-seeds are for 'plot study' only",
+    ),
+    CliCase(
+        "plot_study_one_example_seed",
+        ("plot", "study", "{tmp}", "--example-seeds", "1"),
+        "--example-seeds: must be at least 2, got 1",
+    ),
     CliCase("render_obs_negative_step", ("render-obs", "--step", "-1"), "--step"),
     CliCase("run_zero_steps", ("run", "--total-steps", "0", "--out", "{tmp}/m"), "--total-steps"),
     CliCase("evaluate_json_is_a_directory", ("evaluate", "{run}", "--json", "{tmp}"), "--json"),

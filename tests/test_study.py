@@ -4,6 +4,7 @@ aggregate's keys, failures recorded per run, refused specs, and the figures."""
 from __future__ import annotations
 
 import json
+import re
 import signal
 import subprocess
 import sys
@@ -120,12 +121,18 @@ def test_a_tiny_study_killed_and_resumed(tmp_path: Path, capsys, monkeypatch) ->
         gym_module, "gym_env", lambda *a, **k: built.append(real(*a, **k)) or built[-1]
     )
     capsys.readouterr()
-    assert main(["plot", "study", str(out), "--out", str(tmp_path / "figs")]) == 0
+    figs = ["plot", "study", str(out), "--out", str(tmp_path / "figs"), "--example-seeds", "3"]
+    assert main(figs) == 0
     ego = [(e.par_env.config.name, e.par_env.config.ego.speed_step_from) for e in built]
-    assert ego == [("long_100m", "speed"), ("long_200m", "speed")]
+    assert ego == [("long_100m", "speed"), ("long_200m", "speed")]  # one env each, 3 resets
     assert {e.par_env.config.duration for e in built} == {8.0}
     monkeypatch.undo()
     printed = capsys.readouterr().out
+    notes = re.findall(
+        r"(fig1[23]_long_[12]00m): reset seed (\d); .* in (\d) of reset seeds 0-2", printed
+    )
+    assert [name for name, _, _ in notes] == ["fig12_long_100m", "fig13_long_200m"]
+    assert notes[0][1] != notes[1][1]  # two different scenes
     for name in ("fig8_variants", "fig9_variants_reward", "fig12_long_100m", "fig13_long_200m"):
         path = tmp_path / "figs" / f"{name}.png"
         assert path.is_file() and path.stat().st_size > 5000, name
@@ -472,3 +479,20 @@ def test_a_killed_session_is_counted_up_to_its_last_checkpoint(tmp_path: Path) -
     # A finished session's timing is read as written.
     (run / "timing.json").write_text(json.dumps({"train_seconds": 5.0, "eval_seconds": 1.0}))
     assert recover_timing(run) == {"train_seconds": 5.0, "eval_seconds": 1.0}
+
+
+def test_the_rollout_figures_show_the_first_lane_change_not_shown_before() -> None:
+    from types import SimpleNamespace
+
+    from marl_ribppo.study.plots import changes_lane, choose_example_seed
+
+    def states(*lanes: int) -> list[Any]:
+        return [SimpleNamespace(lane=[lane, 0]) for lane in lanes]
+
+    assert changes_lane(states(1, 1, 2, 2)) and changes_lane(states(1, 0, 1))
+    assert not changes_lane(states(1, 1, 1)) and not changes_lane(states(2))
+    changes = [False, True, False, True]
+    assert choose_example_seed(changes, []) == 1
+    assert choose_example_seed(changes, [1]) == 3
+    assert choose_example_seed(changes, [1, 3]) == 0  # no lane change left: the first unshown
+    assert choose_example_seed([False, False], [0]) == 1

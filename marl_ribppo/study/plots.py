@@ -13,6 +13,11 @@
   study merged into both scenarios as they are into the scenarios its runs trained on. They
   need the run's checkpoint, which a study directory rebuilt from its small files lacks:
   then they are skipped (the default run) or refused (a ``rollout`` named by the caller).
+  Like the paper's, they are examples of the ego changing lanes: each figure shows the
+  first reset seed of ``0 .. example_seeds - 1``, not shown by the figure before it, whose
+  ego changes lane within the 3 s (the first seed not shown before when none does), and
+  the returned notes say which seed that is and how many of the seeds searched have a lane
+  change (`example_seeds`).
 
 Every curve plots the raw R_t, so that variants trained on the balanced reward stay
 comparable. A figure whose runs are missing is skipped and named in the returned list.
@@ -37,6 +42,9 @@ CURVES = (
 )
 LABELS = {"sb3-ppo": "PPO (SB3)", "ppo": "PPO", "ribppo-s": "RIBPPO-S", "ppo-s": "PPO-S"}
 LABELS |= {"rppo": "RPPO", "bppo": "BPPO", "dqn": "DQN", "a2c": "A2C", "ddpg": "DDPG"}
+ROLLOUTS = (("fig12_long_100m", "long_100m"), ("fig13_long_200m", "long_200m"))
+ROLLOUT_SECONDS = 3.0
+EXAMPLE_SEEDS = 20  # reset seeds searched for a lane change in the rollout figures
 
 
 def _runs(study: Path, scenario: str, algo: str) -> list[Path]:
@@ -101,13 +109,19 @@ def _bars(ax: Any, results: dict[str, Any], scenario: str, algos: tuple[str, ...
 
 
 def plot_study(
-    study: Path, out: Path | None = None, bins: int = 20, rollout: Path | None = None
-) -> tuple[list[Path], list[str]]:
+    study: Path,
+    out: Path | None = None,
+    bins: int = 20,
+    rollout: Path | None = None,
+    example_seeds: int = EXAMPLE_SEEDS,
+) -> tuple[list[Path], list[str], list[str]]:
     """Draw the figures of the module docstring into ``out`` (default ``DIR/figures``);
-    returns the files written and the figures skipped (with why).
+    returns the files written, the figures skipped (with why) and a note per rollout figure
+    on the reset seed it shows.
 
     ``rollout``: the run for Figs. 12-13 (default ``DIR/runs/normal/ribppo-s/seed_0``); a
-    named run without a checkpoint raises `CheckpointError`."""
+    named run without a checkpoint raises `CheckpointError`. ``example_seeds``: how many
+    reset seeds (from 0) the rollout figures search for a lane change, at least 2."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -116,6 +130,8 @@ def plot_study(
     from marl_ribppo.config import ConfigError
     from marl_ribppo.ppo.checkpoint import CHECKPOINT, load_checkpoint
 
+    if example_seeds < len(ROLLOUTS):
+        raise ConfigError(f"example_seeds: must be at least {len(ROLLOUTS)}, got {example_seeds}")
     results_path = study / "results.json"
     if not results_path.is_file():
         raise ConfigError(f"{study}: no results.json (run marl-ribppo experiment first)")
@@ -143,7 +159,6 @@ def plot_study(
         else:
             skipped.append(f"{name}: no evaluated runs of {', '.join(algos)} on normal")
         plt.close(fig)
-    rollouts = (("fig12_long_100m", "long_100m"), ("fig13_long_200m", "long_200m"))
     run = rollout or study / "runs" / "normal" / "ribppo-s" / "seed_0"
     why = None
     if rollout is not None:
@@ -156,13 +171,40 @@ def plot_study(
             "remove that run directory and rerun 'marl-ribppo experiment' to retrain it, "
             "or name a run with --rollout"
         )
-    overrides = run_env_overrides(run) if why is None else {}
-    for name, scenario in rollouts:
-        if why is None:
-            written.append(plot_rollout(run, scenario, folder / f"{name}.png", overrides=overrides))
-        else:
-            skipped.append(f"{name}: {why}")
-    return written, skipped
+    notes: list[str] = []
+    if why is not None:
+        skipped += [f"{name}: {why}" for name, _ in ROLLOUTS]
+        return written, skipped, notes
+    overrides = run_env_overrides(run)
+    shown: list[int] = []
+    for name, scenario in ROLLOUTS:
+        policy, env = rollout_env(run, scenario, overrides)
+        try:
+            episodes = [rollout_states(policy, env, seed) for seed in range(example_seeds)]
+        finally:
+            env.close()
+        changes = [changes_lane(states) for states in episodes]
+        seed = choose_example_seed(changes, shown)
+        shown.append(seed)
+        title = f"{_run_label(run)} on {scenario}, reset seed {seed}"
+        written.append(draw_rollout(episodes[seed], folder / f"{name}.png", title))
+        notes.append(
+            f"{name}: reset seed {seed}; the ego changes lane within "
+            f"{ROLLOUT_SECONDS:g} s in {sum(changes)} of reset seeds 0-{example_seeds - 1}"
+        )
+    return written, skipped, notes
+
+
+def changes_lane(states: list[Any]) -> bool:
+    """Whether the ego's lane (by position) differs from its first at any of ``states``."""
+    return any(int(s.lane[0]) != int(states[0].lane[0]) for s in states)
+
+
+def choose_example_seed(changes: list[bool], shown: list[int]) -> int:
+    """The first reset seed (index of ``changes``) not in ``shown`` whose rollout changes
+    lane; the first not in ``shown`` when none does."""
+    fresh = [seed for seed in range(len(changes)) if seed not in shown]
+    return next((seed for seed in fresh if changes[seed]), fresh[0])
 
 
 def run_env_overrides(run: Path) -> dict[str, Any]:
@@ -184,24 +226,18 @@ def run_env_overrides(run: Path) -> dict[str, Any]:
     return overrides
 
 
-def plot_rollout(
-    run: Path,
-    scenario: str,
-    out: Path,
-    seed: int = 0,
-    until: float = 3.0,
-    every: float = 0.5,
-    overrides: dict[str, Any] | None = None,
-) -> Path:
-    """The run's greedy ego on ``scenario`` (with the scenario keys ``overrides`` merged in,
-    under the run's own observation and safety stack), top-down snapshots every ``every`` s
-    (rounded to whole policy steps) from 0 to ``until`` s."""
-    import matplotlib
+def _run_label(run: Path) -> str:
+    from marl_ribppo.ppo.config import load_run_config
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.patches import Rectangle
+    config = load_run_config(run)
+    return f"{config.algo} (seed {config.seed})"
 
+
+def rollout_env(
+    run: Path, scenario: str, overrides: dict[str, Any] | None = None
+) -> tuple[Any, Any]:
+    """The run's greedy policy and a `gym_env` of ``scenario`` with the scenario keys
+    ``overrides`` merged in, under the run's own observation and safety stack."""
     from marl_ribppo.config import deep_merge
     from marl_ribppo.env.gym_env import gym_env
     from marl_ribppo.ppo.config import load_run_config
@@ -209,17 +245,33 @@ def plot_rollout(
     from marl_ribppo.ppo.policy import load_policy
 
     config = load_run_config(run)
-    policy = load_policy(run, config)
     env = gym_env(scenario, **deep_merge(overrides or {}, eval_overrides(config, None)))
+    return load_policy(run, config), env
+
+
+def rollout_states(policy: Any, env: Any, seed: int, until: float = ROLLOUT_SECONDS) -> list[Any]:
+    """The `TrafficState` at each policy step of ``policy`` driving ``env`` (`rollout_env`)
+    from reset ``seed`` to ``until`` s, or to the episode's end."""
     obs, info = env.reset(seed=seed)
     states = [env.traffic_state()]
-    period = 1.0 / env.par_env.config.policy_frequency
     while states[-1].time < until - 1e-9:
         obs, _, terminated, truncated, info = env.step(policy.act(obs, info))
         states.append(env.traffic_state())
         if terminated or truncated:
             break
-    env.close()
+    return states
+
+
+def draw_rollout(states: list[Any], out: Path, title: str, every: float = 0.5) -> Path:
+    """Top-down snapshots of ``states`` (one per policy step, from a reset) every ``every``
+    s, rounded to whole policy steps, under ``title``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Rectangle
+
+    period = float(states[1].time - states[0].time) if len(states) > 1 else every
     step = max(1, round(every / period))
     shots = states[::step]
     fig, axes = plt.subplots(len(shots), 1, figsize=(9, 1.1 * len(shots) + 0.6), sharex=True)
@@ -251,7 +303,7 @@ def plot_rollout(
         ax.set_ylim((state.lane_count - 0.5) * state.lane_width, -0.5 * state.lane_width)
         ax.set_ylabel(f"t={state.time:.1f}s", rotation=0, labelpad=25, fontsize=8)
         ax.set_yticks([])
-    axes[0].set_title(f"{config.algo} (seed {config.seed}) on {scenario}: ego orange, HDVs blue")
+    axes[0].set_title(f"{title}: ego orange, HDVs blue")
     axes[-1].set_xlabel("x [m]")
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=100, bbox_inches="tight")
