@@ -79,8 +79,10 @@ def _status(results: dict) -> str:
     which = "; ".join(
         f"`{s}/{a}` seed{'s' if len(seeds) > 1 else ''} {_seeds(seeds)}" for s, a, seeds in finished
     )
+    total = int(results["study"]["runs"])
     verb = "is" if done == 1 else "are"
-    text = f"{done} of its {results['study']['runs']} runs {verb} finished"
+    text = f"All {total} of its runs are finished" if done == total > 1 else ""
+    text = text or f"{done} of its {total} run{'s' if total > 1 else ''} {verb} finished"
     text += f": {which}." if finished else "."
     if results["failed"]:
         text += " Failed: " + ", ".join(f"`{f['run']}`" for f in results["failed"]) + "."
