@@ -19,8 +19,12 @@ def test_quick_start_runs():
 def test_setup_commands_are_the_ci_ones():
     text = README.read_text()
     ci = (README.parent / ".ci" / "run").read_text()
+    venv = (README.parent / ".ci" / "venv.sh").read_text()  # what .ci/run installs first
     assert "python -m pytest -n 2" in text and "python -m pytest -n 2" in ci
-    assert "pip install torch==2.13.0" in text and "torch==2.13.0" in ci
+    assert ". .ci/venv.sh" in ci and ci.index("fresh_venv") < ci.index(
+        'pip install --quiet -e ".[dev]"'
+    )
+    assert "pip install torch==2.13.0" in text and "pip install --quiet torch==2.13.0" in venv
 
 
 def _command_lines():
