@@ -496,3 +496,17 @@ def test_the_rollout_figures_show_the_first_lane_change_not_shown_before() -> No
     assert choose_example_seed(changes, [1]) == 3
     assert choose_example_seed(changes, [1, 3]) == 0  # no lane change left: the first unshown
     assert choose_example_seed([False, False], [0]) == 1
+
+
+def test_a_curve_band_stays_within_what_its_metric_can_take() -> None:
+    import numpy as np
+
+    from marl_ribppo.study.plots import band
+
+    mean, spread = np.array([0.05, 0.9, 20.0]), np.array([0.1, 0.2, 1.0])
+    low, high = band("safety/collision", mean, spread)
+    assert np.allclose(low, [0.0, 0.7, 1.0]) and np.allclose(high, [0.15, 1.0, 1.0])
+    assert low[0] == 0.0 and high[1] == high[2] == 1.0  # cut exactly at the bounds
+    low, high = band("charts/episodic_return_raw", mean, spread)  # a return may be negative
+    assert np.allclose(low, [-0.05, 0.7, 19.0]) and np.allclose(high, [0.15, 1.1, 21.0])
+    assert np.allclose(band("charts/speed_var", mean, spread)[0], [0.0, 0.7, 19.0])

@@ -40,6 +40,9 @@ CURVES = (
     ("charts/speed_var", "speed variance [(m/s)^2]"),
     ("safety/collision", "collision rate"),
 )
+# Where the band of a curve stops: a rate lies in [0, 1], a speed and a variance are >= 0.
+BOUNDS = {"charts/mean_speed": (0.0, np.inf), "charts/speed_var": (0.0, np.inf)}
+BOUNDS["safety/collision"] = (0.0, 1.0)
 LABELS = {"sb3-ppo": "PPO (SB3)", "ppo": "PPO", "ribppo-s": "RIBPPO-S", "ppo-s": "PPO-S"}
 LABELS |= {"rppo": "RPPO", "bppo": "BPPO", "dqn": "DQN", "a2c": "A2C", "ddpg": "DDPG"}
 ROLLOUTS = (("fig12_long_100m", "long_100m"), ("fig13_long_200m", "long_200m"))
@@ -80,18 +83,21 @@ def _curves(ax_row: Any, study: Path, scenario: str, algos: tuple[str, ...], bin
             ok = ~np.isnan(mean)
             line = ax.plot(centres[ok], mean[ok], label=f"{LABELS.get(algo, algo)} ({len(runs)})")
             if len(runs) > 1:
+                low, high = band(key, mean, spread)
                 ax.fill_between(
-                    centres[ok],
-                    (mean - spread)[ok],
-                    (mean + spread)[ok],
-                    color=line[0].get_color(),
-                    alpha=0.2,
+                    centres[ok], low[ok], high[ok], color=line[0].get_color(), alpha=0.2
                 )
         ax.set_title(label)
         ax.set_xlabel("environment steps")
         ax.grid(alpha=0.3)
     ax_row[0].legend(fontsize=8, title="algorithm (seeds)")
     return True
+
+
+def band(key: str, mean: np.ndarray, spread: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``mean -/+ spread``, cut to the values metric ``key`` can take (`BOUNDS`)."""
+    lo, hi = BOUNDS.get(key, (-np.inf, np.inf))
+    return np.clip(mean - spread, lo, hi), np.clip(mean + spread, lo, hi)
 
 
 def _bars(ax: Any, results: dict[str, Any], scenario: str, algos: tuple[str, ...]) -> bool:
