@@ -23,7 +23,8 @@ Metrics (each ``{"mean", "ci_low", "ci_high"}``):
 - ``lane_changes_per_km``: lane changes per km driven (bootstrap interval);
 - ``shield_interventions``: actions the shield replaced per episode (0 without a shield).
 
-Per-episode means use Student's t interval.
+Per-episode means use Student's t interval, cut at 0 for the quantities that cannot be
+negative (and at 1 for ``risky_time_fraction``).
 """
 
 from __future__ import annotations
@@ -53,11 +54,23 @@ METRICS = (
     "lane_changes_per_km",
     "shield_interventions",
 )
+NAME_WIDTH = max(len(key) for key in METRICS)
 BOOTSTRAP_SAMPLES = 2000
 
 
-def mean_interval(values: np.ndarray, level: float = 0.95) -> dict[str, float]:
-    """Mean with Student's t interval (a point interval for one sample)."""
+NONNEGATIVE = (0.0, math.inf)
+FRACTION = (0.0, 1.0)
+
+
+def mean_interval(
+    values: np.ndarray,
+    level: float = 0.95,
+    bounds: tuple[float, float] = (-math.inf, math.inf),
+) -> dict[str, float]:
+    """Mean with Student's t interval (a point interval for one sample), cut to ``bounds``,
+    the values the quantity can take (`NONNEGATIVE` for a spread or a count, `FRACTION`
+    for a share of time): with a few episodes far from the rest the t interval of a
+    variance would otherwise reach below 0."""
     from scipy import stats
 
     mean = float(values.mean())
@@ -68,7 +81,8 @@ def mean_interval(values: np.ndarray, level: float = 0.95) -> dict[str, float]:
         * float(values.std(ddof=1))
         / math.sqrt(values.size)
     )
-    return {"mean": mean, "ci_low": mean - half, "ci_high": mean + half}
+    low, high = bounds
+    return {"mean": mean, "ci_low": max(mean - half, low), "ci_high": min(mean + half, high)}
 
 
 def clopper_pearson(successes: int, trials: int, level: float = 0.95) -> dict[str, float]:
@@ -113,16 +127,16 @@ def summarise(records: list[dict[str, float]], seed: int) -> dict[str, dict[str,
     return {
         "return_raw": mean_interval(col["return_raw"]),
         "return_train": mean_interval(col["return_train"]),
-        "mean_speed": mean_interval(col["mean_speed"]),
-        "speed_std": mean_interval(col["speed_std"]),
-        "speed_var": mean_interval(col["speed_std"] ** 2),
+        "mean_speed": mean_interval(col["mean_speed"]),  # may be < 0: a vehicle may reverse
+        "speed_std": mean_interval(col["speed_std"], bounds=NONNEGATIVE),
+        "speed_var": mean_interval(col["speed_std"] ** 2, bounds=NONNEGATIVE),
         "collision_rate": rate,
         "collisions_per_100_episodes": {k: 100.0 * v for k, v in rate.items()},
         "collisions_per_100": ratio_interval(col["collision"], km, 100.0, seed),
-        "risky_time_s": mean_interval(col["risky_time_s"]),
-        "risky_time_fraction": mean_interval(col["risky_time_fraction"]),
+        "risky_time_s": mean_interval(col["risky_time_s"], bounds=NONNEGATIVE),
+        "risky_time_fraction": mean_interval(col["risky_time_fraction"], bounds=FRACTION),
         "lane_changes_per_km": ratio_interval(col["lane_changes"], km, 1.0, seed + 1),
-        "shield_interventions": mean_interval(col["shield_interventions"]),
+        "shield_interventions": mean_interval(col["shield_interventions"], bounds=NONNEGATIVE),
     }
 
 
@@ -246,11 +260,13 @@ def format_report(report: dict[str, Any]) -> str:
             if report.get("simulator", "highway") != "highway"
             else ""
         ),
-        f"{'metric':<22} {'mean':>10} {'95% CI':>23}",
+        f"{'metric':<{NAME_WIDTH}} {'mean':>10} {'95% CI':>23}",
     ]
     for key in METRICS:
         m = report[key]
-        lines.append(f"{key:<22} {m['mean']:>10.3f}   [{m['ci_low']:>8.3f}, {m['ci_high']:>8.3f}]")
+        lines.append(
+            f"{key:<{NAME_WIDTH}} {m['mean']:>10.3f}   [{m['ci_low']:>8.3f}, {m['ci_high']:>8.3f}]"
+        )
     return "\n".join(lines)
 
 

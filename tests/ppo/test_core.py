@@ -135,3 +135,30 @@ def test_return_normalizer_divides_by_the_running_std_of_the_discounted_return()
     other = ReturnNormalizer(2, 0.5)
     other.load_state_dict(state)
     assert other.state_dict() == state
+
+
+def test_an_interval_stops_where_its_quantity_does():
+    import numpy as np
+
+    from marl_ribppo.ppo.evaluate import (
+        FRACTION,
+        METRICS,
+        NONNEGATIVE,
+        format_report,
+        mean_interval,
+    )
+
+    # Three calm episodes and one with a large speed variance: mean 2.5, sample std 5,
+    # t(0.975, 3) = 3.1824, so the t interval is 2.5 -/+ 7.956.
+    values = np.array([0.0, 0.0, 0.0, 10.0])
+    free = mean_interval(values)
+    assert free["mean"] == 2.5 and abs(free["ci_low"] - (2.5 - 7.956)) < 1e-3
+    cut = mean_interval(values, bounds=NONNEGATIVE)
+    assert cut["ci_low"] == 0.0 and cut["ci_high"] == free["ci_high"]
+    share = mean_interval(np.array([1.0, 1.0, 1.0, 0.0]), bounds=FRACTION)
+    assert share["ci_high"] == 1.0 and share["ci_low"] < 0.75
+    # The report's columns line up whatever the metric's name.
+    report = {"algo": "ppo", "scenario": "normal", "episodes": 4, "seed": 0}
+    report |= {key: {"mean": 1.0, "ci_low": 0.5, "ci_high": 1.5} for key in METRICS}
+    rows = format_report(report).splitlines()[2:]
+    assert len(rows) == len(METRICS) and len({row.index("[") for row in rows}) == 1
