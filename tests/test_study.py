@@ -510,3 +510,4 @@ def test_a_curve_band_stays_within_what_its_metric_can_take() -> None:
     low, high = band("charts/episodic_return_raw", mean, spread)  # a return may be negative
     assert np.allclose(low, [-0.05, 0.7, 19.0]) and np.allclose(high, [0.15, 1.1, 21.0])
     assert np.allclose(band("charts/speed_var", mean, spread)[0], [0.0, 0.7, 19.0])
+    assert np.allclose(band("charts/mean_speed", mean, spread)[0], [-0.05, 0.7, 19.0])

@@ -40,9 +40,9 @@ CURVES = (
     ("charts/speed_var", "speed variance [(m/s)^2]"),
     ("safety/collision", "collision rate"),
 )
-# Where the band of a curve stops: a rate lies in [0, 1], a speed and a variance are >= 0.
-BOUNDS = {"charts/mean_speed": (0.0, np.inf), "charts/speed_var": (0.0, np.inf)}
-BOUNDS["safety/collision"] = (0.0, 1.0)
+# Where the band of a curve stops: a rate lies in [0, 1], a variance is >= 0 (the mean
+# speed is not bounded: a continuous-action ego such as DDPG's can reverse).
+BOUNDS = {"charts/speed_var": (0.0, np.inf), "safety/collision": (0.0, 1.0)}
 LABELS = {"sb3-ppo": "PPO (SB3)", "ppo": "PPO", "ribppo-s": "RIBPPO-S", "ppo-s": "PPO-S"}
 LABELS |= {"rppo": "RPPO", "bppo": "BPPO", "dqn": "DQN", "a2c": "A2C", "ddpg": "DDPG"}
 ROLLOUTS = (("fig12_long_100m", "long_100m"), ("fig13_long_200m", "long_200m"))
