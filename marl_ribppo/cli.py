@@ -308,7 +308,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
 def _plot_study(args: argparse.Namespace) -> int:
     from marl_ribppo.rundir import check_output_dir
-    from marl_ribppo.study.plots import EXAMPLE_SEEDS, plot_study
+    from marl_ribppo.study.plots import EXAMPLE_SEEDS, ROLLOUTS, plot_study
 
     if len(args.runs) != 1 or not args.runs[0].is_dir():
         _usage("'plot study' needs one study directory (marl-ribppo experiment --out DIR)")
@@ -316,8 +316,8 @@ def _plot_study(args: argparse.Namespace) -> int:
     if args.rollout is not None and not (args.rollout / "config.toml").is_file():
         _usage(f"--rollout {args.rollout}: not a run directory (no config.toml)")
     seeds = EXAMPLE_SEEDS if args.example_seeds is None else args.example_seeds
-    if seeds < 2:
-        _usage(f"--example-seeds: must be at least 2, got {seeds}")
+    if seeds < len(ROLLOUTS):  # one seed of its own for each rollout figure
+        _usage(f"--example-seeds: must be at least {len(ROLLOUTS)}, got {seeds}")
     written, skipped, notes = plot_study(
         args.runs[0], args.out, rollout=args.rollout, example_seeds=seeds
     )

@@ -58,14 +58,13 @@ NAME_WIDTH = max(len(key) for key in METRICS)
 BOOTSTRAP_SAMPLES = 2000
 
 
+UNBOUNDED = (-math.inf, math.inf)
 NONNEGATIVE = (0.0, math.inf)
 FRACTION = (0.0, 1.0)
 
 
 def mean_interval(
-    values: np.ndarray,
-    level: float = 0.95,
-    bounds: tuple[float, float] = (-math.inf, math.inf),
+    values: np.ndarray, level: float = 0.95, bounds: tuple[float, float] = UNBOUNDED
 ) -> dict[str, float]:
     """Mean with Student's t interval (a point interval for one sample), cut to ``bounds``,
     the values the quantity can take (`NONNEGATIVE` for a spread or a count, `FRACTION`

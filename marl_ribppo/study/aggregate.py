@@ -5,8 +5,9 @@
 evaluation episodes) and ``wall_clock_s`` (training plus evaluation time of the run),
 averaged over the seeds with a 95% Student-t interval, with the number of seeds and each
 seed's value. The interval of a metric that cannot be negative (every one but the two
-returns and the mean speed, which is negative for an ego that reverses) is cut at 0: with few seeds and one run far from the others, the t interval of a
-collision count would otherwise reach below zero. Two more top-level keys: ``"failed"``
+returns and the mean speed, which is negative for an ego that reverses) is cut at 0: with
+few seeds and one run far from the others, the t interval of a collision count would
+otherwise reach below zero. Two more top-level keys: ``"failed"``
 (the runs that raised, with the first line of their error) and ``"study"`` (the spec's
 name, identity and budget). Scenario keys are the scenario names (the file stem for a TOML
 path). The paper's own study (spec ``paper``) gets a last section in ``results.md``: its
@@ -22,7 +23,6 @@ climb, the budget ended before the curve flattened. These tables stay out of
 from __future__ import annotations
 
 import json
-import math
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
@@ -48,12 +48,10 @@ SIGNED_METRICS = frozenset({"return_raw", "return_train", "mean_speed"})
 
 
 def _across_seeds(per_seed: dict[int, float], signed: bool = False) -> dict[str, Any]:
-    from marl_ribppo.ppo.evaluate import NONNEGATIVE, mean_interval
+    from marl_ribppo.ppo.evaluate import NONNEGATIVE, UNBOUNDED, mean_interval
 
     values = np.array(list(per_seed.values()), dtype=np.float64)
-    out: dict[str, Any] = mean_interval(
-        values, bounds=(-math.inf, math.inf) if signed else NONNEGATIVE
-    )
+    out: dict[str, Any] = mean_interval(values, bounds=UNBOUNDED if signed else NONNEGATIVE)
     out["seeds"] = len(per_seed)
     out["per_seed"] = {str(k): float(v) for k, v in sorted(per_seed.items())}
     return out

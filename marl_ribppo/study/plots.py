@@ -181,10 +181,15 @@ def plot_study(
     if why is not None:
         skipped += [f"{name}: {why}" for name, _ in ROLLOUTS]
         return written, skipped, notes
+    from marl_ribppo.ppo.config import load_run_config
+    from marl_ribppo.ppo.policy import load_policy
+
     overrides = run_env_overrides(run)
+    config = load_run_config(run)
+    policy = load_policy(run, config)  # once: both scenarios drive the same ego
     shown: list[int] = []
     for name, scenario in ROLLOUTS:
-        policy, env = rollout_env(run, scenario, overrides)
+        env = rollout_env(config, scenario, overrides)
         try:
             episodes = [rollout_states(policy, env, seed) for seed in range(example_seeds)]
         finally:
@@ -192,7 +197,7 @@ def plot_study(
         changes = [changes_lane(states) for states in episodes]
         seed = choose_example_seed(changes, shown)
         shown.append(seed)
-        title = f"{_run_label(run)} on {scenario}, reset seed {seed}"
+        title = f"{config.algo} (seed {config.seed}) on {scenario}, reset seed {seed}"
         written.append(draw_rollout(episodes[seed], folder / f"{name}.png", title))
         notes.append(
             f"{name}: reset seed {seed}; the ego changes lane within "
@@ -232,32 +237,20 @@ def run_env_overrides(run: Path) -> dict[str, Any]:
     return overrides
 
 
-def _run_label(run: Path) -> str:
-    from marl_ribppo.ppo.config import load_run_config
-
-    config = load_run_config(run)
-    return f"{config.algo} (seed {config.seed})"
-
-
-def rollout_env(
-    run: Path, scenario: str, overrides: dict[str, Any] | None = None
-) -> tuple[Any, Any]:
-    """The run's greedy policy and a `gym_env` of ``scenario`` with the scenario keys
-    ``overrides`` merged in, under the run's own observation and safety stack."""
+def rollout_env(config: Any, scenario: str, overrides: dict[str, Any] | None = None) -> Any:
+    """A `gym_env` of ``scenario`` with the scenario keys ``overrides`` merged in, under the
+    observation and safety stack of the run whose `TrainConfig` is ``config``."""
     from marl_ribppo.config import deep_merge
     from marl_ribppo.env.gym_env import gym_env
-    from marl_ribppo.ppo.config import load_run_config
     from marl_ribppo.ppo.evaluate import eval_overrides
-    from marl_ribppo.ppo.policy import load_policy
 
-    config = load_run_config(run)
-    env = gym_env(scenario, **deep_merge(overrides or {}, eval_overrides(config, None)))
-    return load_policy(run, config), env
+    return gym_env(scenario, **deep_merge(overrides or {}, eval_overrides(config, None)))
 
 
 def rollout_states(policy: Any, env: Any, seed: int, until: float = ROLLOUT_SECONDS) -> list[Any]:
-    """The `TrafficState` at each policy step of ``policy`` driving ``env`` (`rollout_env`)
-    from reset ``seed`` to ``until`` s, or to the episode's end."""
+    """The `TrafficState` at each policy step of ``policy`` (the run's greedy policy)
+    driving ``env`` (`rollout_env`) from reset ``seed`` to ``until`` s, or to the episode's
+    end."""
     obs, info = env.reset(seed=seed)
     states = [env.traffic_state()]
     while states[-1].time < until - 1e-9:
