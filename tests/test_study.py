@@ -454,7 +454,10 @@ def test_the_comparison_with_the_paper_ranks_as_the_paper_does_or_says_it_does_n
     assert lines["- by mean speed [m/s]"].endswith("**not the paper's order**")
     # ours 0 < 3 (ppo-s) = 3 (ppo); the paper 0.04 < 0.06 (ppo) < 0.1 (ppo-s)
     by_collisions = lines["- by collisions / 100 episodes"]
-    assert "ours ribppo-s (0) > ppo-s (3) = ppo (3); paper ribppo-s (0.04) > ppo" in by_collisions
+    assert (
+        "ours ribppo-s (0.00) > ppo-s (3.00) = ppo (3.00); paper ribppo-s (0.04) > ppo"
+        in by_collisions
+    )
     assert by_collisions.endswith("**the paper's order but for ties (ppo = ppo-s)**")
     assert "| ribppo-s | 2 | 60.00 [59.00, 61.00] | 35 |" in text
     assert "Fewer than two of ribppo-s, dqn, a2c, ddpg, sb3-ppo" in text

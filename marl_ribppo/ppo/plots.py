@@ -40,6 +40,24 @@ def binned(steps: np.ndarray, values: np.ndarray, edges: np.ndarray) -> np.ndarr
     return out
 
 
+def across_seeds(curves: np.ndarray) -> dict[str, np.ndarray]:
+    """Per bin, the mean, standard deviation, minimum and maximum of ``curves`` (seeds x bins).
+
+    NaN, a bin no seed reached, is left out; a bin where every seed is NaN stays NaN, without
+    numpy's warning about an empty slice.
+    """
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return {
+            "mean": np.nanmean(curves, axis=0),
+            "std": np.nanstd(curves, axis=0),
+            "min": np.nanmin(curves, axis=0),
+            "max": np.nanmax(curves, axis=0),
+        }
+
+
 def plot_curves(run_dirs: list[Path], out: Path, bins: int = 20) -> Path:
     """Return, speed and collision rate over training, one line per algorithm.
 
@@ -70,9 +88,8 @@ def plot_curves(run_dirs: list[Path], out: Path, bins: int = 20) -> Path:
             curves = np.array([binned(*m[key], edges) for m in runs if key in m])
             if curves.size == 0:
                 continue
-            with np.errstate(all="ignore"):
-                mean = np.nanmean(curves, axis=0)
-                low, high = np.nanmin(curves, axis=0), np.nanmax(curves, axis=0)
+            stats = across_seeds(curves)
+            mean, low, high = stats["mean"], stats["min"], stats["max"]
             ok = ~np.isnan(mean)
             line = ax.plot(
                 centres[ok], mean[ok], label=f"{algo} ({len(runs)} seed{'s' * (len(runs) > 1)})"

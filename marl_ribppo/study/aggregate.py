@@ -125,9 +125,7 @@ def training_curves(
     of ``[0, total_steps]`` (NaN where no seed has one). Runs without ``eval.json`` or
     ``metrics.csv`` are left out.
     """
-    import warnings
-
-    from marl_ribppo.ppo.plots import binned, read_metrics
+    from marl_ribppo.ppo.plots import across_seeds, binned, read_metrics
 
     edges = np.linspace(0.0, float(spec.total_steps), parts + 1)
     per: dict[str, dict[str, list[dict[str, np.ndarray]]]] = defaultdict(lambda: defaultdict(list))
@@ -144,10 +142,9 @@ def training_curves(
         for algo, runs in algos.items():
             cell: dict[str, Any] = {"seeds": len(runs)}
             for key, _, _ in TRAINING_CURVES:
-                rows = [r[key] for r in runs if key in r]
-                with warnings.catch_warnings():  # a part no seed reached is NaN, as intended
-                    warnings.simplefilter("ignore", RuntimeWarning)
-                    mean = np.nanmean(rows, axis=0) if rows else np.full(parts, np.nan)
+                rows = np.array([r[key] for r in runs if key in r])
+                # a part no seed reached is NaN, as intended
+                mean = across_seeds(rows)["mean"] if rows.size else np.full(parts, np.nan)
                 cell[key] = [float(v) for v in mean]
             curves.setdefault(scenario, {})[algo] = cell
     return curves

@@ -8,15 +8,14 @@ episodes. The paper's PPO baseline of Figs. 10-11 is this project's ``sb3-ppo``;
 ``ppo`` is the variant of Fig. 9.
 
 `compare_with_paper` writes, for each comparison, a table of the study's means next to the
-paper's values and the rankings by the three quantities the paper ranks algorithms by
-(reward, mean speed, collisions: higher, higher, lower is better), and says whether each
-ranking is the paper's. Equal means (most often 0 collisions) rank as a tie, ``a (0) = b (0)``:
-a ranking that reverses none of the paper's pairs but ties some of them is the paper's order
-but for those ties, and one that reverses a pair is not the paper's order. A ranking counts
-algorithms the study has results for; the paper's "below 0.04" for RIBPPO-S's collisions is
-taken as 0.04 in the ranking. The paper labels its collision figures per 100 episodes; they
-are shown as printed (values below 1 read more like a rate per episode), and a ranking does
-not depend on the unit.
+paper's values and the rankings by the three quantities the paper ranks algorithms by (reward,
+mean speed, collisions: higher, higher, lower is better), and says whether each ranking is the
+paper's. Equal means (most often 0 collisions) rank as a tie, ``a (0.00) = b (0.00)``: a ranking
+that reverses none of the paper's pairs but ties some of them is the paper's order but for those
+ties, and one that reverses a pair is not the paper's order. A ranking counts algorithms the
+study has results for; the paper's "below 0.04" for RIBPPO-S's collisions is taken as 0.04 in
+the ranking. The paper labels its collision figures per 100 episodes; they are shown as printed
+(values below 1 read more like a rate per episode), and a ranking does not depend on the unit.
 """
 
 from __future__ import annotations
@@ -131,10 +130,10 @@ def compare_with_paper(results: dict[str, Any], scenario: str = "normal") -> str
                 continue
             ours = {a: float(ours_all[a][metric]["mean"]) for a in present if metric in ours_all[a]}
             theirs = {a: float(paper[a][key]) for a in ours}
-            fmt = ".3g"
+            # ours to the table's two decimals, the paper's values as it prints them
             lines += [
-                f"- by {label}: ours {_format_ranking(ranking(ours, higher), ours, fmt)}; "
-                f"paper {_format_ranking(ranking(theirs, higher), theirs, fmt)}: "
+                f"- by {label}: ours {_format_ranking(ranking(ours, higher), ours, '.2f')}; "
+                f"paper {_format_ranking(ranking(theirs, higher), theirs, 'g')}: "
                 f"**{order_verdict(ours, theirs, higher)}**",
             ]
         lines.append("")

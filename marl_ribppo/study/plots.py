@@ -26,7 +26,6 @@ comparable. A figure whose runs are missing is skipped and named in the returned
 from __future__ import annotations
 
 import json
-import warnings
 from pathlib import Path
 from typing import Any
 
@@ -56,7 +55,7 @@ def _runs(study: Path, scenario: str, algo: str) -> list[Path]:
 
 
 def _curves(ax_row: Any, study: Path, scenario: str, algos: tuple[str, ...], bins: int) -> bool:
-    from marl_ribppo.ppo.plots import binned, read_metrics
+    from marl_ribppo.ppo.plots import across_seeds, binned, read_metrics
 
     groups = {a: [read_metrics(r) for r in _runs(study, scenario, a)] for a in algos}
     groups = {a: g for a, g in groups.items() if g}
@@ -76,10 +75,8 @@ def _curves(ax_row: Any, study: Path, scenario: str, algos: tuple[str, ...], bin
             curves = np.array([binned(*m[key], edges) for m in runs if key in m])
             if curves.size == 0:
                 continue
-            with warnings.catch_warnings():  # bins no seed reached are NaN, as intended
-                warnings.simplefilter("ignore", RuntimeWarning)
-                mean = np.nanmean(curves, axis=0)
-                spread = np.nanstd(curves, axis=0)
+            stats = across_seeds(curves)  # bins no seed reached are NaN, as intended
+            mean, spread = stats["mean"], stats["std"]
             ok = ~np.isnan(mean)
             line = ax.plot(centres[ok], mean[ok], label=f"{LABELS.get(algo, algo)} ({len(runs)})")
             if len(runs) > 1:
