@@ -351,19 +351,27 @@ def test_the_time_left_comes_from_the_finished_runs_timing(tmp_path: Path) -> No
     assert estimate_left(out, runs, 2) == pytest.approx(120.0)
 
 
-def test_intervals_across_seeds_stop_at_zero_where_a_metric_cannot_be_negative() -> None:
-    from marl_ribppo.study.aggregate import _across_seeds
+def test_intervals_across_seeds_stop_where_a_metric_cannot_go() -> None:
+    from marl_ribppo.study.aggregate import _across_seeds, metric_bounds
 
     # Collisions 0, 0, 3 per 100 episodes: mean 1, sample sd sqrt(3), t(0.975, 2) = 4.3027;
     # the half-width 4.3027 x sqrt(3) / sqrt(3) = 4.3027 would take the low end to -3.3.
     per_seed = {0: 0.0, 1: 0.0, 2: 3.0}
-    cut = _across_seeds(per_seed)
+    cut = _across_seeds(per_seed, metric_bounds("collisions_per_100_episodes"))
     assert cut["mean"] == pytest.approx(1.0)
     assert cut["ci_low"] == 0.0 and cut["ci_high"] == pytest.approx(1.0 + 4.302653, rel=1e-6)
     assert cut["seeds"] == 3 and cut["per_seed"] == {"0": 0.0, "1": 0.0, "2": 3.0}
     # A return may be negative: its interval is the plain t interval.
-    signed = _across_seeds(per_seed, signed=True)
+    signed = _across_seeds(per_seed, metric_bounds("return_raw"))
     assert signed["ci_low"] == pytest.approx(1.0 - 4.302653, rel=1e-6)
+    # Two seeds at 0 and 67 collisions per 100 episodes: mean 33.5, sd 67 / sqrt(2),
+    # t(0.975, 1) = 12.706; the half-width 12.706 x 33.5 = 425.7 would pass 100.
+    two = _across_seeds({0: 0.0, 1: 67.0}, metric_bounds("collisions_per_100_episodes"))
+    assert two["mean"] == pytest.approx(33.5)
+    assert (two["ci_low"], two["ci_high"]) == (0.0, 100.0)
+    rate = _across_seeds({0: 0.0, 1: 0.67}, metric_bounds("collision_rate"))
+    assert (rate["ci_low"], rate["ci_high"]) == (0.0, 1.0)
+    assert metric_bounds("speed_var") == (0.0, float("inf"))
 
 
 def test_the_training_tables_average_each_tenth_over_the_evaluated_seeds(tmp_path: Path) -> None:

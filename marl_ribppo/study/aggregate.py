@@ -5,9 +5,11 @@
 evaluation episodes) and ``wall_clock_s`` (training plus evaluation time of the run),
 averaged over the seeds with a 95% Student-t interval, with the number of seeds and each
 seed's value. The interval of a metric that cannot be negative (every one but the two
-returns and the mean speed, which is negative for an ego that reverses) is cut at 0: with
-few seeds and one run far from the others, the t interval of a collision count would
-otherwise reach below zero. Two more top-level keys: ``"failed"``
+returns and the mean speed, which is negative for an ego that reverses) is cut at 0, and
+that of a fraction (the collision rate, the time in risky areas, the collisions per 100
+episodes over 100) at its ceiling (`metric_bounds`): with few seeds and one run far from
+the others, the t interval of a collision count would otherwise reach below zero or above
+every episode. Two more top-level keys: ``"failed"``
 (the runs that raised, with the first line of their error) and ``"study"`` (the spec's
 name, identity and budget). Scenario keys are the scenario names (the file stem for a TOML
 path). The paper's own study (spec ``paper``) gets a last section in ``results.md``: its
@@ -46,12 +48,26 @@ TABLE_METRICS = (
 SIGNED_METRICS = frozenset({"return_raw", "return_train", "mean_speed"})
 """The metrics that can be negative; every other one's interval is cut at 0."""
 
+UPPER_BOUNDS = {
+    "collision_rate": 1.0,
+    "risky_time_fraction": 1.0,
+    "collisions_per_100_episodes": 100.0,
+}
+"""The metrics with a ceiling: a fraction of episodes or of time, and that fraction per 100."""
 
-def _across_seeds(per_seed: dict[int, float], signed: bool = False) -> dict[str, Any]:
-    from marl_ribppo.ppo.evaluate import NONNEGATIVE, UNBOUNDED, mean_interval
+
+def metric_bounds(metric: str) -> tuple[float, float]:
+    """The values ``metric``'s mean over seeds can take, where its interval is cut."""
+    if metric in SIGNED_METRICS:
+        return (-np.inf, np.inf)
+    return (0.0, UPPER_BOUNDS.get(metric, np.inf))
+
+
+def _across_seeds(per_seed: dict[int, float], bounds: tuple[float, float]) -> dict[str, Any]:
+    from marl_ribppo.ppo.evaluate import mean_interval
 
     values = np.array(list(per_seed.values()), dtype=np.float64)
-    out: dict[str, Any] = mean_interval(values, bounds=UNBOUNDED if signed else NONNEGATIVE)
+    out: dict[str, Any] = mean_interval(values, bounds=bounds)
     out["seeds"] = len(per_seed)
     out["per_seed"] = {str(k): float(v) for k, v in sorted(per_seed.items())}
     return out
@@ -88,7 +104,7 @@ def collect(spec: StudySpec, out: Path) -> dict[str, Any]:
     results: dict[str, Any] = {
         scenario: {
             algo: {
-                metric: _across_seeds(values, metric in SIGNED_METRICS)
+                metric: _across_seeds(values, metric_bounds(metric))
                 for metric, values in metrics.items()
             }
             for algo, metrics in algos.items()
