@@ -140,6 +140,12 @@ def connect_ray(workers: int, address: str | None = None) -> tuple[Any, bool]:
             "backend ray: Ray is not installed (pip install 'marl-ribppo[ray]'); "
             "use --backend process"
         ) from None
+    if not hasattr(ray, "init"):  # a bare folder named ray on sys.path, e.g. Ray's /tmp/ray
+        where = ", ".join(getattr(ray, "__path__", [])) or "an unknown location"
+        raise ConfigError(
+            f"backend ray: `import ray` found a folder, not Ray ({where}); run from another "
+            "directory or install Ray (pip install 'marl-ribppo[ray]')"
+        )
     if ray.is_initialized():
         return ray, False
     if address is not None:

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-ray = pytest.importorskip("ray")
+ray = pytest.importorskip("ray", minversion="2.40")  # a bare folder named ray has none
 
 from marl_ribppo.cli import main as marl_main  # noqa: E402
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-pytest.importorskip("ray")
+pytest.importorskip("ray", minversion="2.40")  # a bare folder named ray has none
 
 from marl_ribppo.cli import main
 

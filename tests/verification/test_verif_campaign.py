@@ -181,13 +181,32 @@ def test_bad_configurations_are_one_line_errors(tmp_path):
 def test_the_ray_backend_needs_ray(tmp_path):
     pytest.importorskip("numpy")
     try:
-        import ray  # noqa: F401
+        import ray
+
+        installed = hasattr(ray, "init")  # not a bare folder named ray on sys.path
     except ImportError:
-        config = dataclasses.replace(BASE, out=str(tmp_path / "ray"), backend="ray", budget=1)
-        with pytest.raises(ConfigError, match="Ray is not installed"):
-            run_campaign(config, log=None)
-    else:  # pragma: no cover - only where Ray is installed
+        installed = False
+    if installed:  # pragma: no cover - only where Ray is installed
         pytest.skip("Ray is installed")
+    config = dataclasses.replace(BASE, out=str(tmp_path / "ray"), backend="ray", budget=1)
+    with pytest.raises(ConfigError, match="Ray is not installed|found a folder, not Ray"):
+        run_campaign(config, log=None)
+
+
+def test_a_folder_named_ray_is_not_taken_for_ray(tmp_path, monkeypatch):
+    import sys
+    import types
+
+    from marl_ribppo.remote import connect_ray
+
+    # What `import ray` gives when a bare folder such as Ray's session folder /tmp/ray is
+    # on sys.path and Ray is not installed: an empty namespace package.
+    folder = types.ModuleType("ray")
+    folder.__path__ = [str(tmp_path / "ray")]
+    monkeypatch.setitem(sys.modules, "ray", folder)
+    with pytest.raises(ConfigError, match="found a folder, not Ray") as err:
+        connect_ray(1)
+    assert str(tmp_path / "ray") in str(err.value)
 
 
 def test_tampered_and_malformed_files_are_refused(finished, tmp_path):
