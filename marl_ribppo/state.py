@@ -217,6 +217,13 @@ class TrafficState:
         idx = np.rint(np.asarray(y, dtype=np.float64) / self.lane_width).astype(np.int64)
         return np.clip(idx, 0, self.lane_count - 1)
 
+    def off_road(self, row: int) -> bool:
+        """Whether the centre of the vehicle in ``row`` is beyond the road's outer edges
+        (half a lane width outside the centres of lanes 0 and ``lane_count - 1``)."""
+        y = float(self.y[row])
+        half = 0.5 * self.lane_width
+        return y < -half or y > (self.lane_count - 1) * self.lane_width + half
+
     def lane_center(self, lane: ArrayLike) -> FloatArray:
         """Lateral position [m] of the centre of each lane index."""
         return np.asarray(lane, dtype=np.float64) * self.lane_width

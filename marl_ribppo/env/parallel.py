@@ -21,7 +21,11 @@ Rewards, terminations, truncations
     The ego's reward is R_t = r_s + r_st + r_e + r_a (`marl_ribppo.reward`), its components in
     ``infos["ego_0"]["rewards"]`` (an array in ``REWARD_COMPONENTS`` order); an HDV agent gets the same safety, efficiency (towards
     the road's speed limit) and constant terms, without the risk term. A crashed vehicle is terminated, leaves ``agents``
-    after that step, and stays on the road as a stopped obstacle. The ego reaching
+    after that step, and stays on the road as a stopped obstacle. The ego leaving the road
+    (its centre beyond an outer lane's edge, which only a continuous ego can do) is a crash
+    too, into the road's barrier: it ends the episode with the collision penalty, counts as a
+    collision in ``episode_summary()``, and the ego's info has ``crashed`` and ``off_road``
+    True (the `TrafficState`'s ``crashed`` stays the simulator's collision flag). The ego reaching
     ``goal_distance`` is a termination with ``infos["ego_0"]["goal_reached"] = True``.
     When the ego terminates every other agent is truncated; ``duration`` or ``max_cycles``
     running out truncates everyone.
@@ -376,6 +380,7 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         self._shield_reason = ShieldReason.OK
         self._executed: Action | None = None
         self._lane_change_started = False
+        self._off_road = False
         self._measure_ego(state)
         observations = {a: self._observe(a, reset=True) for a in self.agents}
         infos = {a: self._info(a, state, goal=False) for a in self.agents}
@@ -493,6 +498,9 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
             if self.is_continuous(EGO):
                 self._lane_change_started = True
         stats.collisions += int(new.crashed[0] and not previous.crashed[0])
+        if not self._off_road and new.off_road(0):  # into the barrier (module docstring)
+            self._off_road = stats.off_road = True
+            stats.collisions += int(not new.crashed[0])
         self._measure_ego(new)
         if self._risk > self.config.risk_threshold:
             stats.risky_time += 1.0 / self.config.policy_frequency
@@ -506,7 +514,7 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         live = list(self.agents)
         goal = self._stats.goal_reached
         terminations = {a: bool(new.crashed[self._row[a]]) for a in live}
-        if EGO in live and goal:
+        if EGO in live and (goal or self._off_road):
             terminations[EGO] = True
         ego_done = terminations.get(EGO, False)
         out_of_time = new.time >= self.config.duration - 1e-9 or (
@@ -531,7 +539,7 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         self._rewards = reward_components(
             float(state.vx[0]),
             self._desired_speed,
-            bool(state.crashed[0]),
+            bool(state.crashed[0]) or self._off_road,
             self._lane_change_started,
             self._risk,
             self.config.reward,
@@ -742,6 +750,8 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         }
         if agent == EGO:
             info.update(
+                crashed=bool(state.crashed[0]) or self._off_road,
+                off_road=self._off_road,
                 distance=float(state.x[0]) - self._start_x,
                 goal_reached=bool(goal),
                 target_speed=float(self._target_speed),

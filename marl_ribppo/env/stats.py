@@ -22,6 +22,8 @@ class EpisodeStats:
     lane_changes: int = 0
     """Steps after which the ego's lane index changed."""
     goal_reached: bool = False
+    off_road: bool = False
+    """Whether the ego left the road (a crash: see `marl_ribppo.env.parallel`)."""
     mpc_fallbacks: int = 0
     emergency_brakes: int = 0
     """Steps the MPC's emergency brake commanded (`MPCParams.emergency_brake`)."""
@@ -40,6 +42,7 @@ class EpisodeStats:
             "collisions": self.collisions,
             "lane_changes": self.lane_changes,
             "goal_reached": self.goal_reached,
+            "off_road": self.off_road,
             "mpc_fallbacks": self.mpc_fallbacks,
             "emergency_brakes": self.emergency_brakes,
             "risky_time_s": self.risky_time,

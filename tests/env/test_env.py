@@ -314,6 +314,43 @@ def test_continuous_ego_action_bypasses_the_mpc():
     assert env.traffic_state().vx[0] == pytest.approx(v0 + 2.5, abs=1e-6)
 
 
+@pytest.mark.parametrize("simulator", ["highway", "numpy"])
+def test_a_continuous_ego_leaving_the_road_crashes_into_its_barrier(simulator):
+    env = parallel_env(
+        {"name": "empty", "simulator": simulator, "ego": {"action": "continuous", "speed": 20.0}}
+    )
+    env.reset(seed=0)
+    steer_left = np.array([0.0, -1.0], dtype=np.float32)
+    for step in range(40):
+        before = env.traffic_state()
+        assert not before.off_road(0)
+        _, rewards, terms, truncs, infos = env.step({"ego_0": steer_left})
+        if terms["ego_0"] or truncs["ego_0"]:
+            break
+        assert not infos["ego_0"]["off_road"] and not infos["ego_0"]["crashed"]
+    state = env.traffic_state()
+    # the step that took the ego's centre past the edge of lane 0 (y < -2 m) ends it
+    assert step < 39 and terms["ego_0"] and not truncs["ego_0"]
+    assert state.off_road(0) and state.y[0] < -0.5 * state.lane_width
+    assert not state.crashed[0]  # the simulator saw no collision
+    assert infos["ego_0"]["off_road"] and infos["ego_0"]["crashed"]
+    safety = infos["ego_0"]["rewards"][0]
+    assert safety <= -env.config.reward.collision  # the collision penalty (plus any risk)
+    assert rewards["ego_0"] == pytest.approx(infos["ego_0"]["reward_raw"])
+    summary = env.episode_summary()
+    assert summary["off_road"] and summary["collisions"] == 1
+    assert env.agents == []
+
+
+def test_off_road_is_the_centre_beyond_an_outer_lane_edge():
+    from marl_ribppo.state import TrafficState
+
+    # 3 lanes 4 m wide: centres at 0, 4 and 8 m, edges at -2 and 10 m
+    ys = [-2.01, -1.99, 9.99, 10.01]
+    state = TrafficState(x=[0, 10, 20, 30], y=ys, vx=[20.0] * 4, lane_count=3, lane_width=4.0)
+    assert [state.off_road(k) for k in range(4)] == [True, False, False, True]
+
+
 def test_learned_hdv_policy_is_called_with_observations():
     calls = []
 
