@@ -321,16 +321,17 @@ def test_a_continuous_ego_leaving_the_road_crashes_into_its_barrier(simulator):
     )
     env.reset(seed=0)
     steer_left = np.array([0.0, -1.0], dtype=np.float32)
-    for step in range(40):
-        before = env.traffic_state()
-        assert not before.off_road(0)
+    for _ in range(40):
+        assert not env.traffic_state().off_road(0)
         _, rewards, terms, truncs, infos = env.step({"ego_0": steer_left})
         if terms["ego_0"] or truncs["ego_0"]:
             break
         assert not infos["ego_0"]["off_road"] and not infos["ego_0"]["crashed"]
+    else:
+        pytest.fail("the ego steered to one side for 40 steps and stayed on the road")
     state = env.traffic_state()
     # the step that took the ego's centre past the edge of lane 0 (y < -2 m) ends it
-    assert step < 39 and terms["ego_0"] and not truncs["ego_0"]
+    assert terms["ego_0"] and not truncs["ego_0"]
     assert state.off_road(0) and state.y[0] < -0.5 * state.lane_width
     assert not state.crashed[0]  # the simulator saw no collision
     assert infos["ego_0"]["off_road"] and infos["ego_0"]["crashed"]
