@@ -380,7 +380,6 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         self._shield_reason = ShieldReason.OK
         self._executed: Action | None = None
         self._lane_change_started = False
-        self._off_road = False
         self._measure_ego(state)
         observations = {a: self._observe(a, reset=True) for a in self.agents}
         infos = {a: self._info(a, state, goal=False) for a in self.agents}
@@ -498,8 +497,8 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
             if self.is_continuous(EGO):
                 self._lane_change_started = True
         stats.collisions += int(new.crashed[0] and not previous.crashed[0])
-        if not self._off_road and new.off_road(0):  # into the barrier (module docstring)
-            self._off_road = stats.off_road = True
+        if not stats.off_road and new.off_road(0):  # into the barrier (module docstring)
+            stats.off_road = True
             stats.collisions += int(not new.crashed[0])
         self._measure_ego(new)
         if self._risk > self.config.risk_threshold:
@@ -514,7 +513,7 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         live = list(self.agents)
         goal = self._stats.goal_reached
         terminations = {a: bool(new.crashed[self._row[a]]) for a in live}
-        if EGO in live and (goal or self._off_road):
+        if EGO in live and (goal or self._stats.off_road):
             terminations[EGO] = True
         ego_done = terminations.get(EGO, False)
         out_of_time = new.time >= self.config.duration - 1e-9 or (
@@ -526,6 +525,10 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         infos = {a: self._info(a, new, goal=goal) for a in live}
         self.agents = [a for a in live if not (terminations[a] or truncations[a])]
         return observations, rewards, terminations, truncations, infos
+
+    def _ego_crashed(self, state: TrafficState) -> bool:
+        """The simulator's collision flag, or the ego has left the road (module docstring)."""
+        return bool(state.crashed[0]) or self._stats.off_road
 
     def _measure_ego(self, state: TrafficState) -> None:
         """The ego's risk, surrounding count and reward components of ``state``.
@@ -539,7 +542,7 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         self._rewards = reward_components(
             float(state.vx[0]),
             self._desired_speed,
-            bool(state.crashed[0]) or self._off_road,
+            self._ego_crashed(state),
             self._lane_change_started,
             self._risk,
             self.config.reward,
@@ -750,8 +753,8 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         }
         if agent == EGO:
             info.update(
-                crashed=bool(state.crashed[0]) or self._off_road,
-                off_road=self._off_road,
+                crashed=self._ego_crashed(state),
+                off_road=self._stats.off_road,
                 distance=float(state.x[0]) - self._start_x,
                 goal_reached=bool(goal),
                 target_speed=float(self._target_speed),

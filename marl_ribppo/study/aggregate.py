@@ -58,9 +58,11 @@ UPPER_BOUNDS = {
 
 def metric_bounds(metric: str) -> tuple[float, float]:
     """The values ``metric``'s mean over seeds can take, where its interval is cut."""
+    from marl_ribppo.ppo.evaluate import NONNEGATIVE, UNBOUNDED
+
     if metric in SIGNED_METRICS:
-        return (-np.inf, np.inf)
-    return (0.0, UPPER_BOUNDS.get(metric, np.inf))
+        return UNBOUNDED
+    return (NONNEGATIVE[0], UPPER_BOUNDS.get(metric, NONNEGATIVE[1]))
 
 
 def _across_seeds(per_seed: dict[int, float], bounds: tuple[float, float]) -> dict[str, Any]:
