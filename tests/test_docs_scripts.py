@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import math
 import runpy
 import sys
 from pathlib import Path
@@ -124,6 +125,32 @@ def test_collisions_describes_each_crash_of_a_driver_that_never_brakes(capsys) -
     assert lines[-1].endswith("1 after SLOWER at each of the last 4 steps")
     assert crash.peak_target > crash.peak_speed >= crash.ego_speed > crash.partner_speed
     assert crash.peak_target <= 40.0 and crash.gap_before > 0.0
+
+
+def test_collisions_counts_a_continuous_ego_that_steers_off_the_road(capsys) -> None:
+    import numpy as np
+
+    from marl_ribppo.study.spec import Run, load_spec
+
+    module = runpy.run_path(str(ROOT / "docs" / "study" / "collisions.py"), run_name="script")
+
+    class SteerRight:
+        def reset(self, seed: int) -> None:
+            pass
+
+        def act(self, obs, info) -> np.ndarray:
+            return np.array([0.0, 1.0], dtype=np.float32)  # no throttle, full right steering
+
+    config = load_spec("paper").train_config(Run("normal", "ddpg", 0))
+    crashes = module["main"](None, 1, 10000, 5.0, SteerRight(), config)
+    lines = capsys.readouterr().out.strip().splitlines()
+    (crash,) = crashes
+    assert (crash.kind, crash.rule, crash.ego_at_fault) == ("off_road", "off_road", True)
+    assert math.isnan(crash.partner_speed) and "no partner" in lines[0]
+    assert crash.actions == crash.executed == "" and "actions" not in lines[0]
+    # At about 20 m/s and a quarter-turn of steering the ego crosses the lanes in seconds.
+    assert 0.0 < crash.time < 5.0
+    assert lines[-1].startswith("1 collisions in 1 episodes (off_road 1); 1 with the ego at fault")
 
 
 def _leaves(tree: object, path: str = "") -> dict[str, object]:

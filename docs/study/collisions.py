@@ -15,6 +15,11 @@ them out) and prints one line per episode that ends in an ego collision:
   R right, F faster, S slower), and, where the shield replaced some of them, the actions
   that reached the MPC (``infos["ego_0"]["executed_action"]``).
 
+An episode that ends with the ego off the road (its centre beyond an outer lane's edge,
+which only a continuous ego can reach) is a crash of kind and rule ``off_road``, the ego at
+fault, with no partner. A continuous ego (the ``ddpg`` baseline) asks for no meta-actions,
+so its lines show none.
+
 A summary line counts the collisions, the rules and the episodes in which the MPC got
 SLOWER at every one of the ego's last four steps before the impact:
 
@@ -24,12 +29,14 @@ SLOWER at every one of the ego's last four steps before the impact:
 from __future__ import annotations
 
 import argparse
+import math
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
+from gymnasium import spaces
 
 from marl_ribppo import Action
 from marl_ribppo.env.gym_env import gym_env
@@ -58,6 +65,7 @@ class Crash:
     ego_at_fault: bool
     ego_speed: float
     partner_speed: float
+    """NaN where there is no partner (an ``off_road`` crash)."""
     gap_before: float
     """Gap [m] to the vehicle ahead in the ego's lane ``window`` s before the impact."""
     peak_speed: float
@@ -73,11 +81,17 @@ class Crash:
 
     def line(self) -> str:
         fault = "ego at fault" if self.ego_at_fault else "other at fault"
+        partner = (
+            "no partner"
+            if math.isnan(self.partner_speed)
+            else f"partner {self.partner_speed:5.2f} m/s"
+        )
         return (
             f"episode {self.episode:3d} t={self.time:5.1f}s {self.kind:<8} {self.rule:<14} "
-            f"{fault:<14} ego {self.ego_speed:5.2f} m/s, partner {self.partner_speed:5.2f} m/s; "
+            f"{fault:<14} ego {self.ego_speed:5.2f} m/s, {partner}; "
             f"gap before {self.gap_before:6.1f} m; peak speed {self.peak_speed:5.2f}, "
-            f"peak target {self.peak_target:5.2f} m/s; actions {self.actions}"
+            f"peak target {self.peak_target:5.2f} m/s"
+            + (f"; actions {self.actions}" if self.actions else "")
             + (f" (after the shield {self.executed})" if self.executed != self.actions else "")
         )
 
@@ -98,30 +112,40 @@ def episode(env: Any, driver: Driver, seed: int, index: int, window: float) -> C
     targets: list[float] = []
     actions: list[str] = []
     executed: list[str] = []
+    continuous = isinstance(env.action_space, spaces.Box)
     while True:
-        action = int(driver.act(obs, info))
+        action = driver.act(obs, info)
+        if not continuous:
+            action = int(action)
         obs, _, terminated, truncated, info = env.step(action)
-        actions.append(LETTERS[Action(action)])
-        executed.append(LETTERS[Action(info["executed_action"])])
+        if not continuous:
+            actions.append(LETTERS[Action(action)])
+            executed.append(LETTERS[Action(info["executed_action"])])
         targets.append(float(info["target_speed"]))
         states.append(env.traffic_state())
         if terminated or truncated:
             break
     period = 1.0 / env.par_env.config.policy_frequency
-    verdict = responsibility(StateHistory(tuple(states), period))
-    if verdict.collision is None:
-        return None
-    k = verdict.collision.step
+    if info["off_road"]:
+        k = len(states) - 1
+        kind, rule, at_fault, partner_speed = "off_road", "off_road", True, math.nan
+    else:
+        verdict = responsibility(StateHistory(tuple(states), period))
+        if verdict.collision is None:
+            return None
+        k = verdict.collision.step
+        kind, rule, at_fault = verdict.collision.kind, verdict.rule, verdict.ego_at_fault
+        partner_speed = float(states[max(k - 1, 0)].vx[verdict.collision.partner])
     before = states[max(k - 1, 0)]
     lookback = max(k - round(window / period), 0)
     return Crash(
         episode=index,
         time=float(states[k].time),
-        kind=verdict.collision.kind,
-        rule=verdict.rule,
-        ego_at_fault=verdict.ego_at_fault,
+        kind=kind,
+        rule=rule,
+        ego_at_fault=at_fault,
         ego_speed=float(before.vx[0]),
-        partner_speed=float(before.vx[verdict.collision.partner]),
+        partner_speed=partner_speed,
         gap_before=gap_ahead(states[lookback]),
         peak_speed=max(float(s.vx[0]) for s in states[lookback:k]),
         peak_target=max(targets[lookback:k]),
