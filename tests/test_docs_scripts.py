@@ -153,6 +153,37 @@ def test_collisions_counts_a_continuous_ego_that_steers_off_the_road(capsys) -> 
     assert lines[-1].startswith("1 collisions in 1 episodes (off_road 1); 1 with the ego at fault")
 
 
+def test_collisions_action_noise_is_the_training_noise_replayed(capsys) -> None:
+    import numpy as np
+    import pytest
+
+    from marl_ribppo.study.spec import Run, load_spec
+
+    module = runpy.run_path(str(ROOT / "docs" / "study" / "collisions.py"), run_name="script")
+
+    class Straight:
+        def reset(self, seed: int) -> None:
+            pass
+
+        def act(self, obs, info) -> np.ndarray:
+            return np.zeros(2, dtype=np.float32)  # hold speed and heading
+
+    ddpg = load_spec("paper").train_config(Run("normal", "ddpg", 0))
+    (plain,) = module["main"](None, 1, 10000, 5.0, Straight(), ddpg)
+    assert plain.kind == "rear_end"  # straight on in its lane until it reaches its leader
+    # DDPG's exploration noise alone (0.2 of the steering range, a step) drives it off the
+    # road within seconds, and the same seed draws the same noise.
+    noisy = [module["main"](None, 1, 10000, 5.0, Straight(), ddpg, 0.2) for _ in range(2)]
+    assert noisy[0] == noisy[1] and noisy[0][0].kind == "off_road"
+    assert noisy[0][0].time < plain.time
+    capsys.readouterr()
+    with pytest.raises(SystemExit, match="--action-noise must be a finite number >= 0"):
+        module["main"](None, 1, 10000, 5.0, Straight(), ddpg, -0.1)
+    meta = load_spec("paper").train_config(Run("normal", "ribppo-s", 0))
+    with pytest.raises(SystemExit, match="needs a continuous ego"):
+        module["main"](None, 1, 10000, 5.0, Straight(), meta, 0.2)
+
+
 def _leaves(tree: object, path: str = "") -> dict[str, object]:
     """A JSON value as {path: scalar}."""
     if isinstance(tree, dict):

@@ -20,10 +20,16 @@ which only a continuous ego can reach) is a crash of kind and rule ``off_road``,
 fault, with no partner. A continuous ego (the ``ddpg`` baseline) asks for no meta-actions,
 so its lines show none.
 
+``--action-noise SIGMA`` adds Gaussian noise of standard deviation SIGMA to each of a
+continuous driver's actions, clipped to [-1, 1] (episode k's noise drawn from seed
+SEED + k, so a rerun repeats it): the policy as it drove in training, where DDPG explores
+with SIGMA = 0.2 (`marl_ribppo.ppo.baselines`).
+
 A summary line counts the collisions, the rules and the episodes in which the MPC got
 SLOWER at every one of the ego's last four steps before the impact:
 
     python docs/study/collisions.py RUN_DIR [--episodes 100] [--seed 10000] [--window 5]
+        [--action-noise SIGMA]
 """
 
 from __future__ import annotations
@@ -96,6 +102,24 @@ class Crash:
         )
 
 
+class NoisyDriver:
+    """A continuous driver with Gaussian noise of standard deviation ``sigma`` on each
+    action, clipped to the action space [-1, 1], drawn from the episode's seed."""
+
+    def __init__(self, driver: Driver, sigma: float) -> None:
+        self.driver, self.sigma = driver, sigma
+        self.rng = np.random.default_rng(0)
+
+    def reset(self, seed: int) -> None:
+        self.driver.reset(seed)
+        self.rng = np.random.default_rng(seed)
+
+    def act(self, obs: Any, info: dict[str, Any]) -> Any:
+        action = np.asarray(self.driver.act(obs, info), dtype=np.float64)
+        noisy = action + self.rng.normal(0.0, self.sigma, action.shape)
+        return np.clip(noisy, -1.0, 1.0).astype(np.float32)
+
+
 def gap_ahead(state: TrafficState) -> float:
     """Bumper-to-bumper gap [m] to the nearest vehicle ahead in the ego's lane (inf if none)."""
     ahead = (state.lane == state.lane[0]) & (state.x > state.x[0])
@@ -161,16 +185,25 @@ def main(
     window: float = 5.0,
     driver: Driver | None = None,
     config: TrainConfig | None = None,
+    action_noise: float = 0.0,
 ) -> list[Crash]:
     """Print and return the crashes of ``episodes`` evaluation episodes of ``run`` (or of
-    ``driver`` under ``config``'s scenario and safety stack)."""
+    ``driver`` under ``config``'s scenario and safety stack), with ``action_noise`` on a
+    continuous ego's actions (`NoisyDriver`)."""
     from marl_ribppo.ppo.policy import load_policy
 
+    if action_noise < 0.0 or not math.isfinite(action_noise):
+        raise SystemExit(f"--action-noise must be a finite number >= 0, got {action_noise}")
     config = config or load_run_config(run)
     driver = driver or load_policy(run, config, "greedy")
     env = gym_env(
         config.scenario, max_cycles=config.max_cycles or None, **eval_overrides(config, None)
     )
+    if action_noise > 0.0:
+        if not isinstance(env.action_space, spaces.Box):
+            env.close()
+            raise SystemExit("--action-noise needs a continuous ego (a ddpg run)")
+        driver = NoisyDriver(driver, action_noise)
     crashes = []
     with torch_threads(config.torch_threads):  # as in training and `evaluate`
         for k in range(episodes):
@@ -195,5 +228,12 @@ if __name__ == "__main__":
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--seed", type=int, default=10000)
     parser.add_argument("--window", type=float, default=5.0, help="seconds before the impact")
+    parser.add_argument(
+        "--action-noise",
+        type=float,
+        default=0.0,
+        metavar="SIGMA",
+        help="Gaussian noise on a continuous ego's actions (DDPG explores with 0.2)",
+    )
     args = parser.parse_args()
-    main(args.run, args.episodes, args.seed, args.window)
+    main(args.run, args.episodes, args.seed, args.window, action_noise=args.action_noise)
