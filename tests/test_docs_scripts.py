@@ -93,21 +93,28 @@ def test_the_per_family_benchmark_writes_its_tables_and_reads_them_back(tmp_path
     assert capsys.readouterr().out == first
 
 
+class _Constant:
+    """A driver for `docs/study/collisions.py` that sends the same action every step."""
+
+    def __init__(self, action: object) -> None:
+        self.action = action
+
+    def reset(self, seed: int) -> None:
+        pass
+
+    def act(self, obs: object, info: object) -> object:
+        return self.action
+
+
 def test_collisions_describes_each_crash_of_a_driver_that_never_brakes(capsys) -> None:
     from marl_ribppo.study.spec import Run, load_spec
 
     script = ROOT / "docs" / "study" / "collisions.py"
     module = runpy.run_path(str(script), run_name="script")
 
-    class Faster:
-        def reset(self, seed: int) -> None:
-            pass
-
-        def act(self, obs, info) -> int:
-            return 3  # FASTER: nothing but the MPC's speed tracking controls the speed
-
+    faster = _Constant(3)  # FASTER: nothing but the MPC's speed tracking controls the speed
     config = load_spec("paper").train_config(Run("normal", "ribppo-s", 0))
-    crashes = module["main"](None, 2, 10000, 5.0, Faster(), config)
+    crashes = module["main"](None, 2, 10000, 5.0, faster, config)
     lines = capsys.readouterr().out.strip().splitlines()
     # Episode 0 reaches its time limit; episode 1 runs into its leader.
     assert [c.episode for c in crashes] == [1]
@@ -134,15 +141,9 @@ def test_collisions_counts_a_continuous_ego_that_steers_off_the_road(capsys) -> 
 
     module = runpy.run_path(str(ROOT / "docs" / "study" / "collisions.py"), run_name="script")
 
-    class SteerRight:
-        def reset(self, seed: int) -> None:
-            pass
-
-        def act(self, obs, info) -> np.ndarray:
-            return np.array([0.0, 1.0], dtype=np.float32)  # no throttle, full right steering
-
+    steer_right = _Constant(np.array([0.0, 1.0], dtype=np.float32))  # no throttle, full right
     config = load_spec("paper").train_config(Run("normal", "ddpg", 0))
-    crashes = module["main"](None, 1, 10000, 5.0, SteerRight(), config)
+    crashes = module["main"](None, 1, 10000, 5.0, steer_right, config)
     lines = capsys.readouterr().out.strip().splitlines()
     (crash,) = crashes
     assert (crash.kind, crash.rule, crash.ego_at_fault) == ("off_road", "off_road", True)
@@ -161,27 +162,22 @@ def test_collisions_action_noise_is_the_training_noise_replayed(capsys) -> None:
 
     module = runpy.run_path(str(ROOT / "docs" / "study" / "collisions.py"), run_name="script")
 
-    class Straight:
-        def reset(self, seed: int) -> None:
-            pass
-
-        def act(self, obs, info) -> np.ndarray:
-            return np.zeros(2, dtype=np.float32)  # hold speed and heading
+    straight = _Constant(np.zeros(2, dtype=np.float32))  # hold speed and heading
 
     ddpg = load_spec("paper").train_config(Run("normal", "ddpg", 0))
-    (plain,) = module["main"](None, 1, 10000, 5.0, Straight(), ddpg)
+    (plain,) = module["main"](None, 1, 10000, 5.0, straight, ddpg)
     assert plain.kind == "rear_end"  # straight on in its lane until it reaches its leader
     # DDPG's exploration noise alone (0.2 of the steering range, a step) drives it off the
     # road within seconds, and the same seed draws the same noise.
-    noisy = [module["main"](None, 1, 10000, 5.0, Straight(), ddpg, 0.2) for _ in range(2)]
+    noisy = [module["main"](None, 1, 10000, 5.0, straight, ddpg, 0.2) for _ in range(2)]
     assert noisy[0] == noisy[1] and noisy[0][0].kind == "off_road"
     assert noisy[0][0].time < plain.time
     capsys.readouterr()
     with pytest.raises(SystemExit, match="--action-noise must be a finite number >= 0"):
-        module["main"](None, 1, 10000, 5.0, Straight(), ddpg, -0.1)
+        module["main"](None, 1, 10000, 5.0, straight, ddpg, -0.1)
     meta = load_spec("paper").train_config(Run("normal", "ribppo-s", 0))
     with pytest.raises(SystemExit, match="needs a continuous ego"):
-        module["main"](None, 1, 10000, 5.0, Straight(), meta, 0.2)
+        module["main"](None, 1, 10000, 5.0, straight, meta, 0.2)
 
 
 def _leaves(tree: object, path: str = "") -> dict[str, object]:
