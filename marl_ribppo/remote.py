@@ -14,7 +14,8 @@ yields each item with its result as it finishes (campaigns and studies share it)
 `connect_ray(workers, address)` starts a new local Ray instance of ``workers`` CPUs
 (``address`` None; never a cluster that happens to run on this machine) or connects to
 the cluster at ``address``, after checking that something listens there (``ray.init``
-alone retries for minutes). Errors are one-line `ConfigError`s.
+alone retries for minutes). Errors are one-line `ConfigError`s, among them a Ray older
+than `RAY_MINIMUM`, the oldest version pyproject.toml's ``ray`` extra allows.
 """
 
 from __future__ import annotations
@@ -130,6 +131,25 @@ def check_reachable(address: str) -> None:
         ) from None
 
 
+RAY_MINIMUM = "2.40"
+"""The oldest Ray the backend supports: the ``ray`` extra's lower bound (a test checks
+they agree) and the version the Ray tests skip below."""
+
+
+def version_tuple(version: str) -> tuple[int, ...]:
+    """The leading numeric release of a version string: "2.40.0rc1" -> (2, 40, 0), so that
+    2.9 sorts below 2.40 (which a string comparison gets wrong)."""
+    numbers = []
+    for part in version.split("."):
+        digits = part[: len(part) - len(part.lstrip("0123456789"))]
+        if not digits:
+            break
+        numbers.append(int(digits))
+        if len(digits) < len(part):
+            break
+    return tuple(numbers)
+
+
 def connect_ray(workers: int, address: str | None = None) -> tuple[Any, bool]:
     """The ``ray`` module, initialised, and whether this call started it (so that the
     caller shuts it down); an instance the caller already holds is used as it is."""
@@ -145,6 +165,12 @@ def connect_ray(workers: int, address: str | None = None) -> tuple[Any, bool]:
         raise ConfigError(
             f"backend ray: `import ray` found a folder, not Ray ({where}); run from another "
             "directory or install Ray (pip install 'marl-ribppo[ray]')"
+        )
+    found = str(getattr(ray, "__version__", "unknown"))
+    if version_tuple(found) < version_tuple(RAY_MINIMUM):
+        raise ConfigError(
+            f"backend ray: Ray {found} is older than {RAY_MINIMUM}, the oldest marl-ribppo "
+            "supports (pip install 'marl-ribppo[ray]')"
         )
     if ray.is_initialized():
         return ray, False

@@ -11,7 +11,9 @@ import shutil
 
 import pytest
 
-ray = pytest.importorskip("ray", minversion="2.40")  # a bare folder named ray has none
+from marl_ribppo.remote import RAY_MINIMUM
+
+ray = pytest.importorskip("ray", minversion=RAY_MINIMUM)  # a bare folder named ray has none
 
 from marl_ribppo.cli import main as marl_main  # noqa: E402
 from verification.campaign import CampaignConfig, run_campaign  # noqa: E402

@@ -7,7 +7,9 @@ from pathlib import Path
 
 import pytest
 
-pytest.importorskip("ray", minversion="2.40")  # a bare folder named ray has none
+from marl_ribppo.remote import RAY_MINIMUM
+
+pytest.importorskip("ray", minversion=RAY_MINIMUM)  # a bare folder named ray has none
 
 from marl_ribppo.cli import main
 

@@ -209,6 +209,40 @@ def test_a_folder_named_ray_is_not_taken_for_ray(tmp_path, monkeypatch):
     assert str(tmp_path / "ray") in str(err.value)
 
 
+def test_a_ray_older_than_the_minimum_is_refused_by_name(monkeypatch):
+    import sys
+    import types
+
+    from marl_ribppo.remote import RAY_MINIMUM, connect_ray, version_tuple
+
+    assert version_tuple("2.40.0rc1") == (2, 40, 0) and version_tuple("2.9") == (2, 9)
+    assert version_tuple("2.9.3") < version_tuple(RAY_MINIMUM) <= version_tuple("2.61.0")
+    old = types.ModuleType("ray")
+    old.__version__ = "2.9.3"  # type: ignore[attr-defined]
+    old.init = lambda *a, **k: pytest.fail("an old Ray must not be started")  # type: ignore[attr-defined]
+    monkeypatch.setitem(sys.modules, "ray", old)
+    with pytest.raises(ConfigError, match=f"Ray 2.9.3 is older than {RAY_MINIMUM}"):
+        connect_ray(1)
+
+
+def test_the_ray_minimum_is_the_ray_extras_lower_bound():
+    import re
+    import tomllib
+    from pathlib import Path
+
+    from marl_ribppo.remote import RAY_MINIMUM
+
+    root = Path(__file__).resolve().parents[2]
+    extras = tomllib.loads((root / "pyproject.toml").read_text())["project"]
+    bounds = [
+        m.group(1)
+        for extra in ("ray", "rllib")
+        for req in extras["optional-dependencies"][extra]
+        if (m := re.fullmatch(r"ray(?:\[\w+\])?>=([\d.]+),<\d+", req.replace(" ", "")))
+    ]
+    assert len(bounds) == 2 and set(bounds) == {RAY_MINIMUM}
+
+
 def test_tampered_and_malformed_files_are_refused(finished, tmp_path):
     _, result = finished
     data = json.loads(result.counterexamples[0].read_text())
