@@ -167,8 +167,8 @@ def test_collisions_action_noise_is_the_training_noise_replayed(capsys) -> None:
     ddpg = load_spec("paper").train_config(Run("normal", "ddpg", 0))
     (plain,) = module["main"](None, 1, 10000, 5.0, straight, ddpg)
     assert plain.kind == "rear_end"  # straight on in its lane until it reaches its leader
-    # DDPG's exploration noise alone (0.2 of the steering range, a step) drives it off the
-    # road within seconds, and the same seed draws the same noise.
+    # DDPG's exploration noise alone (standard deviation 0.2 on actions in [-1, 1], drawn
+    # each step) drives it off the road within seconds; the same seed draws the same noise.
     noisy = [module["main"](None, 1, 10000, 5.0, straight, ddpg, 0.2) for _ in range(2)]
     assert noisy[0] == noisy[1] and noisy[0][0].kind == "off_road"
     assert noisy[0][0].time < plain.time
