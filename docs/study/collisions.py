@@ -150,16 +150,16 @@ def episode(env: Any, driver: Driver, seed: int, index: int, window: float) -> C
         if terminated or truncated:
             break
     period = 1.0 / env.par_env.config.policy_frequency
+    partner: int | None = None
     if info["off_road"]:
         k = len(states) - 1
-        kind, rule, at_fault, partner_speed = "off_road", "off_road", True, math.nan
+        kind, rule, at_fault = "off_road", "off_road", True
     else:
         verdict = responsibility(StateHistory(tuple(states), period))
         if verdict.collision is None:
             return None
-        k = verdict.collision.step
+        k, partner = verdict.collision.step, verdict.collision.partner
         kind, rule, at_fault = verdict.collision.kind, verdict.rule, verdict.ego_at_fault
-        partner_speed = float(states[max(k - 1, 0)].vx[verdict.collision.partner])
     before = states[max(k - 1, 0)]
     lookback = max(k - round(window / period), 0)
     return Crash(
@@ -169,7 +169,7 @@ def episode(env: Any, driver: Driver, seed: int, index: int, window: float) -> C
         rule=rule,
         ego_at_fault=at_fault,
         ego_speed=float(before.vx[0]),
-        partner_speed=partner_speed,
+        partner_speed=math.nan if partner is None else float(before.vx[partner]),
         gap_before=gap_ahead(states[lookback]),
         peak_speed=max(float(s.vx[0]) for s in states[lookback:k]),
         peak_target=max(targets[lookback:k]),
