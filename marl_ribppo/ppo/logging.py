@@ -5,15 +5,64 @@ steps per second), ``losses/`` (policy, value, entropy, ``approx_kl``, ``clipfra
 ``safety/`` (collisions, shield interventions, time in risky areas). ``metrics.csv`` has one
 row per logged value (``step, key, value``) so runs of any algorithm share one format, and
 it is appended to, so a resumed run continues the same file.
+
+A kill can leave that file empty (before the first flush), or ending in a line cut off
+mid-write. `MetricsLogger` repairs both before it appends (`prepare_metrics_file`), and
+`complete_lines` is how readers skip a cut-off last line, so no row is ever read without
+its header or glued to half of another one.
 """
 
 from __future__ import annotations
 
 import csv
+import os
 import sys
 import time
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
+
+HEADER = ("step", "key", "value")
+_HEADER_LINE = ",".join(HEADER).encode() + b"\r\n"  # as csv.writer ends its rows
+
+
+def complete_lines(lines: Iterable[str]) -> Iterator[str]:
+    """The lines that a newline ends: the last one of a file cut off mid-write, or still
+    being written by a live run, is left out."""
+    for line in lines:
+        if line.endswith("\n"):
+            yield line
+
+
+def prepare_metrics_file(path: Path) -> None:
+    """Make ``path`` ready to append rows to: created with its header when missing; a file
+    without the header (empty: killed before the first flush) gets it in front of whatever
+    rows it holds; a last line without its newline (killed mid-write) is dropped. The
+    repair is written through a temporary file, so a kill during it loses nothing."""
+    if not path.exists():
+        path.write_bytes(_HEADER_LINE)  # unbuffered: even a run killed at once has it
+        return
+    with path.open("rb") as handle:
+        first = handle.readline()
+        handle.seek(0, os.SEEK_END)
+        size = handle.tell()
+        last = b""
+        if size:
+            handle.seek(size - 1)
+            last = handle.read(1)
+    if _is_header(first) and last == b"\n":
+        return
+    data = path.read_bytes()
+    kept = data[: data.rfind(b"\n") + 1]  # up to the last complete line (nothing: b"")
+    if not _is_header(kept.split(b"\n", 1)[0] + b"\n"):
+        kept = _HEADER_LINE + kept
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_bytes(kept)
+    tmp.replace(path)
+
+
+def _is_header(line: bytes) -> bool:
+    return line.endswith(b"\n") and line.rstrip(b"\r\n") == _HEADER_LINE.rstrip(b"\r\n")
 
 
 class MetricsLogger:
@@ -21,11 +70,9 @@ class MetricsLogger:
 
     def __init__(self, run_dir: Path, tensorboard: bool = True) -> None:
         self.path = run_dir / "metrics.csv"
-        new = not self.path.exists()
+        prepare_metrics_file(self.path)
         self._file = self.path.open("a", newline="", encoding="utf-8")
         self._csv = csv.writer(self._file)
-        if new:
-            self._csv.writerow(["step", "key", "value"])
         self._tb: Any = None
         if tensorboard:
             try:

@@ -16,16 +16,32 @@ PANELS = (
 
 
 def read_metrics(run_dir: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """``key -> (steps, values)`` from a run's ``metrics.csv``."""
+    """``key -> (steps, values)`` from a run's ``metrics.csv``; empty when it holds no row
+    yet (an empty or header-only file, as a run killed before its first flush leaves).
+
+    A last line cut off mid-write is left out, and so is the header; rows written without
+    one (by an older logger resuming an empty file) read as rows.
+    """
+    from marl_ribppo.config import ConfigError
+    from marl_ribppo.ppo.logging import HEADER, complete_lines
+
     path = run_dir / "metrics.csv"
     if not path.is_file():
-        from marl_ribppo.config import ConfigError
-
         raise ConfigError(f"{run_dir}: no metrics.csv (is it a run directory?)")
     rows: dict[str, list[tuple[float, float]]] = defaultdict(list)
     with path.open(newline="", encoding="utf-8") as handle:
-        for row in csv.DictReader(handle):
-            rows[row["key"]].append((float(row["step"]), float(row["value"])))
+        reader = csv.reader(complete_lines(handle))
+        for row in reader:
+            if not row or (reader.line_num == 1 and tuple(row) == HEADER):
+                continue
+            try:
+                step, key, value = row
+                rows[key].append((float(step), float(value)))
+            except ValueError:
+                raise ConfigError(
+                    f"{path}:{reader.line_num}: malformed row {','.join(row)!r} "
+                    f"(expected {','.join(HEADER)})"
+                ) from None
     return {k: (np.array([s for s, _ in v]), np.array([x for _, x in v])) for k, v in rows.items()}
 
 
@@ -76,6 +92,13 @@ def plot_curves(run_dirs: list[Path], out: Path, bins: int = 20) -> Path:
     for run in run_dirs:
         config = load_run_config(run)
         metrics = read_metrics(run)
+        if not metrics:
+            from marl_ribppo.config import ConfigError
+
+            raise ConfigError(
+                f"{run}: metrics.csv holds no rows yet (the run stopped before logging "
+                "any); train it further or leave it out"
+            )
         groups[config.algo].append(metrics)
         for key, _ in PANELS:
             if key in metrics and metrics[key][0].size:

@@ -180,6 +180,27 @@ def test_resume_continues_steps_and_optimizer_state(tmp_path):
     assert "total_steps = 32" in (run / "config.toml").read_text()
 
 
+def test_a_run_killed_before_or_while_writing_its_metrics_trains_on_and_plots(tmp_path, capsys):
+    run = tmp_path / "r"
+    run.mkdir()
+    (run / "metrics.csv").write_text("")  # what a kill before the first flush leaves
+    assert main(["train", "--algo", "ppo", "--out", str(run), *TINY]) == 0
+    metrics = run / "metrics.csv"
+    lines = metrics.read_text().splitlines()
+    assert lines[0] == "step,key,value" and len(lines) > 1
+    # Killed while writing a row: the resume drops the half row and appends whole ones.
+    metrics.write_bytes(metrics.read_bytes() + b"24,charts/episodic_re")
+    assert main(["train", "--resume", str(run), "--total-steps", "36"]) == 0
+    lines = metrics.read_text().splitlines()
+    assert lines.count("step,key,value") == 1 and lines[0] == "step,key,value"
+    assert all(len(line.split(",")) == 3 for line in lines), lines
+    assert "charts/episodic_re" not in {line.split(",")[1] for line in lines}
+    png = tmp_path / "curves.png"
+    capsys.readouterr()
+    assert main(["plot", "curves", str(run), "--out", str(png)]) == 0
+    assert png.stat().st_size > 0 and capsys.readouterr().err == ""
+
+
 def test_resume_refuses_a_changed_config_and_training_refuses_to_overwrite(tmp_path, capsys):
     run = tmp_path / "r"
     assert main(["train", "--algo", "ppo", "--out", str(run), *TINY]) == 0
