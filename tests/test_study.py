@@ -321,6 +321,50 @@ def test_report_only_rewrites_the_aggregate_and_trains_nothing(tmp_path: Path, c
     assert "holds no study (study.json missing)" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize(
+    "left",
+    [b"", b"step,key,value\r\n8,charts/episodic_ret"],
+    ids=["killed_before_the_first_flush", "killed_mid_row"],
+)
+def test_a_run_killed_in_its_first_rollout_resumes_and_reports(
+    tmp_path: Path, left: bytes, capsys
+) -> None:
+    """What ``kill -9`` in a run's first rollout leaves: the run's config and session start,
+    and a metrics.csv with no row (or half of one)."""
+    from marl_ribppo.ppo.config import dump_toml
+    from marl_ribppo.study.runner import scenario_files
+    from marl_ribppo.study.spec import Run
+
+    text = TINY.replace('["ppo", "ribppo-s"]', '["ppo"]').replace("seeds = [0, 1]", "seeds = [0]")
+    spec_path = write_spec(tmp_path, text)
+    spec = load_spec(spec_path)
+    out = tmp_path / "study"
+    run_study(spec, out, max_runs=0)
+    (run,) = spec.runs()
+    run_dir = out / run.relative_dir
+    run_dir.mkdir(parents=True)
+    scenario = scenario_files(spec, out)[run.scenario]
+    config = spec.train_config(Run(scenario, run.algo, run.seed))
+    (run_dir / "config.toml").write_text(dump_toml(config.to_dict()))
+    (run_dir / "timing.json").write_text(json.dumps({SESSION_KEY: time.time()}))
+    (run_dir / "metrics.csv").write_bytes(left)
+    capsys.readouterr()
+    assert main(["experiment", str(spec_path), "--out", str(out), "--report-only"]) == 0
+    assert "0/1 runs done, 0 failed" in capsys.readouterr().out
+    assert main(["experiment", str(spec_path), "--out", str(out)]) == 0
+    assert "1/1 runs done, 0 failed" in capsys.readouterr().out
+    lines = (run_dir / "metrics.csv").read_text().splitlines()
+    assert lines[0] == "step,key,value" and lines.count("step,key,value") == 1
+    assert all(len(line.split(",")) == 3 for line in lines[1:]) and len(lines) > 1
+    assert "| ppo | 1 |" in (out / "results.md").read_text()
+    assert main(["experiment", str(spec_path), "--out", str(out), "--report-only"]) == 0
+    # A run damaged by an older logger (rows appended without the header) still reports.
+    (run_dir / "metrics.csv").write_text("\n".join(lines[1:]) + "\n")
+    (out / "results.md").unlink()
+    assert main(["experiment", str(spec_path), "--out", str(out), "--report-only"]) == 0
+    assert "## Training on normal" in (out / "results.md").read_text()
+
+
 def test_the_time_left_comes_from_the_finished_runs_timing(tmp_path: Path) -> None:
     from marl_ribppo.study.runner import estimate_left
 

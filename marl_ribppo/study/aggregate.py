@@ -141,7 +141,7 @@ def training_curves(
     Each value is, for one of `TRAINING_CURVES`' keys, the mean over the algorithm's
     evaluated seeds of each seed's mean over the training episodes that ended in that part
     of ``[0, total_steps]`` (NaN where no seed has one). Runs without ``eval.json`` or
-    ``metrics.csv`` are left out.
+    ``metrics.csv``, or whose ``metrics.csv`` holds no row, are left out.
     """
     from marl_ribppo.ppo.plots import across_seeds, binned, read_metrics
 
@@ -152,6 +152,8 @@ def training_curves(
         if not (run_dir / "eval.json").is_file() or not (run_dir / "metrics.csv").is_file():
             continue
         series = read_metrics(run_dir)
+        if not series:
+            continue
         per[Path(run.scenario).stem][run.algo].append(
             {key: binned(*series[key], edges) for key, _, _ in TRAINING_CURVES if key in series}
         )

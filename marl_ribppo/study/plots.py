@@ -57,7 +57,8 @@ def _runs(study: Path, scenario: str, algo: str) -> list[Path]:
 def _curves(ax_row: Any, study: Path, scenario: str, algos: tuple[str, ...], bins: int) -> bool:
     from marl_ribppo.ppo.plots import across_seeds, binned, read_metrics
 
-    groups = {a: [read_metrics(r) for r in _runs(study, scenario, a)] for a in algos}
+    # a run that logged nothing yet (killed before its first flush) draws no curve
+    groups = {a: [m for r in _runs(study, scenario, a) if (m := read_metrics(r))] for a in algos}
     groups = {a: g for a, g in groups.items() if g}
     if not groups:
         return False
