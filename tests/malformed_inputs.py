@@ -677,6 +677,12 @@ def _campaign_record_of_other_index(tmp: Path, fx: dict[str, Path]) -> tuple[str
     return (*FALSIFY, "--out", str(out))
 
 
+def _plot_a_run_that_logged_nothing(tmp: Path, fx: dict[str, Path]) -> tuple[str, ...]:
+    run = _run_copy(tmp, fx)
+    (run / "metrics.csv").write_text("step,key,value\n")  # killed before its first row
+    return ("plot", "curves", str(run), "--out", str(tmp / "curves.png"))
+
+
 DIRECTORY_CASES = [
     DirectoryCase("campaign_of_other_settings", _other_campaign, "holds a different campaign"),
     DirectoryCase("campaign_without_its_file", _no_campaign_file, "campaign.json"),
@@ -691,6 +697,7 @@ DIRECTORY_CASES = [
     DirectoryCase("resume_unknown_setting", _resume_unknown_setting, "colour"),
     DirectoryCase("evaluate_a_directory_without_a_run", _evaluate_not_a_run, "not a run directory"),
     DirectoryCase("campaign_under_a_file", _campaign_under_a_file, "is a file"),
+    DirectoryCase("plot_a_run_that_logged_nothing", _plot_a_run_that_logged_nothing, "no rows"),
 ]
 
 
