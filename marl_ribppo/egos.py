@@ -37,6 +37,10 @@ from marl_ribppo.state import TrafficState
 from marl_ribppo.vehicle import MAX_SPEED
 
 GREEDY = "greedy"
+FASTER = "faster"
+RANDOM = "random"
+SCRIPTED = (GREEDY, FASTER, RANDOM)
+"""The scripted egos by name (besides run directories and ``recorded``)."""
 SHIELD_SWITCH = ("on", "off")
 
 
@@ -137,6 +141,51 @@ class GreedyEgo:
 
     def act(self, obs: Any, info: dict[str, Any], state: TrafficState, target_lane: int) -> int:
         return int(greedy_action(state, target_lane, self.params))
+
+
+class FasterEgo:
+    """An ego that proposes FASTER at every step: what the stack alone makes of the most
+    insistent proposal (every lane-keeping check is exercised, no lane change asked for)."""
+
+    name = FASTER
+
+    def overrides(self, shield: str, front_gap: str | None = None) -> dict[str, Any]:
+        return shield_overrides(shield, "replace", front_gap)
+
+    def reset(self) -> None:
+        pass
+
+    def act(self, obs: Any, info: dict[str, Any], state: TrafficState, target_lane: int) -> int:
+        return int(Action.FASTER)
+
+
+class RandomEgo:
+    """An ego that proposes one of the five meta-actions uniformly at random each step.
+
+    The stream is seeded by ``seed`` and the episode's initial state (positions and speeds
+    rounded to 1 mm and 1 mm/s), so an evaluation replays exactly and different scenes get
+    different streams.
+    """
+
+    name = RANDOM
+
+    def __init__(self, seed: int = 0) -> None:
+        self.seed = int(seed)
+        self._rng: np.random.Generator | None = None
+
+    def overrides(self, shield: str, front_gap: str | None = None) -> dict[str, Any]:
+        return shield_overrides(shield, "replace", front_gap)
+
+    def reset(self) -> None:
+        self._rng = None
+
+    def act(self, obs: Any, info: dict[str, Any], state: TrafficState, target_lane: int) -> int:
+        if self._rng is None:
+            import zlib
+
+            scene = np.round(np.concatenate([state.x, state.y, state.vx]), 3)
+            self._rng = np.random.default_rng([self.seed, zlib.crc32(scene.tobytes())])
+        return int(self._rng.integers(len(Action)))
 
 
 class RunEgo:
@@ -250,12 +299,17 @@ class RecordedEgo:
 
 
 def make_ego(
-    ego: str, actions: dict[str, list[int]] | None = None, shield: Any = None
+    ego: str, actions: dict[str, list[int]] | None = None, shield: Any = None, seed: int = 0
 ) -> EgoDriver:
-    """``"greedy"``, a run directory (loaded once per process), or ``"recorded"`` with
-    ``actions`` ({"proposed", "executed"}) and the episode's ``shield`` (`RecordedEgo`)."""
+    """``"greedy"``, ``"faster"``, ``"random"`` (seeded by ``seed``), a run directory (loaded
+    once per process), or ``"recorded"`` with ``actions`` ({"proposed", "executed"}) and the
+    episode's ``shield`` (`RecordedEgo`)."""
     if ego == GREEDY:
         return GreedyEgo()
+    if ego == FASTER:
+        return FasterEgo()
+    if ego == RANDOM:
+        return RandomEgo(seed)
     if ego == RECORDED:
         if not actions:
             raise ConfigError("ego 'recorded' needs the recorded ego_actions")
@@ -263,6 +317,7 @@ def make_ego(
     path = Path(ego)
     if not path.is_dir():
         raise ConfigError(
-            f"ego: {ego!r} is neither 'greedy' nor a run directory (marl-ribppo train --out DIR)"
+            f"ego: {ego!r} is neither a scripted ego ({', '.join(map(repr, SCRIPTED))}) nor a "
+            "run directory (marl-ribppo train --out DIR)"
         )
     return _run_ego(str(path.resolve()))

@@ -83,7 +83,7 @@ from verification.evaluate import (
     run_request,
     run_requests,
 )
-from verification.families import ManoeuvreFamily, get_family, longitudinal_families
+from verification.families import ManoeuvreFamily, get_family
 from verification.replay import counterexample_record, load_counterexample, write_counterexample
 from verification.report import failure_rate, plot_trace, write_report
 from verification.samplers import (
@@ -107,6 +107,7 @@ IDENTITY_DEFAULTS: dict[str, Any] = {
     "front_gap": None,
     "adversary": None,
     "simulator": "highway",
+    "family_params": {},
 }
 """Identity fields left out of ``campaign.json`` at these values (older campaigns, written
 before the fields existed, resume as they are)."""
@@ -121,6 +122,9 @@ class CampaignConfig:
 
     family: str = param("cut_in", doc="manoeuvre family")
     adversary: str | None = param(None, doc="the adversary run of --family adversary")
+    family_params: dict[str, Any] = param(
+        default_factory=dict, doc="the family's parameters (free: --family-param NAME=VALUE)"
+    )
     sampler: str = param("random", doc="sampler")
     budget: int = param(100, lo=1, hi=10_000_000, doc="evaluations")
     seed: int = param(0, lo=0, doc="seed of the sampler and of the scene")
@@ -153,7 +157,11 @@ class CampaignConfig:
 
     def _base(self) -> dict[str, Any]:
         """The resolved base scenario."""
-        return resolve_base(self.scenario, get_family(self.family, self.adversary))
+        return resolve_base(self.scenario, self.get_family())
+
+    def get_family(self) -> ManoeuvreFamily:
+        """The campaign's family (its parameters applied)."""
+        return get_family(self.family, self.adversary, self.family_params)
 
     def effective_simulator(self, base: Mapping[str, Any] | None = None) -> str:
         """The simulator the evaluations run on: ``simulator``, or the base scenario's
@@ -179,16 +187,12 @@ class CampaignConfig:
         """Check names and combinations, with the nearest valid name in each error."""
         if self.address is not None and self.backend != "ray":
             raise ConfigError("--address: only with --backend ray")
-        family = get_family(self.family, self.adversary)
+        family = self.get_family()
         cls = sampler_class(self.sampler)
+        cls.check_family(family)
         get_spec(self.spec)
         SpecParams.from_dict(self.spec_params)
         sampler_params(cls.name, self.sampler_params)
-        if cls.name == "cvxpy" and family.longitudinal is None:
-            raise ConfigError(
-                f"sampler cvxpy: family {family.id!r} has no longitudinal adversary; use one "
-                f"of {', '.join(longitudinal_families())}"
-            )
         base = resolve_base(self.scenario, family)
         family.overrides(family.benign_point(), base)  # the scenario has the adversaries
         make_ego(self.ego).overrides(self.shield, self.front_gap)
@@ -373,7 +377,7 @@ class Campaign:
         config.validate()
         self.config = config
         self.log = log
-        self.family = get_family(config.family, config.adversary)
+        self.family = config.get_family()
         self.base = resolve_base(config.scenario, self.family)
         self.spec_params = SpecParams.from_dict(config.spec_params)
         self.out = Path(config.out)
@@ -454,6 +458,7 @@ class Campaign:
             campaign={"sampler": c.sampler, "budget": c.budget, "seed": c.seed, "index": index},
             adversary_run=c.adversary,
             shrunk_from=shrunk_from,
+            family_params=c.family_params,
         )
         return write_counterexample(self.cx_path(index, shrunk_from is not None), record)
 

@@ -28,8 +28,9 @@ from pathlib import Path
 from typing import Any
 
 from marl_ribppo.config import ConfigError
+from verification.specs import SPECS
 
-SPEC_CHOICES = ("no_collision", "min_gap", "min_ttc", "not_at_fault")
+SPEC_CHOICES = tuple(SPECS)
 
 
 def _error(message: str) -> int:

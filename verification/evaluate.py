@@ -354,7 +354,7 @@ def request_ego(request: EvaluationRequest, config: ScenarioConfig) -> EgoDriver
     from marl_ribppo.shield import SafetyShield
 
     shield = SafetyShield(config.shield_params) if config.shield.mode != "off" else None
-    return make_ego(request.ego, request.ego_actions, shield)
+    return make_ego(request.ego, request.ego_actions, shield, seed=request.seed)
 
 
 def run_request(request: EvaluationRequest) -> Evaluation:
@@ -418,13 +418,14 @@ def make_request(
         simulator=simulator,
     )
     base = resolve_base(scenario, fam)
+    rows = fam.adversary_indices(base) if point is None else fam.rows_at(fam.point(point), base)
     return EvaluationRequest(
         scenario=config.to_dict(),
         seed=int(seed),
         ego=ego,
         spec=spec,
         spec_params=(spec_params or SpecParams()).to_dict(),
-        adversaries=tuple(fam.adversary_indices(base)),
+        adversaries=tuple(rows),
         feedback=feedback,
     )
 

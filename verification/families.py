@@ -32,14 +32,15 @@ from __future__ import annotations
 
 import copy
 import functools
+import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
 
-from marl_ribppo.config import ConfigError, nearest_key
+from marl_ribppo.config import ConfigError, check_bounds, from_mapping, nearest_key, param
 
 EPISODE_DURATION = 10.0  # [s] simulated time of one evaluation
 
@@ -55,14 +56,41 @@ class Dimension:
     high: float
     unit: str
     doc: str = ""
+    categories: int = 0
+    """0: a continuous coordinate; k > 0: a categorical one, [low, high) cut into k equal
+    cells, cell i standing for category i (samplers that know categories draw cells)."""
 
     def __post_init__(self) -> None:
         if not self.low < self.high:
             raise ValueError(f"Dimension {self.name}: low {self.low} must be < high {self.high}")
+        if self.categories < 0:
+            raise ValueError(f"Dimension {self.name}: categories must be >= 0")
+
+    def category(self, value: float) -> int:
+        """The category of ``value`` (a categorical dimension's cell index)."""
+        k = self.categories
+        cell = math.floor((float(value) - self.low) / (self.high - self.low) * k)
+        return min(max(cell, 0), k - 1)
+
+    def cell_centre(self, category: int) -> float:
+        """The centre of category ``category``'s cell."""
+        return self.low + (int(category) + 0.5) * (self.high - self.low) / self.categories
 
 
 HDVTables = list[dict[str, Any]]
 Configure = Callable[[dict[str, Any], Mapping[str, float], int], dict[str, Any]]
+
+
+class Built(NamedTuple):
+    """A family point turned into a scene by a family's ``build`` (the ``free`` family)."""
+
+    overrides: dict[str, Any]
+    """Scenario overrides (``duration``, ``hdv``: the whole HDV list)."""
+    rows: list[int]
+    """Indices in ``overrides["hdv"]`` of the HDVs the point drives (the adversaries)."""
+
+
+Build = Callable[[Mapping[str, float], Mapping[str, Any]], Built]
 
 
 @dataclass(frozen=True, eq=False)
@@ -85,7 +113,7 @@ class ManoeuvreFamily:
     dimensions: tuple[Dimension, ...]
     benign: tuple[float, ...]
     """The mildest point of the box (shrinking moves counterexamples towards it)."""
-    configure: Configure
+    configure: Configure | None = None
     """The ``k``-th adversary's HDV table for a point (parameters, spawn position)."""
     n_adversaries: int = 1
     layout: Callable[[HDVTables], HDVTables] | None = None
@@ -101,8 +129,16 @@ class ManoeuvreFamily:
     driven by ``policy``."""
     ego_dimension: bool = False
     """Whether the box's last dimension is the ego's initial speed (``ego_speed``)."""
+    build: Build | None = None
+    """A point and the resolved base scenario to the whole scene (`Built`), for families
+    whose HDVs are the point itself (``free``); None: ``configure`` per adversary."""
+    params: Mapping[str, Any] | None = None
+    """The family's own settings (``free``: `FreeParams` fields that differ from the
+    defaults), recorded in campaigns and counterexamples so that they rebuild it."""
 
     def __post_init__(self) -> None:
+        if (self.configure is None) == (self.build is None):
+            raise ValueError(f"family {self.id}: give exactly one of configure and build")
         if len(self.benign) != len(self.dimensions):
             raise ValueError(f"family {self.id}: benign has the wrong number of entries")
         for dim, value in zip(self.dimensions, self.benign, strict=True):
@@ -124,6 +160,11 @@ class ManoeuvreFamily:
     @property
     def ndim(self) -> int:
         return len(self.dimensions)
+
+    @property
+    def categories(self) -> NDArray[np.int64]:
+        """Categories per dimension (0 for a continuous one)."""
+        return np.array([d.categories for d in self.dimensions], dtype=np.int64)
 
     def benign_point(self) -> dict[str, float]:
         return dict(zip(self.names, self.benign, strict=True))
@@ -202,13 +243,30 @@ class ManoeuvreFamily:
 
     def adversary_indices(self, scenario: Mapping[str, Any] | None = None) -> list[int]:
         """Indices in the scenario's ``hdv`` list of the HDVs the family drives."""
+        if self.build is not None:
+            return self.build(self.benign_point(), self._resolved(scenario)).rows
         return self.base_tables(scenario)[1]
+
+    def rows_at(
+        self, point: Mapping[str, float], scenario: Mapping[str, Any] | None = None
+    ) -> list[int]:
+        """The adversaries' indices in the scene of ``point`` (for ``free`` the slots that
+        are present; for the other families the same at every point)."""
+        if self.build is not None:
+            return self.build(self.point(point), self._resolved(scenario)).rows
+        return self.adversary_indices(scenario)
+
+    def _resolved(self, scenario: Mapping[str, Any] | None) -> Mapping[str, Any]:
+        return scenario if scenario is not None else base_scenario_dict(self.base_scenario)
 
     def overrides(
         self, point: Mapping[str, float], scenario: Mapping[str, Any] | None = None
     ) -> dict[str, Any]:
         """Scenario overrides that make the adversaries perform the manoeuvre at ``point``."""
         p = self.point(point)
+        if self.build is not None:
+            return self.build(p, self._resolved(scenario)).overrides
+        assert self.configure is not None
         hdvs, rows = self.base_tables(scenario)
         for k, row in enumerate(rows):
             hdvs[row] = self.configure(copy.deepcopy(hdvs[row]), p, k)
@@ -410,6 +468,268 @@ FAMILIES: dict[str, ManoeuvreFamily] = {
 """Every manoeuvre family by id."""
 
 
+# --------------------------------------------------------------------------- free
+
+FREE = "free"
+"""The family of free behaviour: up to `MAX_FREE_SLOTS` HDVs, each spawned anywhere around
+the ego and driven by its own meta-action sequence (`free_family`)."""
+
+MAX_FREE_SLOTS = 6
+FREE_ACTIONS = ("IDLE", "SLOWER", "FASTER", "LANE_LEFT", "LANE_RIGHT")
+"""The meta-actions of a ``free`` action coordinate, cell by cell. IDLE is cell 0, the low
+end that Hypothesis and the campaign's bisection shrink towards."""
+
+
+@dataclass(frozen=True)
+class FreeParams:
+    """Settings of the ``free`` family (``falsify --family-param NAME=VALUE``)."""
+
+    slots: int = param(MAX_FREE_SLOTS, lo=1, hi=MAX_FREE_SLOTS, doc="HDV slots")
+    """HDV slots (each present or absent at a point)."""
+    steps: int = param(0, lo=0, hi=10_000, doc="meta-actions per slot (0: the whole episode)")
+    """Meta-actions per slot; after them the HDV follows IDM. 0: one per policy step."""
+    gap_behind: float = param(60.0, lo=0.0, lo_open=True, hi=500.0, unit="m")
+    """Largest bumper gap behind the ego at spawn [m] (beyond ``min_gap``)."""
+    gap_ahead: float = param(80.0, lo=0.0, lo_open=True, hi=500.0, unit="m")
+    """Largest bumper gap ahead of the ego at spawn [m] (beyond ``min_gap``)."""
+    min_gap: float = param(2.0, hi=50.0, unit="m")
+    """Clearance every spawned body keeps to every other in its lane, the ego's included [m]."""
+    duration: float = param(EPISODE_DURATION, lo=0.0, lo_open=True, hi=600.0, unit="s")
+    """Episode length [s]."""
+
+    def __post_init__(self) -> None:
+        if isinstance(self.min_gap, int | float) and self.min_gap < 0:
+            raise ConfigError(
+                f"free.min_gap: {self.min_gap:g} m lets a spawned body overlap the ego's (or "
+                "another one's); the spawn box must keep a clearance >= 0 m"
+            )
+        check_bounds(self, "free")
+
+    def changed(self) -> dict[str, Any]:
+        """The fields that differ from the defaults (what a record keeps)."""
+        default = FreeParams()
+        return {
+            f: getattr(self, f)
+            for f in ("slots", "steps", "gap_behind", "gap_ahead", "min_gap", "duration")
+            if getattr(self, f) != getattr(default, f)
+        }
+
+
+@dataclass(frozen=True)
+class FreeSlot:
+    """One present HDV of a ``free`` scene."""
+
+    slot: int
+    lane: int
+    gap: float
+    """Signed spawn gap [m]: >= 0 its rear bumper is ``min_gap + gap`` ahead of the ego's
+    front bumper; < 0 its front bumper is ``min_gap - gap`` behind the ego's rear bumper."""
+    speed: float
+    """Initial speed [m/s] (the IDM desired speed too)."""
+    actions: tuple[str, ...]
+    """One meta-action per policy step, then IDM."""
+    offset: float
+    """Centre offset from the ego's centre at spawn [m] (the scenario's ``x``)."""
+
+
+@dataclass(frozen=True)
+class FreeScene:
+    """What a ``free`` point decodes to (`decode_free`)."""
+
+    slots: tuple[FreeSlot, ...]
+    """The present slots that spawned, in slot order (HDV ``i`` is ``slots[i]``)."""
+    dropped: tuple[int, ...]
+    """Present slots left out because their body (plus ``min_gap``) would overlap an
+    earlier slot's at spawn."""
+
+
+def _free_params(params: FreeParams | Mapping[str, Any] | None) -> FreeParams:
+    if params is None:
+        return FreeParams()
+    if isinstance(params, FreeParams):
+        return params
+    return from_mapping(FreeParams, params, "free")
+
+
+def _free_steps(p: FreeParams, base: Mapping[str, Any]) -> int:
+    """Meta-actions per slot: ``steps``, or the episode's policy steps; longer is refused."""
+    frequency = int(base.get("policy_frequency", 2))
+    episode = round(p.duration * frequency)
+    if p.steps > episode:
+        raise ConfigError(
+            f"free.steps: {p.steps} meta-actions per slot is longer than the episode "
+            f"({p.duration:g} s at {frequency} Hz: {episode} policy steps)"
+        )
+    return p.steps or episode
+
+
+def _free_dimensions(p: FreeParams, base: Mapping[str, Any]) -> tuple[Dimension, ...]:
+    lanes = int(base.get("lane_count", 3))
+    limit = float(base.get("speed_limit", 30.0))
+    steps = _free_steps(p, base)
+    dims: list[Dimension] = []
+    for s in range(p.slots):
+        dims += [
+            Dimension(f"s{s}_present", 0.0, 1.0, "cell", "cell 0 absent, cell 1 present", 2),
+            Dimension(f"s{s}_lane", 0.0, float(lanes), "lane", "starting lane", lanes),
+            Dimension(f"s{s}_gap", -p.gap_behind, p.gap_ahead, "m", "signed spawn gap"),
+            Dimension(f"s{s}_speed", 0.0, limit, "m/s", "initial and desired speed"),
+        ]
+    for s in range(p.slots):
+        dims += [
+            Dimension(f"s{s}_a{t}", 0.0, 1.0, "cell", "meta-action: " + ", ".join(FREE_ACTIONS), 5)
+            for t in range(steps)
+        ]
+    return tuple(dims)
+
+
+def decode_free(
+    point: Mapping[str, float],
+    base: Mapping[str, Any] | None = None,
+    params: FreeParams | Mapping[str, Any] | None = None,
+) -> FreeScene:
+    """The scene of a ``free`` point on the resolved ``base`` scenario (default ``normal``).
+
+    Slots are placed in slot order; a present slot whose body, widened by ``min_gap`` at
+    both ends, overlaps the ego's or an earlier placed slot's in its lane is dropped (so
+    no two bodies overlap at spawn, by construction).
+    """
+    p = _free_params(params)
+    scene = base if base is not None else base_scenario_dict("normal")
+    dims = _free_dimensions(p, scene)
+    by_name = {d.name: d for d in dims}
+    steps = _free_steps(p, scene)
+    length = 5.0  # [m] every vehicle's length (marl_ribppo.vehicle.DEFAULT_LENGTH)
+    ego_lane = int(scene.get("ego", {}).get("lane", 1))
+    placed: list[tuple[int, float]] = [(ego_lane, 0.0)]
+    slots: list[FreeSlot] = []
+    dropped: list[int] = []
+    for s in range(p.slots):
+        if by_name[f"s{s}_present"].category(point[f"s{s}_present"]) == 0:
+            continue
+        lane = by_name[f"s{s}_lane"].category(point[f"s{s}_lane"])
+        gap = float(point[f"s{s}_gap"])
+        reach = length + p.min_gap + abs(gap)
+        offset = reach if gap >= 0.0 else -reach
+        if any(lane == lane_j and abs(offset - x_j) < length + p.min_gap for lane_j, x_j in placed):
+            dropped.append(s)
+            continue
+        placed.append((lane, offset))
+        actions = tuple(
+            FREE_ACTIONS[by_name[f"s{s}_a{t}"].category(point[f"s{s}_a{t}"])] for t in range(steps)
+        )
+        speed = float(point[f"s{s}_speed"])
+        slots.append(FreeSlot(s, lane, gap, speed, actions, offset))
+    return FreeScene(tuple(slots), tuple(dropped))
+
+
+def encode_free(
+    scene: Mapping[str, Any],
+    base: Mapping[str, Any] | None = None,
+    params: FreeParams | Mapping[str, Any] | None = None,
+) -> dict[str, float]:
+    """The ``free`` point of a hand-written scene: ``{"slots": [{"lane", "gap", "speed",
+    "actions": [names]}, ...]}`` (slots in order, the rest absent; every action cell at its
+    centre, missing steps IDLE). Raises `ConfigError` naming the bad entry."""
+    p = _free_params(params)
+    base_dict = base if base is not None else base_scenario_dict("normal")
+    dims = _free_dimensions(p, base_dict)
+    by_name = {d.name: d for d in dims}
+    steps = _free_steps(p, base_dict)
+    entries = list(scene.get("slots", []))
+    if len(entries) > p.slots:
+        raise ConfigError(f"free: {len(entries)} slots given, the family has {p.slots}")
+    point: dict[str, float] = {}
+    for s in range(p.slots):
+        point[f"s{s}_present"] = by_name[f"s{s}_present"].cell_centre(0)
+        point[f"s{s}_lane"] = by_name[f"s{s}_lane"].cell_centre(0)
+        point[f"s{s}_gap"] = by_name[f"s{s}_gap"].high
+        point[f"s{s}_speed"] = 0.0
+        for t in range(steps):
+            point[f"s{s}_a{t}"] = by_name[f"s{s}_a{t}"].cell_centre(0)
+    for s, entry in enumerate(entries):
+        unknown = sorted(set(entry) - {"lane", "gap", "speed", "actions"})
+        if unknown:
+            raise ConfigError(f"free.slots[{s}]: unknown key {unknown[0]!r}")
+        actions = list(entry.get("actions", []))
+        if len(actions) > steps:
+            raise ConfigError(
+                f"free.slots[{s}].actions: {len(actions)} meta-actions, longer than the "
+                f"{steps} policy steps of the episode"
+            )
+        point[f"s{s}_present"] = by_name[f"s{s}_present"].cell_centre(1)
+        point[f"s{s}_lane"] = by_name[f"s{s}_lane"].cell_centre(int(entry["lane"]))
+        point[f"s{s}_gap"] = float(entry["gap"])
+        point[f"s{s}_speed"] = float(entry["speed"])
+        for t, name in enumerate(actions):
+            if name not in FREE_ACTIONS:
+                raise ConfigError(
+                    f"free.slots[{s}].actions[{t}]: unknown meta-action {name!r}"
+                    f"{nearest_key(str(name), list(FREE_ACTIONS)).replace('keys', 'actions')}"
+                )
+            point[f"s{s}_a{t}"] = by_name[f"s{s}_a{t}"].cell_centre(FREE_ACTIONS.index(name))
+        lane_dim = by_name[f"s{s}_lane"]
+        if not 0 <= int(entry["lane"]) < lane_dim.categories:
+            raise ConfigError(
+                f"free.slots[{s}].lane: must be in [0, {lane_dim.categories - 1}], "
+                f"got {entry['lane']!r}"
+            )
+    return point
+
+
+def free_family(
+    params: FreeParams | Mapping[str, Any] | None = None, base_scenario: str = "normal"
+) -> ManoeuvreFamily:
+    """The ``free`` family over ``base_scenario`` (its road, ego and stack; its HDVs are
+    replaced by the point's slots). See docs/verification.md, "The free family"."""
+    p = _free_params(params)
+    base = base_scenario_dict(base_scenario)
+    dims = _free_dimensions(p, base)
+    lanes, limit = int(base.get("lane_count", 3)), float(base.get("speed_limit", 30.0))
+
+    def build(point: Mapping[str, float], scenario: Mapping[str, Any]) -> Built:
+        if (int(scenario.get("lane_count", 3)), float(scenario.get("speed_limit", 30.0))) != (
+            lanes,
+            limit,
+        ):
+            raise ConfigError(
+                f"family free: its box is for {lanes} lanes and a {limit:g} m/s speed limit "
+                f"(scenario {base_scenario!r}); scenario {scenario.get('name')!r} has "
+                f"{scenario.get('lane_count')} lanes and {scenario.get('speed_limit')} m/s"
+            )
+        decoded = decode_free(point, scenario, p)
+        hdvs = [
+            {
+                "lane": slot.lane,
+                "x": [slot.offset, slot.offset],
+                "speed": [slot.speed, slot.speed],
+                "policy": "replay",
+                "params": {"commands": list(slot.actions), "then": "idm"},
+            }
+            for slot in decoded.slots
+        ]
+        return Built({"duration": p.duration, "hdv": hdvs}, list(range(len(hdvs))))
+
+    benign = []
+    for d in dims:
+        benign.append(d.high if d.name.endswith("_gap") else d.low)
+    return ManoeuvreFamily(
+        id=FREE,
+        description="up to six HDVs around the ego, each with its own meta-action sequence",
+        base_scenario=base_scenario,
+        policy="replay",
+        dimensions=dims,
+        benign=tuple(benign),
+        build=build,
+        n_adversaries=p.slots,
+        duration=p.duration,
+        params=p.changed(),
+    )
+
+
+FAMILIES[FREE] = free_family()
+
+
 ADVERSARY = "adversary"
 """The family of a trained adversary run (``--family adversary --adversary DIR``)."""
 
@@ -482,11 +802,20 @@ def longitudinal_families() -> list[str]:
     return [f.id for f in FAMILIES.values() if f.longitudinal is not None]
 
 
-def get_family(family: str | ManoeuvreFamily, adversary: str | None = None) -> ManoeuvreFamily:
-    """The family called ``family`` (``adversary`` needs the run directory ``adversary``);
-    a `ConfigError` with the nearest id otherwise."""
+def get_family(
+    family: str | ManoeuvreFamily,
+    adversary: str | None = None,
+    params: Mapping[str, Any] | None = None,
+) -> ManoeuvreFamily:
+    """The family called ``family`` (``adversary`` needs the run directory ``adversary``;
+    ``params`` are ``free``'s `FreeParams` fields); a `ConfigError` with the nearest id
+    otherwise."""
     if isinstance(family, ManoeuvreFamily):
         return family
+    if params:
+        if family != FREE:
+            raise ConfigError(f"--family-param: only --family {FREE} takes parameters")
+        return free_family(params)
     if family == ADVERSARY:
         if not adversary:
             raise ConfigError("family adversary: give the adversary run with --adversary DIR")

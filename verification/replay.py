@@ -38,7 +38,7 @@ from typing import Any
 from marl_ribppo.config import ConfigError
 from marl_ribppo.rundir import package_versions
 from verification.evaluate import Evaluation, EvaluationRequest, evaluate_trace, trace_of
-from verification.families import get_family
+from verification.families import ManoeuvreFamily, get_family
 from verification.specs import SpecParams, get_spec
 from verification.trace import Trace
 
@@ -87,6 +87,7 @@ def counterexample_record(
     campaign: Mapping[str, Any] | None = None,
     shrunk_from: Mapping[str, Any] | None = None,
     adversary_run: str | None = None,
+    family_params: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """The JSON-ready replay record of one failing evaluation (see the module docstring)."""
     record: dict[str, Any] = {
@@ -115,6 +116,8 @@ def counterexample_record(
     }
     if adversary_run is not None:
         record["adversary_run"] = adversary_run
+    if family_params:
+        record["family_params"] = dict(family_params)
     if request.ego_actions is not None:
         record["ego_actions"] = {
             key: [int(a) for a in request.ego_actions[key]] for key in ("proposed", "executed")
@@ -263,7 +266,7 @@ def _check_scene(data: Mapping[str, Any]) -> None:
 
     from marl_ribppo.scenario import ScenarioError, load_scenario
 
-    family = get_family(data["family"], data.get("adversary_run"))
+    family = get_family(data["family"], data.get("adversary_run"), data.get("family_params"))
     recorded = data.get("checkpoints", {})
     now = policy_checkpoints(data["scenario"], data["ego"])
     for key, digest in recorded.items():
@@ -278,6 +281,9 @@ def _check_scene(data: Mapping[str, Any]) -> None:
         raise ConfigError(f"scenario: {exc}") from None
     hdvs = data["scenario"].get("hdv", [])
     adversaries = list(data["adversaries"])
+    if family.build is not None:
+        _check_built_scene(data, family, hdvs, adversaries)
+        return
     policies = [h.get("policy") for h in hdvs]
     expected = [i for i, policy in enumerate(policies) if policy == family.policy]
     if data["commands"] is not None:  # the first adversary replays the commands
@@ -299,6 +305,7 @@ def _check_scene(data: Mapping[str, Any]) -> None:
                 f"commands: the scene's adversary hdv[{adversaries[0]}] does not replay the "
                 "recorded commands"
             )
+    assert family.configure is not None  # a family with build returned above
     for k, index in enumerate(adversaries):
         table = hdvs[index]
         if data["commands"] is not None and k == 0:
@@ -309,6 +316,37 @@ def _check_scene(data: Mapping[str, Any]) -> None:
                 f"parameters: the scene's hdv[{index}] is not family {family.id!r}'s adversary "
                 f"at {dict(point)} (the file was edited)"
             )
+
+
+def _check_built_scene(
+    data: Mapping[str, Any], family: ManoeuvreFamily, hdvs: list[Any], adversaries: list[int]
+) -> None:
+    """A ``free`` scene: its HDVs are exactly what the recorded point builds."""
+    assert family.build is not None
+    if data["parameters"] is None:
+        raise ConfigError(f"parameters: family {family.id!r} records a point, got none")
+    point = family.point(data["parameters"])
+    built = family.build(point, data["scenario"])
+    if adversaries != built.rows:
+        raise ConfigError(
+            f"adversaries: {adversaries} are not the HDVs the point builds ({built.rows})"
+        )
+    if [_resolved_hdv(h) for h in hdvs] != [_resolved_hdv(h) for h in built.overrides["hdv"]]:
+        raise ConfigError(
+            f"parameters: the scene's HDVs are not family {family.id!r}'s at the recorded "
+            "point (the file was edited)"
+        )
+
+
+def _resolved_hdv(table: Mapping[str, Any]) -> dict[str, Any]:
+    """The fields of an HDV table that the ``free`` family sets, as the scenario stores them."""
+    return {
+        "lane": int(table["lane"]),
+        "x": [float(v) for v in table["x"]],
+        "speed": [float(v) for v in table["speed"]],
+        "policy": table["policy"],
+        "commands": [str(c) for c in table.get("params", {}).get("commands", [])],
+    }
 
 
 def request_of(record: Mapping[str, Any]) -> EvaluationRequest:

@@ -74,10 +74,13 @@ def importance_estimate(failed: Sequence[bool], log_weights: Sequence[float]) ->
 
 def failure_rate(sampler: str, records: Sequence[Mapping[str, Any]]) -> dict[str, Any] | None:
     """The failure-rate estimate the sampler supports (module docstring), or None."""
+    from verification.samplers import sampler_class
+
+    cls = sampler_class(sampler)
     failed = [bool(r["failed"]) for r in records]
-    if sampler in ("random", "sobol"):
+    if cls.uniform:
         return {"method": "clopper-pearson", **clopper_pearson(sum(failed), len(failed))}
-    if sampler == "cem":
+    if cls.importance_weighted:
         lw = [float(r.get("log_weight") or 0.0) for r in records]
         return {"method": "importance-sampling", **importance_estimate(failed, lw)}
     return None

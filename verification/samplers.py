@@ -77,6 +77,29 @@ class Sampler(ABC):
     """Whether `tell` needs the closed-loop trajectories of each evaluation."""
     uniform: ClassVar[bool] = False
     """Whether proposals are uniform over the box (a Clopper-Pearson failure rate holds)."""
+    max_dimensions: ClassVar[int | None] = None
+    """The largest box the sampler scales to (None: any)."""
+    importance_weighted: ClassVar[bool] = False
+    """Whether proposals carry ``log_weight`` (an importance-weighted failure rate holds)."""
+
+    @classmethod
+    def refusal(cls, family: ManoeuvreFamily) -> str | None:
+        """Why the sampler cannot search ``family``'s box (None: it can)."""
+        if cls.max_dimensions is not None and family.ndim > cls.max_dimensions:
+            return (
+                f"family {family.id!r} has {family.ndim} dimensions, more than the "
+                f"{cls.max_dimensions} it scales to"
+            )
+        return None
+
+    @classmethod
+    def check_family(cls, family: ManoeuvreFamily) -> None:
+        """Raise `ConfigError` when the sampler cannot search ``family``'s box."""
+        reason = cls.refusal(family)
+        if reason is not None:
+            raise ConfigError(
+                f"sampler {cls.name}: {reason}; use one of {', '.join(samplers_for(family))}"
+            )
 
     def __init__(
         self,
@@ -86,6 +109,7 @@ class Sampler(ABC):
         params: Any = None,
         policy_period: float = 0.5,
     ) -> None:
+        self.check_family(family)
         self.family = family
         self.budget = int(budget)
         self.seed = int(seed)
@@ -195,9 +219,16 @@ class CEMParams:
     """Initial standard deviation per dimension (unit cube; the mean starts at the centre)."""
     min_std: float = param(0.03, lo=1e-6, hi=1.0)
     """Floor on the standard deviation (keeps exploring)."""
+    min_prob: float = param(0.02, lo=0.0, hi=0.2)
+    """Floor on a categorical cell's probability (keeps every category reachable)."""
 
     def __post_init__(self) -> None:
         check_bounds(self, "cem")
+        if self.min_std > self.init_std:
+            raise ConfigError(
+                f"cem.min_std: {self.min_std:g} is above init_std {self.init_std:g}; the floor "
+                "must not exceed the starting spread"
+            )
 
 
 class CEMSampler(Sampler):
@@ -214,6 +245,7 @@ class CEMSampler(Sampler):
     name = "cem"
     Params = CEMParams
     params: CEMParams
+    importance_weighted = True
 
     def __init__(
         self,
@@ -228,6 +260,17 @@ class CEMSampler(Sampler):
         d = family.ndim
         self.mean = np.full(d, 0.5)
         self.std = np.full(d, self.params.init_std)
+        cats = family.categories
+        self.categorical = np.flatnonzero(cats > 0)
+        """Dimensions drawn as categories (a probability per cell)."""
+        self.continuous = np.flatnonzero(cats == 0)
+        self.k = int(cats.max()) if self.categorical.size else 0
+        # probs[i, c]: probability of cell c of categorical dimension categorical[i]
+        # (cells beyond a dimension's count stay 0).
+        self.probs = np.zeros((self.categorical.size, max(self.k, 1)))
+        for i, dim in enumerate(self.categorical):
+            self.probs[i, : cats[dim]] = 1.0 / cats[dim]
+        self.cells = cats[self.categorical]
         self._pending: list[tuple[FloatArray, float]] = []  # the current generation's draws
         self._results: list[tuple[FloatArray, float]] = []  # and their robustness
         self._generation: list[tuple[FloatArray, float]] = []
@@ -237,10 +280,27 @@ class CEMSampler(Sampler):
         from scipy.stats import truncnorm
 
         n, d = self.params.population, self.family.ndim
-        a = (0.0 - self.mean) / self.std
-        b = (1.0 - self.mean) / self.std
-        u = truncnorm.rvs(a, b, loc=self.mean, scale=self.std, size=(n, d), random_state=self.rng)
-        log_q = truncnorm.logpdf(u, a, b, loc=self.mean, scale=self.std).sum(axis=1)
+        u = np.empty((n, d))
+        log_q = np.zeros(n)
+        cont = self.continuous
+        if cont.size:
+            mean, std = self.mean[cont], self.std[cont]
+            a, b = (0.0 - mean) / std, (1.0 - mean) / std
+            uc = truncnorm.rvs(
+                a, b, loc=mean, scale=std, size=(n, cont.size), random_state=self.rng
+            )
+            u[:, cont] = uc
+            log_q += truncnorm.logpdf(uc, a, b, loc=mean, scale=std).sum(axis=1)
+        if self.categorical.size:
+            # A cell by its probability, then uniform inside it: the density of u in cell c
+            # of a k-cell coordinate is p_c * k.
+            cdf = np.cumsum(self.probs, axis=1)
+            draws = self.rng.random((n, self.categorical.size))
+            cells = np.minimum((draws[:, :, None] > cdf[None]).sum(axis=2), self.cells - 1)
+            inside = self.rng.random((n, self.categorical.size))
+            u[:, self.categorical] = (cells + inside) / self.cells
+            p = self.probs[np.arange(self.categorical.size), cells]
+            log_q += np.log(p * self.cells).sum(axis=1)
         self._generation = [(u[i], float(-log_q[i])) for i in range(n)]
 
     def ask(self, n: int) -> list[Proposal]:
@@ -267,6 +327,19 @@ class CEMSampler(Sampler):
         s = p.smoothing
         self.mean = s * elite.mean(axis=0) + (1.0 - s) * self.mean
         self.std = np.maximum(s * elite.std(axis=0) + (1.0 - s) * self.std, p.min_std)
+        if self.categorical.size:
+            cells = np.minimum(
+                np.floor(elite[:, self.categorical] * self.cells).astype(np.int64), self.cells - 1
+            )
+            freq = np.zeros_like(self.probs)
+            for i in range(self.categorical.size):
+                freq[i, : self.cells[i]] = np.bincount(cells[:, i], minlength=self.cells[i])
+            freq /= len(elite)
+            probs = s * freq + (1.0 - s) * self.probs
+            # The floor keeps every cell reachable (the categorical min_std), then renormalise.
+            valid = np.arange(probs.shape[1])[None, :] < self.cells[:, None]
+            probs = np.where(valid, np.maximum(probs, p.min_prob), 0.0)
+            self.probs = probs / probs.sum(axis=1, keepdims=True)
         self._results = []
         self.generations += 1
 
@@ -413,6 +486,13 @@ class HypothesisSampler(_ThreadedSampler):
 
         dims = self.family.dimensions
 
+        def coordinate(d: Any) -> Any:
+            # A categorical coordinate is drawn as its category (the cell's centre), so that
+            # Hypothesis shrinks it towards category 0 (free: slot absent, IDLE).
+            if d.categories:
+                return st.integers(0, d.categories - 1).map(d.cell_centre)
+            return st.floats(d.low, d.high, allow_nan=False)
+
         @settings(
             max_examples=self.budget,
             database=None,
@@ -425,7 +505,7 @@ class HypothesisSampler(_ThreadedSampler):
             verbosity=hypothesis.Verbosity.quiet,
         )
         @hypothesis.seed(self.seed)
-        @given(st.tuples(*(st.floats(d.low, d.high, allow_nan=False) for d in dims)))
+        @given(st.tuples(*(coordinate(d) for d in dims)))
         def probe(x: tuple[float, ...]) -> None:
             r = self._objective(x)
             hypothesis.target(-r, label="-robustness")
@@ -538,6 +618,9 @@ class BayesSampler(Sampler):
     name = "bayes"
     Params = BayesParams
     params: BayesParams
+    max_dimensions = 32
+    """The Gaussian process's length scales are fitted by marginal likelihood, one per
+    dimension, on a few hundred points: beyond a few dozen dimensions the fit is noise."""
 
     def __init__(
         self,
@@ -732,6 +815,16 @@ class CvxpySampler(Sampler):
     params: WorstCaseParams
     needs_feedback = True
 
+    @classmethod
+    def refusal(cls, family: ManoeuvreFamily) -> str | None:
+        if family.longitudinal is None:
+            return (
+                f"family {family.id!r} has no longitudinal adversary (the program optimises "
+                "the acceleration of one HDV in the ego's lane: families "
+                f"{', '.join(longitudinal_families())})"
+            )
+        return None
+
     def __init__(
         self,
         family: ManoeuvreFamily,
@@ -740,11 +833,7 @@ class CvxpySampler(Sampler):
         params: WorstCaseParams | None = None,
         policy_period: float = 0.5,
     ) -> None:
-        if family.longitudinal is None:
-            raise ConfigError(
-                f"sampler cvxpy: family {family.id!r} has no longitudinal adversary; use one "
-                f"of {', '.join(longitudinal_families())}"
-            )
+        self.check_family(family)
         super().__init__(family, budget, seed, params, policy_period)
         self.dt = self.policy_period
         self.horizon = round(family.duration / self.dt)
@@ -845,6 +934,11 @@ SAMPLERS: dict[str, type[Sampler]] = {
     )
 }
 """Every sampler by id."""
+
+
+def samplers_for(family: ManoeuvreFamily) -> list[str]:
+    """The samplers that can search ``family``'s box."""
+    return [name for name, cls in SAMPLERS.items() if cls.refusal(family) is None]
 
 
 def sampler_class(name: str) -> type[Sampler]:

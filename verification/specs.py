@@ -34,6 +34,15 @@ Specs (`SPECS`)
         for a collision the ego is responsible for (``r <= 0``). The value is continuous
         where the responsibility flips (r = 0) and where a near miss becomes a collision
         the other is clearly responsible for (large r, m = 0).
+    ``rss_invariant``
+        The ego never breaks the RSS invariant by its own doing
+        (`marl_ribppo.rss_monitor`, docs/verification.md, "The RSS invariant monitor"):
+        at no state does it make a pair unsafe (gap below the RSS safe distance, or lateral
+        gap below what both lateral speeds towards each other cover in the response time)
+        nor fail to respond (brake by ``brake_min``, not move towards) from the response
+        time after a danger began. Robustness: the smallest margin [m] among the entries
+        that count against the ego, negative exactly when there is one; ``gap_cap``
+        without any. Same `ResponsibilityParams` as ``not_at_fault``.
 
 Near-miss margin (``SpecParams.robustness``)
     ``"sloped"`` (the default)::
@@ -67,6 +76,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from marl_ribppo import rss_monitor
 from marl_ribppo.config import ConfigError, check_bounds, nearest_key, param
 from marl_ribppo.responsibility import (
     RULES,
@@ -262,12 +272,37 @@ def not_at_fault(trace: Trace, params: SpecParams | None = None) -> SpecResult:
     return SpecResult(m - TINY, detail)
 
 
+def rss_invariant(trace: Trace, params: SpecParams | None = None) -> SpecResult:
+    """Robustness of "the ego never breaks the RSS invariant by its own doing" [m]
+    (module docstring), capped at ``gap_cap``."""
+    p = params or SpecParams()
+    result = rss_monitor.rss_invariant(trace, p.responsibility)
+    finite = result.min_margin[np.isfinite(result.min_margin)]
+    detail: dict[str, Any] = {
+        "own_breaks": result.own_breaks,
+        "steps": result.steps,
+        "min_margin": round(float(finite.min()), 6) if finite.size else None,
+        "first_break": None,
+    }
+    if result.first is not None:
+        first = result.first
+        detail["first_break"] = {
+            "step": first.step,
+            "partner_row": first.partner,
+            "kind": first.kind,
+            "reason": first.reason,
+            "margin": round(first.margin, 6),
+        }
+    return SpecResult(min(result.robustness, p.gap_cap), detail)
+
+
 SpecFunction = Callable[[Trace, SpecParams | None], SpecResult]
 SPECS: dict[str, SpecFunction] = {
     "no_collision": no_collision,
     "min_gap": min_gap,
     "min_ttc": min_ttc,
     "not_at_fault": not_at_fault,
+    "rss_invariant": rss_invariant,
 }
 """Every spec by name."""
 

@@ -62,7 +62,7 @@ def test_spec_and_shield_errors_are_clear():
         evaluate_point("cut_in", POINT, spec="not_at_faul")
     with pytest.raises(ConfigError, match="'on' or 'off'"):
         evaluate_point("cut_in", POINT, shield="maybe")
-    with pytest.raises(ConfigError, match="neither 'greedy' nor a run directory"):
+    with pytest.raises(ConfigError, match="nor a run directory"):
         make_ego("/nonexistent/run")
 
 

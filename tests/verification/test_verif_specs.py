@@ -337,3 +337,34 @@ def test_hash_rounds_to_a_micrometre(make_trace):
     c = make_trace(x + 1e-5, y, vx)
     assert a.hash() == b.hash() == hash_states(a.states)
     assert a.hash() != c.hash()
+
+
+def test_rss_invariant_spec_scores_the_egos_deepest_own_break(make_trace):
+    # An HDV at 20 m/s cuts in 10 m ahead of the ego (20 m/s, lane 1) at state 2; d = 29.35 m.
+    d = ResponsibilityParams().safe_distance(20.0, 20.0)
+    x, y, vx = straight(6, [0.0, 15.0], [20.0, 20.0], [4.0, 4.0])
+    y[:2, 1] = 0.0
+    # Without braking, from state 4 (0.5 s after the cut-in) every state is the ego's break.
+    result = check_spec(make_trace(x, y, vx), "rss_invariant")
+    assert result.robustness == pytest.approx(10.0 - d) and not result.satisfied
+    assert result.detail["own_breaks"] == 3 and result.detail["steps"] == 6
+    assert result.detail["first_break"] == {
+        "step": 4,
+        "partner_row": 1,
+        "kind": "longitudinal",
+        "reason": "no_braking",
+        "margin": pytest.approx(10.0 - d),
+    }
+    # The same HDV in lane 0 throughout: nothing against the ego, the value is gap_cap.
+    y[:, 1] = 0.0
+    safe = check_spec(make_trace(x, y, vx), "rss_invariant", SpecParams(gap_cap=50.0))
+    assert safe.robustness == 50.0 and safe.detail["own_breaks"] == 0
+    assert safe.detail["first_break"] is None and safe.detail["min_margin"] is None
+
+
+def test_every_registered_spec_is_a_cli_choice():
+    from verification.cli import SPEC_CHOICES
+    from verification.specs import SPECS
+
+    assert "rss_invariant" in SPECS and SPEC_CHOICES == tuple(SPECS)
+    assert get_spec("rss_invariant") is SPECS["rss_invariant"]
