@@ -247,3 +247,43 @@ def test_own_breaks_are_unsafe_entries_and_the_monitor_runs_online(h):
         prefix = rss_invariant(StateHistory(h.states[:k], h.policy_period))
         np.testing.assert_array_equal(prefix.own_break, result.own_break[:k])
         np.testing.assert_array_equal(prefix.min_margin, result.min_margin[:k])
+
+
+def episode_metrics(collision=0.0):
+    return {
+        "return_raw": 1.0,
+        "return_train": 1.0,
+        "length": 6,
+        "collision": collision,
+        "mean_speed": 20.0,
+        "speed_std": 0.0,
+        "distance_m": 120.0,
+        "lane_changes": 0.0,
+        "risky_time_s": 0.0,
+        "risky_time_fraction": 0.0,
+        "shield_interventions": 0.0,
+    }
+
+
+def test_evaluate_reports_own_breaks_per_1000_steps_beside_collisions():
+    from marl_ribppo.ppo.evaluate import METRICS, format_report, monitored, summarise
+
+    breaking = cut_in([20.0] * 7)  # 3 own breaks in 6 steps
+    braking = cut_in([20.0, 20.0, 20.0, 20.0, 17.5, 15.0, 15.0])  # none
+    records = [
+        monitored(episode_metrics(), list(h.states), h.policy_period) for h in (breaking, braking)
+    ]
+    assert (records[0]["own_breaks"], records[0]["monitored_steps"]) == (3.0, 6.0)
+    assert records[1]["own_breaks"] == 0.0
+    report = summarise(records, seed=0)
+    assert report["own_breaks"] == 3 and report["monitored_steps"] == 12
+    rate = report["own_breaks_per_1000_steps"]
+    assert rate["mean"] == pytest.approx(250.0)
+    assert rate["ci_low"] <= 250.0 <= rate["ci_high"]
+    report |= {"algo": "ppo", "scenario": "normal", "episodes": 2, "seed": 0}
+    names = [row.split()[0] for row in format_report(report).splitlines()[2:]]
+    at = names.index("collisions_per_100")
+    assert names[at + 1] == "own_breaks_per_1000_steps" and len(names) == len(METRICS) + 1
+    # Records without the monitor (a caller stepping its own env) summarise as before.
+    plain = summarise([episode_metrics(), episode_metrics(1.0)], seed=0)
+    assert set(plain) == set(METRICS)

@@ -19,6 +19,10 @@ Metrics (each ``{"mean", "ci_low", "ci_high"}``):
 - ``collision_rate``: fraction of episodes that end in a collision (Clopper-Pearson
   interval); ``collisions_per_100_episodes``: the same per 100 episodes (the paper's
   unit); ``collisions_per_100``: collisions per 100 km driven (bootstrap interval);
+- ``own_breaks_per_1000_steps``: states at which the ego broke the RSS invariant by its own
+  doing (`marl_ribppo.rss_monitor`, docs/verification.md, "The RSS invariant monitor"),
+  per 1000 policy steps (bootstrap interval); the report also holds their count
+  ``own_breaks`` and the ``monitored_steps`` it is a rate of;
 - ``risky_time_s``, ``risky_time_fraction``: time in a risky area (see docs/risk_field.md);
 - ``lane_changes_per_km``: lane changes per km driven (bootstrap interval);
 - ``shield_interventions``: actions the shield replaced per episode (0 without a shield).
@@ -54,7 +58,16 @@ METRICS = (
     "lane_changes_per_km",
     "shield_interventions",
 )
-NAME_WIDTH = max(len(key) for key in METRICS)
+MONITOR_METRICS = ("own_breaks_per_1000_steps",)
+"""Metrics of the RSS invariant monitor: printed after ``collisions_per_100`` and kept out of
+`METRICS`, which every stored evaluation (and the study's aggregate of them) holds."""
+ROWS = (
+    *METRICS[: METRICS.index("collisions_per_100") + 1],
+    *MONITOR_METRICS,
+    *METRICS[METRICS.index("collisions_per_100") + 1 :],
+)
+"""The rows of `format_report`, in order."""
+NAME_WIDTH = max(len(key) for key in ROWS)
 BOOTSTRAP_SAMPLES = 2000
 
 
@@ -118,12 +131,14 @@ def ratio_interval(
     return {"mean": value, "ci_low": float(min(low, value)), "ci_high": float(max(high, value))}
 
 
-def summarise(records: list[dict[str, float]], seed: int) -> dict[str, dict[str, float]]:
-    """The METRICS of a list of ``info["episode_metrics"]`` records."""
+def summarise(records: list[dict[str, float]], seed: int) -> dict[str, Any]:
+    """The METRICS of a list of ``info["episode_metrics"]`` records; with the monitor's
+    ``own_breaks`` and ``monitored_steps`` in every record (`monitored`), also
+    ``own_breaks_per_1000_steps`` and the two totals."""
     col = {k: np.array([r[k] for r in records], dtype=np.float64) for k in records[0]}
     km = col["distance_m"] / 1000.0
     rate = clopper_pearson(int(col["collision"].sum()), len(records))
-    return {
+    report: dict[str, Any] = {
         "return_raw": mean_interval(col["return_raw"]),
         "return_train": mean_interval(col["return_train"]),
         "mean_speed": mean_interval(col["mean_speed"]),  # may be < 0: a vehicle may reverse
@@ -132,10 +147,33 @@ def summarise(records: list[dict[str, float]], seed: int) -> dict[str, dict[str,
         "collision_rate": rate,
         "collisions_per_100_episodes": {k: 100.0 * v for k, v in rate.items()},
         "collisions_per_100": ratio_interval(col["collision"], km, 100.0, seed),
+    }
+    if "own_breaks" in col and "monitored_steps" in col:
+        breaks, steps = col["own_breaks"], col["monitored_steps"]
+        report["own_breaks_per_1000_steps"] = ratio_interval(breaks, steps, 1000.0, seed + 2)
+        report["own_breaks"] = int(breaks.sum())
+        report["monitored_steps"] = int(steps.sum())
+    return report | {
         "risky_time_s": mean_interval(col["risky_time_s"], bounds=NONNEGATIVE),
         "risky_time_fraction": mean_interval(col["risky_time_fraction"], bounds=FRACTION),
         "lane_changes_per_km": ratio_interval(col["lane_changes"], km, 1.0, seed + 1),
         "shield_interventions": mean_interval(col["shield_interventions"], bounds=NONNEGATIVE),
+    }
+
+
+def monitored(
+    metrics: dict[str, float], states: list[Any], policy_period: float
+) -> dict[str, float]:
+    """An episode's ``metrics`` with the RSS invariant monitor's verdict on its ``states``
+    (the `TrafficState` after reset and after every step): ``own_breaks`` and
+    ``monitored_steps``."""
+    from marl_ribppo.responsibility import StateHistory
+    from marl_ribppo.rss_monitor import rss_invariant
+
+    verdict = rss_invariant(StateHistory(tuple(states), policy_period))
+    return metrics | {
+        "own_breaks": float(verdict.own_breaks),
+        "monitored_steps": float(verdict.steps),
     }
 
 
@@ -217,21 +255,24 @@ def evaluate(
             **overrides,
         )
         env = EpisodeMetrics(base, balanced=config.variant.balanced)
+        period = 1.0 / base.par_env.config.policy_frequency
         records: list[dict[str, float]] = []
         frames: list[Any] = []
         for k in range(episodes):
             obs, info = env.reset(seed=seed + k)
             driver.reset(seed + k)
+            states = [base.traffic_state()]
             record = gif is not None and k == 0
             if record:
                 frames.append(base.render())
             while True:
                 action = driver.act(obs, info)
                 obs, _, terminated, truncated, info = env.step(action)
+                states.append(base.traffic_state())
                 if record:
                     frames.append(base.render())
                 if terminated or truncated:
-                    records.append(info["episode_metrics"])
+                    records.append(monitored(info["episode_metrics"], states, period))
                     break
         env.close()
         if gif is not None:
@@ -261,7 +302,9 @@ def format_report(report: dict[str, Any]) -> str:
         ),
         f"{'metric':<{NAME_WIDTH}} {'mean':>10} {'95% CI':>23}",
     ]
-    for key in METRICS:
+    for key in ROWS:
+        if key not in report:  # a report written before the monitor existed
+            continue
         m = report[key]
         lines.append(
             f"{key:<{NAME_WIDTH}} {m['mean']:>10.3f}   [{m['ci_low']:>8.3f}, {m['ci_high']:>8.3f}]"

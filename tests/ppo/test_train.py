@@ -14,7 +14,7 @@ from marl_ribppo.cli import main
 from marl_ribppo.config import ConfigError
 from marl_ribppo.ppo.checkpoint import load_checkpoint
 from marl_ribppo.ppo.config import ALGOS
-from marl_ribppo.ppo.evaluate import METRICS
+from marl_ribppo.ppo.evaluate import METRICS, MONITOR_METRICS
 
 TINY = [
     "--total-steps",
@@ -64,7 +64,19 @@ def test_every_algorithm_trains_and_evaluates(tmp_path, algo, capsys, monkeypatc
         == 0
     )
     report = json.loads(report_path.read_text())
-    assert set(report) == {*METRICS, "episodes", "algo", "scenario", "seed", "policy", "simulator"}
+    assert set(report) == {
+        *METRICS,
+        *MONITOR_METRICS,
+        "own_breaks",
+        "monitored_steps",
+        "episodes",
+        "algo",
+        "scenario",
+        "seed",
+        "policy",
+        "simulator",
+    }
+    assert report["monitored_steps"] >= 2 and 0 <= report["own_breaks"] <= report["monitored_steps"]
     assert report["simulator"] == "highway"
     assert (report["episodes"], report["algo"], report["scenario"], report["seed"]) == (
         2,
@@ -72,7 +84,7 @@ def test_every_algorithm_trains_and_evaluates(tmp_path, algo, capsys, monkeypatc
         "normal",
         3,
     )
-    for key in METRICS:
+    for key in (*METRICS, *MONITOR_METRICS):
         m = report[key]
         assert set(m) == {"mean", "ci_low", "ci_high"}
         assert m["ci_low"] <= m["mean"] + 1e-9 <= m["ci_high"] + 2e-9
