@@ -14,7 +14,9 @@ the command line, the working directory, the time, the host, the package version
 git commit of the source tree when it is a git checkout.
 
 `check_output_file` and `check_output_dir` reject, before any work starts, an output path
-that cannot be written (a file where a directory is wanted, or the other way round).
+that cannot be written (a file where a directory is wanted, or the other way round), and
+`check_outputs_apart` one that would overwrite what the same command reads (a file it
+reads, or anything inside a run directory it reads).
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -201,6 +203,47 @@ def check_output_dir(path: Path | None, flag: str) -> None:
             if not candidate.is_dir():
                 raise ConfigError(f"{flag}: {candidate} is a file, not a directory")
             break
+
+
+def check_outputs_apart(
+    outputs: Iterable[tuple[str, Path | None]], reads: Iterable[tuple[str, Path]]
+) -> None:
+    """Refuse an output that would destroy an input of the same command, before any work.
+
+    ``outputs`` are (flag, path) pairs (None: not given); ``reads`` are (what, path) pairs
+    naming each file or directory the command reads, e.g. ``("ego run", RUN)``. An output
+    may not be a read file, nor lie anywhere inside a read directory: the command would
+    write over a file it still needs (or that a later command needs: the run's config, its
+    checkpoint). Two outputs on the same path are refused too, the second overwriting the
+    first. Paths are compared resolved, so relative paths and symbolic links meet.
+    """
+    sources = [(what, Path(read), Path(read).resolve()) for what, read in reads]
+    claimed: dict[Path, str] = {}
+    for flag, path in outputs:
+        if path is None:
+            continue
+        target = Path(path).resolve()
+        for what, read, source in sources:
+            if target == source or _same_file(target, source):
+                raise ConfigError(
+                    f"{flag}: {path} is the {what}, which this command reads; write it elsewhere"
+                )
+            if target.is_relative_to(source) and source.is_dir():
+                raise ConfigError(
+                    f"{flag}: {path} lies inside the {what} {read}, which this command "
+                    "reads; write it elsewhere"
+                )
+        if target in claimed:
+            raise ConfigError(f"{flag}: {path} is also the {claimed[target]} output; give another")
+        claimed[target] = flag
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    """Whether ``a`` and ``b`` are one existing file (a hard link is one too)."""
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return False
 
 
 def die_with_parent() -> None:

@@ -16,6 +16,7 @@ from marl_ribppo.config import ConfigError
 from marl_ribppo.rundir import (
     check_output_dir,
     check_output_file,
+    check_outputs_apart,
     locked,
     record_provenance,
 )
@@ -75,6 +76,32 @@ def test_output_paths_are_checked_before_any_work(tmp_path: Path) -> None:
         check_output_file(tmp_path, "--json")
     check_output_dir(tmp_path / "new" / "dir", "--out")
     check_output_file(tmp_path / "new.json", "--json")
+
+
+def test_an_output_may_not_overwrite_what_the_command_reads(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.toml").write_text("x")
+    scene = tmp_path / "scene.toml"
+    scene.write_text("y")
+    reads = [("ego run", run), ("scenario file", scene)]
+    monkeypatch.chdir(tmp_path)
+    # inside the run, however it is spelled: relative, through a link, a new file
+    (tmp_path / "link").symlink_to(run)
+    os.link(scene, tmp_path / "hard.toml")
+    for out in (Path("run/config.toml"), tmp_path / "link" / "config.toml", run / "new" / "a"):
+        with pytest.raises(ConfigError, match=r"^--json: .* lies inside the ego run .*run, wh"):
+            check_outputs_apart([("--json", out)], reads)
+    for out in (Path("scene.toml"), tmp_path / "hard.toml"):
+        with pytest.raises(ConfigError, match=r"is the scenario file, which this command reads"):
+            check_outputs_apart([("--out", None), ("--out", out)], reads)
+    with pytest.raises(ConfigError, match=r"^--out: b is also the --json output"):
+        check_outputs_apart([("--json", tmp_path / "b"), ("--out", Path("b"))], reads)
+    # beside the run, or in a folder whose name merely starts like it: fine
+    check_outputs_apart([("--json", tmp_path / "run.json"), ("--out", tmp_path / "run2/x")], reads)
+    check_outputs_apart([("--json", None)], reads)
 
 
 def _children(pid: int) -> list[int]:
