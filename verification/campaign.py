@@ -219,6 +219,9 @@ class CampaignResult:
     highway_rerun: tuple[dict[str, Any], ...] | None = None
     """A campaign on the numpy simulator: every counterexample file re-run on highway-env
     (`rerun_on_reference`); None on highway-env, or before the campaign finished."""
+    own_breaks_per_1000_steps: float = math.nan
+    """The ego's own breaks of the RSS invariant per 1,000 recorded states, over every
+    evaluation (records written before the monitor count none)."""
 
     @property
     def evaluations_per_second(self) -> float:
@@ -630,7 +633,19 @@ def _run_locked(camp: Campaign, t0: float, max_new: int | None) -> CampaignResul
         seconds=time.perf_counter() - t0,
         new_evaluations=search.new,
         highway_rerun=None if rerun is None else tuple(rerun),
+        own_breaks_per_1000_steps=own_break_rate(ordered),
     )
+
+
+def own_break_rate(records: Sequence[Mapping[str, Any]]) -> float:
+    """Own breaks of the RSS invariant per 1,000 recorded states (NaN without states).
+
+    A record's ``steps`` are its policy steps; its trace holds one state more (the reset's),
+    which the monitor judges too.
+    """
+    states = sum(int(r["steps"]) + 1 for r in records)
+    breaks = sum(int(r.get("own_breaks", 0)) for r in records)
+    return 1000.0 * breaks / states if states else math.nan
 
 
 def rerun_on_reference(camp: Campaign, pool: _Pool) -> list[dict[str, Any]]:
@@ -839,6 +854,7 @@ def _evaluation_of(rec: Mapping[str, Any]) -> Evaluation:
         ego_crashed=bool(rec["ego_crashed"]),
         interventions=int(rec["interventions"]),
         detail=dict(rec.get("detail", {})),
+        own_breaks=int(rec.get("own_breaks", 0)),
     )
 
 
@@ -968,7 +984,7 @@ def _write_report(
         trace, _ = trace_of(request_of(data))
         name = Path(item["file"]).stem
         title = f"{name}: {config.family}, robustness {item['robustness']:.3f}"
-        if data["parameters"]:
+        if data["parameters"] and len(data["parameters"]) <= 8:
             title += " (" + ", ".join(f"{k} {v:.3g}" for k, v in data["parameters"].items()) + ")"
         scenes[name] = plot_trace(trace, camp.out / "scenes" / f"{name}.png", title)
     return write_report(

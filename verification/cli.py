@@ -193,8 +193,15 @@ def add_matrix_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 @_one_line_errors
 def cmd_matrix(args: argparse.Namespace) -> int:
-    from marl_ribppo.rundir import check_output_file
-    from verification.matrix import format_matrix, plot_matrix, read_json, run_matrix, write_json
+    from marl_ribppo.rundir import check_output_file, check_outputs_apart
+    from verification.matrix import (
+        format_matrix,
+        matrix_inputs,
+        plot_matrix,
+        read_json,
+        run_matrix,
+        write_json,
+    )
 
     for flag, value in (("--episodes", args.episodes), ("--workers", args.workers)):
         if value < 1:
@@ -203,6 +210,11 @@ def cmd_matrix(args: argparse.Namespace) -> int:
         raise ConfigError(f"--seed must be >= 0, got {args.seed}")
     check_output_file(args.json, "--json")
     check_output_file(args.out, "--out")
+    opponents = [o.strip() for o in args.opponents.split(",") if o.strip()]
+    check_outputs_apart(
+        [("--json", args.json), ("--out", args.out)],
+        matrix_inputs(args.egos, opponents, args.from_json),
+    )
     if args.from_json is not None:
         if args.egos is not None or args.simulator is not None:
             raise ConfigError(
@@ -212,7 +224,6 @@ def cmd_matrix(args: argparse.Namespace) -> int:
     else:
         if args.egos is None:
             raise ConfigError("--egos: give one or more egos (greedy or run directories)")
-        opponents = [o.strip() for o in args.opponents.split(",") if o.strip()]
         matrix = run_matrix(
             args.egos, opponents, args.episodes, args.seed, args.workers, args.simulator
         )

@@ -279,6 +279,9 @@ class Evaluation:
     """What decided the spec (JSON-ready)."""
     feedback: dict[str, list[float]] | None = None
     """The closed-loop trajectories an optimising sampler reads (``cvxpy``), else None."""
+    own_breaks: int = 0
+    """Recorded states at which the ego broke the RSS invariant by its own doing
+    (`marl_ribppo.rss_monitor.rss_invariant`), whatever the spec."""
 
     @property
     def failed(self) -> bool:
@@ -293,6 +296,7 @@ class Evaluation:
             "ego_crashed": self.ego_crashed,
             "interventions": self.interventions,
             "detail": self.detail,
+            "own_breaks": self.own_breaks,
         }
         if self.feedback is not None:
             out["feedback"] = self.feedback
@@ -322,6 +326,8 @@ def evaluate_trace(
     value = float(result.robustness)
     if not math.isfinite(value):  # pragma: no cover - every spec caps its value
         raise RuntimeError(f"spec {spec} returned a non-finite robustness {value}")
+    from marl_ribppo.rss_monitor import rss_invariant
+
     return Evaluation(
         robustness=value,
         trace_hash=trace.hash(),
@@ -330,6 +336,7 @@ def evaluate_trace(
         interventions=trace.interventions(),
         detail=result.detail,
         feedback=fb,
+        own_breaks=rss_invariant(trace).own_breaks,
     )
 
 

@@ -13,9 +13,11 @@ Every ego runs with its shield on (and the MPC's front-gap constraint); ``simula
 in the JSON when given. Episode ``k`` of every cell uses seed ``seed + k`` (its scene and,
 for a family, its point), so all egos meet the same opponents. Each cell holds
 ``ego_at_fault_rate`` (the ``not_at_fault`` spec fails) and ``collision_rate`` with
-Clopper-Pearson intervals, ``mean_speed`` and ``risky_time_fraction`` (the share of steps
-whose hybrid risk at the ego exceeds the scenario's ``risk_threshold``) with Student-t
-intervals, and the number of ``episodes``.
+Clopper-Pearson intervals, ``own_breaks_per_1000_steps`` (the states at which the ego broke
+the RSS invariant by its own doing, `marl_ribppo.rss_monitor`, per 1000 policy steps) with
+a bootstrap interval over the episodes, ``mean_speed`` and ``risky_time_fraction`` (the
+share of steps whose hybrid risk at the ego exceeds the scenario's ``risk_threshold``) with
+Student-t intervals, and the counts ``episodes``, ``own_breaks`` and ``monitored_steps``.
 """
 
 from __future__ import annotations
@@ -34,7 +36,13 @@ from verification.families import FAMILIES
 
 IDM = "idm"
 ADVERSARY_PREFIX = "adversary:"
-METRICS = ("ego_at_fault_rate", "collision_rate", "mean_speed", "risky_time_fraction")
+METRICS = (
+    "ego_at_fault_rate",
+    "collision_rate",
+    "own_breaks_per_1000_steps",
+    "mean_speed",
+    "risky_time_fraction",
+)
 
 
 @dataclass(frozen=True)
@@ -59,6 +67,22 @@ def parse_opponent(name: str) -> Opponent:
     valid = [IDM, *FAMILIES, "adversary:DIR"]
     hint = nearest_key(name, valid).replace("valid keys", "opponents")
     raise ConfigError(f"unknown opponent {name!r}{hint}")
+
+
+def matrix_inputs(
+    egos: Sequence[str] | None, opponents: Sequence[str], from_json: Path | None = None
+) -> list[tuple[str, Path]]:
+    """What a matrix reads, as `marl_ribppo.rundir.check_outputs_apart` takes it: the saved
+    matrix it redraws, its ego runs and its adversary runs (each adversary's scene is its
+    ``scenario.toml``, inside its run)."""
+    from marl_ribppo.egos import GREEDY
+
+    reads = [] if from_json is None else [("matrix given with --from-json", from_json)]
+    reads += [("ego run", Path(ego)) for ego in egos or () if ego != GREEDY]
+    for name in opponents:
+        if name.startswith(ADVERSARY_PREFIX):
+            reads.append(("adversary run", Path(name[len(ADVERSARY_PREFIX) :])))
+    return reads
 
 
 def episode_scenario(
@@ -99,6 +123,7 @@ def run_cell_episode(
     from marl_ribppo.egos import make_ego
     from marl_ribppo.risk import vehicle_risks
     from marl_ribppo.scenario import load_scenario
+    from marl_ribppo.rss_monitor import rss_invariant
     from marl_ribppo.selection import select_surrounding
     from verification.evaluate import run_episode
     from verification.specs import check_spec
@@ -110,21 +135,30 @@ def run_cell_episode(
     trace, _ = run_episode(config, seed, make_ego(ego))
     states = trace.states[1:] or trace.states
     risks = [float(vehicle_risks(s, config.risk, kept=select_surrounding(s)).sum()) for s in states]
+    invariant = rss_invariant(trace)
     return {
         "ego_at_fault": float(check_spec(trace, "not_at_fault").robustness < 0.0),
         "collision": float(trace.ego_crash_step is not None),
+        "own_breaks": float(invariant.own_breaks),
+        "monitored_steps": float(invariant.steps),
         "mean_speed": float(np.mean([s.vx[0] for s in states])),
         "risky_time_fraction": float(np.mean(np.array(risks) > config.risk_threshold)),
     }
 
 
 def _cell(records: list[dict[str, float]]) -> dict[str, Any]:
-    from marl_ribppo.ppo.evaluate import clopper_pearson, mean_interval
+    from marl_ribppo.ppo.evaluate import clopper_pearson, mean_interval, ratio_interval
 
     n = len(records)
+    breaks = np.array([r["own_breaks"] for r in records])
+    steps = np.array([r["monitored_steps"] for r in records])
     return {
         "ego_at_fault_rate": clopper_pearson(int(sum(r["ego_at_fault"] for r in records)), n),
         "collision_rate": clopper_pearson(int(sum(r["collision"] for r in records)), n),
+        # A fixed bootstrap seed: a cell's interval depends on its episodes only.
+        "own_breaks_per_1000_steps": ratio_interval(breaks, steps, 1000.0, seed=0),
+        "own_breaks": int(breaks.sum()),
+        "monitored_steps": int(steps.sum()),
         "mean_speed": mean_interval(np.array([r["mean_speed"] for r in records])),
         "risky_time_fraction": mean_interval(np.array([r["risky_time_fraction"] for r in records])),
         "episodes": n,
@@ -191,7 +225,10 @@ def format_matrix(matrix: dict[str, Any], metric: str = "ego_at_fault_rate") -> 
     opponents = matrix["opponents"]
     width = max(22, *(len(o) + 2 for o in opponents))
     lines = []
+    first = next(iter(next(iter(matrix["cells"].values())).values()), {})
     for m in (metric, *[x for x in METRICS if x != metric]):
+        if m not in first:  # a matrix saved before the metric existed
+            continue
         on = f", simulator {matrix['simulator']}" if matrix.get("simulator") else ""
         lines.append(f"{m} ({matrix['episodes']} episodes per cell, seed {matrix['seed']}{on})")
         lines.append(f"{'ego':<28}" + "".join(f"{_short(o):>{width}}" for o in opponents))

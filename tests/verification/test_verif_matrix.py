@@ -8,7 +8,17 @@ import pytest
 from marl_ribppo.cli import main
 from verification.matrix import episode_scenario, parse_opponent, run_matrix
 
-KEYS = {"ego_at_fault_rate", "collision_rate", "mean_speed", "risky_time_fraction", "episodes"}
+KEYS = {
+    "ego_at_fault_rate",
+    "collision_rate",
+    "own_breaks_per_1000_steps",
+    "mean_speed",
+    "risky_time_fraction",
+    "episodes",
+    "own_breaks",
+    "monitored_steps",
+}
+COUNTS = {"episodes", "own_breaks", "monitored_steps"}
 
 
 def test_the_matrix_json_and_heatmap(tmp_path, capsys):
@@ -22,7 +32,11 @@ def test_the_matrix_json_and_heatmap(tmp_path, capsys):
     assert set(data["cells"]["greedy"]) == {"idm", "cut_in", "tailgate"}
     for cell in data["cells"]["greedy"].values():
         assert set(cell) == KEYS and cell["episodes"] == 3
-        for key in KEYS - {"episodes"}:
+        assert cell["monitored_steps"] == 60  # 3 episodes of 20 policy steps
+        assert cell["own_breaks_per_1000_steps"]["mean"] == pytest.approx(
+            1000.0 * cell["own_breaks"] / cell["monitored_steps"]
+        )
+        for key in KEYS - COUNTS:
             assert set(cell[key]) == {"mean", "ci_low", "ci_high"}
             assert cell[key]["ci_low"] <= cell[key]["mean"] <= cell[key]["ci_high"] + 1e-12
     assert png.stat().st_size > 5000
@@ -84,3 +98,87 @@ def test_the_matrix_on_numpy_is_the_matrix_on_highway_env():
     scene = episode_scenario(parse_opponent("cut_in"), "greedy", 0, "numpy")
     assert scene["simulator"] == "numpy"
     assert episode_scenario(parse_opponent("cut_in"), "greedy", 0)["simulator"] == "highway"
+
+
+def _tree(root):
+    """Every path under ``root`` with its bytes and modification time (None: a folder)."""
+    return {
+        p: (p.read_bytes(), p.stat().st_mtime_ns) if p.is_file() else None
+        for p in sorted(root.rglob("*"))
+    }
+
+
+@pytest.mark.parametrize(
+    ("argv", "names"),
+    [
+        (
+            ["--from-json", "{saved}", "--json", "{saved}"],
+            "--json: {saved} is the matrix given with --from-json, which this command reads",
+        ),
+        (
+            ["--from-json", "{saved}", "--out", "{saved}"],
+            "--out: {saved} is the matrix given with --from-json, which this command reads",
+        ),
+        (
+            ["--egos", "greedy", "{ego}", "--json", "{ego}/config.toml"],
+            "--json: {ego}/config.toml lies inside the ego run {ego}, which this command reads",
+        ),
+        (
+            ["--egos", "{ego}", "--out", "{ego}/plots/heatmap.png"],
+            "--out: {ego}/plots/heatmap.png lies inside the ego run {ego}",
+        ),
+        (
+            ["--egos", "greedy", "--opponents", "idm,adversary:{adv}", "--json", "{adv}/m.json"],
+            "--json: {adv}/m.json lies inside the adversary run {adv}",
+        ),
+        (
+            ["--egos", "greedy", "--json", "{tmp}/both", "--out", "{tmp}/both"],
+            "--out: {tmp}/both is also the --json output",
+        ),
+    ],
+    ids=[
+        "json_over_from_json",
+        "out_over_from_json",
+        "json_in_ego",
+        "out_in_ego",
+        "in_adversary",
+        "json_is_out",
+    ],
+)
+def test_an_output_over_what_the_matrix_reads_is_refused_before_any_work(
+    argv, names, tmp_path, capsys
+):
+    saved = tmp_path / "saved.json"
+    assert (
+        main(
+            [
+                "matrix",
+                "--egos",
+                "greedy",
+                "--opponents",
+                "idm",
+                "--episodes",
+                "1",
+                "--json",
+                str(saved),
+            ]
+        )
+        == 0
+    )
+    # The directories as the matrix would read them: nothing in them is loaded before the
+    # outputs are checked, so their contents need not be a trained run.
+    ego, adv = tmp_path / "ego", tmp_path / "adv"
+    for run in (ego, adv):
+        run.mkdir()
+        (run / "config.toml").write_text('algo = "ppo"\n')
+        (run / "checkpoint.pt").write_bytes(b"weights")
+    values = {"saved": saved, "ego": ego, "adv": adv, "tmp": tmp_path}
+    before = _tree(tmp_path)
+    capsys.readouterr()
+    assert main(["matrix", *[a.format(**values) for a in argv]]) == 2
+    captured = capsys.readouterr()
+    err = captured.err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("marl-ribppo: error: "), captured.err
+    assert names.format(**values) in err[0]
+    assert captured.out == ""  # no table: nothing ran
+    assert _tree(tmp_path) == before
