@@ -287,3 +287,17 @@ def test_evaluate_reports_own_breaks_per_1000_steps_beside_collisions():
     # Records without the monitor (a caller stepping its own env) summarise as before.
     plain = summarise([episode_metrics(), episode_metrics(1.0)], seed=0)
     assert set(plain) == set(METRICS)
+
+
+def test_a_matrix_saved_before_the_monitor_prints_the_tables_it_holds():
+    from verification.matrix import METRICS, format_matrix
+
+    interval = {"mean": 0.0, "ci_low": 0.0, "ci_high": 0.0}
+    old = {m: interval for m in METRICS if m != "own_breaks_per_1000_steps"} | {"episodes": 1}
+    matrix = {"cells": {"greedy": {"idm": old}}, "opponents": ["idm"], "episodes": 1, "seed": 0}
+    text = format_matrix(matrix)
+    assert text.count("episodes per cell") == len(METRICS) - 1
+    assert "own_breaks_per_1000_steps" not in text
+    new = old | {"own_breaks_per_1000_steps": interval, "own_breaks": 0, "monitored_steps": 20}
+    matrix["cells"]["greedy"]["idm"] = new
+    assert "own_breaks_per_1000_steps (1 episodes per cell" in format_matrix(matrix)

@@ -122,8 +122,8 @@ def run_cell_episode(
     """One episode of one cell (the function matrix workers execute)."""
     from marl_ribppo.egos import make_ego
     from marl_ribppo.risk import vehicle_risks
-    from marl_ribppo.scenario import load_scenario
     from marl_ribppo.rss_monitor import rss_invariant
+    from marl_ribppo.scenario import load_scenario
     from marl_ribppo.selection import select_surrounding
     from verification.evaluate import run_episode
     from verification.specs import check_spec
@@ -225,9 +225,9 @@ def format_matrix(matrix: dict[str, Any], metric: str = "ego_at_fault_rate") -> 
     opponents = matrix["opponents"]
     width = max(22, *(len(o) + 2 for o in opponents))
     lines = []
-    first = next(iter(next(iter(matrix["cells"].values())).values()), {})
+    saved = [cell for row in matrix["cells"].values() for cell in row.values()]
     for m in (metric, *[x for x in METRICS if x != metric]):
-        if m not in first:  # a matrix saved before the metric existed
+        if saved and m not in saved[0]:  # a matrix saved before the metric existed
             continue
         on = f", simulator {matrix['simulator']}" if matrix.get("simulator") else ""
         lines.append(f"{m} ({matrix['episodes']} episodes per cell, seed {matrix['seed']}{on})")
