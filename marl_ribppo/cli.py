@@ -473,15 +473,20 @@ def cmd_adversary_train(args: argparse.Namespace) -> int:
 
 def cmd_adversary_evaluate(args: argparse.Namespace) -> int:
     from marl_ribppo.adversary.evaluate import (
+        adversary_inputs,
         evaluate_adversary,
         format_adversary_report,
         write_report,
     )
-    from marl_ribppo.rundir import check_output_file
+    from marl_ribppo.rundir import check_output_file, check_outputs_apart
 
     _positive("--episodes", args.episodes)
     _non_negative("--seed", args.seed)
     check_output_file(args.json, "--json")
+    if args.json is not None:
+        check_outputs_apart(
+            [("--json", args.json)], adversary_inputs(args.run, args.ego, args.scenario)
+        )
     report = evaluate_adversary(args.run, args.episodes, args.seed, args.ego, args.scenario)
     print(format_adversary_report(report))
     if args.json is not None:

@@ -263,6 +263,7 @@ class CliCase:
     code: int = 2
 
 
+MATRIX_OF_THE_RUN = ("matrix", "--egos", "{run}", "--opponents", "idm", "--episodes", "1")
 CLI_CASES = [
     CliCase("simulate_negative_seed", ("simulate", "--seed", "-1"), "--seed"),
     CliCase("evaluate_negative_seed", ("evaluate", "{run}", "--seed", "-1"), "--seed"),
@@ -354,6 +355,21 @@ CLI_CASES = [
         "falsify_unknown_simulator",
         ("falsify", "--family", "cut_in", "--simulator", "bullet", "--out", "{tmp}/c"),
         "--simulator",
+    ),
+    CliCase(
+        "matrix_json_over_its_egos_config",
+        (*MATRIX_OF_THE_RUN, "--json", "{run}/config.toml"),
+        "config.toml lies inside the ego run",
+    ),
+    CliCase(
+        "matrix_heatmap_inside_its_ego_run",
+        (*MATRIX_OF_THE_RUN, "--out", "{run}/matrix.png"),
+        "matrix.png lies inside the ego run",
+    ),
+    CliCase(
+        "adversary_evaluate_json_inside_its_ego_run",
+        ("adversary", "evaluate", "{tmp}/adversary", "--ego", "{run}", "--json", "{run}/a.json"),
+        "a.json lies inside the ego run",
     ),
 ]
 

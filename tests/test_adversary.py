@@ -242,6 +242,44 @@ def test_evaluate_in_another_scene(trained: Path, tmp_path, capsys) -> None:
     assert len(err) == 1 and "reads observations of size 36" in err[0]
 
 
+@pytest.mark.parametrize(
+    ("json_path", "names"),
+    [
+        ("{run}/checkpoint.pt", "lies inside the adversary run {run}, which this command reads"),
+        ("{run}/reports/eval.json", "lies inside the adversary run {run}"),
+        ("{tmp}/scene.toml", "is the scenario file, which this command reads"),
+    ],
+    ids=["its_checkpoint", "a_new_file_in_it", "its_scenario_file"],
+)
+def test_evaluate_refuses_a_report_over_what_it_reads(
+    trained: Path, tmp_path, json_path: str, names: str, capsys
+) -> None:
+    scene = tmp_path / "scene.toml"
+    scene.write_text((trained / "scenario.toml").read_text())
+    values = {"run": trained, "tmp": tmp_path}
+    target = json_path.format(**values)
+    argv = ["adversary", "evaluate", str(trained), "--episodes", "1", "--scenario", str(scene)]
+
+    def files() -> dict[Path, tuple[bytes, int]]:
+        return {
+            p: (p.read_bytes(), p.stat().st_mtime_ns)
+            for root in (trained, tmp_path)
+            for p in sorted(root.rglob("*"))
+            if p.is_file()
+        }
+
+    before = files()
+    capsys.readouterr()
+    assert main([*argv, "--json", target]) == 2
+    captured = capsys.readouterr()
+    err = captured.err.strip().splitlines()
+    assert len(err) == 1, captured.err
+    assert err[0].startswith(f"marl-ribppo: error: --json: {target} ")
+    assert names.format(**values) in err[0]
+    assert captured.out == "" and files() == before
+    assert not (trained / "reports").exists()
+
+
 def test_a_campaign_over_the_adversary_family_from_a_relative_path(
     trained: Path, tmp_path, monkeypatch, capsys
 ) -> None:

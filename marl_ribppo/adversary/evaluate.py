@@ -31,6 +31,23 @@ RATES = {
 }
 
 
+def adversary_inputs(
+    run: Path, ego: str | None = None, scenario: str | None = None
+) -> list[tuple[str, Path]]:
+    """What `evaluate_adversary` reads, as `marl_ribppo.rundir.check_outputs_apart` takes
+    it: the adversary run (its checkpoint, config and scene), the frozen ego's run unless
+    it is the greedy ego, and ``scenario`` when it names a file."""
+    from marl_ribppo.egos import GREEDY
+
+    reads = [("adversary run", run)]
+    frozen = ego if ego is not None else load_adversary_config(run).ego
+    if frozen != GREEDY:
+        reads.append(("ego run", Path(frozen)))
+    if scenario is not None and Path(scenario).is_file():
+        reads.append(("scenario file", Path(scenario)))
+    return reads
+
+
 def evaluate_adversary(
     run: Path,
     episodes: int = 100,
