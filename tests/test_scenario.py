@@ -8,7 +8,17 @@ import pytest
 from marl_ribppo import list_scenarios, load_scenario, parallel_env
 from marl_ribppo.scenario import ScenarioConfig, ScenarioError
 
-SHIPPED = ["adversary", "brake_check", "cut_in", "dense", "long_100m", "long_200m", "normal"]
+SHIPPED = [
+    "adversary",
+    "brake_check",
+    "cut_in",
+    "cut_out",
+    "dense",
+    "free",
+    "long_100m",
+    "long_200m",
+    "normal",
+]
 
 MINIMAL = """
 name = "mine"
