@@ -82,7 +82,8 @@ def main(argv: list[str]) -> None:
         f"{ego}: robustness {again.robustness:.3f}, rule {detail.get('rule')}, "
         f"margin {detail.get('margin')}, steps {again.steps}, own breaks {again.own_breaks}"
     )
-    for k, (p, e, reason) in enumerate(zip(trace.proposed, trace.executed, trace.shield_reason)):
+    steps = zip(trace.proposed, trace.executed, trace.shield_reason, strict=True)
+    for k, (p, e, reason) in enumerate(steps):
         st = trace.states[k]
         print(f"t={st.time:4.1f}s v={st.vx[0]:5.2f} proposed {p} executed {e} ({reason})")
     print(f"wrote {out}")
