@@ -41,8 +41,10 @@ the ego (an *own break*, `REASONS`) when, for some pair:
     vehicle is responsible when it braked harder than ``brake_max`` within ``lookback``
     (``-ax``) or entered the rear one's lane at ``t`` (its lane index became the rear one's,
     or it is moving laterally towards it as `responsibility` sees a lateral move); the rear
-    one otherwise (it followed too closely, or itself entered the front one's lane behind
-    it). Lateral: the later of the two lateral movers (speed towards the other above
+    one when it entered the front one's lane behind it, or when it closed the gap itself:
+    had the front vehicle held its speed of ``t - 1`` over the step, the margin would still
+    be negative (otherwise the front one's lawful braking made it unsafe, and (b) asks the
+    rear one to respond). Lateral: the later of the two lateral movers (speed towards the other above
     ``lateral_speed``, as `responsibility._lateral_move`), both when they started in one
     step or neither moves. The ego's action made it so when the ego is the responsible one.
     At ``t = 0`` (spawn) nobody's action did.
@@ -54,10 +56,11 @@ the ego (an *own break*, `REASONS`) when, for some pair:
     ``u_0 > lateral_speed`` at ``t``. This holds for every episode, whoever began it: an ego
     that made a pair unsafe must still respond.
 
-Robustness: the smallest margin among the (state, pair) entries that count against the ego,
-``+inf`` without any; negative exactly when there is an own break (each such entry is
-unsafe), its magnitude in metres how deep inside the RSS distance (or lateral margin) the
-ego was when it was at fault.
+Robustness: the smallest margin among the (state, pair) entries that count against the ego
+and the safe entries the ego answers for (it follows the other, or moves laterally towards
+it; margins >= 0), ``+inf`` without any. It is negative exactly when there is an own break
+(each counted entry is unsafe): its magnitude in metres how deep inside the RSS distance (or
+lateral margin) the ego was when it was at fault; otherwise how close it came.
 
 Every quantity at state ``t`` reads states ``0..t`` only, so the monitor runs online: on
 the `StateHistory` of the episode so far its verdicts are those of the whole episode cut
@@ -257,6 +260,14 @@ def _onset_blame(
     ego_entered = bool(st.lane[t, 0] == st.lane[t, j] and st.lane[t - 1, 0] != st.lane[t, 0])
     if ego_entered or _moving(st, t, 0, j, dt, rp) is not None:
         return "entered_behind"
+    # Who closed the gap: had the front vehicle held its speed of t - 1 over the step, would
+    # the ego still be inside the safe distance? Then the ego's own driving did it; if not,
+    # the front vehicle's (lawful) braking did, and the ego owes a proper response (b).
+    held = float(st.x[t - 1, j] + st.vx[t - 1, j] * dt)
+    gap_held = float(pm.margin[t, c] + rp.safe_distance(float(st.vx[t, 0]), float(st.vx[t, j])))
+    gap_held += held - float(st.x[t, j])
+    if gap_held - rp.safe_distance(float(st.vx[t, 0]), float(st.vx[t - 1, j])) >= 0.0:
+        return None
     return "following"
 
 
@@ -315,7 +326,14 @@ def rss_invariant(
         )
     own = np.asarray(counted.any(axis=1))
     min_margin = pm.margin.min(axis=1, initial=np.inf)
-    robustness = float(pm.margin[counted].min()) if counted.any() else math.inf
+    # Entries the ego answers for while they are safe: following a vehicle, or moving
+    # laterally towards one. Their margins (>= 0) make the robustness dense on traces
+    # without an own break, so that a search sees a near miss coming.
+    ego_side = ((pm.kind == LONGITUDINAL) & ~pm.ego_front) | (
+        (pm.kind == LATERAL) & (pm.ego_towards > rp.lateral_speed)
+    )
+    candidates = counted | (ego_side & ~unsafe)
+    robustness = float(pm.margin[candidates].min()) if candidates.any() else math.inf
     first = None
     if own.any():
         k = int(np.flatnonzero(own)[0])

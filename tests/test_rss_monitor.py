@@ -63,7 +63,8 @@ def test_safe_following_is_no_break_and_scores_its_margin():
     result = rss_invariant(history(x, 4.0, 20.0))
     np.testing.assert_allclose(result.min_margin, 35.0 - D20)
     assert result.own_breaks == 0 and result.steps == 6 and result.first is None
-    assert not result.own_break.any() and result.robustness == math.inf
+    # the ego follows: its safe margin is the robustness (how close it came)
+    assert not result.own_break.any() and result.robustness == pytest.approx(35.0 - D20)
     assert result.own_breaks_per_1000_steps == 0.0
 
 
@@ -81,7 +82,8 @@ def test_an_unsafe_cut_in_the_ego_brakes_for_is_no_break():
     # Entry at state 2 with a 10 m gap; the ego brakes 5 m/s^2 from state 3 (0.5 s later).
     ego = [20.0, 20.0, 20.0, 20.0, 17.5, 15.0, 15.0]
     result = rss_invariant(cut_in(ego))
-    assert result.own_breaks == 0 and result.robustness == math.inf
+    # no own break; the robustness is the closest the ego came by itself once safe again
+    assert result.own_breaks == 0 and result.robustness == pytest.approx(12.5 - 8.35)
     assert math.isinf(result.min_margin[0]) and math.isinf(result.min_margin[1])  # next lane
     assert result.min_margin[2] == pytest.approx(10.0 - D20)  # -19.35 m
     assert result.min_margin[3] == pytest.approx(10.0 - D20)
@@ -236,7 +238,7 @@ def test_own_breaks_are_unsafe_entries_and_the_monitor_runs_online(h):
     assert (result.robustness < 0.0) == (result.own_breaks > 0)
     assert np.all(result.min_margin[result.own_break] < 0.0)
     if np.all(result.min_margin >= 0.0):
-        assert result.own_breaks == 0 and result.robustness == math.inf
+        assert result.own_breaks == 0 and result.robustness >= 0.0
     if result.first is not None:
         assert result.robustness <= result.first.margin < 0.0
         assert (
@@ -301,3 +303,38 @@ def test_a_matrix_saved_before_the_monitor_prints_the_tables_it_holds():
     new = old | {"own_breaks_per_1000_steps": interval, "own_breaks": 0, "monitored_steps": 20}
     matrix["cells"]["greedy"]["idm"] = new
     assert "own_breaks_per_1000_steps (1 episodes per cell" in format_matrix(matrix)
+
+
+def lawful_brake(ego_speeds):
+    """Both at 20 m/s, the gap exactly the safe distance; the leader brakes at 8 m/s^2
+    (brake_max, lawful) from state 1 while the ego drives ``ego_speeds``."""
+    n = len(ego_speeds)
+    leader = [20.0] + [max(20.0 - 4.0 * k, 0.0) for k in range(1, n)]
+    x = np.column_stack([positions(0.0, ego_speeds), positions(D20 + 5.0, leader)])
+    ax = np.column_stack([np.zeros(n), [0.0] + [-8.0] * (n - 1)])
+    return history(x, 4.0, np.column_stack([ego_speeds, leader]), ax=ax)
+
+
+def test_a_leaders_lawful_braking_is_not_the_egos_break_if_it_responds():
+    # State 1: the leader at 16 m/s shrank the gap by 1 m and the safe distance grew by
+    # (20^2 - 16^2) / 16 = 9 m: unsafe, but had it held 20 m/s the ego (still at 20) would
+    # be exactly at the safe distance, so its braking made it so. The ego brakes at 5 m/s^2
+    # from state 2 on (the step after the 0.5 s response time): no own break.
+    respond = rss_invariant(lawful_brake([20.0, 20.0, 20.0, 17.5, 15.0, 12.5, 10.0]))
+    assert respond.min_margin[1] == pytest.approx(D20 - 1.0 - RP.safe_distance(20.0, 16.0))
+    assert respond.own_breaks == 0
+    # Without a response, the states after the response time count (no_braking), not the
+    # leader's onset at state 1.
+    ignore = rss_invariant(lawful_brake([20.0] * 5))
+    np.testing.assert_array_equal(ignore.own_break, [False, False, False, True, True])
+    assert ignore.first is not None and ignore.first.reason == "no_braking"
+
+
+def test_closing_in_on_a_steady_leader_is_the_egos_break():
+    # Leader steady at 20 m/s, 1 m beyond the safe distance; the ego speeds up to 22 m/s:
+    # the gap shrinks by 0.5 m and d(22, 20) > d(20, 20) + 0.5 m, so state 1 is unsafe with
+    # the leader holding its speed: the ego did it ("following").
+    x = np.column_stack([positions(0.0, [20.0, 22.0, 22.0]), positions(D20 + 6.0, [20.0] * 3)])
+    result = rss_invariant(history(x, 4.0, np.column_stack([[20.0, 22.0, 22.0], [20.0] * 3])))
+    assert result.own_break[1] and result.first is not None
+    assert result.first.reason == "following" and result.first.step == 1
