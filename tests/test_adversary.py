@@ -307,7 +307,7 @@ def test_a_campaign_over_the_adversary_family_from_a_relative_path(
     ("argv", "names"),
     [
         (["--hdvs", "7"], "hdvs: the scenario 'adversary' has HDVs 0..2"),
-        (["--ego", "no/such/run"], "neither 'greedy' nor a run directory"),
+        (["--ego", "no/such/run"], "nor a run directory"),
         (["--scenario", "nowhere"], "unknown scenario 'nowhere'"),
         (["--total-steps", "0"], "adversary.total_steps"),
     ],

@@ -220,7 +220,7 @@ class CampaignResult:
     """A campaign on the numpy simulator: every counterexample file re-run on highway-env
     (`rerun_on_reference`); None on highway-env, or before the campaign finished."""
     own_breaks_per_1000_steps: float = math.nan
-    """The ego's own breaks of the RSS invariant per 1,000 recorded states, over every
+    """The ego's own breaks of the RSS invariant per 1,000 policy steps, over every
     evaluation (records written before the monitor count none)."""
 
     @property
@@ -638,14 +638,11 @@ def _run_locked(camp: Campaign, t0: float, max_new: int | None) -> CampaignResul
 
 
 def own_break_rate(records: Sequence[Mapping[str, Any]]) -> float:
-    """Own breaks of the RSS invariant per 1,000 recorded states (NaN without states).
-
-    A record's ``steps`` are its policy steps; its trace holds one state more (the reset's),
-    which the monitor judges too.
-    """
-    states = sum(int(r["steps"]) + 1 for r in records)
+    """Own breaks of the RSS invariant per 1,000 policy steps (NaN without steps), the
+    denominator of `InvariantResult.own_breaks_per_1000_steps` and of ``evaluate``."""
+    steps = sum(int(r["steps"]) for r in records)
     breaks = sum(int(r.get("own_breaks", 0)) for r in records)
-    return 1000.0 * breaks / states if states else math.nan
+    return 1000.0 * breaks / steps if steps else math.nan
 
 
 def rerun_on_reference(camp: Campaign, pool: _Pool) -> list[dict[str, Any]]:

@@ -79,6 +79,14 @@ def add_falsify_parser(subparsers: Any) -> argparse.ArgumentParser:
         metavar="DIR",
         help="the trained adversary of --family adversary (its scene's gaps and speeds are the box)",
     )
+    p.add_argument(
+        "--family-param",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="a parameter of --family free (slots, steps, gap_behind, gap_ahead, min_gap, "
+        "duration); repeatable",
+    )
     p.add_argument("--sampler", default="random", help="sampler: " + ", ".join(SAMPLERS))
     p.add_argument("--budget", type=int, default=100, help="evaluations (default: 100)")
     p.add_argument("--workers", type=int, default=1, help="worker processes (default: 1)")
@@ -368,6 +376,7 @@ def config_from_args(args: argparse.Namespace) -> Any:
         address=args.address,
         max_counterexamples=args.max_counterexamples,
         sampler_params=parse_assignments(args.sampler_param, "--sampler-param"),
+        family_params=parse_assignments(getattr(args, "family_param", []), "--family-param"),
         simulator=getattr(args, "simulator", None),
     )
 
@@ -408,6 +417,7 @@ def cmd_falsify(args: argparse.Namespace) -> int:
         print(
             f"failure rate {rate['mean']:.4f} [{rate['ci_low']:.4f}, {rate['ci_high']:.4f}] ({rate['method']})"
         )
+    print(f"own breaks of the RSS invariant per 1,000 steps {result.own_breaks_per_1000_steps:.2f}")
     for path in result.counterexamples:
         print(f"counterexample {path}")
     if result.highway_rerun is not None:

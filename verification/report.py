@@ -284,12 +284,12 @@ def write_report(
         f"- lowest robustness: {min((float(r['robustness']) for r in records), default=math.nan):.4f}",
         f"- failure rate of the box: {_fmt_rate(rate)}",
     ]
-    states = sum(int(r["steps"]) + 1 for r in records)
-    if states:
+    steps = sum(int(r["steps"]) for r in records)
+    if steps:
         breaks = sum(int(r.get("own_breaks", 0)) for r in records)
         lines.append(
-            f"- own breaks of the RSS invariant: {breaks} in {states} states "
-            f"({1000.0 * breaks / states:.2f} per 1,000; `rss_invariant`)"
+            f"- own breaks of the RSS invariant: {breaks} in {steps} policy steps "
+            f"({1000.0 * breaks / steps:.2f} per 1,000; `rss_invariant`)"
         )
     on_highway = {str(r["file"]): r for r in rerun or ()}
     if rerun is not None:

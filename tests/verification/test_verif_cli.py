@@ -62,6 +62,13 @@ def test_replay_exits_1_when_the_trace_differs(campaign, tmp_path):
         (["--family", "cut_in", "--budget", "0"], "--budget must be >= 1"),
         (["--family", "cut_in", "--shield", "of"], "did you mean 'off'"),
         (["--family", "cut_in", "--sampler", "cvxpy"], "no longitudinal adversary"),
+        (["--family", "free", "--family-param", "slots=7"], "free.slots: must be in [1, 6]"),
+        (["--family", "free", "--family-param", "steps=21"], "longer than the episode"),
+        (["--family", "free", "--family-param", "min_gap=-0.5"], "overlap the ego"),
+        (["--family", "free", "--family-param", "slot=2"], "unknown key 'slot'"),
+        (["--family", "free", "--sampler", "bayes"], "144 dimensions, more than the 32"),
+        (["--family", "free", "--sampler", "cvxpy"], "no longitudinal adversary"),
+        (["--family", "cut_in", "--family-param", "slots=2"], "only --family free"),
     ],
 )
 def test_bad_input_is_one_error_line_and_exit_2(tmp_path, capsys, flags, message):
