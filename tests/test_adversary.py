@@ -331,3 +331,33 @@ def test_an_adversary_trains_in_a_scene_on_the_simulator_it_is_given(tmp_path) -
         assert _training_scenario(config, tmp_path)["simulator"] == expected
         scene = tomllib.loads((tmp_path / SCENARIO_FILE).read_text())
         assert scene["simulator"] == expected  # what evaluate and the matrix load
+
+
+def test_three_adversaries_train_together_on_the_free_scene(tmp_path, capsys) -> None:
+    """scenarios/free.toml with all three HDVs learning (one shared policy), then the run as
+    a falsification family: one offset and speed per trained HDV, and the ego's speed."""
+    from verification.families import get_family
+
+    out = tmp_path / "free"
+    argv = ["adversary", "train", "--ego", "greedy", "--scenario", "free", "--hdvs", "0,1,2"]
+    argv += ["--total-steps", "128", "--num-steps", "64", "--num-envs", "1", "--seed", "0"]
+    assert main([*argv, "--simulator", "numpy", "--out", str(out)]) == 0
+    assert "HDVs [0, 1, 2] of free" in capsys.readouterr().out
+    family = get_family("adversary", str(out))
+    assert [d.name for d in family.dimensions] == [
+        "x0",
+        "speed0",
+        "x1",
+        "speed1",
+        "x2",
+        "speed2",
+        "ego_speed",
+    ]
+    assert (family.dimensions[0].low, family.dimensions[0].high) == (-40.0, 60.0)
+    cx = tmp_path / "cx"
+    argv = ["falsify", "--family", "adversary", "--adversary", str(out), "--sampler", "cem"]
+    assert main([*argv, "--budget", "4", "--simulator", "numpy", "--out", str(cx)]) == 0
+    records = [json.loads(line) for line in (cx / "evaluations.jsonl").read_text().splitlines()]
+    assert len(records) == 4 and all("own_breaks" in r for r in records)
+    scene = json.loads((cx / "campaign.json").read_text())
+    assert scene["family"] == "adversary"
