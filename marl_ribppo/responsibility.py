@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 
 from marl_ribppo.config import check_bounds, param
 from marl_ribppo.footprint import half_extents
-from marl_ribppo.shield import rss_safe_distance
+from marl_ribppo.safety import rss_safe_distance
 from marl_ribppo.state import TrafficState
 
 FloatArray = NDArray[np.float64]

@@ -83,6 +83,7 @@ from marl_ribppo.responsibility import (
     _lateral_move,
     _window_start,
 )
+from marl_ribppo.safety import safe_gaps
 
 FloatArray = NDArray[np.float64]
 NONE, LONGITUDINAL, LATERAL = 0, 1, 2
@@ -128,16 +129,9 @@ class PairMargins(NamedTuple):
 
 
 def safe_distances(v_rear: FloatArray, v_front: FloatArray, rp: ResponsibilityParams) -> FloatArray:
-    """`ResponsibilityParams.safe_distance` of arrays of speeds [m/s], elementwise [m]."""
-    rho = rp.response_time
-    v_late = v_rear + rho * rp.accel_max
-    d = (
-        v_rear * rho
-        + 0.5 * rp.accel_max * rho * rho
-        + v_late * v_late / (2.0 * rp.brake_min)
-        - v_front * v_front / (2.0 * rp.brake_max)
-    )
-    return np.asarray(np.maximum(d, 0.0))
+    """`ResponsibilityParams.safe_distance` of arrays of speeds [m/s], elementwise [m]
+    (`marl_ribppo.safety.safe_gaps`, the one model the shield and the controller use)."""
+    return safe_gaps(v_rear, v_front, rp.response_time, rp.accel_max, rp.brake_min, rp.brake_max)
 
 
 def pair_margins(

@@ -230,7 +230,9 @@ class ScenarioConfig:
                 "shield.params.risk: the shield uses the scenario's [risk] table; set it there"
             )
         try:
-            self.shield_params  # noqa: B018 (validates the parameters now, not at reset)
+            shield = self.shield_params  # validates the parameters now, not at reset
+            if self.shield.mode != "off" and shield.lane_keeping == "invariant":
+                shield.model.check_vehicle_limits(self.mpc.a_min)
         except ConfigError as exc:
             raise ScenarioError(str(exc)) from None
         if self.shield.mode != "off" and self.ego.action == "continuous":
@@ -278,8 +280,10 @@ class ScenarioConfig:
     @property
     def shield_params(self) -> ShieldParams:
         """The shield's parameters, holding this scenario's RiskParams."""
+        # The invariant rule looks one policy step ahead: the step is the scenario's.
+        step = {"step": 1.0 / self.policy_frequency}
         return from_mapping(
-            ShieldParams, {**self.shield.params, "risk": self.risk}, "shield.params"
+            ShieldParams, {**step, **self.shield.params, "risk": self.risk}, "shield.params"
         )
 
     @property

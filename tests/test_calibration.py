@@ -49,5 +49,6 @@ def test_plot_shield_writes_a_png(tmp_path: Path) -> None:
     out = plot_shield(tmp_path / "img" / "shield.png")
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     scene = fig7_scene()
-    d = SafetyShield().check(scene, 0)  # the default scene is borderline safe, as Fig. 7's
+    # the default scene is borderline safe, as Fig. 7's (with the paper's headway rule)
+    d = SafetyShield(ShieldParams(lane_keeping="headway")).check(scene, 0)
     assert d.allowed and d.risk == pytest.approx(0.9 * ShieldParams().r_safe, rel=1e-6)

@@ -106,7 +106,12 @@ class _Constant:
         return self.action
 
 
-def test_collisions_describes_each_crash_of_a_driver_that_never_brakes(capsys) -> None:
+def test_collisions_describes_each_crash_of_a_driver_that_never_brakes(capsys, tmp_path) -> None:
+    import dataclasses
+
+    import tomli_w
+
+    from marl_ribppo.scenario import load_scenario
     from marl_ribppo.study.spec import Run, load_spec
 
     script = ROOT / "docs" / "study" / "collisions.py"
@@ -114,6 +119,12 @@ def test_collisions_describes_each_crash_of_a_driver_that_never_brakes(capsys) -
 
     faster = _Constant(3)  # FASTER: nothing but the MPC's speed tracking controls the speed
     config = load_spec("paper").train_config(Run("normal", "ribppo-s", 0))
+    # The stack the study trained with: the headway lane keeping (the invariant rule, the
+    # default since, turns FASTER into SLOWER early enough that this driver never crashes).
+    scene = load_scenario("normal", shield={"params": {"lane_keeping": "headway"}}).to_dict()
+    path = tmp_path / "normal.toml"
+    path.write_text(tomli_w.dumps(scene), encoding="utf-8")
+    config = dataclasses.replace(config, scenario=str(path))
     crashes = module["main"](None, 2, 10000, 5.0, faster, config)
     lines = capsys.readouterr().out.strip().splitlines()
     # Episode 0 reaches its time limit; episode 1 runs into its leader.

@@ -21,7 +21,7 @@ from marl_ribppo.footprint import (
     longitudinal_gap,
     occupants,
 )
-from marl_ribppo.shield import SafetyShield
+from marl_ribppo.shield import SafetyShield, ShieldParams
 from marl_ribppo.shield.reference import reference_check
 from marl_ribppo.state import TrafficState
 
@@ -99,7 +99,7 @@ def test_a_wreck_across_the_lane_line_is_the_ego_lanes_front_vehicle():
     assert gap == pytest.approx(20.0 - 1.0 - 2.5)  # the wreck's 2 m width lies along the road
     assert corridor_neighbours(state, 1) == (1, NO_VEHICLE)
     assert longitudinal_gap(state, 1) == pytest.approx(gap)
-    shield = SafetyShield()
+    shield = SafetyShield(ShieldParams(lane_keeping="headway"))
     for action in (Action.IDLE, Action.FASTER):
         decision = shield.check(state, action)
         assert not decision.allowed and decision.action is Action.SLOWER
@@ -181,7 +181,7 @@ def test_a_wreck_in_the_lane_a_straddling_ego_leaves_still_blocks_it():
     assert state.lane.tolist() == [1, 0]
     front, gap = HighwayParallelEnv._front_row(state, 1)
     assert front == 1 and gap == pytest.approx(longitudinal_gap(state, 1))
-    shield = SafetyShield()
+    shield = SafetyShield(ShieldParams(lane_keeping="headway"))
     decision = shield.check(state, Action.IDLE, target_lane=1)
     assert not decision.allowed and decision.action is Action.SLOWER
     assert reference_check(state, Action.IDLE, target_lane=1).allowed is False

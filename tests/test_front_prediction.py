@@ -77,7 +77,10 @@ def _episode(mode):
         "mpc": {"front_prediction": mode},
     }
     ego = make_ego("greedy")
-    config = load_scenario(deep_merge(load_scenario(scene).to_dict(), ego.overrides("on")))
+    # The headway rule: with the invariant rule the safety model's guard brakes for the
+    # vehicle whatever the MPC predicts, and the prediction no longer decides the outcome.
+    stack = deep_merge(ego.overrides("on"), {"shield": {"params": {"lane_keeping": "headway"}}})
+    config = load_scenario(deep_merge(load_scenario(scene).to_dict(), stack))
     trace, _ = run_episode(config, 0, ego, adversaries=(0,))
     return check_spec(trace, "not_at_fault")
 

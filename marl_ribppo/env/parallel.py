@@ -74,6 +74,7 @@ from marl_ribppo.mpc.params import MPCParams, effective_front_speed
 from marl_ribppo.observations import ImageObservation, KinematicsObservation
 from marl_ribppo.reward import components_array, reward_components
 from marl_ribppo.risk import vehicle_risks
+from marl_ribppo.safety import invariant_guard
 from marl_ribppo.scenario import ScenarioConfig, ScenarioError, load_scenario
 from marl_ribppo.selection import select_surrounding
 from marl_ribppo.shield import SafetyShield, ShieldReason
@@ -201,6 +202,7 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         self._shield: SafetyShield | None = None
         if config.shield.mode != "off":
             self._shield = SafetyShield(config.shield_params)
+        self._safety = config.shield_params.model
         self._renderer: Any = None
         self._state: TrafficState | None = None
         self._previous: TrafficState | None = None
@@ -362,6 +364,7 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         self._target_speed = self._desired_speed
         self._prev_accel = 0.0
         self._emergency_row = NO_VEHICLE  # the wreck an emergency brake holds for
+        self._accel_cap = math.inf  # the safety model's bound on this step's acceleration
         self._mpc_fallback = False
         self._mpc.reset()  # cold start: an episode's solves never depend on the previous one
         self._state = state
@@ -575,6 +578,24 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
             self._lane_change_started = wanted != target_lane
             target_lane = wanted
         front, gap = self._front_row(state, target_lane)
+        self._accel_cap = math.inf
+        if self._guards_invariant:
+            lanes = guarded_lanes(state, target_lane)
+            guard = invariant_guard(state, lanes, self._safety, 1.0 / self.config.policy_frequency)
+            if guard.binding != NO_VEHICLE:
+                self._accel_cap, unsafe, binding, binding_gap = guard[:4]
+                if unsafe or self._accel_cap <= self._safety.fail_safe():
+                    # The fail-safe manoeuvre: a pair ahead is inside the judge's distance
+                    # (the proper response), or nothing milder keeps the next step safe.
+                    # From a safe state even the fail-safe falling short is a shield miss.
+                    if not unsafe and guard.fail_safe_margin < 0.0:
+                        self._stats.shield_misses += 1
+                    accel = self._safety.fail_safe()
+                    self._prev_accel = accel
+                    self._mpc_fallback = False
+                    self._stats.emergency_brakes += 1
+                    return Accelerate(accel, target_lane)
+                front, gap = binding, binding_gap  # the MPC's gap constraint: the binding one
         gap, front_speed = self._front_prediction(state, front, gap, self.config.mpc)
         if self._emergency(state, front, gap, target_lane):
             accel = self.config.mpc.a_min
@@ -591,6 +612,16 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         )
         self._mpc_request = (request, target_lane)
         return None  # the MPC's acceleration, once solved (`step_begin_finish`)
+
+    @property
+    def _guards_invariant(self) -> bool:
+        """Whether the ego's controller enforces the safety model (`marl_ribppo.safety`):
+        the MPC's gap constraint is on and the shield's lane keeping is the invariant rule."""
+        return bool(
+            self.config.ego.front_gap_constraint
+            and self._shield is not None
+            and self._shield.params.lane_keeping == "invariant"
+        )
 
     def _emergency(self, state: TrafficState, front: int, gap: float, target_lane: int) -> bool:
         """Whether the MPC's emergency brake applies (`MPCParams.emergency_brake`).
@@ -639,10 +670,13 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
             request, target_lane = self._mpc_request
             if result is None:
                 result = solve_many([self._mpc], [request])[0]
-            self._prev_accel = result.acceleration
+            accel = result.acceleration
+            if accel > self._accel_cap:  # the safety model's bound (`_invariant_guard`)
+                accel = self._accel_cap
+            self._prev_accel = accel
             self._mpc_fallback = result.used_fallback
             self._stats.mpc_fallbacks += int(result.used_fallback)
-            commands[0] = Accelerate(result.acceleration, target_lane)
+            commands[0] = Accelerate(accel, target_lane)
             self._mpc_request = None
         self._pending_commands = None
         self._backend.apply(commands)

@@ -26,7 +26,11 @@ class EpisodeStats:
     """Whether the ego left the road (a crash: see `marl_ribppo.env.parallel`)."""
     mpc_fallbacks: int = 0
     emergency_brakes: int = 0
-    """Steps the MPC's emergency brake commanded (`MPCParams.emergency_brake`)."""
+    """Steps the MPC's emergency brake commanded (`MPCParams.emergency_brake`), or the
+    safety model's fail-safe brake (`marl_ribppo.safety`)."""
+    shield_misses: int = 0
+    """Steps at which no acceleration the ego could command kept the safety model's margin
+    one step ahead (the fail-safe brake was applied all the same)."""
     risky_time: float = 0.0
     """Time the ego's risk exceeded the scenario's ``risk_threshold`` [s]."""
     shield: dict[str, int] = field(default_factory=lambda: dict.fromkeys(SHIELD_REASON_KEYS, 0))
@@ -45,6 +49,7 @@ class EpisodeStats:
             "off_road": self.off_road,
             "mpc_fallbacks": self.mpc_fallbacks,
             "emergency_brakes": self.emergency_brakes,
+            "shield_misses": self.shield_misses,
             "risky_time_s": self.risky_time,
             "risky_time_fraction": self.risky_time / max(time, 1e-9),
             "shield_interventions": sum(self.shield.values()),

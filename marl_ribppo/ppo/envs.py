@@ -86,6 +86,8 @@ class EpisodeMetrics(gym.Wrapper[np.ndarray, Any, np.ndarray, Any]):
                 "risky_time_s": float(summary["risky_time_s"]),
                 "risky_time_fraction": float(summary["risky_time_fraction"]),
                 "shield_interventions": float(summary.get("shield_interventions", 0)),
+                "emergency_brakes": float(summary.get("emergency_brakes", 0)),
+                "shield_misses": float(summary.get("shield_misses", 0)),
             }
         return obs, train, terminated, truncated, info
 

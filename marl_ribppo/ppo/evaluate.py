@@ -58,9 +58,15 @@ METRICS = (
     "lane_changes_per_km",
     "shield_interventions",
 )
-MONITOR_METRICS = ("own_breaks_per_1000_steps",)
-"""Metrics of the RSS invariant monitor: printed after ``collisions_per_100`` and kept out of
-`METRICS`, which every stored evaluation (and the study's aggregate of them) holds."""
+MONITOR_METRICS = (
+    "own_breaks_per_1000_steps",
+    "shield_misses_per_1000_steps",
+    "emergency_brakes_per_100_steps",
+)
+"""Metrics of the RSS invariant monitor and of the safety model's controller (steps with no
+safe acceleration; fail-safe and emergency brakes): printed after ``collisions_per_100``
+and kept out of `METRICS`, which every stored evaluation (and the study's aggregate of
+them) holds."""
 ROWS = (
     *METRICS[: METRICS.index("collisions_per_100") + 1],
     *MONITOR_METRICS,
@@ -153,6 +159,14 @@ def summarise(records: list[dict[str, float]], seed: int) -> dict[str, Any]:
         report["own_breaks_per_1000_steps"] = ratio_interval(breaks, steps, 1000.0, seed + 2)
         report["own_breaks"] = int(breaks.sum())
         report["monitored_steps"] = int(steps.sum())
+    if "shield_misses" in col and "emergency_brakes" in col:
+        length = col["length"]
+        report["shield_misses_per_1000_steps"] = ratio_interval(
+            col["shield_misses"], length, 1000.0, seed + 3
+        )
+        report["emergency_brakes_per_100_steps"] = ratio_interval(
+            col["emergency_brakes"], length, 100.0, seed + 4
+        )
     return report | {
         "risky_time_s": mean_interval(col["risky_time_s"], bounds=NONNEGATIVE),
         "risky_time_fraction": mean_interval(col["risky_time_fraction"], bounds=FRACTION),

@@ -74,6 +74,7 @@ from marl_ribppo.actions import Action
 from marl_ribppo.config import ConfigError, check_bounds, param
 from marl_ribppo.footprint import corridor_neighbours, guarded_lanes, state_extents
 from marl_ribppo.risk.fields import RiskParams, dynamic_risk, static_risk
+from marl_ribppo.safety import SafetyModel, rss_safe_distance
 from marl_ribppo.selection import NO_VEHICLE, SelectionParams, select_surrounding
 from marl_ribppo.state import TrafficState
 
@@ -81,7 +82,7 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
 PREDICTIONS = ("constant_velocity", "constant_acceleration")
-LANE_KEEPING_RULES = ("headway", "closing", "rss")
+LANE_KEEPING_RULES = ("invariant", "headway", "closing", "rss")
 _INF = math.inf
 _NAN = math.nan
 
@@ -119,36 +120,6 @@ def smooth_step(u: ArrayLike) -> FloatArray:
     return np.asarray((3.0 - 2.0 * u) * u * u)
 
 
-def rss_safe_distance(
-    v_rear: float,
-    v_front: float,
-    response_time: float = 1.0,
-    accel_max: float = 3.5,
-    brake_min: float = 4.0,
-    brake_max: float = 8.0,
-) -> float:
-    """RSS longitudinal safe distance [m] (Shalev-Shwartz et al. 2017, Definition 1).
-
-    ``[v_r rho + a_max rho^2 / 2 + (v_r + rho a_max)^2 / (2 b_min) - v_f^2 / (2 b_max)]_+``
-    with ``rho`` the response time [s]: during it the rear car may still accelerate at
-    ``accel_max``, then it brakes at least at ``brake_min``, while the front car brakes at
-    most at ``brake_max`` [m/s^2]. Defaults are ad-rss-lib's. Speeds in m/s.
-    """
-    if not (brake_min > 0 and brake_max > 0):
-        raise ValueError(
-            f"rss_safe_distance: brake_min and brake_max must be > 0, got {brake_min}, {brake_max}"
-        )
-    rho = response_time
-    v_late = v_rear + rho * accel_max
-    d = (
-        v_rear * rho
-        + 0.5 * accel_max * rho * rho
-        + v_late * v_late / (2.0 * brake_min)
-        - v_front * v_front / (2.0 * brake_max)
-    )
-    return d if d > 0.0 else 0.0
-
-
 @dataclass(frozen=True)
 class ShieldParams:
     """Parameters of the safety-assisted mechanism (Section VI); see ``docs/shield.md``.
@@ -179,9 +150,15 @@ class ShieldParams:
     """The risk fields (weights w_s and w_d included) summed in Eq. (15)."""
     selection: SelectionParams = param(default_factory=SelectionParams)
     """Which HDVs count for the ego (Section VII), the base of the risk set."""
-    lane_keeping: str = param("headway", choices=LANE_KEEPING_RULES)
-    """Safe distance rule: "headway" (min_gap + time_headway v), "closing" (headway plus the
-    distance to shed the closing speed at ``closing_brake``) or "rss"."""
+    lane_keeping: str = param("invariant", choices=LANE_KEEPING_RULES)
+    """Safe distance rule: "invariant" (the safety model of `marl_ribppo.safety`, the
+    judge's RSS distance one step ahead against every vehicle in the guarded lanes; the
+    default), "headway" (min_gap + time_headway v), "closing" (headway plus the distance to
+    shed the closing speed at ``closing_brake``) or "rss" (this class's rss_* numbers)."""
+    step: float = param(0.5, lo=0.0, lo_open=True, hi=10.0, unit="s")
+    """The policy period [s]: how far ahead the invariant rule looks (the scenario sets it)."""
+    model: SafetyModel = param(default_factory=SafetyModel)
+    """The safety model of the invariant rule (its RSS numbers are the judge's)."""
     min_gap: float = param(5.0, lo=0.0, hi=1000.0, unit="m")
     """Headway rule: bumper-to-bumper gap required at standstill [m]."""
     time_headway: float = param(1.0, lo=0.0, hi=10.0, unit="s")
@@ -219,13 +196,26 @@ class ShieldParams:
     def rear_margin(self, gap_now: float, gap_end: float, v_ego: float, v_rear: float) -> float:
         """The rear check's margin [m], >= 0 when the lane change passes it.
 
-        ``min(gap_now, gap_end) - min_gap - c^2 / (2 rear_brake)``, with the gaps between the
-        bodies now and at the end of the manoeuvre, and ``c = max(v_rear - v_ego, 0)`` the
-        speed the rear vehicle closes at: it can brake at ``rear_brake`` from its closing
-        speed to the ego's and still keep ``min_gap``. ``inf`` with the check off.
+        Invariant rule: ``min(g_now - d(v_r, v), g_end - a_h T^2 / 2 - d(v_r + a_h T, v)) -
+        tolerance`` with ``d`` the judge's RSS distance (`marl_ribppo.safety`), the rear
+        vehicle behind the ego, and ``a_h`` the model's bound on an HDV's acceleration: the
+        ego enters the lane at the RSS distance ahead of the rear vehicle however it
+        accelerates within the assumptions. Other rules: ``min(gap_now, gap_end) - min_gap -
+        c^2 / (2 rear_brake)``, with the gaps between the bodies now and at the end of the
+        manoeuvre, and ``c = max(v_rear - v_ego, 0)`` the speed the rear vehicle closes at:
+        it can brake at ``rear_brake`` from its closing speed to the ego's and still keep
+        ``min_gap``. ``inf`` with the check off.
         """
         if not self.rear_check:
             return _INF
+        if self.lane_keeping == "invariant":
+            # The judge's distance behind the ego now, and at the end with the rear vehicle
+            # accelerating at the model's HDV bound all the way.
+            m, t = self.model, self.duration
+            v_late = v_rear + m.hdv_accel_max * t
+            now = gap_now - float(m.safe_gap(v_rear, v_ego))
+            end = gap_end - 0.5 * m.hdv_accel_max * t * t - float(m.safe_gap(v_late, v_ego))
+            return (now if now < end else end) - m.tolerance
         closing = v_rear - v_ego if v_rear > v_ego else 0.0
         gap = gap_now if gap_now < gap_end else gap_end
         return gap - self.min_gap - closing * closing / (2.0 * self.rear_brake)
@@ -242,6 +232,8 @@ class ShieldParams:
         the ego closes while it brakes at ``closing_brake`` to the front vehicle's speed
         (held constant); "rss": `rss_safe_distance` with the ego as the rear car.
         """
+        if self.lane_keeping == "invariant":
+            return float(self.model.safe_gap(v_ego, v_front)) + self.model.tolerance
         if self.lane_keeping == "headway":
             return self.min_gap + self.time_headway * v_ego
         if self.lane_keeping == "closing":
@@ -536,9 +528,25 @@ class SafetyShield:
         hx, hy = state_extents(state)
         # The same occupancy and key as `_nearest_bodies`' front rows, so the same vehicles.
         inside = (state.y + hy > layout.keep_low) & (state.y - hy < layout.keep_high)
+        if self.params.lane_keeping == "invariant":
+            return self._invariant_keeping(state, inside.any(axis=0) & (rel >= 0.0), rel, hx)
         key = np.where(inside & (rel >= 0.0), rel - hx, _INF)
         fronts = [i if i else NO_VEHICLE for i in key.argmin(axis=1).tolist()]
         return self._keeping_margin(fronts, rel.tolist(), state.vx.tolist(), hx.tolist())
+
+    def _invariant_keeping(
+        self, state: TrafficState, ahead: NDArray[np.bool_], rel: FloatArray, hx: FloatArray
+    ) -> float:
+        """The invariant rule's lane-keeping margin [m]: over every vehicle ahead whose body
+        is in a guarded lane (``ahead``), the judge's RSS margin one step ahead if the ego
+        holds its speed and the other its own (a wreck standing), less the tolerance."""
+        if not ahead.any():
+            return _INF
+        m = self.params.model
+        gap = rel[ahead] - hx[ahead] - float(hx[0])
+        v_front = np.where(state.crashed[ahead], 0.0, state.vx[ahead])
+        margins = m.next_margin(gap, float(state.vx[0]), v_front, 0.0, self.params.step)
+        return float(margins.min()) - m.tolerance
 
     def _keeping_margin(
         self, fronts: list[int], rel: list[float], vx: list[float], hx: list[float]
@@ -572,7 +580,15 @@ class SafetyShield:
         len_l = state.length.tolist()
         hx_l = hx.tolist()
         v0, l0 = vx_l[0], len_l[0]
-        lk_margin = self._keeping_margin([bfronts[k] for k in layout.keep_rows], rel_l, vx_l, hx_l)
+        invariant = p.lane_keeping == "invariant"
+        if invariant:
+            keep_ahead = body_rows[list(layout.keep_rows)].any(axis=0) & (rel >= 0.0)
+            keep_ahead[0] = False
+            lk_margin = self._invariant_keeping(state, keep_ahead, rel, hx)
+        else:
+            lk_margin = self._keeping_margin(
+                [bfronts[k] for k in layout.keep_rows], rel_l, vx_l, hx_l
+            )
 
         # The selection rule of `select_surrounding`, on the same numbers: the own lane's
         # front and rear always count; the adjacent lanes depending on their combined gap.
@@ -644,6 +660,16 @@ class SafetyShield:
             if not layout.on_road[k]:
                 continue
             end = k * n_t + n_t - 1
+            if invariant:
+                margins[k], rear_margins[k] = self._invariant_target(
+                    state,
+                    body_rows[row],
+                    rel,
+                    hx,
+                    dx[end],
+                    v_hdv if v_hdv.ndim == 1 else v_hdv[end],
+                )
+                continue
             f = bfronts[row]
             if f != NO_VEHICLE:
                 gap_end = -float(dx[end, f]) - hx_l[f] - hx_l[0]
@@ -671,6 +697,44 @@ class SafetyShield:
         return _Scan(
             lk_margin, totals, margins, rear_margins, beyond_margins, layout.on_road, weights
         )
+
+    def _invariant_target(
+        self,
+        state: TrafficState,
+        in_lane: NDArray[np.bool_],
+        rel: FloatArray,
+        hx: FloatArray,
+        dx_end: FloatArray,
+        v_end: FloatArray,
+    ) -> tuple[float, float]:
+        """The invariant rule's target-lane margins [m] of one lane change: against every
+        vehicle whose body is in the target lane (``in_lane``), ahead (the RSS gap now and at
+        the manoeuvre's end, `ShieldParams.safe_distance`) and behind
+        (`ShieldParams.rear_margin`).
+        ``dx_end`` is ``x_AV - x_HDV`` at the end, ``v_end`` the HDVs' speeds then."""
+        p = self.params
+        v0 = float(state.vx[0])
+        reach = hx + float(hx[0])
+        front_margin = rear_margin = _INF
+        rows = np.flatnonzero(in_lane)
+        for f in rows[rel[rows] >= 0.0].tolist():
+            if f == 0:
+                continue
+            crashed = bool(state.crashed[f])
+            v_now = 0.0 if crashed else float(state.vx[f])
+            v_front = 0.0 if crashed else float(v_end[f])
+            # Now and at the manoeuvre's end: the ego enters the lane at the RSS distance.
+            gap_now = float(rel[f]) - float(reach[f])
+            gap_end = -float(dx_end[f]) - float(reach[f])
+            now = gap_now - p.safe_distance(v0, v_now)
+            end = gap_end - p.safe_distance(v0, v_front)
+            front_margin = min(front_margin, now, end)
+        if p.rear_check:
+            for r in rows[rel[rows] < 0.0].tolist():
+                gap_now = -float(rel[r]) - float(reach[r])
+                gap_end = float(dx_end[r]) - float(reach[r])
+                rear_margin = min(rear_margin, p.rear_margin(gap_now, gap_end, v0, float(v_end[r])))
+        return front_margin, rear_margin
 
     def _risk_totals(
         self,

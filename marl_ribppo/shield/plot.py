@@ -59,7 +59,9 @@ def plot_shield(
     scene: TrafficState | None = None,
     direction: int = -1,
 ) -> pathlib.Path:
-    """Draw Fig. 7 for ``scene`` (default `fig7_scene`) and a lane change in ``direction``.
+    """Draw Fig. 7 for ``scene`` (default `fig7_scene`) and a lane change in ``direction``,
+    with the paper's rules (``params`` default: the headway lane keeping, which Fig. 7's
+    risk check is calibrated with; docs/shield.md).
 
     Left: the hybrid field over the road around the AV (the vehicles of the lane change's
     risk set where they are now, felt by an AV at the ego's speed) as a 3-D surface, with
@@ -74,7 +76,7 @@ def plot_shield(
     import matplotlib.pyplot as plt
     from matplotlib import cm
 
-    p = ShieldParams() if params is None else params
+    p = ShieldParams(lane_keeping="headway") if params is None else params
     state = fig7_scene(p) if scene is None else scene
     shield = SafetyShield(p)
     out = pathlib.Path(out)

@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 
 from marl_ribppo.actions import Action
-from marl_ribppo.footprint import corridor_neighbours, guarded_lanes, state_extents
+from marl_ribppo.footprint import corridor_neighbours, guarded_lanes, occupants, state_extents
 from marl_ribppo.risk.fields import dynamic_risk, static_risk
 from marl_ribppo.selection import NO_VEHICLE, select_surrounding
 from marl_ribppo.shield.core import ShieldDecision, ShieldParams, ShieldReason
@@ -69,33 +69,67 @@ def reference_lane_change_risk(state: TrafficState, params: ShieldParams, target
     return total
 
 
+def _lane_vehicles(state: TrafficState, params: ShieldParams, lane: int, ahead: bool) -> list[int]:
+    """The vehicles the checks of ``lane`` read: the nearest by body ahead (or behind); with
+    the invariant rule every vehicle whose body is in the lane on that side."""
+    if params.lane_keeping != "invariant":
+        k = corridor_neighbours(state, lane, 0)[0 if ahead else 1]
+        return [] if k == NO_VEHICLE else [k]
+    inside = occupants(state, (lane,))
+    out = []
+    for k in range(1, state.n_vehicles):
+        dx = float(state.x[k]) - float(state.x[0])
+        if inside[k] and ((dx >= 0.0) if ahead else (dx < 0.0)):
+            out.append(k)
+    return out
+
+
 def _front_margin(state: TrafficState, params: ShieldParams, lane: int, t: float) -> float:
-    """Gap between the bodies to the nearest vehicle now ahead occupying ``lane``,
-    predicted to ``t``, minus the safe distance; inf when there is none."""
-    front, _ = corridor_neighbours(state, lane, 0)
-    if front == NO_VEHICLE:
-        return math.inf
+    """Gap between the bodies to the vehicle now ahead occupying ``lane`` (every one with
+    the invariant rule, a wreck standing), predicted to ``t``, minus the safe distance; inf
+    when there is none."""
     hx, _ = state_extents(state)
     v0 = float(state.vx[0])
-    fx, _, fv = _predict(state, front, t, params.prediction)
-    ego_x = float(state.x[0]) + v0 * t
-    gap = (fx - float(hx[front])) - (ego_x + float(hx[0]))
-    return gap - params.safe_distance(v0, fv)
+    margin = math.inf
+    for front in _lane_vehicles(state, params, lane, ahead=True):
+        fx, _, fv = _predict(state, front, t, params.prediction)
+        if params.lane_keeping == "invariant" and state.crashed[front]:
+            fv = 0.0
+        ego_x = float(state.x[0]) + v0 * t
+        gap = (fx - float(hx[front])) - (ego_x + float(hx[0]))
+        margin = min(margin, gap - params.safe_distance(v0, fv))
+    return margin
 
 
 def _rear_margin(state: TrafficState, params: ShieldParams, lane: int, t: float) -> float:
-    """`ShieldParams.rear_margin` for the nearest vehicle now behind occupying ``lane``,
-    now and predicted to ``t``; inf when there is none."""
-    _, rear = corridor_neighbours(state, lane, 0)
-    if rear == NO_VEHICLE:
-        return math.inf
+    """`ShieldParams.rear_margin` for the vehicle now behind occupying ``lane`` (every one
+    with the invariant rule), now and predicted to ``t``; inf when there is none."""
     hx, _ = state_extents(state)
     v0 = float(state.vx[0])
-    rx, _, rv = _predict(state, rear, t, params.prediction)
-    reach = float(hx[rear]) + float(hx[0])
-    gap_now = float(state.x[0]) - float(state.x[rear]) - reach
-    gap_end = (float(state.x[0]) + v0 * t) - rx - reach
-    return params.rear_margin(gap_now, gap_end, v0, rv)
+    margin = math.inf
+    for rear in _lane_vehicles(state, params, lane, ahead=False):
+        rx, _, rv = _predict(state, rear, t, params.prediction)
+        reach = float(hx[rear]) + float(hx[0])
+        gap_now = float(state.x[0]) - float(state.x[rear]) - reach
+        gap_end = (float(state.x[0]) + v0 * t) - rx - reach
+        margin = min(margin, params.rear_margin(gap_now, gap_end, v0, rv))
+    return margin
+
+
+def _invariant_keeping(state: TrafficState, params: ShieldParams, lane: int) -> float:
+    """The invariant rule's lane-keeping margin in ``lane``: every vehicle ahead occupying
+    it, the judge's RSS margin one step ahead with the ego and it holding their speeds."""
+    hx, _ = state_extents(state)
+    v0 = float(state.vx[0])
+    m = params.model
+    margin = math.inf
+    for front in _lane_vehicles(state, params, lane, ahead=True):
+        gap = float(state.x[front]) - float(hx[front]) - float(state.x[0]) - float(hx[0])
+        fv = 0.0 if state.crashed[front] else float(state.vx[front])
+        travel = (v0 - fv) * params.step  # the gap closes by the speed difference
+        needed = m.rules_safe_gap(v0, fv)
+        margin = min(margin, gap - travel - needed - m.tolerance)
+    return margin
 
 
 def _beyond_margin(state: TrafficState, params: ShieldParams, target: int, delta: int) -> float:
@@ -123,6 +157,8 @@ def reference_lane_keeping_margin(
     state: TrafficState, params: ShieldParams, target_lane: int | None = None
 ) -> float:
     lanes = guarded_lanes(state, target_lane)
+    if params.lane_keeping == "invariant":
+        return min(_invariant_keeping(state, params, lane) for lane in lanes)
     return min(_front_margin(state, params, lane, 0.0) for lane in lanes)
 
 
@@ -149,6 +185,8 @@ def reference_check(
         return ShieldDecision(fallback, False, ShieldReason.OFF_ROAD, math.nan, lk)
     risk = reference_lane_change_risk(state, p, target)
     margin = _front_margin(state, p, target, p.duration)
+    if p.lane_keeping == "invariant":  # the RSS gap now as well as at the end
+        margin = min(margin, _front_margin(state, p, target, 0.0))
     if margin < 0.0:
         return ShieldDecision(fallback, False, ShieldReason.TARGET_GAP, risk, margin)
     if risk > p.r_safe:

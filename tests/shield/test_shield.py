@@ -26,7 +26,11 @@ from marl_ribppo.shield.benchmark import random_scene
 from marl_ribppo.shield.reference import reference_check, reference_lane_change_risk
 from marl_ribppo.state import TrafficState
 
-SHIELD = SafetyShield()
+HEADWAY = ShieldParams(lane_keeping="headway")
+"""The paper's rules (a fixed headway, the MOBIL-style rear check), whose hand values the
+example tests below pin; the default invariant rule has tests of its own
+(tests/shield/test_invariant.py)."""
+SHIELD = SafetyShield(HEADWAY)
 V = 25.0  # [m/s] ego speed of the hand-built scenes
 
 
@@ -82,13 +86,13 @@ def test_a_rear_vehicle_the_risk_field_lets_through_is_vetoed_by_the_rear_check(
     the bodies is 1.8 - 5 = -3.2 m now and 1.8 + (7 - 23) 1.05 - 5 = -20 m at the end, and
     the rear car would need 16^2 / (2 * 4) = 32 m beyond min_gap to brake to the ego's speed."""
     state = TrafficState(x=[0.0, -1.8], y=[4.0, 8.0], vx=[7.0, 23.0])
-    paper = SafetyShield(ShieldParams(rear_check=False))
+    paper = SafetyShield(ShieldParams(lane_keeping="headway", rear_check=False))
     assert paper.check(state, Action.LANE_RIGHT).allowed
     d = SHIELD.check(state, Action.LANE_RIGHT)
     assert d.reason is ShieldReason.TARGET_REAR_GAP and d.action is Action.IDLE
     assert d.risk == pytest.approx(2.2419, abs=1e-4) and d.risk <= SHIELD.params.r_safe
     assert d.gap_margin == pytest.approx(-20.0 - 5.0 - 16.0**2 / 8.0)
-    slow_way = reference_check(state, Action.LANE_RIGHT)
+    slow_way = reference_check(state, Action.LANE_RIGHT, HEADWAY)
     assert (slow_way.reason, slow_way.gap_margin) == (d.reason, d.gap_margin)
     assert not SHIELD.mask(state)[Action.LANE_RIGHT]
     # A rear car no faster than the ego needs only min_gap (5 m) between the bodies.
@@ -135,7 +139,7 @@ def test_a_vehicle_alongside_in_the_lane_beyond_vetoes_by_hand(beyond, margin) -
     ],
 )
 def test_the_rear_margin_by_hand(gap_now, gap_end, v_ego, v_rear, expected) -> None:
-    p = ShieldParams()
+    p = HEADWAY
     assert p.rear_margin(gap_now, gap_end, v_ego, v_rear) == pytest.approx(expected)
     assert ShieldParams(rear_check=False).rear_margin(gap_now, gap_end, v_ego, v_rear) == math.inf
 
@@ -284,7 +288,7 @@ def test_rss_other_hand_values() -> None:
 
 
 def test_headway_rule_by_hand() -> None:
-    p = ShieldParams(min_gap=4.0, time_headway=1.5)
+    p = ShieldParams(lane_keeping="headway", min_gap=4.0, time_headway=1.5)
     assert p.safe_distance(20.0, 99.0) == 4.0 + 1.5 * 20.0
 
 
@@ -426,7 +430,7 @@ def test_parameters_load_from_a_mapping() -> None:
 
 
 def test_defaults() -> None:
-    p = ShieldParams()
+    p = HEADWAY
     assert (p.duration, p.n_samples, p.r_safe, p.min_gap, p.time_headway) == (
         1.05,
         10,

@@ -18,14 +18,15 @@ POINT = {"gap": 10.0, "speed_diff": -4.0, "trigger_time": 2.0}
 
 
 def test_same_inputs_same_evaluation():
-    first = evaluate_point("cut_in", POINT, seed=3, shield="on")
-    second = evaluate_point("cut_in", POINT, seed=3, shield="on")
+    first = evaluate_point("cut_in", POINT, seed=3, shield="off")
+    second = evaluate_point("cut_in", POINT, seed=3, shield="off")
     assert first == second and len(first.trace_hash) == 64
-    assert first.ego_crashed and first.steps < 20  # this cut-in ends the episode early
+    # this cut-in ends the weakened stack's episode early
+    assert first.ego_crashed and first.steps < 20
     benign = evaluate_point("cut_in", get_family("cut_in").benign_point(), seed=3)
     assert benign.steps == 20 and not benign.ego_crashed  # 10 s at 2 Hz
-    assert evaluate_point("cut_in", POINT, seed=4).trace_hash != first.trace_hash
-    other = evaluate_point("cut_in", {**POINT, "gap": 12.0}, seed=3)
+    assert evaluate_point("cut_in", POINT, seed=4, shield="off").trace_hash != first.trace_hash
+    other = evaluate_point("cut_in", {**POINT, "gap": 12.0}, seed=3, shield="off")
     assert other.trace_hash != first.trace_hash
 
 

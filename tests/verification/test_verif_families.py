@@ -31,8 +31,11 @@ def test_every_point_of_every_family_is_a_valid_scenario(case):
     family = get_family(family_id)
     config = build_scenario(family, point, shield="on")
     assert config.duration == family.duration
-    rows = family.adversary_indices()
-    assert len(rows) == family.n_adversaries
+    rows = family.rows_at(point)
+    if family.build is None:
+        assert len(rows) == family.n_adversaries == len(family.adversary_indices())
+    else:  # free: the slots present at the point are the scene's HDVs
+        assert rows == list(range(len(config.hdv))) and len(rows) <= family.n_adversaries
     for k, row in enumerate(rows):
         assert config.hdv[row].policy == family.policy, k
     # the shield switch really switches the stack

@@ -53,13 +53,17 @@ def test_the_fixed_folder_holds_the_pileups_and_the_straddle_cases():
 @pytest.mark.parametrize(
     ("name", "paper_shield"),
     [
-        ("rear_gap_cut_in_cx00203", {"rear_check": False, "beyond_check": False}),
-        ("beyond_lane_squeeze_cx00951", {"beyond_check": False}),
+        (
+            "rear_gap_cut_in_cx00203",
+            {"lane_keeping": "headway", "rear_check": False, "beyond_check": False},
+        ),
+        ("beyond_lane_squeeze_cx00951", {"lane_keeping": "headway", "beyond_check": False}),
     ],
 )
 def test_without_the_check_that_fixed_it_the_recorded_failure_comes_back(name, paper_shield):
-    """The rear and lane-beyond checks are what fixed these two: with them off, the recorded
-    ego's episode is the recorded one again, to the trace hash, and fails."""
+    """The rear and lane-beyond checks are what fixed these two: with them off (and the
+    headway lane keeping of the stack they were recorded with), the recorded ego's episode
+    is the recorded one again, to the trace hash, and fails."""
     import dataclasses
 
     from marl_ribppo.config import deep_merge

@@ -85,7 +85,13 @@ def _constant_speed_brake_check(directory):
     from verification.families import get_family
 
     family = get_family("brake_check")
-    scene = deep_merge(resolve_base(None, family), {"mpc": {"front_prediction": "constant_speed"}})
+    # The planted weakness: the MPC predicts the brake checker at constant speed, and the
+    # shield keeps the headway rule (the invariant rule's guard would brake regardless).
+    weakened = {
+        "mpc": {"front_prediction": "constant_speed"},
+        "shield": {"params": {"lane_keeping": "headway"}},
+    }
+    scene = deep_merge(resolve_base(None, family), weakened)
     path = directory / "brake_check_constant_speed.toml"
     path.write_text(tomli_w.dumps(scene), encoding="utf-8")
     return str(path)
