@@ -1,0 +1,122 @@
+"""The free family's tables: ego-at-fault rates per ego, and evaluations to the first
+counterexample per sampler (docs/verification.md, "The free family: tables").
+
+    python docs/verification/free_tables.py DIR [--out docs/verification/free/tables.json]
+
+DIR holds the campaigns, made by::
+
+    marl-ribppo falsify --family free --sampler random --budget 10000 --workers 2 --seed 0 \\
+        --simulator numpy --ego EGO --out DIR/uniform_NAME          # NAME: run, greedy, ...
+    marl-ribppo falsify --family free --sampler SAMPLER --budget 1000 --workers 2 \\
+        --seed K --simulator numpy --ego runs/main --out DIR/SAMPLER_run_seedK
+
+Reads every ``evaluations.jsonl`` (the campaign's records, nothing re-run), prints the
+tables in markdown and writes them as JSON: per ego the evaluations, the ego-at-fault count
+with its Clopper-Pearson 95% interval, how many of those the RSS invariant monitor also
+counts an own break in (the others: the ego responded properly to a situation it did not
+make, usually a spawn inside its stopping distance), the rules that decided them and the
+wall clock
+(``DIR/uniform_NAME.start`` / ``.end``, seconds since the epoch, when present); per sampler
+and seed the index of the first failing evaluation (1-based: evaluations needed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import re
+import sys
+from pathlib import Path
+from typing import Any
+
+from verification.report import clopper_pearson
+
+EGOS = ("run", "greedy", "random", "faster")
+
+
+def records(campaign: Path) -> list[dict[str, Any]]:
+    lines = (campaign / "evaluations.jsonl").read_text().splitlines()
+    return [json.loads(line) for line in lines if line.strip()]
+
+
+def uniform_row(directory: Path, name: str) -> dict[str, Any] | None:
+    campaign = directory / f"uniform_{name}"
+    if not (campaign / "evaluations.jsonl").is_file():
+        return None
+    recs = records(campaign)
+    failed = [r for r in recs if r["failed"]]
+    rules = collections.Counter(str(r["detail"].get("rule")) for r in failed)
+    own = [r for r in failed if int(r.get("own_breaks", 0)) > 0]
+    row: dict[str, Any] = {
+        "ego": name,
+        "evaluations": len(recs),
+        "ego_at_fault": len(failed),
+        "at_fault_with_own_break": len(own),
+        "rate_with_own_break": clopper_pearson(len(own), len(recs)),
+        "rate": clopper_pearson(len(failed), len(recs)),
+        "rules": dict(rules.most_common()),
+        "ego_crashed": sum(bool(r["ego_crashed"]) for r in recs),
+        "policy_steps": sum(int(r["steps"]) for r in recs),
+    }
+    start, end = directory / f"uniform_{name}.start", directory / f"uniform_{name}.end"
+    if start.is_file() and end.is_file():
+        row["seconds"] = int(end.read_text()) - int(start.read_text())
+    return row
+
+
+def first_failures(directory: Path) -> dict[str, dict[int, int | None]]:
+    out: dict[str, dict[int, int | None]] = collections.defaultdict(dict)
+    for campaign in sorted(directory.glob("*_run_seed*")):
+        match = re.fullmatch(r"(\w+)_run_seed(\d+)", campaign.name)
+        if match is None or not (campaign / "evaluations.jsonl").is_file():
+            continue
+        failing = [int(r["index"]) for r in records(campaign) if r["failed"]]
+        out[match.group(1)][int(match.group(2))] = min(failing) + 1 if failing else None
+    return dict(out)
+
+
+def _pct(rate: dict[str, float]) -> str:
+    return f"{100 * rate['mean']:.2f}% [{100 * rate['ci_low']:.2f}, {100 * rate['ci_high']:.2f}]"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("directory", type=Path)
+    parser.add_argument("--out", type=Path, default=Path("docs/verification/free/tables.json"))
+    args = parser.parse_args(argv)
+    rows = [row for name in EGOS if (row := uniform_row(args.directory, name)) is not None]
+    firsts = first_failures(args.directory)
+    print(
+        "| ego | evaluations | ego at fault | rate [95% interval] | of which with an own break "
+        "| rate [95% interval] | rules | wall clock |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
+    for row in rows:
+        rate = row["rate"]
+        rules = ", ".join(f"`{k}` {v}" for k, v in row["rules"].items())
+        clock = f"{row['seconds'] / 60:.1f} min" if "seconds" in row else ""
+        own = row["rate_with_own_break"]
+        print(
+            f"| {row['ego']} | {row['evaluations']:,} | {row['ego_at_fault']} | {_pct(rate)} | "
+            f"{row['at_fault_with_own_break']} | {_pct(own)} | {rules} | {clock} |"
+        )
+    if firsts:
+        seeds = sorted({s for by_seed in firsts.values() for s in by_seed})
+        print()
+        print("| sampler | " + " | ".join(f"seed {s}" for s in seeds) + " | mean |")
+        print("|---|" + "---|" * (len(seeds) + 1))
+        for sampler, by_seed in sorted(firsts.items()):
+            values = [by_seed.get(s) for s in seeds]
+            found = [v for v in values if v is not None]
+            mean = f"{sum(found) / len(found):.1f}" if len(found) == len(values) else "n/a"
+            cells = " | ".join("none" if v is None else str(v) for v in values)
+            print(f"| {sampler} | {cells} | {mean} |")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps({"uniform": rows, "first_failure": firsts}, indent=1) + "\n")
+    print(f"wrote {args.out}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
