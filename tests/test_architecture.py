@@ -31,6 +31,8 @@ PURE = (
     "marl_ribppo.shield",
     "marl_ribppo.reward",
     "marl_ribppo.responsibility",
+    "marl_ribppo.safety",
+    "marl_ribppo.rss_monitor",
     "marl_ribppo.hdv",
     "marl_ribppo.observations",
     "marl_ribppo.mpc",
