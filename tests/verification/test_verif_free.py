@@ -284,3 +284,27 @@ def test_a_tiny_campaign_finds_and_replays_counterexamples(tmp_path, sampler):
     for simulator in ("numpy", "highway"):
         evaluation = run_request(on_simulator(request_of(record), simulator))
         assert evaluation.failed and evaluation.trace_hash == record["trace_hash"]
+
+
+@pytest.mark.parametrize("sampler", ["sobol", "annealing", "hypothesis"])
+def test_every_sampler_that_scales_searches_the_box(tmp_path, sampler):
+    family = free_family({"slots": 2, "steps": 3})
+    config = CampaignConfig(
+        family="free",
+        family_params={"slots": 2, "steps": 3},
+        sampler=sampler,
+        budget=3,
+        seed=1,
+        out=str(tmp_path / sampler),
+        simulator="numpy",
+        max_counterexamples=0,
+    )
+    result = run_campaign(config, log=None)
+    records = [
+        json.loads(line)
+        for line in (tmp_path / sampler / "evaluations.jsonl").read_text().splitlines()
+    ]
+    assert result.evaluations == len(records) == 3
+    for record in records:
+        point = family.point(record["point"])  # inside the box, every coordinate named
+        assert len(point) == family.ndim == 2 * 4 + 2 * 3
