@@ -57,15 +57,7 @@ def rss_safe_distance(
         raise ValueError(
             f"rss_safe_distance: brake_min and brake_max must be > 0, got {brake_min}, {brake_max}"
         )
-    rho = response_time
-    v_late = v_rear + rho * accel_max
-    d = (
-        v_rear * rho
-        + 0.5 * accel_max * rho * rho
-        + v_late * v_late / (2.0 * brake_min)
-        - v_front * v_front / (2.0 * brake_max)
-    )
-    return d if d > 0.0 else 0.0
+    return float(safe_gaps(v_rear, v_front, response_time, accel_max, brake_min, brake_max))
 
 
 def safe_gaps(
