@@ -168,11 +168,12 @@ class SafetyModel:
         gap then minus the safe distance then."""
         g = np.asarray(gap, dtype=np.float64)
         vf = np.asarray(v_front, dtype=np.float64)
-        v_next = v_ego + accel * dt
+        v0 = max(float(v_ego), 0.0)  # a speed a hair below 0 (a heading's cosine) is a stop
+        v_next = v0 + accel * dt
         if v_next >= 0.0:
-            travel = 0.5 * (v_ego + v_next) * dt
-        else:  # it stops within the step
-            travel = v_ego * v_ego / (2.0 * -accel)
+            travel = 0.5 * (v0 + v_next) * dt
+        else:  # it stops within the step (accel < 0, since v0 >= 0)
+            travel = v0 * v0 / (2.0 * -accel)
             v_next = 0.0
         return np.asarray(g + vf * dt - travel - self.safe_gap(v_next, vf))
 
@@ -191,6 +192,7 @@ class SafetyModel:
         """
         g = np.asarray(gap, dtype=np.float64)
         vf = np.asarray(v_front, dtype=np.float64)
+        v_ego = max(float(v_ego), 0.0)
         rho, a, b, bm = self.response_time, self.accel_max, self.brake_min, self.brake_max
         k = rho + 0.5 * dt
         free = g + (vf - v_ego) * dt + 0.5 * dt * v_ego - self.tolerance  # gap(u) = free - dt u / 2

@@ -67,6 +67,14 @@ def test_next_margin_by_hand():
     assert float(M.next_margin(10.0, 2.0, 0.0, -6.0, DT)) == pytest.approx(10.0 - 1.0 / 3.0 - 0.35)
 
 
+def test_a_standing_ego_with_a_speed_a_hair_below_zero_is_standing():
+    # vx of a stopped ego can come out as -1e-12 (its heading's cosine): no division by 0.
+    for v in (-1e-12, 0.0):
+        assert float(M.next_margin(10.0, v, 0.0, 0.0, DT)) == pytest.approx(10.0 - 0.35)
+        assert float(M.next_margin(10.0, v, 0.0, -6.0, DT)) == pytest.approx(10.0 - 0.35)
+    assert np.isfinite(M.max_safe_acceleration(10.0, -1e-12, 0.0, DT))
+
+
 def test_the_largest_safe_acceleration_leaves_exactly_the_tolerance():
     gaps = np.array([45.0, 31.0, 80.0])
     fronts = np.array([24.0, 24.0, 0.0])
