@@ -713,27 +713,34 @@ class SafetyShield:
         (`ShieldParams.rear_margin`).
         ``dx_end`` is ``x_AV - x_HDV`` at the end, ``v_end`` the HDVs' speeds then."""
         p = self.params
+        m = p.model
         v0 = float(state.vx[0])
         reach = hx + float(hx[0])
         front_margin = rear_margin = _INF
         rows = np.flatnonzero(in_lane)
-        for f in rows[rel[rows] >= 0.0].tolist():
-            if f == 0:
-                continue
-            crashed = bool(state.crashed[f])
-            v_now = 0.0 if crashed else float(state.vx[f])
-            v_front = 0.0 if crashed else float(v_end[f])
+        rows = rows[rows != 0]
+        ahead = rows[rel[rows] >= 0.0]
+        if ahead.size:
             # Now and at the manoeuvre's end: the ego enters the lane at the RSS distance.
-            gap_now = float(rel[f]) - float(reach[f])
-            gap_end = -float(dx_end[f]) - float(reach[f])
-            now = gap_now - p.safe_distance(v0, v_now)
-            end = gap_end - p.safe_distance(v0, v_front)
-            front_margin = min(front_margin, now, end)
-        if p.rear_check:
-            for r in rows[rel[rows] < 0.0].tolist():
-                gap_now = -float(rel[r]) - float(reach[r])
-                gap_end = float(dx_end[r]) - float(reach[r])
-                rear_margin = min(rear_margin, p.rear_margin(gap_now, gap_end, v0, float(v_end[r])))
+            crashed = state.crashed[ahead]
+            v_now = np.where(crashed, 0.0, state.vx[ahead])
+            v_front = np.where(crashed, 0.0, v_end[ahead])
+            now = rel[ahead] - reach[ahead] - m.safe_gap(v0, v_now)
+            end = -dx_end[ahead] - reach[ahead] - m.safe_gap(v0, v_front)
+            front_margin = float(np.minimum(now, end).min()) - m.tolerance
+        behind = rows[rel[rows] < 0.0]
+        if p.rear_check and behind.size:
+            # `ShieldParams.rear_margin` for every vehicle behind at once.
+            t, a_h = p.duration, m.hdv_accel_max
+            v_rear = v_end[behind]
+            now = -rel[behind] - reach[behind] - m.safe_gap(v_rear, v0)
+            end = (
+                dx_end[behind]
+                - reach[behind]
+                - 0.5 * a_h * t * t
+                - m.safe_gap(v_rear + a_h * t, v0)
+            )
+            rear_margin = float(np.minimum(now, end).min()) - m.tolerance
         return front_margin, rear_margin
 
     def _risk_totals(
