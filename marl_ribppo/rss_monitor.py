@@ -39,7 +39,7 @@ the ego (an *own break*, `REASONS`) when, for some pair:
 
 (a) it is the onset and the ego's action made the pair unsafe. Longitudinal: the front
     vehicle is responsible when it braked harder than ``brake_max`` within ``lookback``
-    (``-ax``) or entered the rear one's lane at ``t`` (its lane index became the rear one's,
+    (``-ax``, at states before it crashed: a collision's deceleration is not braking) or entered the rear one's lane at ``t`` (its lane index became the rear one's,
     or it is moving laterally towards it as `responsibility` sees a lateral move); the rear
     one when it entered the front one's lane behind it, or when it closed the gap itself:
     had the front vehicle held its speed of ``t - 1`` over the step, the margin would still
@@ -241,7 +241,10 @@ def _onset_blame(
     ego_front = bool(pm.ego_front[t, c])
     front, rear = (0, j) if ego_front else (j, 0)
     w0 = _window_start(t, rp.lookback, dt)
-    hard = float(-np.min(st.ax[w0 : t + 1, front])) > rp.brake_max + 1e-9
+    # Braking is what a vehicle does before it crashes: the deceleration a collision
+    # imparts (recorded from the crash on) is not the vehicle braking hard.
+    braking = np.where(st.crashed[w0 : t + 1, front], 0.0, st.ax[w0 : t + 1, front])
+    hard = float(-np.min(braking)) > rp.brake_max + 1e-9
     entered = bool(
         st.lane[t, front] == st.lane[t, rear] and st.lane[t - 1, front] != st.lane[t, front]
     ) or (_moving(st, t, front, rear, dt, rp) is not None)

@@ -338,3 +338,18 @@ def test_closing_in_on_a_steady_leader_is_the_egos_break():
     result = rss_invariant(history(x, 4.0, np.column_stack([[20.0, 22.0, 22.0], [20.0] * 3])))
     assert result.own_break[1] and result.first is not None
     assert result.first.reason == "following" and result.first.step == 1
+
+
+def test_a_collisions_deceleration_is_not_the_ego_braking_hard():
+    # The ego 40 m ahead of a car (gap 35 m > 29.35 m) at 20 m/s; at state 2 its speed is
+    # 15 m/s and its recorded ax -10 m/s^2: the gap is 33.75 m, d(20, 15) = 40.29 m.
+    x = np.column_stack([positions(40.0, [20.0, 20.0, 15.0]), positions(0.0, [20.0] * 3)])
+    vx = np.column_stack([[20.0, 20.0, 15.0], [20.0] * 3])
+    ax = np.column_stack([[0.0, 0.0, -10.0], [0.0, 0.0, 0.0]])
+    braked = rss_invariant(history(x, 4.0, vx, ax=ax))
+    assert braked.own_break.tolist() == [False, False, True]
+    assert braked.first is not None and braked.first.reason == "hard_braking"
+    # The same numbers when the ego was hit at state 2 (a crash's deceleration): not braking.
+    crashed = np.column_stack([[False, False, True], [False, False, False]])
+    hit = rss_invariant(history(x, 4.0, vx, ax=ax, crashed=crashed))
+    assert hit.own_breaks == 0

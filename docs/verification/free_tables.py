@@ -14,8 +14,8 @@ Reads every ``evaluations.jsonl`` (the campaign's records, nothing re-run), prin
 tables in markdown and writes them as JSON: per ego the evaluations, the ego-at-fault count
 with its Clopper-Pearson 95% interval, how many of those the RSS invariant monitor also
 counts an own break in (the others: the ego responded properly to a situation it did not
-make, usually a spawn inside its stopping distance), the rules that decided them and the
-wall clock
+make, usually a spawn inside its stopping distance; ``--rejudge`` counts them again with
+this code's monitor), the rules that decided them and the wall clock
 (``DIR/uniform_NAME.start`` / ``.end``, seconds since the epoch, when present); per sampler
 and seed the index of the first failing evaluation (1-based: evaluations needed).
 """
@@ -40,11 +40,41 @@ def records(campaign: Path) -> list[dict[str, Any]]:
     return [json.loads(line) for line in lines if line.strip()]
 
 
-def uniform_row(directory: Path, name: str) -> dict[str, Any] | None:
+def rejudge(campaign: Path, recs: list[dict[str, Any]]) -> None:
+    """Re-run the failing evaluations of ``campaign`` and count their own breaks with this
+    code's monitor (the trace must be the recorded one: same stack, same episode)."""
+    from marl_ribppo.rss_monitor import rss_invariant
+    from verification.campaign import config_from_mapping
+    from verification.evaluate import make_request, trace_of
+
+    saved = json.loads((campaign / "campaign.json").read_text())
+    known = {k: v for k, v in saved.items() if k in ("family", "family_params", "scenario")}
+    config = config_from_mapping({**known, "ego": saved["ego"], "seed": saved["seed"]})
+    family = config.get_family()
+    for rec in recs:
+        if not rec["failed"]:
+            continue
+        request = make_request(
+            family,
+            rec["point"],
+            scenario=config.scenario,
+            seed=config.seed,
+            ego=config.ego,
+            simulator=saved.get("simulator"),
+        )
+        trace, _ = trace_of(request)
+        if trace.hash() != rec["trace_hash"]:
+            raise SystemExit(f"{campaign}: evaluation {rec['index']} does not replay")
+        rec["own_breaks"] = rss_invariant(trace).own_breaks
+
+
+def uniform_row(directory: Path, name: str, again: bool = False) -> dict[str, Any] | None:
     campaign = directory / f"uniform_{name}"
     if not (campaign / "evaluations.jsonl").is_file():
         return None
     recs = records(campaign)
+    if again:
+        rejudge(campaign, recs)
     failed = [r for r in recs if r["failed"]]
     rules = collections.Counter(str(r["detail"].get("rule")) for r in failed)
     own = [r for r in failed if int(r.get("own_breaks", 0)) > 0]
@@ -84,8 +114,16 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("directory", type=Path)
     parser.add_argument("--out", type=Path, default=Path("docs/verification/free/tables.json"))
+    parser.add_argument(
+        "--rejudge",
+        action="store_true",
+        help="re-run the failing evaluations and count their own breaks with this code's "
+        "monitor (for campaigns recorded with an earlier one)",
+    )
     args = parser.parse_args(argv)
-    rows = [row for name in EGOS if (row := uniform_row(args.directory, name)) is not None]
+    rows = [
+        row for name in EGOS if (row := uniform_row(args.directory, name, args.rejudge)) is not None
+    ]
     firsts = first_failures(args.directory)
     print(
         "| ego | evaluations | ego at fault | rate [95% interval] | of which with an own break "
