@@ -131,19 +131,14 @@ class SafetyModel:
             **assumptions,
         )
 
-    def check_vehicle_limits(self, a_min: float, hdv_brake: float | None = None) -> None:
-        """Refuse assumptions that contradict the vehicles: a fail-safe deceleration
-        above what the ego's controller can command (``-a_min``), or an HDV braking bound
-        above the simulator's (``hdv_brake``, when given)."""
+    def check_vehicle_limits(self, a_min: float) -> None:
+        """Refuse a fail-safe deceleration above what the ego's controller can command
+        (``-a_min``). (The simulators put no bound on an HDV's braking for the rules'
+        ``brake_max`` to contradict.)"""
         if self.fail_safe_brake > -a_min + 1e-9:
             raise ConfigError(
                 f"safety.fail_safe_brake: {self.fail_safe_brake:g} m/s^2 is more than the "
                 f"ego's controller can brake (mpc.a_min = {a_min:g} m/s^2)"
-            )
-        if hdv_brake is not None and self.brake_max > hdv_brake + 1e-9:
-            raise ConfigError(
-                f"safety.brake_max: the rules let an HDV brake at {self.brake_max:g} m/s^2, "
-                f"more than the simulator's vehicles can ({hdv_brake:g} m/s^2)"
             )
 
     # ------------------------------------------------------------------ distances
@@ -151,12 +146,6 @@ class SafetyModel:
     def safe_gap(self, v_rear: ArrayLike, v_front: ArrayLike) -> FloatArray:
         """The rules' RSS safe distance [m] (arrays broadcast)."""
         return safe_gaps(
-            v_rear, v_front, self.response_time, self.accel_max, self.brake_min, self.brake_max
-        )
-
-    def rules_safe_gap(self, v_rear: float, v_front: float) -> float:
-        """`safe_gap` of two speeds, as a float, written out term by term (the reference)."""
-        return rss_safe_distance(
             v_rear, v_front, self.response_time, self.accel_max, self.brake_min, self.brake_max
         )
 
@@ -252,16 +241,10 @@ def invariant_guard(
     return Guard(float(caps[k]), unsafe, int(rows[k]), float(gap[k]), fail_safe)
 
 
-def stopping_distance(model: SafetyModel, v: float) -> float:
-    """The rules' distance to a standing obstacle [m] (`SafetyModel.safe_gap` to 0 m/s)."""
-    return float(model.safe_gap(v, 0.0))
-
-
 __all__ = [
     "Guard",
     "SafetyModel",
     "invariant_guard",
     "rss_safe_distance",
     "safe_gaps",
-    "stopping_distance",
 ]

@@ -583,19 +583,19 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
             lanes = guarded_lanes(state, target_lane)
             guard = invariant_guard(state, lanes, self._safety, 1.0 / self.config.policy_frequency)
             if guard.binding != NO_VEHICLE:
-                self._accel_cap, unsafe, binding, binding_gap = guard[:4]
-                if unsafe or self._accel_cap <= self._safety.fail_safe():
+                self._accel_cap = guard.cap
+                if guard.unsafe or guard.cap <= self._safety.fail_safe():
                     # The fail-safe manoeuvre: a pair ahead is inside the judge's distance
                     # (the proper response), or nothing milder keeps the next step safe.
                     # From a safe state even the fail-safe falling short is a shield miss.
-                    if not unsafe and guard.fail_safe_margin < 0.0:
+                    if not guard.unsafe and guard.fail_safe_margin < 0.0:
                         self._stats.shield_misses += 1
                     accel = self._safety.fail_safe()
                     self._prev_accel = accel
                     self._mpc_fallback = False
                     self._stats.emergency_brakes += 1
                     return Accelerate(accel, target_lane)
-                front, gap = binding, binding_gap  # the MPC's gap constraint: the binding one
+                front, gap = guard.binding, guard.gap  # the MPC's gap constraint: the binding one
         gap, front_speed = self._front_prediction(state, front, gap, self.config.mpc)
         if self._emergency(state, front, gap, target_lane):
             accel = self.config.mpc.a_min
@@ -671,7 +671,7 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
             if result is None:
                 result = solve_many([self._mpc], [request])[0]
             accel = result.acceleration
-            if accel > self._accel_cap:  # the safety model's bound (`_invariant_guard`)
+            if accel > self._accel_cap:  # the safety model's bound (`invariant_guard`)
                 accel = self._accel_cap
             self._prev_accel = accel
             self._mpc_fallback = result.used_fallback

@@ -209,16 +209,23 @@ class ShieldParams:
         if not self.rear_check:
             return _INF
         if self.lane_keeping == "invariant":
-            # The judge's distance behind the ego now, and at the end with the rear vehicle
-            # accelerating at the model's HDV bound all the way.
-            m, t = self.model, self.duration
-            v_late = v_rear + m.hdv_accel_max * t
-            now = gap_now - float(m.safe_gap(v_rear, v_ego))
-            end = gap_end - 0.5 * m.hdv_accel_max * t * t - float(m.safe_gap(v_late, v_ego))
-            return (now if now < end else end) - m.tolerance
+            return self.invariant_rear_margin(gap_now, gap_end, v_ego, v_rear)
         closing = v_rear - v_ego if v_rear > v_ego else 0.0
         gap = gap_now if gap_now < gap_end else gap_end
         return gap - self.min_gap - closing * closing / (2.0 * self.rear_brake)
+
+    def invariant_rear_margin(
+        self, gap_now: ArrayLike, gap_end: ArrayLike, v_ego: float, v_rear: ArrayLike
+    ) -> float:
+        """The invariant rule's rear margin [m] (`rear_margin`), the smallest over rear
+        vehicles given as arrays: the judge's distance behind the ego now, and at the end
+        with each rear vehicle accelerating at the model's HDV bound all the way."""
+        m, t = self.model, self.duration
+        v_r = np.asarray(v_rear, dtype=np.float64)
+        now = np.asarray(gap_now) - m.safe_gap(v_r, v_ego)
+        late = v_r + m.hdv_accel_max * t
+        end = np.asarray(gap_end) - 0.5 * m.hdv_accel_max * t * t - m.safe_gap(late, v_ego)
+        return float(np.minimum(now, end).min()) - m.tolerance
 
     def x_r(self, speed: float) -> float:
         """The paper's x_r [m] at ego speed ``speed`` [m/s]: half the manoeuvre's length."""
@@ -729,18 +736,10 @@ class SafetyShield:
             end = -dx_end[ahead] - reach[ahead] - m.safe_gap(v0, v_front)
             front_margin = float(np.minimum(now, end).min()) - m.tolerance
         behind = rows[rel[rows] < 0.0]
-        if p.rear_check and behind.size:
-            # `ShieldParams.rear_margin` for every vehicle behind at once.
-            t, a_h = p.duration, m.hdv_accel_max
-            v_rear = v_end[behind]
-            now = -rel[behind] - reach[behind] - m.safe_gap(v_rear, v0)
-            end = (
-                dx_end[behind]
-                - reach[behind]
-                - 0.5 * a_h * t * t
-                - m.safe_gap(v_rear + a_h * t, v0)
+        if p.rear_check and behind.size:  # every vehicle behind at once
+            rear_margin = p.invariant_rear_margin(
+                -rel[behind] - reach[behind], dx_end[behind] - reach[behind], v0, v_end[behind]
             )
-            rear_margin = float(np.minimum(now, end).min()) - m.tolerance
         return front_margin, rear_margin
 
     def _risk_totals(

@@ -127,7 +127,7 @@ def _invariant_keeping(state: TrafficState, params: ShieldParams, lane: int) -> 
         gap = float(state.x[front]) - float(hx[front]) - float(state.x[0]) - float(hx[0])
         fv = 0.0 if state.crashed[front] else float(state.vx[front])
         travel = (v0 - fv) * params.step  # the gap closes by the speed difference
-        needed = m.rules_safe_gap(v0, fv)
+        needed = float(m.safe_gap(v0, fv))
         margin = min(margin, gap - travel - needed - m.tolerance)
     return margin
 
