@@ -85,7 +85,7 @@ from verification.evaluate import (
 )
 from verification.families import ManoeuvreFamily, get_family
 from verification.replay import counterexample_record, load_counterexample, write_counterexample
-from verification.report import failure_rate, plot_trace, write_report
+from verification.report import failure_rate, own_break_rate, plot_trace, write_report
 from verification.samplers import (
     Outcome,
     Proposal,
@@ -635,14 +635,6 @@ def _run_locked(camp: Campaign, t0: float, max_new: int | None) -> CampaignResul
         highway_rerun=None if rerun is None else tuple(rerun),
         own_breaks_per_1000_steps=own_break_rate(ordered),
     )
-
-
-def own_break_rate(records: Sequence[Mapping[str, Any]]) -> float:
-    """Own breaks of the RSS invariant per 1,000 policy steps (NaN without steps), the
-    denominator of `InvariantResult.own_breaks_per_1000_steps` and of ``evaluate``."""
-    steps = sum(int(r["steps"]) for r in records)
-    breaks = sum(int(r.get("own_breaks", 0)) for r in records)
-    return 1000.0 * breaks / steps if steps else math.nan
 
 
 def rerun_on_reference(camp: Campaign, pool: _Pool) -> list[dict[str, Any]]:

@@ -35,12 +35,14 @@ import functools
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from types import MappingProxyType
 from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
 
 from marl_ribppo.config import ConfigError, check_bounds, from_mapping, nearest_key, param
+from marl_ribppo.vehicle import DEFAULT_LENGTH
 
 EPISODE_DURATION = 10.0  # [s] simulated time of one evaluation
 
@@ -551,9 +553,8 @@ def _free_params(params: FreeParams | Mapping[str, Any] | None) -> FreeParams:
     return from_mapping(FreeParams, params, "free")
 
 
-def _free_steps(p: FreeParams, base: Mapping[str, Any]) -> int:
+def _free_steps(p: FreeParams, frequency: int) -> int:
     """Meta-actions per slot: ``steps``, or the episode's policy steps; longer is refused."""
-    frequency = int(base.get("policy_frequency", 2))
     episode = round(p.duration * frequency)
     if p.steps > episode:
         raise ConfigError(
@@ -563,10 +564,27 @@ def _free_steps(p: FreeParams, base: Mapping[str, Any]) -> int:
     return p.steps or episode
 
 
-def _free_dimensions(p: FreeParams, base: Mapping[str, Any]) -> tuple[Dimension, ...]:
-    lanes = int(base.get("lane_count", 3))
-    limit = float(base.get("speed_limit", 30.0))
-    steps = _free_steps(p, base)
+class _FreeBox(NamedTuple):
+    dimensions: tuple[Dimension, ...]
+    by_name: Mapping[str, Dimension]
+    steps: int
+    """Meta-actions per slot."""
+
+
+def _free_box(p: FreeParams, base: Mapping[str, Any]) -> _FreeBox:
+    """The box of ``p`` on the resolved ``base`` scenario (its lanes, speed limit and
+    policy frequency), built once per combination."""
+    return _free_box_of(
+        p,
+        int(base.get("lane_count", 3)),
+        float(base.get("speed_limit", 30.0)),
+        int(base.get("policy_frequency", 2)),
+    )
+
+
+@functools.lru_cache(maxsize=64)
+def _free_box_of(p: FreeParams, lanes: int, limit: float, frequency: int) -> _FreeBox:
+    steps = _free_steps(p, frequency)
     dims: list[Dimension] = []
     for s in range(p.slots):
         dims += [
@@ -580,7 +598,7 @@ def _free_dimensions(p: FreeParams, base: Mapping[str, Any]) -> tuple[Dimension,
             Dimension(f"s{s}_a{t}", 0.0, 1.0, "cell", "meta-action: " + ", ".join(FREE_ACTIONS), 5)
             for t in range(steps)
         ]
-    return tuple(dims)
+    return _FreeBox(tuple(dims), MappingProxyType({d.name: d for d in dims}), steps)
 
 
 def decode_free(
@@ -596,10 +614,8 @@ def decode_free(
     """
     p = _free_params(params)
     scene = base if base is not None else base_scenario_dict("normal")
-    dims = _free_dimensions(p, scene)
-    by_name = {d.name: d for d in dims}
-    steps = _free_steps(p, scene)
-    length = 5.0  # [m] every vehicle's length (marl_ribppo.vehicle.DEFAULT_LENGTH)
+    _, by_name, steps = _free_box(p, scene)
+    length = DEFAULT_LENGTH  # [m] every vehicle's
     ego_lane = int(scene.get("ego", {}).get("lane", 1))
     placed: list[tuple[int, float]] = [(ego_lane, 0.0)]
     slots: list[FreeSlot] = []
@@ -633,9 +649,7 @@ def encode_free(
     centre, missing steps IDLE). Raises `ConfigError` naming the bad entry."""
     p = _free_params(params)
     base_dict = base if base is not None else base_scenario_dict("normal")
-    dims = _free_dimensions(p, base_dict)
-    by_name = {d.name: d for d in dims}
-    steps = _free_steps(p, base_dict)
+    _, by_name, steps = _free_box(p, base_dict)
     entries = list(scene.get("slots", []))
     if len(entries) > p.slots:
         raise ConfigError(f"free: {len(entries)} slots given, the family has {p.slots}")
@@ -684,7 +698,7 @@ def free_family(
     replaced by the point's slots). See docs/verification.md, "The free family"."""
     p = _free_params(params)
     base = base_scenario_dict(base_scenario)
-    dims = _free_dimensions(p, base)
+    dims = _free_box(p, base).dimensions
     lanes, limit = int(base.get("lane_count", 3)), float(base.get("speed_limit", 30.0))
 
     def build(point: Mapping[str, float], scenario: Mapping[str, Any]) -> Built:

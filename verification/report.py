@@ -86,6 +86,20 @@ def failure_rate(sampler: str, records: Sequence[Mapping[str, Any]]) -> dict[str
     return None
 
 
+def own_breaks(records: Sequence[Mapping[str, Any]]) -> tuple[int, int]:
+    """The ego's own breaks of the RSS invariant and the policy steps, over ``records``
+    (records written before the monitor count no break)."""
+    steps = sum(int(r["steps"]) for r in records)
+    return sum(int(r.get("own_breaks", 0)) for r in records), steps
+
+
+def own_break_rate(records: Sequence[Mapping[str, Any]]) -> float:
+    """Own breaks of the RSS invariant per 1,000 policy steps (NaN without steps), the
+    denominator of `InvariantResult.own_breaks_per_1000_steps` and of ``evaluate``."""
+    breaks, steps = own_breaks(records)
+    return 1000.0 * breaks / steps if steps else math.nan
+
+
 def plot_robustness(records: Sequence[Mapping[str, Any]], out: Path, title: str = "") -> Path:
     """Robustness of every evaluation in order, failures in red, with the running minimum."""
     import matplotlib
@@ -284,9 +298,8 @@ def write_report(
         f"- lowest robustness: {min((float(r['robustness']) for r in records), default=math.nan):.4f}",
         f"- failure rate of the box: {_fmt_rate(rate)}",
     ]
-    steps = sum(int(r["steps"]) for r in records)
+    breaks, steps = own_breaks(records)
     if steps:
-        breaks = sum(int(r.get("own_breaks", 0)) for r in records)
         lines.append(
             f"- own breaks of the RSS invariant: {breaks} in {steps} policy steps "
             f"({1000.0 * breaks / steps:.2f} per 1,000; `rss_invariant`)"

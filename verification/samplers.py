@@ -833,8 +833,7 @@ class CvxpySampler(Sampler):
         params: WorstCaseParams | None = None,
         policy_period: float = 0.5,
     ) -> None:
-        self.check_family(family)
-        super().__init__(family, budget, seed, params, policy_period)
+        super().__init__(family, budget, seed, params, policy_period)  # checks the family
         self.dt = self.policy_period
         self.horizon = round(family.duration / self.dt)
         self.sign = 1.0 if family.longitudinal == "ahead" else -1.0

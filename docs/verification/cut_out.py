@@ -20,15 +20,16 @@ import dataclasses
 import sys
 from pathlib import Path
 
+from marl_ribppo.vehicle import DEFAULT_LENGTH
 from verification.evaluate import evaluate_trace, make_request, trace_of
-from verification.families import encode_free, free_family
+from verification.families import FreeParams, encode_free, free_family
 from verification.replay import counterexample_record, write_counterexample
 from verification.specs import SpecParams
 
 ROOT = Path(__file__).resolve().parents[2]
 BASE = ROOT / "tests" / "verification" / "cut_out" / "base.toml"
-LENGTH = 5.0  # [m] every vehicle's length
-MIN_GAP = 2.0  # [m] the free family's default spawn clearance
+LENGTH = DEFAULT_LENGTH  # [m] every vehicle's length
+MIN_GAP = FreeParams().min_gap  # [m] the free family's spawn clearance
 PARAMS = {"gap_ahead": 100.0}
 """The stopped vehicle is 104 m ahead, beyond the default box's 80 m."""
 
