@@ -39,8 +39,12 @@ the ego (an *own break*, `REASONS`) when, for some pair:
 
 (a) it is the onset and the ego's action made the pair unsafe. Longitudinal: the front
     vehicle is responsible when it braked harder than ``brake_max`` within ``lookback``
-    (``-ax``, at states before it crashed: a collision's deceleration is not braking) or entered the rear one's lane at ``t`` (its lane index became the rear one's,
-    or it is moving laterally towards it as `responsibility` sees a lateral move); the rear
+    (``-ax``, at states before it crashed: a collision's deceleration is not braking) or
+    entered the rear one's lane at ``t`` (its lane index became the rear one's, or it is
+    moving laterally towards it as `responsibility` sees a lateral move; a pair unrelated at
+    ``t - 1`` that neither entered so, a body drifting into the other's corridor slower
+    than ``lateral_speed``, was entered by the one whose lateral displacement in the step
+    brought it closer to the other); the rear
     one when it entered the front one's lane behind it, or when it closed the gap itself:
     had the front vehicle held its speed of ``t - 1`` over the step, the margin would still
     be negative (otherwise the front one's lawful braking made it unsafe, and (b) asks the
@@ -245,17 +249,22 @@ def _onset_blame(
     # imparts (recorded from the crash on) is not the vehicle braking hard.
     braking = np.where(st.crashed[w0 : t + 1, front], 0.0, st.ax[w0 : t + 1, front])
     hard = float(-np.min(braking)) > rp.brake_max + 1e-9
-    entered = bool(
-        st.lane[t, front] == st.lane[t, rear] and st.lane[t - 1, front] != st.lane[t, front]
-    ) or (_moving(st, t, front, rear, dt, rp) is not None)
+    entered = _entered(st, t, front, rear, dt, rp)
+    ego_entered = _entered(st, t, 0, j, dt, rp)
+    if pm.kind[t - 1, c] == NONE and not (entered or _entered(st, t, rear, front, dt, rp)):
+        # The pair became related in this step although neither changed its lane index
+        # nor moved laterally as fast as lateral_speed: a body drifted into the other's
+        # corridor. The one whose lateral motion in the step brought it closer entered.
+        ego_closer = _approach(st, t, 0, j) > _approach(st, t, j, 0)
+        entered = ego_closer if ego_front else not ego_closer
+        ego_entered = ego_closer
     if ego_front:
         if hard:
             return "hard_braking"
         return "cut_in" if entered else None
     if hard or entered:
         return None
-    ego_entered = bool(st.lane[t, 0] == st.lane[t, j] and st.lane[t - 1, 0] != st.lane[t, 0])
-    if ego_entered or _moving(st, t, 0, j, dt, rp) is not None:
+    if ego_entered:
         return "entered_behind"
     # Who closed the gap: had the front vehicle held its speed of t - 1 over the step, would
     # the ego still be inside the safe distance? Then the ego's own driving did it; if not,
@@ -266,6 +275,22 @@ def _onset_blame(
     if gap_held - rp.safe_distance(float(st.vx[t, 0]), float(st.vx[t - 1, j])) >= 0.0:
         return None
     return "following"
+
+
+def _entered(
+    st: Stacked, t: int, i: int, other: int, dt: float, rp: ResponsibilityParams
+) -> bool:
+    """Whether vehicle ``i`` entered ``other``'s lane at state ``t``: its lane index became
+    the other's in the step, or it is moving laterally towards it (`_moving`)."""
+    changed = bool(st.lane[t, i] == st.lane[t, other] and st.lane[t - 1, i] != st.lane[t, i])
+    return changed or _moving(st, t, i, other, dt, rp) is not None
+
+
+def _approach(st: Stacked, t: int, i: int, other: int) -> float:
+    """How far [m] vehicle ``i`` moved across the road towards ``other`` in the step from
+    ``t - 1`` to ``t`` (negative: away from it)."""
+    side = np.sign(float(st.y[t - 1, other] - st.y[t - 1, i]))
+    return float(st.y[t, i] - st.y[t - 1, i]) * float(side)
 
 
 def _braked(st: Stacked, t: int, dt: float, rp: ResponsibilityParams) -> bool:

@@ -353,3 +353,51 @@ def test_a_collisions_deceleration_is_not_the_ego_braking_hard():
     crashed = np.column_stack([[False, False, True], [False, False, False]])
     hit = rss_invariant(history(x, 4.0, vx, ax=ax, crashed=crashed))
     assert hit.own_breaks == 0
+
+
+def drift(drifter_y, ego_front, gap=10.0, ego_speeds=None):
+    """Two vehicles at 20 m/s, ``gap`` metres apart bumper to bumper (the ego ahead when
+    ``ego_front``), the ego's centre at y = 4 (lane 1) unless it is the drifter; the other in
+    lane 0. ``drifter_y``: the drifting vehicle's lateral positions, slower than
+    lateral_speed (0.3 m/s), never changing its lane index."""
+    n = len(drifter_y)
+    ego_speeds = ego_speeds or [20.0] * n
+    x_ego = positions(gap + 5.0 if ego_front else 0.0, ego_speeds)
+    x_hdv = positions(0.0 if ego_front else gap + 5.0, [20.0] * n)
+    drifting = np.asarray(drifter_y, dtype=float)
+    vy = np.concatenate([[0.0], np.diff(drifting) / DT])
+    assert np.all(np.abs(vy) < RP.lateral_speed)
+    if ego_front:
+        y = np.column_stack([drifting, np.zeros(n)])
+        vys = np.column_stack([vy, np.zeros(n)])
+    else:
+        y = np.column_stack([np.full(n, 4.0), drifting])
+        vys = np.column_stack([np.zeros(n), vy])
+    vx = np.column_stack([ego_speeds, np.full(n, 20.0)])
+    return history(np.column_stack([x_ego, x_hdv]), y, vx, vy=vys)
+
+
+def test_a_leader_drifting_slowly_into_the_egos_corridor_is_its_entry():
+    # The HDV ahead in lane 0 drifts at 0.2 m/s: its body (1 m half-width) reaches into the
+    # corridor of the ego's lane 1 (|y - 4| < 3) at state 2, 10 m ahead, with no lane index
+    # change and slower than lateral_speed. The pair was unrelated at state 1, and the ego did
+    # not move: the HDV entered, and the ego, braking by 5 m/s^2 after its response time,
+    # did nothing wrong.
+    ys = [0.85, 0.95, 1.05, 1.15, 1.25, 1.35]
+    ego = [20.0, 20.0, 20.0, 20.0, 17.5, 15.0]
+    result = rss_invariant(drift(ys, ego_front=False, ego_speeds=ego))
+    assert math.isinf(result.min_margin[1]) and result.min_margin[2] == pytest.approx(10 - D20)
+    assert result.own_breaks == 0, result.first
+    # without the response it breaks after the response time, not at the entry
+    late = rss_invariant(drift(ys, ego_front=False))
+    np.testing.assert_array_equal(late.own_break, [False, False, False, False, True, True])
+    assert late.first is not None and late.first.reason == "no_braking"
+
+
+def test_an_ego_drifting_slowly_into_the_lane_ahead_of_an_hdv_cuts_in():
+    # Mirror: the ego, 10 m ahead of an HDV in lane 0, drifts from y = 3.15 at 0.2 m/s; its
+    # body reaches into lane 0's corridor (|y| < 3) at state 2 with its lane index still 1.
+    result = rss_invariant(drift([3.15, 3.05, 2.95, 2.85], ego_front=True))
+    np.testing.assert_array_equal(result.own_break, [False, False, True, False])
+    assert result.first is not None and result.first.reason == "cut_in"
+    assert result.first.margin == pytest.approx(10.0 - D20)
