@@ -195,9 +195,27 @@ class SafetyModel:
         u = np.minimum(u_quad, u_gap)
         return np.asarray(np.where(u >= 0.0, (u - v_ego) / dt, -np.inf))
 
+    def response_steps(self, dt: float) -> int:
+        """Policy steps of ``dt`` [s] in the response time: the steps after a danger's
+        onset that the rules leave to the vehicle behind before it owes ``brake_min``
+        (`marl_ribppo.rss_monitor`, clause (b))."""
+        return round(self.response_time / dt)
+
     def fail_safe(self) -> float:
         """The fail-safe manoeuvre's acceleration [m/s^2]: braking at ``fail_safe_brake``."""
         return -self.fail_safe_brake
+
+    def needs_fail_safe(self, guard: Guard, unsafe_steps: int, dt: float) -> bool:
+        """Whether the ego brakes by the fail-safe this step rather than follow its capped
+        plan: a vehicle ahead has been inside the judge's distance for ``unsafe_steps``
+        consecutive steps of ``dt`` [s] counting this one, more than the response time
+        (the proper response, ``brake_min``, is owed), or no acceleration milder than the
+        fail-safe keeps the next step safe (``guard.cap``). Within the response time a
+        cap above the fail-safe restores the distance by the next step (against vehicles
+        that hold their speed) at the gentler deceleration."""
+        if guard.binding < 0:
+            return False
+        return unsafe_steps > self.response_steps(dt) or guard.cap <= self.fail_safe()
 
 
 class Guard(NamedTuple):

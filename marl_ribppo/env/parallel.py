@@ -364,6 +364,7 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         self._target_speed = self._desired_speed
         self._prev_accel = 0.0
         self._emergency_row = NO_VEHICLE  # the wreck an emergency brake holds for
+        self._unsafe_steps = 0  # consecutive steps begun inside the judge's RSS distance
         self._accel_cap = math.inf  # the safety model's bound on this step's acceleration
         self._mpc_fallback = False
         self._mpc.reset()  # cold start: an episode's solves never depend on the previous one
@@ -581,12 +582,14 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         self._accel_cap = math.inf
         if self._guards_invariant:
             lanes = guarded_lanes(state, target_lane)
-            guard = invariant_guard(state, lanes, self._safety, 1.0 / self.config.policy_frequency)
+            period = 1.0 / self.config.policy_frequency
+            guard = invariant_guard(state, lanes, self._safety, period)
+            self._unsafe_steps = self._unsafe_steps + 1 if guard.unsafe else 0
             if guard.binding != NO_VEHICLE:
                 self._accel_cap = guard.cap
-                if guard.unsafe or guard.cap <= self._safety.fail_safe():
-                    # The fail-safe manoeuvre: a pair ahead is inside the judge's distance
-                    # (the proper response), or nothing milder keeps the next step safe.
+                if self._safety.needs_fail_safe(guard, self._unsafe_steps, period):
+                    # The fail-safe manoeuvre: the proper response is owed, or nothing
+                    # milder keeps the next step safe (`SafetyModel.needs_fail_safe`).
                     # From a safe state even the fail-safe falling short is a shield miss.
                     if not guard.unsafe and guard.fail_safe_margin < 0.0:
                         self._stats.shield_misses += 1

@@ -146,10 +146,13 @@ def test_no_lane_change_towards_an_hdv_moving_in_alongside():
 # --- the theorem as a property ------------------------------------------------------------
 
 
-def controller_acceleration(guard, wish):
+def controller_acceleration(guard, wish, unsafe_steps=None):
     """What the ego's controller commands (`HighwayParallelEnv._ego_command`): the MPC's
-    wish capped by the guard, the fail-safe when a pair is unsafe or nothing milder works."""
-    if guard.unsafe or guard.cap <= M.fail_safe():
+    wish capped by the guard, the fail-safe when `SafetyModel.needs_fail_safe` says so
+    (``unsafe_steps`` counts this step; by default the guard's own verdict)."""
+    if unsafe_steps is None:
+        unsafe_steps = int(guard.unsafe)
+    if M.needs_fail_safe(guard, unsafe_steps, DT):
         return M.fail_safe()
     return min(wish, guard.cap)
 
@@ -191,10 +194,28 @@ def test_an_approved_action_keeps_the_invariant_one_step_ahead(state, action, wi
 
 @settings(max_examples=1000, deadline=None)
 @given(state=traffic_states(max_hdvs=6), wish=st.floats(-6.0, 3.0))
-def test_from_an_unsafe_state_the_ego_brakes_properly(state, wish):
+def test_from_an_unsafe_state_the_ego_responds_properly(state, wish):
     """A vehicle ahead inside the judge's distance (an HDV's cut-in or braking, or the
-    spawn): the controller brakes by the fail-safe deceleration, at least brake_min."""
-    guard = invariant_guard(state, guarded_lanes(state), M, DT)
+    spawn). Within the response time (one policy step) the controller either brakes by the
+    fail-safe or takes an acceleration that leaves every such vehicle, holding its speed,
+    at the RSS distance (plus the tolerance) one step ahead; after it, it brakes by the
+    fail-safe, at least brake_min, as the rules' proper response asks."""
+    lanes = guarded_lanes(state)
+    guard = invariant_guard(state, lanes, M, DT)
     if not guard.unsafe:
         return
-    assert -controller_acceleration(guard, wish) >= M.brake_min
+    assert M.response_steps(DT) == 1
+    late = controller_acceleration(guard, wish, unsafe_steps=2)
+    assert -late >= M.brake_min
+    accel = controller_acceleration(guard, wish, unsafe_steps=1)
+    if accel == M.fail_safe():
+        return
+    assert accel <= guard.cap
+    hx, _ = state_extents(state)
+    inside = occupants(state, lanes) & (state.x >= state.x[0])
+    inside[0] = False
+    for j in np.flatnonzero(inside):
+        gap = float(state.x[j] - hx[j] - state.x[0] - hx[0])
+        v_front = 0.0 if state.crashed[j] else float(state.vx[j])
+        margin = float(M.next_margin(gap, float(state.vx[0]), v_front, accel, DT))
+        assert margin >= M.tolerance - 1e-6, (j, gap, v_front, accel, guard)
