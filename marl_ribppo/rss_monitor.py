@@ -44,7 +44,7 @@ the ego (an *own break*, `REASONS`) when, for some pair:
     moving laterally towards it as `responsibility` sees a lateral move; a pair unrelated at
     ``t - 1`` that neither entered so, a body drifting into the other's corridor slower
     than ``lateral_speed``, was entered by the one whose lateral displacement in the step
-    brought it closer to the other); the rear
+    brought it closer to the other, a crashed vehicle never); the rear
     one when it entered the front one's lane behind it, or when it closed the gap itself:
     had the front vehicle held its speed of ``t - 1`` over the step, the margin would still
     be negative (otherwise the front one's lawful braking made it unsafe, and (b) asks the
@@ -288,7 +288,10 @@ def _entered(
 
 def _approach(st: Stacked, t: int, i: int, other: int) -> float:
     """How far [m] vehicle ``i`` moved across the road towards ``other`` in the step from
-    ``t - 1`` to ``t`` (negative: away from it)."""
+    ``t - 1`` to ``t`` (negative: away from it); ``-inf`` once ``i`` has crashed, since a
+    collision's push is not a vehicle drifting."""
+    if bool(st.crashed[t, i]):
+        return -math.inf
     side = np.sign(float(st.y[t - 1, other] - st.y[t - 1, i]))
     return float(st.y[t, i] - st.y[t - 1, i]) * float(side)
 

@@ -401,3 +401,16 @@ def test_an_ego_drifting_slowly_into_the_lane_ahead_of_an_hdv_cuts_in():
     np.testing.assert_array_equal(result.own_break, [False, False, True, False])
     assert result.first is not None and result.first.reason == "cut_in"
     assert result.first.margin == pytest.approx(10.0 - D20)
+
+
+def test_a_collisions_push_into_the_next_lane_is_not_the_ego_cutting_in():
+    # The ego drifting ahead of the HDV as above, but the step that takes its body into
+    # lane 0's corridor is the one it crashes in (a collision elsewhere pushed it): no entry.
+    h = drift([3.15, 3.05, 2.95, 2.85], ego_front=True)
+    states = list(h.states)
+    for k in (2, 3):
+        crashed = states[k].crashed.copy()
+        crashed[0] = True
+        states[k] = states[k].replace(crashed=crashed)
+    result = rss_invariant(StateHistory(tuple(states), DT))
+    assert not result.own_break[2]
