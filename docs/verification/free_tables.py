@@ -15,7 +15,8 @@ tables in markdown and writes them as JSON: per ego the evaluations, the ego-at-
 with its Clopper-Pearson 95% interval, how many of those the RSS invariant monitor also
 counts an own break in (the others: the ego responded properly to a situation it did not
 make, usually a spawn inside its stopping distance; ``--rejudge`` counts them again with
-this code's monitor), the rules that decided them and the wall clock
+this code's monitor and also counts those whose scene began with the ego already inside
+an RSS distance, and those with neither), the rules that decided them and the wall clock
 (``DIR/uniform_NAME.start`` / ``.end``, seconds since the epoch, when present); per sampler
 and seed the index of the first failing evaluation (1-based: evaluations needed).
 """
@@ -29,6 +30,8 @@ import re
 import sys
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from verification.report import clopper_pearson
 
@@ -66,6 +69,18 @@ def rejudge(campaign: Path, recs: list[dict[str, Any]]) -> None:
         if trace.hash() != rec["trace_hash"]:
             raise SystemExit(f"{campaign}: evaluation {rec['index']} does not replay")
         rec["own_breaks"] = rss_invariant(trace).own_breaks
+        rec["spawn_unsafe"] = spawned_unsafe(trace)
+
+
+def spawned_unsafe(trace: Any) -> bool:
+    """Whether the scene began outside the theorem's hypothesis: at the initial state the
+    ego is already inside the RSS distance of a vehicle ahead of it in its lane, or inside
+    the lateral margin of one alongside (docs/shield.md, section 7)."""
+    from marl_ribppo.rss_monitor import LATERAL, LONGITUDINAL, pair_margins
+
+    pm = pair_margins(trace.stacked)
+    rear = (pm.kind[0] == LONGITUDINAL) & ~pm.ego_front[0]
+    return bool(np.any((rear | (pm.kind[0] == LATERAL)) & (pm.margin[0] < 0.0)))
 
 
 def uniform_row(directory: Path, name: str, again: bool = False) -> dict[str, Any] | None:
@@ -78,6 +93,7 @@ def uniform_row(directory: Path, name: str, again: bool = False) -> dict[str, An
     failed = [r for r in recs if r["failed"]]
     rules = collections.Counter(str(r["detail"].get("rule")) for r in failed)
     own = [r for r in failed if int(r.get("own_breaks", 0)) > 0]
+    spawned = [r for r in failed if r.get("spawn_unsafe")]
     row: dict[str, Any] = {
         "ego": name,
         "evaluations": len(recs),
@@ -86,6 +102,13 @@ def uniform_row(directory: Path, name: str, again: bool = False) -> dict[str, An
         "rate_with_own_break": clopper_pearson(len(own), len(recs)),
         "rate": clopper_pearson(len(failed), len(recs)),
         "rules": dict(rules.most_common()),
+        # known only after --rejudge (the records hold no trace)
+        "at_fault_spawned_unsafe": len(spawned) if again else None,
+        "at_fault_safe_start_no_own_break": (
+            sum(1 for r in failed if not r.get("spawn_unsafe") and not r.get("own_breaks"))
+            if again
+            else None
+        ),
         "ego_crashed": sum(bool(r["ego_crashed"]) for r in recs),
         "policy_steps": sum(int(r["steps"]) for r in recs),
     }
@@ -127,17 +150,19 @@ def main(argv: list[str] | None = None) -> int:
     firsts = first_failures(args.directory)
     print(
         "| ego | evaluations | ego at fault | rate [95% interval] | of which with an own break "
-        "| rate [95% interval] | rules | wall clock |"
+        "| rate [95% interval] | spawned unsafe | neither | rules | wall clock |"
     )
-    print("|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for row in rows:
         rate = row["rate"]
         rules = ", ".join(f"`{k}` {v}" for k, v in row["rules"].items())
         clock = f"{row['seconds'] / 60:.1f} min" if "seconds" in row else ""
         own = row["rate_with_own_break"]
+        spawned, neither = row["at_fault_spawned_unsafe"], row["at_fault_safe_start_no_own_break"]
         print(
             f"| {row['ego']} | {row['evaluations']:,} | {row['ego_at_fault']} | {_pct(rate)} | "
-            f"{row['at_fault_with_own_break']} | {_pct(own)} | {rules} | {clock} |"
+            f"{row['at_fault_with_own_break']} | {_pct(own)} | {'' if spawned is None else spawned} "
+            f"| {'' if neither is None else neither} | {rules} | {clock} |"
         )
     if firsts:
         seeds = sorted({s for by_seed in firsts.values() for s in by_seed})
