@@ -13,6 +13,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
+from marl_ribppo.exit_codes import EXIT_INTERRUPTED, EXIT_NEGATIVE, EXIT_USAGE
+
 
 class Parser(argparse.ArgumentParser):
     """argparse with one-line usage errors (exit code 2), like every other bad input."""
@@ -24,9 +26,11 @@ class Parser(argparse.ArgumentParser):
 def add_simulator_argument(parser: argparse.ArgumentParser, default: str | None = None) -> None:
     """``--simulator {highway,numpy}``, applied as the scenario override ``simulator``
     (None, the default: as the scenario says, or as ``default`` describes)."""
+    from marl_ribppo.scenario import SIMULATORS
+
     parser.add_argument(
         "--simulator",
-        choices=("highway", "numpy"),
+        choices=SIMULATORS,
         default=None,
         help="what steps the road: highway (highway-env, the reference) or numpy "
         f"(marl_ribppo.sim, the same trajectories) (default: {default or 'as the scenario says'})",
@@ -178,16 +182,22 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
         help="what to benchmark",
     )
     p.add_argument(
-        "--steps", type=int, default=400, help="policy steps per measurement (default: 400)"
+        "--steps",
+        type=int,
+        default=None,
+        help="env, risk, train: policy steps (calls) per measurement; shield, mpc: checks "
+        "(solves) (default: 400)",
     )
     p.add_argument(
-        "--scenario", default="normal", help="scenario whose road and traffic are measured"
+        "--scenario",
+        default=None,
+        help="env, risk, train: scenario whose road and traffic are measured (default: normal)",
     )
     p.add_argument(
         "--repeats",
         type=int,
-        default=3,
-        help="repeat each measurement, report the best (default: 3)",
+        default=None,
+        help="env, risk: repeat each measurement, report the best (default: 3)",
     )
     p.add_argument("--json", type=Path, default=None, help="also write the table as JSON")
     p.add_argument(
@@ -199,16 +209,35 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_bench)
 
 
+BENCH_FLAGS = {
+    "env": ("steps", "scenario", "repeats"),
+    "risk": ("steps", "scenario", "repeats"),
+    "train": ("steps", "scenario"),
+    "shield": ("steps",),
+    "mpc": ("steps",),
+    "falsify": ("families",),
+}
+"""The flags each ``bench`` target reads; any other given is an error."""
+BENCH_DEFAULTS = {"steps": 400, "scenario": "normal", "repeats": 3}
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
+    from marl_ribppo.config import ConfigError
     from marl_ribppo.rundir import check_output_file
 
+    used = BENCH_FLAGS[args.target]
+    for flag in ("steps", "scenario", "repeats", "families"):
+        if getattr(args, flag) is not None and flag not in used:
+            takers = [t for t, flags in BENCH_FLAGS.items() if flag in flags]
+            raise ConfigError(
+                f"--{flag}: 'bench {args.target}' does not read it (only {', '.join(takers)})"
+            )
+    for flag, default in BENCH_DEFAULTS.items():
+        if getattr(args, flag) is None:
+            setattr(args, flag, default)
     _positive("--steps", args.steps)
     _positive("--repeats", args.repeats)
     check_output_file(args.json, "--json")
-    if args.families is not None and args.target != "falsify":
-        from marl_ribppo.config import ConfigError
-
-        raise ConfigError(f"--families: only with 'bench falsify', not {args.target!r}")
     from marl_ribppo import bench
 
     if args.target == "env":
@@ -610,7 +639,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             f"interrupted at step {exc.global_step}; checkpoint saved; resume with: "
             f"marl-ribppo train --resume {run_dir}"
         )
-        return 130
+        return EXIT_INTERRUPTED
     print(
         f"done: {outcome.global_step} steps, {outcome.episodes} episodes, checkpoint in {run_dir}"
     )
@@ -722,7 +751,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             f"interrupted at step {exc.global_step}; checkpoint saved; run the same command "
             "again to resume"
         )
-        return 130
+        return EXIT_INTERRUPTED
     print(f"wrote {path}")
     return 0
 
@@ -778,10 +807,6 @@ COMMANDS = (
     "matrix",
     "robust-train",
 )
-EXIT_OK, EXIT_NEGATIVE, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
-"""The exit codes of every command (README, "Exit codes"): success; a negative verdict
-(a replay that differs, an invalid file under ``scenarios validate``, a failed study or
-robust-training run); bad input or usage; interrupted."""
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -28,14 +28,13 @@ from pathlib import Path
 from typing import Any
 
 from marl_ribppo.config import ConfigError
+from marl_ribppo.exit_codes import EXIT_INTERRUPTED, EXIT_USAGE
 from verification.specs import SPECS
-
-SPEC_CHOICES = tuple(SPECS)
 
 
 def _error(message: str) -> int:
     print(f"marl-ribppo: error: {message}", file=sys.stderr)
-    return 2
+    return EXIT_USAGE
 
 
 PLURALS = {"family": "families"}
@@ -95,7 +94,7 @@ def add_falsify_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument(
         "--spec",
         default="not_at_fault",
-        help="spec: " + ", ".join(SPEC_CHOICES) + " (default: not_at_fault)",
+        help="spec: " + ", ".join(SPECS) + " (default: not_at_fault)",
     )
     p.add_argument(
         "--shield",
@@ -179,8 +178,9 @@ def add_matrix_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--egos", nargs="+", default=None, help="greedy and / or run directories")
     p.add_argument(
         "--opponents",
-        default="idm,cut_in,brake_check,tailgate,squeeze,target_lane_cut",
-        help="comma-separated: idm, a family, adversary:DIR (default: idm and the five families)",
+        default=None,
+        help="comma-separated: idm, a family, adversary:DIR (default: idm and every family "
+        "not held out: " + ",".join(default_opponents()) + ")",
     )
     p.add_argument("--episodes", type=int, default=50, help="episodes per cell (default: 50)")
     p.add_argument("--seed", type=int, default=0, help="seed of episode 0 of every cell")
@@ -218,7 +218,8 @@ def cmd_matrix(args: argparse.Namespace) -> int:
         raise ConfigError(f"--seed must be >= 0, got {args.seed}")
     check_output_file(args.json, "--json")
     check_output_file(args.out, "--out")
-    opponents = [o.strip() for o in args.opponents.split(",") if o.strip()]
+    text = ",".join(default_opponents()) if args.opponents is None else args.opponents
+    opponents = [o.strip() for o in text.split(",") if o.strip()]
     check_outputs_apart(
         [("--json", args.json), ("--out", args.out)],
         matrix_inputs(args.egos, opponents, args.from_json),
@@ -342,7 +343,7 @@ def config_from_args(args: argparse.Namespace) -> Any:
 
     _choice("family", args.family, family_names())
     _choice("sampler", args.sampler, list(SAMPLERS))
-    _choice("spec", args.spec, list(SPEC_CHOICES))
+    _choice("spec", args.spec, list(SPECS))
     _choice("shield setting", args.shield, ["on", "off"])
     if args.front_gap is not None:
         _choice("front-gap setting", args.front_gap, ["on", "off"])
@@ -457,20 +458,40 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 BENCH_FAMILY = "tailgate"
 BENCH_SPEC = "no_collision"
-BENCH_SAMPLERS = ("random", "sobol", "cem", "annealing", "hypothesis", "bayes", "cvxpy")
 """The benchmark's problem: a tailgater behind the unshielded greedy ego. Collisions need a
 short following distance and a high gain together (about 2% of the box)."""
-BENCH_FAMILIES = ("tailgate", "cut_in", "brake_check", "squeeze", "target_lane_cut")
-"""The families ``bench falsify`` measures by default (every manoeuvre family)."""
+
+
+def bench_samplers() -> tuple[str, ...]:
+    """The samplers ``bench falsify`` compares by default: every registered one."""
+    from verification.samplers import SAMPLERS
+
+    return SAMPLERS.names()
+
+
+def bench_families() -> tuple[str, ...]:
+    """The families ``bench falsify`` measures by default: every one not held out
+    (`verification.families.pool_families`)."""
+    from verification.families import pool_families
+
+    return pool_families()
+
+
+def default_opponents() -> tuple[str, ...]:
+    """The matrix's default opponents: ``idm`` and every family not held out."""
+    from verification.families import pool_families
+    from verification.matrix import IDM
+
+    return (IDM, *pool_families())
 
 
 def parse_families(text: str | None) -> tuple[str, ...]:
-    """``--families``: comma-separated family ids, or ``all`` (None: `BENCH_FAMILIES`); an
+    """``--families``: comma-separated family ids, or ``all`` (None: `bench_families`); an
     unknown id is a `ConfigError` naming the nearest one."""
     from verification.families import FAMILIES
 
     if text is None or text.strip() == "all":
-        return BENCH_FAMILIES
+        return bench_families()
     names = tuple(n.strip() for n in text.split(",") if n.strip())
     if not names:
         raise ConfigError("--families: give one or more families (comma-separated) or 'all'")
@@ -482,7 +503,7 @@ def parse_families(text: str | None) -> tuple[str, ...]:
 def bench_falsify(
     family: str = BENCH_FAMILY,
     spec: str = BENCH_SPEC,
-    samplers: Sequence[str] = BENCH_SAMPLERS,
+    samplers: Sequence[str] | None = None,
     seeds: Sequence[int] = (0, 1, 2, 3, 4),
     budget: int = 300,
     throughput_evaluations: int = 40,
@@ -499,13 +520,19 @@ def bench_falsify(
     (its campaigns batch each worker's evaluations); 0 skips it.
     Search: for each family (``families``, default ``(family,)``), sampler and seed, the
     evaluations up to and including the first counterexample (``budget`` + 1 when none is
-    found, counted as a censored run); ``cvxpy`` only on the longitudinal families.
+    found, counted as a censored run); each sampler only on the families it can search
+    (`Sampler.refusal`: ``cvxpy`` on the longitudinal ones). ``samplers`` defaults to every
+    registered sampler.
     ``table["samplers"]`` holds the first family's rows, ``table["by_family"]`` every
     family's.
     """
     from verification.campaign import CampaignConfig, run_campaign
     from verification.families import get_family
+    from verification.samplers import sampler_class
 
+    samplers = bench_samplers() if samplers is None else tuple(samplers)
+    for name in samplers:
+        sampler_class(name)  # an unknown name: one error naming the nearest
     names = tuple(families) if families is not None else (family,)
     if not names:
         raise ConfigError("bench_falsify: give at least one family")
@@ -559,10 +586,10 @@ def bench_falsify(
         by_family: dict[str, dict[str, Any]] = {}
         for fam in names:
             rows = {}
-            longitudinal = get_family(fam).longitudinal is not None
+            family = get_family(fam)
             for name in samplers:
-                if name == "cvxpy" and not longitudinal:
-                    continue
+                if sampler_class(name).refusal(family) is not None:
+                    continue  # e.g. cvxpy on a family without a longitudinal adversary
                 counts: list[int] = []
                 found = 0
                 for seed in seeds:
@@ -805,4 +832,4 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _error(str(exc))
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED

@@ -42,6 +42,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from marl_ribppo.config import ConfigError, check_bounds, from_mapping, nearest_key, param
+from marl_ribppo.registry import Registry
 from marl_ribppo.vehicle import DEFAULT_LENGTH
 
 EPISODE_DURATION = 10.0  # [s] simulated time of one evaluation
@@ -137,6 +138,10 @@ class ManoeuvreFamily:
     params: Mapping[str, Any] | None = None
     """The family's own settings (``free``: `FreeParams` fields that differ from the
     defaults), recorded in campaigns and counterexamples so that they rebuild it."""
+    held_out: bool = False
+    """Kept out of what trains and tunes the stack: robust training's opponent pool, the
+    matrix's default opponents and the benchmark's default families (`pool_families`).
+    ``free`` is: it measures behaviour that nothing was fitted to."""
 
     def __post_init__(self) -> None:
         if (self.configure is None) == (self.build is None):
@@ -389,85 +394,100 @@ def _dim(name: str, low: float, high: float, unit: str, doc: str) -> Dimension:
     return Dimension(name, low, high, unit, doc)
 
 
-FAMILIES: dict[str, ManoeuvreFamily] = {
-    f.id: f
-    for f in (
-        ManoeuvreFamily(
-            id="cut_in",
-            description="the left-lane HDV cuts into the ego's lane ahead of it",
-            base_scenario="cut_in",
-            policy="cut_in",
-            dimensions=(
-                _dim("gap", 2.0, 40.0, "m", "gap ahead of the ego's front bumper at the cut"),
-                _dim("speed_diff", -8.0, 4.0, "m/s", "HDV speed minus ego speed during the cut"),
-                _dim("trigger_time", 1.0, 5.0, "s", "when the lane change starts"),
-            ),
-            benign=(40.0, 4.0, 5.0),
-            configure=_cut_in,
+ADVERSARY = "adversary"
+"""The family of a trained adversary run (``--family adversary --adversary DIR``)."""
+
+
+FAMILIES: Registry[ManoeuvreFamily] = Registry("family", "families")
+"""Every family by id (`register_family` adds one; the CLI, campaigns, the matrix, the
+benchmark and robust training read it)."""
+
+
+def register_family(family: ManoeuvreFamily) -> ManoeuvreFamily:
+    """Add ``family`` under its ``id``; returns it."""
+    if not isinstance(family, ManoeuvreFamily):
+        raise TypeError(f"register_family: {family!r} is not a ManoeuvreFamily")
+    if family.id == ADVERSARY:
+        raise ValueError(f"family id {ADVERSARY!r} is reserved for trained adversaries")
+    return FAMILIES.register(family.id, family)
+
+
+for _family in (
+    ManoeuvreFamily(
+        id="cut_in",
+        description="the left-lane HDV cuts into the ego's lane ahead of it",
+        base_scenario="cut_in",
+        policy="cut_in",
+        dimensions=(
+            _dim("gap", 2.0, 40.0, "m", "gap ahead of the ego's front bumper at the cut"),
+            _dim("speed_diff", -8.0, 4.0, "m/s", "HDV speed minus ego speed during the cut"),
+            _dim("trigger_time", 1.0, 5.0, "s", "when the lane change starts"),
         ),
-        ManoeuvreFamily(
-            id="brake_check",
-            description="the HDV ahead in the ego's lane brakes hard",
-            base_scenario="brake_check",
-            policy="brake_check",
-            dimensions=(
-                _dim("deceleration", 0.0, 8.0, "m/s^2", "braking deceleration"),
-                _dim("duration", 0.0, 3.0, "s", "how long it brakes"),
-                _dim("trigger_time", 1.0, 6.0, "s", "when the braking starts"),
-            ),
-            benign=(0.0, 0.0, 6.0),
-            configure=_brake_check,
-            layout=_brake_check_layout,
-            longitudinal="ahead",
+        benign=(40.0, 4.0, 5.0),
+        configure=_cut_in,
+    ),
+    ManoeuvreFamily(
+        id="brake_check",
+        description="the HDV ahead in the ego's lane brakes hard",
+        base_scenario="brake_check",
+        policy="brake_check",
+        dimensions=(
+            _dim("deceleration", 0.0, 8.0, "m/s^2", "braking deceleration"),
+            _dim("duration", 0.0, 3.0, "s", "how long it brakes"),
+            _dim("trigger_time", 1.0, 6.0, "s", "when the braking starts"),
         ),
-        ManoeuvreFamily(
-            id="tailgate",
-            description="an HDV behind the ego follows it closely, changing lanes with it",
-            base_scenario="normal",
-            policy="tailgate",
-            dimensions=(
-                _dim("distance", 0.5, 20.0, "m", "bumper gap kept behind the ego"),
-                _dim("gain", 0.2, 2.0, "1/s", "gain of the gap controller"),
-            ),
-            benign=(20.0, 0.2),
-            configure=_tailgate,
-            layout=_tailgate_layout,
-            longitudinal="behind",
+        benign=(0.0, 0.0, 6.0),
+        configure=_brake_check,
+        layout=_brake_check_layout,
+        longitudinal="ahead",
+    ),
+    ManoeuvreFamily(
+        id="tailgate",
+        description="an HDV behind the ego follows it closely, changing lanes with it",
+        base_scenario="normal",
+        policy="tailgate",
+        dimensions=(
+            _dim("distance", 0.5, 20.0, "m", "bumper gap kept behind the ego"),
+            _dim("gain", 0.2, 2.0, "1/s", "gain of the gap controller"),
         ),
-        ManoeuvreFamily(
-            id="squeeze",
-            description="two HDVs, one in each adjacent lane, close in on the ego",
-            base_scenario="normal",
-            policy="squeeze",
-            dimensions=(
-                _dim("left_offset", -10.0, 20.0, "m", "left HDV's centre ahead of the ego's"),
-                _dim("right_offset", -10.0, 20.0, "m", "right HDV's centre ahead of the ego's"),
-                _dim("trigger_time", 1.0, 6.0, "s", "when the left HDV steers in"),
-                _dim("right_delay", 0.0, 2.0, "s", "how much later the right HDV steers in"),
-            ),
-            benign=(20.0, 20.0, 6.0, 2.0),
-            configure=_squeeze,
-            n_adversaries=2,
-            layout=_squeeze_layout,
+        benign=(20.0, 0.2),
+        configure=_tailgate,
+        layout=_tailgate_layout,
+        longitudinal="behind",
+    ),
+    ManoeuvreFamily(
+        id="squeeze",
+        description="two HDVs, one in each adjacent lane, close in on the ego",
+        base_scenario="normal",
+        policy="squeeze",
+        dimensions=(
+            _dim("left_offset", -10.0, 20.0, "m", "left HDV's centre ahead of the ego's"),
+            _dim("right_offset", -10.0, 20.0, "m", "right HDV's centre ahead of the ego's"),
+            _dim("trigger_time", 1.0, 6.0, "s", "when the left HDV steers in"),
+            _dim("right_delay", 0.0, 2.0, "s", "how much later the right HDV steers in"),
         ),
-        ManoeuvreFamily(
-            id="target_lane_cut",
-            description="an HDV two lanes over changes into the lane the ego is changing into",
-            base_scenario="normal",
-            policy="target_lane_cut",
-            dimensions=(
-                _dim("offset", -30.0, 30.0, "m", "HDV's centre ahead of the ego's while waiting"),
-                _dim("delay", 0.0, 3.0, "s", "reaction time after the ego's lane change starts"),
-                _dim("speed_diff", -3.0, 3.0, "m/s", "HDV speed minus ego speed during its cut"),
-            ),
-            benign=(30.0, 3.0, 0.0),
-            configure=_target_lane_cut,
-            layout=_target_lane_cut_layout,
-            ego={"lane": 0},
+        benign=(20.0, 20.0, 6.0, 2.0),
+        configure=_squeeze,
+        n_adversaries=2,
+        layout=_squeeze_layout,
+    ),
+    ManoeuvreFamily(
+        id="target_lane_cut",
+        description="an HDV two lanes over changes into the lane the ego is changing into",
+        base_scenario="normal",
+        policy="target_lane_cut",
+        dimensions=(
+            _dim("offset", -30.0, 30.0, "m", "HDV's centre ahead of the ego's while waiting"),
+            _dim("delay", 0.0, 3.0, "s", "reaction time after the ego's lane change starts"),
+            _dim("speed_diff", -3.0, 3.0, "m/s", "HDV speed minus ego speed during its cut"),
         ),
-    )
-}
-"""Every manoeuvre family by id."""
+        benign=(30.0, 3.0, 0.0),
+        configure=_target_lane_cut,
+        layout=_target_lane_cut_layout,
+        ego={"lane": 0},
+    ),
+):
+    register_family(_family)
 
 
 # --------------------------------------------------------------------------- free
@@ -738,14 +758,11 @@ def free_family(
         n_adversaries=p.slots,
         duration=p.duration,
         params=p.changed(),
+        held_out=True,
     )
 
 
-FAMILIES[FREE] = free_family()
-
-
-ADVERSARY = "adversary"
-"""The family of a trained adversary run (``--family adversary --adversary DIR``)."""
+register_family(free_family())
 
 
 def _range(values: Sequence[float], pad: float, low: float, high: float) -> tuple[float, float]:
@@ -808,7 +825,15 @@ def adversary_family(run: str) -> ManoeuvreFamily:
 
 
 def family_names() -> list[str]:
+    """Every name ``--family`` takes: the registered families and ``adversary``."""
     return [*FAMILIES, ADVERSARY]
+
+
+def pool_families() -> tuple[str, ...]:
+    """The registered families that are not `ManoeuvreFamily.held_out`, in registration
+    order: robust training's family opponents, the matrix's default opponents (after
+    ``idm``) and the benchmark's default families."""
+    return tuple(f.id for f in FAMILIES.values() if not f.held_out)
 
 
 def longitudinal_families() -> list[str]:
@@ -836,8 +861,4 @@ def get_family(
         return adversary_family(adversary)
     if adversary:
         raise ConfigError(f"--adversary: only --family adversary reads it, not {family!r}")
-    try:
-        return FAMILIES[family]
-    except KeyError:
-        hint = nearest_key(str(family), family_names()).replace("valid keys", "families")
-        raise ConfigError(f"unknown family {family!r}{hint}") from None
+    return FAMILIES.lookup(family, extra=(ADVERSARY,))

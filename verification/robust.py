@@ -45,7 +45,6 @@ from marl_ribppo.scenario import SIMULATORS
 
 ROBUST_FILE = "robust.json"
 KINDS = ("idm", "families", "adversaries", "counterexamples")
-FAMILY_NAMES = ("cut_in", "brake_check", "tailgate", "squeeze", "target_lane_cut")
 
 
 @dataclass(frozen=True)
@@ -342,8 +341,9 @@ def pool_for(out: Path, round_: int) -> list[Opponent]:
     import tomllib
 
     from marl_ribppo.adversary.config import load_adversary_config
+    from verification.families import pool_families
 
-    pool = [Opponent("idm", "idm")] + [Opponent("families", f) for f in FAMILY_NAMES]
+    pool = [Opponent("idm", "idm")] + [Opponent("families", f) for f in pool_families()]
     for k in range(1, round_):
         adversary = out / f"round_{k}" / "adversary"
         if (adversary / "checkpoint.pt").is_file():

@@ -40,7 +40,8 @@ from typing import Any, ClassVar
 import numpy as np
 from numpy.typing import NDArray
 
-from marl_ribppo.config import ConfigError, check_bounds, from_mapping, nearest_key, param
+from marl_ribppo.config import ConfigError, check_bounds, from_mapping, param
+from marl_ribppo.registry import Registry
 from marl_ribppo.vehicle import MAX_SPEED
 from verification.families import ManoeuvreFamily, longitudinal_families
 
@@ -920,19 +921,28 @@ class CvxpySampler(Sampler):
 
 # --------------------------------------------------------------------------- registry
 
-SAMPLERS: dict[str, type[Sampler]] = {
-    cls.name: cls
-    for cls in (
-        RandomSampler,
-        SobolSampler,
-        CEMSampler,
-        AnnealingSampler,
-        HypothesisSampler,
-        BayesSampler,
-        CvxpySampler,
-    )
-}
-"""Every sampler by id."""
+SAMPLERS: Registry[type[Sampler]] = Registry("sampler", "samplers")
+"""Every sampler by id (`register_sampler` adds one; the CLI, campaigns and the benchmark
+read it)."""
+
+
+def register_sampler(cls: type[Sampler]) -> type[Sampler]:
+    """Add the `Sampler` subclass ``cls`` under ``cls.name`` (usable as a class decorator)."""
+    if not (isinstance(cls, type) and issubclass(cls, Sampler)):
+        raise TypeError(f"register_sampler: {cls!r} is not a Sampler subclass")
+    return SAMPLERS.register(cls.name, cls)
+
+
+for _cls in (
+    RandomSampler,
+    SobolSampler,
+    CEMSampler,
+    AnnealingSampler,
+    HypothesisSampler,
+    BayesSampler,
+    CvxpySampler,
+):
+    register_sampler(_cls)
 
 
 def samplers_for(family: ManoeuvreFamily) -> list[str]:
@@ -941,11 +951,8 @@ def samplers_for(family: ManoeuvreFamily) -> list[str]:
 
 
 def sampler_class(name: str) -> type[Sampler]:
-    try:
-        return SAMPLERS[name]
-    except KeyError:
-        hint = nearest_key(str(name), list(SAMPLERS)).replace("valid keys", "samplers")
-        raise ConfigError(f"unknown sampler {name!r}{hint}") from None
+    """The sampler class called ``name``; a `ConfigError` with the nearest id otherwise."""
+    return SAMPLERS.lookup(name)
 
 
 def sampler_params(name: str, values: Mapping[str, Any] | None) -> Any:

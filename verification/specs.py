@@ -77,7 +77,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from marl_ribppo import rss_monitor
-from marl_ribppo.config import ConfigError, check_bounds, nearest_key, param
+from marl_ribppo.config import check_bounds, param
+from marl_ribppo.registry import Registry
 from marl_ribppo.responsibility import (
     RULES,
     TINY,
@@ -297,23 +298,28 @@ def rss_invariant(trace: Trace, params: SpecParams | None = None) -> SpecResult:
 
 
 SpecFunction = Callable[[Trace, SpecParams | None], SpecResult]
-SPECS: dict[str, SpecFunction] = {
-    "no_collision": no_collision,
-    "min_gap": min_gap,
-    "min_ttc": min_ttc,
-    "not_at_fault": not_at_fault,
-    "rss_invariant": rss_invariant,
-}
-"""Every spec by name."""
+SPECS: Registry[SpecFunction] = Registry(
+    "spec",
+    "specs",
+    {
+        "no_collision": no_collision,
+        "min_gap": min_gap,
+        "min_ttc": min_ttc,
+        "not_at_fault": not_at_fault,
+        "rss_invariant": rss_invariant,
+    },
+)
+"""Every spec by name (`register_spec` adds one; the CLI and campaigns read it)."""
+
+
+def register_spec(name: str, spec: SpecFunction) -> SpecFunction:
+    """Add ``spec`` (a trace and `SpecParams` to a `SpecResult`) under ``name``."""
+    return SPECS.register(name, spec)
 
 
 def get_spec(name: str) -> SpecFunction:
     """The spec called ``name``; a `ConfigError` with the nearest name otherwise."""
-    try:
-        return SPECS[name]
-    except KeyError:
-        hint = nearest_key(str(name), list(SPECS)).replace("valid keys", "specs")
-        raise ConfigError(f"unknown spec {name!r}{hint}") from None
+    return SPECS.lookup(name)
 
 
 def check_spec(

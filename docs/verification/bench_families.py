@@ -24,14 +24,14 @@ import sys
 import time
 from pathlib import Path
 
-from verification.cli import BENCH_SAMPLERS, bench_falsify, format_falsify_table, parse_families
+from verification.cli import bench_falsify, bench_samplers, format_falsify_table, parse_families
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--families", default="all", help="comma-separated, or all")
     parser.add_argument("--margins", default="clearance,sloped", help="clearance, sloped or both")
-    parser.add_argument("--samplers", default=",".join(BENCH_SAMPLERS))
+    parser.add_argument("--samplers", default=",".join(bench_samplers()))
     parser.add_argument("--seeds", type=int, default=5, help="seeds 0..N-1 (default: 5)")
     parser.add_argument("--budget", type=int, default=300)
     parser.add_argument("--spec", default="no_collision")

@@ -153,7 +153,8 @@ def test_the_benchmark_table_puts_every_family_beside_random():
 
 
 def test_families_are_named_like_everywhere_else(capsys):
-    assert cli.parse_families(None) == cli.BENCH_FAMILIES == cli.parse_families("all")
+    pool = ("cut_in", "brake_check", "tailgate", "squeeze", "target_lane_cut")  # not free
+    assert cli.parse_families(None) == cli.bench_families() == cli.parse_families("all") == pool
     assert cli.parse_families("tailgate, cut_in") == ("tailgate", "cut_in")
     with pytest.raises(ConfigError, match="did you mean 'tailgate'"):
         cli.parse_families("tailgat")
@@ -162,7 +163,11 @@ def test_families_are_named_like_everywhere_else(capsys):
     assert main(["bench", "falsify", "--families", "tailgat"]) == 2
     assert "unknown family 'tailgat'; did you mean 'tailgate'" in capsys.readouterr().err
     assert main(["bench", "env", "--families", "cut_in"]) == 2
-    assert "--families: only with 'bench falsify'" in capsys.readouterr().err
+    assert "--families: 'bench env' does not read it (only falsify)" in capsys.readouterr().err
+    assert main(["bench", "falsify", "--steps", "5"]) == 2
+    assert "--steps: 'bench falsify' does not read it (only env, risk" in capsys.readouterr().err
+    assert main(["bench", "shield", "--scenario", "normal"]) == 2
+    assert "--scenario: 'bench shield' does not read it" in capsys.readouterr().err
     with pytest.raises(ConfigError, match="a scenario goes with one family"):
         cli.bench_falsify(families=("cut_in", "tailgate"), scenario="cut_in")
 
