@@ -277,9 +277,7 @@ def _onset_blame(
     return "following"
 
 
-def _entered(
-    st: Stacked, t: int, i: int, other: int, dt: float, rp: ResponsibilityParams
-) -> bool:
+def _entered(st: Stacked, t: int, i: int, other: int, dt: float, rp: ResponsibilityParams) -> bool:
     """Whether vehicle ``i`` entered ``other``'s lane at state ``t``: its lane index became
     the other's in the step, or it is moving laterally towards it (`_moving`)."""
     changed = bool(st.lane[t, i] == st.lane[t, other] and st.lane[t - 1, i] != st.lane[t, i])
