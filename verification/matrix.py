@@ -147,7 +147,7 @@ def run_cell_episode(
 
 
 def _cell(records: list[dict[str, float]]) -> dict[str, Any]:
-    from marl_ribppo.ppo.evaluate import clopper_pearson, mean_interval, ratio_interval
+    from marl_ribppo.intervals import clopper_pearson, mean_interval, ratio_interval
 
     n = len(records)
     breaks = np.array([r["own_breaks"] for r in records])

@@ -25,27 +25,10 @@ from typing import Any
 
 import numpy as np
 
+from marl_ribppo.intervals import clopper_pearson
 from verification.trace import Trace
 
 Z95 = 1.959963984540054
-
-
-def clopper_pearson(failures: int, trials: int, level: float = 0.95) -> dict[str, float]:
-    """Failure fraction with its exact (Clopper-Pearson) interval."""
-    from scipy import stats
-
-    if trials < 1:
-        return {"mean": math.nan, "ci_low": 0.0, "ci_high": 1.0}
-    alpha = 1.0 - level
-    low = (
-        0.0 if failures == 0 else float(stats.beta.ppf(alpha / 2, failures, trials - failures + 1))
-    )
-    high = (
-        1.0
-        if failures == trials
-        else float(stats.beta.ppf(1 - alpha / 2, failures + 1, trials - failures))
-    )
-    return {"mean": failures / trials, "ci_low": low, "ci_high": high}
 
 
 def importance_estimate(failed: Sequence[bool], log_weights: Sequence[float]) -> dict[str, float]:

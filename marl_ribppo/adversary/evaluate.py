@@ -64,7 +64,7 @@ def evaluate_adversary(
 
     from marl_ribppo.adversary.policy import AdversaryNetwork
     from marl_ribppo.adversary.trainer import SCENARIO_FILE
-    from marl_ribppo.ppo.evaluate import clopper_pearson, mean_interval
+    from marl_ribppo.intervals import clopper_pearson, mean_interval
 
     config = load_adversary_config(run)
     network = AdversaryNetwork(run)

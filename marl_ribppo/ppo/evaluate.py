@@ -35,13 +35,19 @@ from __future__ import annotations
 
 import contextlib
 import json
-import math
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from marl_ribppo.intervals import (
+    FRACTION,
+    NONNEGATIVE,
+    clopper_pearson,
+    mean_interval,
+    ratio_interval,
+)
 from marl_ribppo.ppo.config import TrainConfig, load_run_config
 
 METRICS = (
@@ -74,67 +80,6 @@ ROWS = (
 )
 """The rows of `format_report`, in order."""
 NAME_WIDTH = max(len(key) for key in ROWS)
-BOOTSTRAP_SAMPLES = 2000
-
-
-UNBOUNDED = (-math.inf, math.inf)
-NONNEGATIVE = (0.0, math.inf)
-FRACTION = (0.0, 1.0)
-
-
-def mean_interval(
-    values: np.ndarray, level: float = 0.95, bounds: tuple[float, float] = UNBOUNDED
-) -> dict[str, float]:
-    """Mean with Student's t interval (a point interval for one sample), cut to ``bounds``,
-    the values the quantity can take (`NONNEGATIVE` for a spread or a count, `FRACTION`
-    for a share of time): with a few episodes far from the rest the t interval of a
-    variance would otherwise reach below 0."""
-    from scipy import stats
-
-    mean = float(values.mean())
-    if values.size < 2 or float(values.std()) == 0.0:
-        return {"mean": mean, "ci_low": mean, "ci_high": mean}
-    half = (
-        float(stats.t.ppf(0.5 + level / 2, values.size - 1))
-        * float(values.std(ddof=1))
-        / math.sqrt(values.size)
-    )
-    low, high = bounds
-    return {"mean": mean, "ci_low": max(mean - half, low), "ci_high": min(mean + half, high)}
-
-
-def clopper_pearson(successes: int, trials: int, level: float = 0.95) -> dict[str, float]:
-    """A proportion with its exact (Clopper-Pearson) interval."""
-    from scipy import stats
-
-    alpha = 1.0 - level
-    low = (
-        0.0
-        if successes == 0
-        else float(stats.beta.ppf(alpha / 2, successes, trials - successes + 1))
-    )
-    high = (
-        1.0
-        if successes == trials
-        else float(stats.beta.ppf(1 - alpha / 2, successes + 1, trials - successes))
-    )
-    return {"mean": successes / trials, "ci_low": low, "ci_high": high}
-
-
-def ratio_interval(
-    numerator: np.ndarray, denominator: np.ndarray, scale: float, seed: int, level: float = 0.95
-) -> dict[str, float]:
-    """scale * sum(num) / sum(den) with a percentile bootstrap interval over episodes."""
-    total = float(denominator.sum())
-    value = scale * float(numerator.sum()) / total if total > 0 else 0.0
-    if numerator.size < 2:
-        return {"mean": value, "ci_low": value, "ci_high": value}
-    rng = np.random.default_rng(seed)
-    idx = rng.integers(numerator.size, size=(BOOTSTRAP_SAMPLES, numerator.size))
-    den = denominator[idx].sum(axis=1)
-    boot = scale * numerator[idx].sum(axis=1) / np.where(den > 0, den, np.inf)
-    low, high = np.quantile(boot, [(1 - level) / 2, 0.5 + level / 2])
-    return {"mean": value, "ci_low": float(min(low, value)), "ci_high": float(max(high, value))}
 
 
 def summarise(records: list[dict[str, float]], seed: int) -> dict[str, Any]:

@@ -58,7 +58,7 @@ UPPER_BOUNDS = {
 
 def metric_bounds(metric: str) -> tuple[float, float]:
     """The values ``metric``'s mean over seeds can take, where its interval is cut."""
-    from marl_ribppo.ppo.evaluate import NONNEGATIVE, UNBOUNDED
+    from marl_ribppo.intervals import NONNEGATIVE, UNBOUNDED
 
     if metric in SIGNED_METRICS:
         return UNBOUNDED
@@ -66,7 +66,7 @@ def metric_bounds(metric: str) -> tuple[float, float]:
 
 
 def _across_seeds(per_seed: dict[int, float], bounds: tuple[float, float]) -> dict[str, Any]:
-    from marl_ribppo.ppo.evaluate import mean_interval
+    from marl_ribppo.intervals import mean_interval
 
     values = np.array(list(per_seed.values()), dtype=np.float64)
     out: dict[str, Any] = mean_interval(values, bounds=bounds)
