@@ -30,14 +30,22 @@ class AdversaryConfig:
     num_steps: int = param(256, lo=1, doc="steps per environment per rollout")
     learning_rate: float = param(3e-4, lo=0.0, lo_open=True, doc="Adam learning rate")
     anneal_lr: bool = param(True, doc="anneal the learning rate linearly to 0")
+    anneal_start: int = param(
+        0, lo=0, doc="step the linear schedule starts from (0: over the whole budget)"
+    )
     gamma: float = param(0.99, lo=0.0, hi=1.0, doc="discount factor")
     gae_lambda: float = param(0.95, lo=0.0, hi=1.0, doc="GAE lambda")
     num_minibatches: int = param(4, lo=1, doc="minibatches per epoch")
     update_epochs: int = param(4, lo=1, doc="epochs per update")
+    norm_adv: bool = param(True, doc="normalise advantages per minibatch")
     clip_coef: float = param(0.2, lo=0.0, lo_open=True, doc="surrogate clipping coefficient")
+    clip_vloss: bool = param(True, doc="clip the value loss")
     ent_coef: float = param(0.03, lo=0.0, doc="entropy bonus coefficient")
     vf_coef: float = param(0.5, lo=0.0, doc="value loss coefficient")
     max_grad_norm: float = param(0.5, lo=0.0, lo_open=True, doc="gradient clipping norm")
+    target_kl: float = param(
+        0.0, lo=0.0, doc="stop an update's epochs when approx KL exceeds it (0: never)"
+    )
     norm_reward: bool = param(True, doc="divide rewards by a running std of the return")
     hidden: int = param(256, lo=1, hi=4096, doc="width of the MLP's hidden layers")
     max_cycles: int = param(0, lo=0, doc="truncate episodes after this many steps (0: never)")
@@ -54,6 +62,11 @@ class AdversaryConfig:
         check_bounds(self, "adversary")
         if len(set(self.hdvs)) != len(self.hdvs) or not self.hdvs:
             raise ConfigError(f"adversary.hdvs: distinct HDV indices, got {list(self.hdvs)}")
+        if self.anneal_start >= self.total_steps:
+            raise ConfigError(
+                f"adversary.anneal_start: {self.anneal_start} must be below total_steps "
+                f"({self.total_steps})"
+            )
 
     def to_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = to_mapping(self)

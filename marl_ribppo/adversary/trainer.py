@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from marl_ribppo.actions import N_ACTIONS
 from marl_ribppo.adversary.config import ADVERSARY_ALGO, AdversaryConfig
 from marl_ribppo.adversary.env import RULE_NAMES, AdversaryEnv
 from marl_ribppo.config import ConfigError
@@ -38,7 +39,16 @@ from marl_ribppo.ppo.checkpoint import (
     restore_training,
     save_checkpoint,
 )
-from marl_ribppo.ppo.core import ReturnNormalizer, bootstrap_truncations, compute_gae, ppo_loss
+from marl_ribppo.ppo.core import (
+    Batch,
+    PPOLoss,
+    ReturnNormalizer,
+    bootstrap_truncations,
+    compute_gae,
+    episode_records,
+    ppo_update,
+    set_learning_rate,
+)
 from marl_ribppo.ppo.logging import MetricsLogger, Progress
 from marl_ribppo.ppo.trainer import TrainingInterrupted
 
@@ -87,15 +97,6 @@ def _step_values(infos: dict[str, Any], ended: np.ndarray, key: str) -> np.ndarr
     return out
 
 
-def episode_records(infos: dict[str, Any]) -> list[dict[str, float]]:
-    final = infos.get("final_info")
-    if not final or "episode_metrics" not in final:
-        return []
-    episode, present = final["episode_metrics"], final["_episode_metrics"]
-    keys = [k for k in episode if not k.startswith("_")]
-    return [{k: float(episode[k][i]) for k in keys} for i in np.flatnonzero(present)]
-
-
 def train_adversary(
     config: AdversaryConfig, run_dir: Path, resume: bool = False
 ) -> AdversaryResult:
@@ -117,7 +118,7 @@ def train_adversary(
     try:
         n, k = config.num_envs, len(config.hdvs)
         obs_dim = int((envs.single_observation_space.shape or (0,))[-1])
-        agent = MLPActorCritic(obs_dim, 5, MLPConfig(config.hidden))
+        agent = MLPActorCritic(obs_dim, N_ACTIONS, MLPConfig(config.hidden))
         optimizer = torch.optim.Adam(agent.parameters(), lr=config.learning_rate, eps=1e-5)
         normalizer = ReturnNormalizer(n * k, config.gamma) if config.norm_reward else None
         global_step, episodes = 0, 0
@@ -153,7 +154,7 @@ def train_adversary(
                     "update": update,
                     "episodes": episodes,
                     "obs_shape": [obs_dim],
-                    "n_actions": 5,
+                    "n_actions": N_ACTIONS,
                     "net": {"hidden": config.hidden},
                     "config": config.to_dict(),
                     "torch_rng": torch.get_rng_state(),
@@ -174,11 +175,7 @@ def train_adversary(
                 update += 1
                 started = time.perf_counter()
                 steps = max(1, min(t_max, math.ceil((config.total_steps - global_step) / n)))
-                lr = config.learning_rate
-                if config.anneal_lr:
-                    lr *= 1.0 - global_step / config.total_steps
-                for group in optimizer.param_groups:
-                    group["lr"] = lr
+                lr = set_learning_rate(optimizer, config, global_step)
                 # ---- rollout
                 for t in range(steps):
                     global_step += n
@@ -223,14 +220,15 @@ def train_adversary(
                     )
                 # ---- update, on the live slots' transitions only
                 valid = valid_buf[:steps].reshape(-1)
-                b_obs = obs_buf[:steps].reshape(-1, obs_dim)[valid]
-                b_act = act_buf[:steps].reshape(-1)[valid]
-                b_logp = logp_buf[:steps].reshape(-1)[valid]
-                b_adv, b_ret = adv.reshape(-1)[valid], ret.reshape(-1)[valid]
-                b_val = val_buf[:steps].reshape(-1)[valid]
-                losses = _update(
-                    agent, optimizer, config, b_obs, b_act, b_logp, b_adv, b_ret, b_val, update
+                batch = Batch(
+                    obs=obs_buf[:steps].reshape(-1, obs_dim)[valid],
+                    actions=act_buf[:steps].reshape(-1)[valid],
+                    logprobs=logp_buf[:steps].reshape(-1)[valid],
+                    advantages=adv.reshape(-1)[valid],
+                    returns=ret.reshape(-1)[valid],
+                    values=val_buf[:steps].reshape(-1)[valid],
                 )
+                losses = _loss_values(ppo_update(agent, optimizer, batch, config, update))
                 _log_update(logger, global_step, losses, lr, steps * n, started, recent)
                 progress.update(global_step, *_window(recent))
                 completed = (update, global_step)
@@ -285,55 +283,17 @@ def _bootstrap(
     return flat.reshape(n, k)
 
 
-def _update(
-    agent: MLPActorCritic,
-    optimizer: torch.optim.Optimizer,
-    config: AdversaryConfig,
-    b_obs: torch.Tensor,
-    b_act: torch.Tensor,
-    b_logp: torch.Tensor,
-    b_adv: torch.Tensor,
-    b_ret: torch.Tensor,
-    b_val: torch.Tensor,
-    update: int,
-) -> dict[str, float]:
-    batch = b_obs.shape[0]
-    if batch == 0:
+def _loss_values(result: tuple[PPOLoss, float] | None) -> dict[str, float]:
+    """The logged losses of an update (none when every slot's transitions were invalid)."""
+    if result is None:
         return {}
-    minibatch = max(1, batch // config.num_minibatches)
-    order = np.arange(batch)
-    shuffler = np.random.default_rng([config.seed, update])
-    clipfracs = []
-    loss = None
-    for _ in range(config.update_epochs):
-        shuffler.shuffle(order)
-        for start in range(0, batch, minibatch):
-            idx = torch.as_tensor(order[start : start + minibatch])
-            _, logp, entropy, value = agent.get_action_and_value(b_obs[idx], b_act[idx])
-            loss = ppo_loss(
-                logp,
-                b_logp[idx],
-                b_adv[idx],
-                value,
-                b_val[idx],
-                b_ret[idx],
-                entropy,
-                config.clip_coef,
-                config.vf_coef,
-                config.ent_coef,
-            )
-            optimizer.zero_grad()
-            loss.total.backward()
-            torch.nn.utils.clip_grad_norm_(agent.parameters(), config.max_grad_norm)
-            optimizer.step()
-            clipfracs.append(float(loss.clipfrac))
-    assert loss is not None
+    loss, clipfrac = result
     return {
         "losses/policy_loss": loss.policy.item(),
         "losses/value_loss": loss.value.item(),
         "losses/entropy": loss.entropy.item(),
         "losses/approx_kl": float(loss.approx_kl),
-        "losses/clipfrac": float(np.mean(clipfracs)),
+        "losses/clipfrac": clipfrac,
     }
 
 

@@ -1,12 +1,16 @@
-"""PPO's arithmetic: generalised advantage estimation and the clipped losses (Algorithm 1).
+"""PPO's arithmetic: generalised advantage estimation, the clipped losses, the minibatch
+update and the learning-rate schedule (Algorithm 1), shared by every PPO learner: the ego's
+(`marl_ribppo.ppo.trainer`) and the adversaries' (`marl_ribppo.adversary.trainer`).
 
-Kept apart from the training loop so that each piece is checked against hand computations.
+Kept apart from the training loops so that each piece is checked against hand computations,
+and so that a fix to PPO lands in every learner at once.
 """
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, Protocol
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -158,3 +162,120 @@ class ReturnNormalizer:
 
     def load_state_dict(self, state: dict[str, float]) -> None:
         self.mean, self.var, self.count = (float(state[k]) for k in ("mean", "var", "count"))
+
+
+class PPOSettings(Protocol):
+    """The hyperparameters `ppo_update` and `set_learning_rate` read (the ego's
+    `TrainConfig` and the adversary's `AdversaryConfig` both have them)."""
+
+    seed: int
+    learning_rate: float
+    anneal_lr: bool
+    anneal_start: int
+    total_steps: int
+    update_epochs: int
+    num_minibatches: int
+    clip_coef: float
+    vf_coef: float
+    ent_coef: float
+    max_grad_norm: float
+    clip_vloss: bool
+    norm_adv: bool
+    target_kl: float
+
+
+class Batch(NamedTuple):
+    """One update's transitions, flattened over time and streams (invalid ones dropped)."""
+
+    obs: Tensor
+    actions: Tensor
+    logprobs: Tensor
+    advantages: Tensor
+    returns: Tensor
+    values: Tensor
+    masks: Tensor | None = None
+    """The shield's action masks (B, n_actions), or None for an unmasked policy."""
+
+
+def ppo_update(
+    agent: Any, optimizer: torch.optim.Optimizer, batch: Batch, hp: PPOSettings, update: int
+) -> tuple[PPOLoss, float] | None:
+    """``update_epochs`` epochs of minibatch PPO on ``batch``: the last minibatch's loss and
+    the mean clip fraction, or None for an empty batch (every stream was invalid).
+
+    The minibatch order comes from a generator keyed by ``(seed, update)``, so a resumed
+    run draws what the uninterrupted one would. An epoch whose last approximate KL exceeds
+    ``target_kl`` (> 0) ends the update early.
+    """
+    size = int(batch.obs.shape[0])
+    if size == 0:
+        return None
+    minibatch = max(1, size // hp.num_minibatches)
+    order = np.arange(size)
+    clipfracs: list[float] = []
+    shuffler = np.random.default_rng([hp.seed, update])
+    loss: PPOLoss | None = None
+    for _epoch in range(hp.update_epochs):
+        shuffler.shuffle(order)
+        for start in range(0, size, minibatch):
+            idx = torch.as_tensor(order[start : start + minibatch])
+            mask = batch.masks[idx] if batch.masks is not None else None
+            _, new_logprob, entropy, new_value = agent.get_action_and_value(
+                batch.obs[idx], batch.actions[idx], mask=mask
+            )
+            loss = ppo_loss(
+                new_logprob,
+                batch.logprobs[idx],
+                batch.advantages[idx],
+                new_value.flatten(),
+                batch.values[idx],
+                batch.returns[idx],
+                entropy,
+                hp.clip_coef,
+                hp.vf_coef,
+                hp.ent_coef,
+                clip_vloss=hp.clip_vloss,
+                norm_adv=hp.norm_adv,
+            )
+            optimizer.zero_grad()
+            loss.total.backward()
+            torch.nn.utils.clip_grad_norm_(agent.parameters(), hp.max_grad_norm)
+            optimizer.step()
+            clipfracs.append(float(loss.clipfrac))
+        if hp.target_kl > 0 and loss is not None and float(loss.approx_kl) > hp.target_kl:
+            break
+    assert loss is not None
+    return loss, float(np.mean(clipfracs))
+
+
+def learning_rate_share(global_step: int, start: int, total: int) -> float:
+    """The share of the learning rate at ``global_step`` of a linear schedule from 1 at
+    ``start`` to 0 at ``total`` (1 before ``start``)."""
+    return 1.0 - min(max(global_step - start, 0) / (total - start), 1.0)
+
+
+def set_learning_rate(optimizer: torch.optim.Optimizer, hp: PPOSettings, global_step: int) -> float:
+    """Set and return the learning rate of the update that starts at ``global_step``.
+
+    Annealed linearly from ``anneal_start`` (0: the run's first step) to ``total_steps``,
+    so a resumed run with a larger ``total_steps`` continues the schedule smoothly, and a
+    run continued from other weights with ``anneal_start`` at their step count starts from
+    the full learning rate.
+    """
+    lr = hp.learning_rate
+    if hp.anneal_lr:
+        lr *= learning_rate_share(global_step, hp.anneal_start, hp.total_steps)
+    for group in optimizer.param_groups:
+        group["lr"] = lr
+    return lr
+
+
+def episode_records(infos: dict[str, Any]) -> list[dict[str, float]]:
+    """The ``info["episode_metrics"]`` dicts of the vector env's environments whose episode
+    just ended (same-step autoreset reports them in ``final_info``)."""
+    final = infos.get("final_info")
+    if not final or "episode_metrics" not in final:
+        return []
+    episode, present = final["episode_metrics"], final["_episode_metrics"]
+    keys = [k for k in episode if not k.startswith("_")]
+    return [{k: float(episode[k][i]) for k in keys} for i in np.flatnonzero(present)]

@@ -43,11 +43,14 @@ from marl_ribppo.ppo.checkpoint import (
 )
 from marl_ribppo.ppo.config import TrainConfig
 from marl_ribppo.ppo.core import (
+    Batch,
     PPOLoss,
     ReturnNormalizer,
     bootstrap_truncations,
     compute_gae,
-    ppo_loss,
+    episode_records,
+    ppo_update,
+    set_learning_rate,
 )
 from marl_ribppo.ppo.envs import make_vector_env, vector_env_of
 from marl_ribppo.ppo.logging import MetricsLogger, Progress
@@ -75,16 +78,6 @@ def seed_everything(seed: int) -> None:
     """Seed Python's and torch's global generators (numpy draws use explicit Generators)."""
     random.seed(seed)
     torch.manual_seed(seed)
-
-
-def episode_records(infos: dict[str, Any]) -> list[dict[str, float]]:
-    """The ``info["episode_metrics"]`` dicts of the environments whose episode just ended."""
-    final = infos.get("final_info")
-    if not final or "episode_metrics" not in final:
-        return []
-    episode, present = final["episode_metrics"], final["_episode_metrics"]
-    keys = [k for k in episode if not k.startswith("_")]
-    return [{k: float(episode[k][i]) for k in keys} for i in np.flatnonzero(present)]
 
 
 def action_masks(infos: dict[str, Any], num_envs: int, n_actions: int) -> torch.Tensor | None:
@@ -300,27 +293,9 @@ def _start(learner: Learner, checkpoint: dict[str, Any] | None, env_seed: int) -
     )
 
 
-def learning_rate_share(global_step: int, start: int, total: int) -> float:
-    """The share of the learning rate at ``global_step`` of a linear schedule from 1 at
-    ``start`` to 0 at ``total`` (1 before ``start``)."""
-    return 1.0 - min(max(global_step - start, 0) / (total - start), 1.0)
-
-
 def _anneal(learner: Learner, global_step: int) -> float:
-    """Set and return this update's learning rate.
-
-    Annealed linearly from ``anneal_start`` (0: the run's first step) to ``total_steps``,
-    so a resumed run with a larger ``--total-steps`` continues the schedule smoothly, and a
-    run continued from other weights with ``anneal_start`` at their step count starts from
-    the full learning rate.
-    """
-    config = learner.config
-    lr = config.learning_rate
-    if config.anneal_lr:
-        lr *= learning_rate_share(global_step, config.anneal_start, config.total_steps)
-    for group in learner.optimizer.param_groups:
-        group["lr"] = lr
-    return lr
+    """Set and return this update's learning rate (`set_learning_rate`)."""
+    return set_learning_rate(learner.optimizer, learner.config, global_step)
 
 
 def collect_rollout(learner: Learner, rollout: Rollout, state: LoopState, steps: int) -> None:
@@ -401,54 +376,21 @@ def update_policy(
     steps: int,
     update: int,
 ) -> tuple[PPOLoss, float]:
-    """``update_epochs`` epochs of minibatch PPO updates; the last loss and the clip fraction."""
-    config, agent = learner.config, learner.agent
-    b_obs = rollout.obs[:steps].reshape((-1, *learner.obs_shape))
-    b_actions = rollout.actions[:steps].reshape(-1)
-    b_logprobs = rollout.logprobs[:steps].reshape(-1)
-    b_advantages = adv.reshape(-1)
-    b_returns = returns.reshape(-1)
-    b_values = rollout.values[:steps].reshape(-1)
+    """``update_epochs`` epochs of minibatch PPO updates (`ppo_update`); the last loss and
+    the clip fraction."""
     masked = learner.config.variant.shield
-    b_masks = rollout.masks[:steps].reshape(-1, learner.n_actions) if masked else None
-    batch = b_obs.shape[0]
-    minibatch = max(1, batch // config.num_minibatches)
-    order = np.arange(batch)
-    clipfracs: list[float] = []
-    # Minibatch order from a generator keyed by (seed, update): resumable as it is.
-    shuffler = np.random.default_rng([config.seed, update])
-    loss: PPOLoss | None = None
-    for _epoch in range(config.update_epochs):
-        shuffler.shuffle(order)
-        for start in range(0, batch, minibatch):
-            idx = torch.as_tensor(order[start : start + minibatch])
-            mb_mask = b_masks[idx] if b_masks is not None else None
-            _, new_logprob, entropy, new_value = agent.get_action_and_value(
-                b_obs[idx], b_actions[idx], mask=mb_mask
-            )
-            loss = ppo_loss(
-                new_logprob,
-                b_logprobs[idx],
-                b_advantages[idx],
-                new_value.flatten(),
-                b_values[idx],
-                b_returns[idx],
-                entropy,
-                config.clip_coef,
-                config.vf_coef,
-                config.ent_coef,
-                clip_vloss=config.clip_vloss,
-                norm_adv=config.norm_adv,
-            )
-            learner.optimizer.zero_grad()
-            loss.total.backward()
-            torch.nn.utils.clip_grad_norm_(agent.parameters(), config.max_grad_norm)
-            learner.optimizer.step()
-            clipfracs.append(float(loss.clipfrac))
-        if config.target_kl > 0 and loss is not None and float(loss.approx_kl) > config.target_kl:
-            break
-    assert loss is not None
-    return loss, float(np.mean(clipfracs))
+    batch = Batch(
+        obs=rollout.obs[:steps].reshape((-1, *learner.obs_shape)),
+        actions=rollout.actions[:steps].reshape(-1),
+        logprobs=rollout.logprobs[:steps].reshape(-1),
+        advantages=adv.reshape(-1),
+        returns=returns.reshape(-1),
+        values=rollout.values[:steps].reshape(-1),
+        masks=rollout.masks[:steps].reshape(-1, learner.n_actions) if masked else None,
+    )
+    result = ppo_update(learner.agent, learner.optimizer, batch, learner.config, update)
+    assert result is not None  # the ego's streams are never masked out
+    return result
 
 
 def log_update(

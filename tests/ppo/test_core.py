@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 
+from marl_ribppo.config import ConfigError
 from marl_ribppo.ppo.core import compute_gae, ppo_loss
 
 approx = functools.partial(pytest.approx, rel=1e-5, abs=1e-6)  # float32 arithmetic
@@ -162,3 +163,76 @@ def test_an_interval_stops_where_its_quantity_does():
     report |= {key: {"mean": 1.0, "ci_low": 0.5, "ci_high": 1.5} for key in METRICS}
     rows = format_report(report).splitlines()[2:]
     assert len(rows) == len(METRICS) and len({row.index("[") for row in rows}) == 1
+
+
+def _settings(**changes):
+    from types import SimpleNamespace
+
+    base = dict(
+        seed=0,
+        learning_rate=1e-3,
+        anneal_lr=True,
+        anneal_start=0,
+        total_steps=100,
+        update_epochs=3,
+        num_minibatches=2,
+        clip_coef=0.2,
+        vf_coef=0.5,
+        ent_coef=0.0,
+        max_grad_norm=0.5,
+        clip_vloss=True,
+        norm_adv=True,
+        target_kl=0.0,
+    )
+    return SimpleNamespace(**{**base, **changes})
+
+
+def _batch(size):
+    from marl_ribppo.ppo.core import Batch
+
+    g = torch.Generator().manual_seed(1)
+    return Batch(
+        obs=torch.randn(size, 4, generator=g),
+        actions=torch.randint(0, 5, (size,), generator=g),
+        logprobs=torch.full((size,), math.log(0.2)),
+        advantages=torch.randn(size, generator=g),
+        returns=torch.randn(size, generator=g),
+        values=torch.zeros(size),
+    )
+
+
+def test_ppo_update_runs_every_minibatch_of_every_epoch_unless_the_kl_stops_it():
+    from marl_ribppo.nets.mlp import MLPActorCritic, MLPConfig
+    from marl_ribppo.ppo.core import ppo_update
+
+    def steps_taken(hp, size=8):
+        torch.manual_seed(0)
+        agent = MLPActorCritic(4, 5, MLPConfig(8))
+        optimizer = torch.optim.Adam(agent.parameters(), lr=1e-2)
+        calls = []
+        step = optimizer.step
+        optimizer.step = lambda *a, **k: (calls.append(1), step(*a, **k))[1]
+        result = ppo_update(agent, optimizer, _batch(size), hp, update=1)
+        return len(calls), result
+
+    # 3 epochs of 8 / 2 = 4-transition minibatches: 6 optimiser steps
+    n, (loss, clipfrac) = steps_taken(_settings())
+    assert n == 6 and 0.0 <= clipfrac <= 1.0 and math.isfinite(loss.total.item())
+    # the first epoch moves the policy, so any positive KL above 1e-12 ends the update
+    assert steps_taken(_settings(target_kl=1e-12))[0] == 2
+    # an empty batch (every stream invalid, as an adversary whose slots all crashed): no step
+    assert steps_taken(_settings(), size=0) == (0, None)
+
+
+def test_the_schedule_is_the_same_function_for_every_learner():
+    from marl_ribppo.adversary.config import AdversaryConfig
+    from marl_ribppo.ppo.core import set_learning_rate
+
+    optimizer = torch.optim.Adam([torch.zeros(1, requires_grad=True)], lr=1.0)
+    assert set_learning_rate(optimizer, _settings(), 25) == pytest.approx(0.75e-3)
+    assert optimizer.param_groups[0]["lr"] == pytest.approx(0.75e-3)
+    assert set_learning_rate(optimizer, _settings(anneal_start=50), 25) == 1e-3
+    adversary = AdversaryConfig(total_steps=1000)
+    assert set_learning_rate(optimizer, adversary, 250) == pytest.approx(0.75 * 3e-4)
+    with pytest.raises(ConfigError, match="anneal_start"):
+        AdversaryConfig(total_steps=1000, anneal_start=1000)

@@ -194,7 +194,7 @@ def test_bad_configurations_are_one_line_errors(data, names) -> None:
 
 
 def test_each_round_anneals_the_learning_rate_over_its_own_steps() -> None:
-    from marl_ribppo.ppo.trainer import learning_rate_share
+    from marl_ribppo.ppo.core import learning_rate_share
 
     config = config_from_mapping({"steps_per_round": 32_000})
     for k, (start, total) in enumerate([(48_000, 80_000), (80_000, 112_000)], start=1):
