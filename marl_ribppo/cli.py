@@ -468,7 +468,7 @@ def cmd_adversary_train(args: argparse.Namespace) -> int:
     from marl_ribppo.adversary.config import AdversaryConfig
     from marl_ribppo.adversary.runs import adversary_run, resumed_adversary_config
     from marl_ribppo.ppo.config import resolve
-    from marl_ribppo.ppo.trainer import TrainingInterrupted
+    from marl_ribppo.ppo.learners import TrainingInterrupted
 
     if args.resume is not None:
         out: Path = args.resume
@@ -616,8 +616,8 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
 
 def cmd_train(args: argparse.Namespace) -> int:
     from marl_ribppo.ppo.config import TrainConfig, load_train_toml, resolve
+    from marl_ribppo.ppo.learners import TrainingInterrupted
     from marl_ribppo.ppo.runs import default_run_dir, resumed_config, train_run
-    from marl_ribppo.ppo.trainer import TrainingInterrupted
     from marl_ribppo.rundir import check_output_dir
 
     check_output_dir(args.out, "--out")
@@ -739,8 +739,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     _positive("--total-steps", args.total_steps)
     _positive("--episodes", args.episodes)
     _non_negative("--seed", args.seed)
+    from marl_ribppo.ppo.learners import TrainingInterrupted
     from marl_ribppo.ppo.runs import main_job
-    from marl_ribppo.ppo.trainer import TrainingInterrupted
 
     try:
         _, _, path = main_job(

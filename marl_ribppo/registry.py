@@ -9,12 +9,15 @@ with `Registry.register` (by a plugin, or a test) is seen everywhere at once.
 
 from __future__ import annotations
 
+import re
 from collections.abc import Iterable, Mapping
 from typing import TypeVar
 
 from marl_ribppo.config import ConfigError, nearest_key
 
 T = TypeVar("T")
+_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.\-]*")
+"""A registered name: usable in a comma-separated list and on a command line as it is."""
 
 
 class Registry(dict[str, T]):
@@ -35,10 +38,13 @@ class Registry(dict[str, T]):
             self.register(name, obj)
 
     def register(self, name: str, obj: T) -> T:
-        """Add ``obj`` under ``name`` (an identifier not yet bound to another object);
+        """Add ``obj`` under ``name`` (not yet bound to another object);
         returns ``obj``, so that it also serves as a decorator's tail."""
-        if not isinstance(name, str) or not name.isidentifier():
-            raise ValueError(f"{self.kind} name must be an identifier, got {name!r}")
+        if not isinstance(name, str) or _NAME.fullmatch(name) is None:
+            raise ValueError(
+                f"{self.kind} name must be letters, digits, '_', '-' or '.' (starting with "
+                f"a letter or digit), got {name!r}"
+            )
         known = self.get(name)
         if known is not None and known is not obj:
             raise ValueError(f"{self.kind} name {name!r} is taken")

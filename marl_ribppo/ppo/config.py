@@ -16,10 +16,8 @@ from pathlib import Path
 from typing import Any
 
 from marl_ribppo.config import ConfigError, check_bounds, from_mapping, param
+from marl_ribppo.registry import Registry
 
-PPO_ALGOS = ("ppo", "bppo", "rppo", "ppo-s", "ribppo-s")
-SB3_ALGOS = ("dqn", "a2c", "ddpg", "sb3-ppo")
-ALGOS = PPO_ALGOS + SB3_ALGOS
 SIMULATOR_SETTINGS = ("scenario", "highway", "numpy")
 """A run's ``simulator``: as its scenario says, or one of `marl_ribppo.scenario.SIMULATORS`."""
 
@@ -31,7 +29,7 @@ class Variant:
     observation: str
     """Ego observation: scene_image, risk_image or kinematics."""
     network: str
-    """attention or cnn (our PPO), or sb3 (a Stable-Baselines3 MLP policy)."""
+    """The policy's network: attention or cnn (our PPO), mlp (Stable-Baselines3's)."""
     balanced: bool
     """Train on the balanced reward."""
     shield: bool
@@ -39,26 +37,42 @@ class Variant:
     (`TrainConfig.front_gap`), the same for every variant."""
     continuous: bool = False
     """Continuous ego action (DDPG)."""
+    learner: str = "torch_ppo"
+    """The `marl_ribppo.ppo.learners.Learner` that trains and loads it (``torch_ppo``, the
+    project's PPO; ``sb3``, Stable-Baselines3)."""
 
 
-VARIANTS: dict[str, Variant] = {
-    "ppo": Variant("scene_image", "cnn", balanced=False, shield=False),
-    "bppo": Variant("scene_image", "cnn", balanced=True, shield=False),
-    "rppo": Variant("risk_image", "attention", balanced=False, shield=False),
-    "ppo-s": Variant("scene_image", "cnn", balanced=False, shield=True),
-    "ribppo-s": Variant("risk_image", "attention", balanced=True, shield=True),
-    "dqn": Variant("kinematics", "sb3", balanced=False, shield=False),
-    "a2c": Variant("kinematics", "sb3", balanced=False, shield=False),
-    "ddpg": Variant("kinematics", "sb3", balanced=False, shield=False, continuous=True),
-    "sb3-ppo": Variant("kinematics", "sb3", balanced=False, shield=False),
-}
+VARIANTS: Registry[Variant] = Registry(
+    "algorithm",
+    "algorithms",
+    {
+        "ppo": Variant("scene_image", "cnn", balanced=False, shield=False),
+        "bppo": Variant("scene_image", "cnn", balanced=True, shield=False),
+        "rppo": Variant("risk_image", "attention", balanced=False, shield=False),
+        "ppo-s": Variant("scene_image", "cnn", balanced=False, shield=True),
+        "ribppo-s": Variant("risk_image", "attention", balanced=True, shield=True),
+        "dqn": Variant("kinematics", "mlp", balanced=False, shield=False, learner="sb3"),
+        "a2c": Variant("kinematics", "mlp", balanced=False, shield=False, learner="sb3"),
+        "ddpg": Variant(
+            "kinematics", "mlp", balanced=False, shield=False, continuous=True, learner="sb3"
+        ),
+        "sb3-ppo": Variant("kinematics", "mlp", balanced=False, shield=False, learner="sb3"),
+    },
+)
+"""Every algorithm ``train --algo`` takes, by name (`VARIANTS.register` adds one; its
+``learner`` must be registered in `marl_ribppo.ppo.learners.LEARNERS`)."""
+PPO_ALGOS = tuple(name for name, v in VARIANTS.items() if v.learner == "torch_ppo")
+"""The paper's five PPO variants (the project's learner)."""
+SB3_ALGOS = tuple(name for name, v in VARIANTS.items() if v.learner == "sb3")
+"""The Stable-Baselines3 baselines."""
+ALGOS = tuple(VARIANTS)
 
 
 @dataclass(frozen=True)
 class TrainConfig:
     """Hyperparameters of a training run (CleanRL's names where they exist)."""
 
-    algo: str = param("ribppo-s", choices=ALGOS, doc="algorithm: " + ", ".join(ALGOS))
+    algo: str = param("ribppo-s", doc="algorithm: " + ", ".join(ALGOS) + " (VARIANTS)")
     scenario: str = param("normal", doc="scenario name or TOML path to train on")
     total_steps: int = param(50_000, lo=1, doc="total environment steps (all envs together)")
     seed: int = param(0, lo=0, doc="seed of torch, numpy and the environments")
@@ -115,6 +129,10 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         check_bounds(self, "train")
+        try:
+            VARIANTS.lookup(self.algo)
+        except ConfigError as exc:
+            raise ConfigError(f"train.algo: {exc}") from None
         if self.anneal_start >= self.total_steps:
             raise ConfigError(
                 f"train.anneal_start: {self.anneal_start} must be below total_steps "

@@ -166,22 +166,49 @@ class ReturnNormalizer:
 
 class PPOSettings(Protocol):
     """The hyperparameters `ppo_update` and `set_learning_rate` read (the ego's
-    `TrainConfig` and the adversary's `AdversaryConfig` both have them)."""
+    `TrainConfig` and the adversary's `AdversaryConfig` both have them, read-only)."""
 
-    seed: int
-    learning_rate: float
-    anneal_lr: bool
-    anneal_start: int
-    total_steps: int
-    update_epochs: int
-    num_minibatches: int
-    clip_coef: float
-    vf_coef: float
-    ent_coef: float
-    max_grad_norm: float
-    clip_vloss: bool
-    norm_adv: bool
-    target_kl: float
+    @property
+    def seed(self) -> int: ...
+
+    @property
+    def learning_rate(self) -> float: ...
+
+    @property
+    def anneal_lr(self) -> bool: ...
+
+    @property
+    def anneal_start(self) -> int: ...
+
+    @property
+    def total_steps(self) -> int: ...
+
+    @property
+    def update_epochs(self) -> int: ...
+
+    @property
+    def num_minibatches(self) -> int: ...
+
+    @property
+    def clip_coef(self) -> float: ...
+
+    @property
+    def vf_coef(self) -> float: ...
+
+    @property
+    def ent_coef(self) -> float: ...
+
+    @property
+    def max_grad_norm(self) -> float: ...
+
+    @property
+    def clip_vloss(self) -> bool: ...
+
+    @property
+    def norm_adv(self) -> bool: ...
+
+    @property
+    def target_kl(self) -> float: ...
 
 
 class Batch(NamedTuple):

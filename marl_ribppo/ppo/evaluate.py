@@ -147,6 +147,7 @@ def eval_overrides(
     sets that on its own; both None keep the run's own stack.
     """
     from marl_ribppo.config import deep_merge
+    from marl_ribppo.ppo.learners import learner_for
     from marl_ribppo.scenario import safety_overrides
 
     overrides = config.env_overrides()
@@ -156,7 +157,7 @@ def eval_overrides(
     gap = overrides["ego"]["front_gap_constraint"]
     if shield is not None:
         on = shield == "on"
-        mode = "off" if not on else "mask" if config.variant.network != "sb3" else "replace"
+        mode = learner_for(config).shield_mode if on else "off"
         gap = on
     if front_gap is not None:
         gap = front_gap == "on"

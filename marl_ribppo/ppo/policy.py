@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -18,6 +19,7 @@ from marl_ribppo.ppo.checkpoint import (
     non_finite_tensors,
 )
 from marl_ribppo.ppo.config import TrainConfig, load_run_config
+from marl_ribppo.registry import Registry
 
 SB3_MODEL = "sb3_model.zip"
 
@@ -157,10 +159,34 @@ def _check_mode(mode: str) -> None:
         raise ValueError(f"policy mode must be one of {', '.join(EVAL_POLICIES)}, got {mode!r}")
 
 
+POLICIES: Registry[Callable[[Path, TrainConfig, str], Policy]] = Registry(
+    "learner", "learners", {"torch_ppo": TorchPolicy, "sb3": SB3Policy}
+)
+"""How each learner's runs load as a `Policy`, by `Variant.learner` (the inference side of
+`marl_ribppo.ppo.learners.LEARNERS`, kept here so that loading never reaches training)."""
+
+
 def load_policy(run_dir: Path, config: TrainConfig, mode: str = "greedy") -> Policy:
-    if config.variant.network == "sb3":
-        return SB3Policy(run_dir, config, mode)
-    return TorchPolicy(run_dir, config, mode)
+    """The run's policy, loaded as the learner that trained it saves it (`POLICIES`)."""
+    return POLICIES.lookup(config.variant.learner)(run_dir, config, mode)
+
+
+def sb3_steps(path: Path) -> int:
+    """Environment steps a Stable-Baselines3 model file records (`CheckpointError` if it
+    is missing or unreadable)."""
+    import json
+    import zipfile
+
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no Stable-Baselines3 model to resume from")
+    try:
+        with zipfile.ZipFile(path) as archive:
+            data = json.loads(archive.read("data"))
+        return int(data["num_timesteps"])
+    except (OSError, KeyError, ValueError, TypeError, zipfile.BadZipFile) as exc:
+        raise CheckpointError(
+            f"{path}: corrupt or unreadable Stable-Baselines3 model ({type(exc).__name__}: {exc})"
+        ) from None
 
 
 class ViewpointDriver:

@@ -59,7 +59,7 @@ def train_run(
     A new run refuses a directory that already holds one. The scenario and the variant's
     overrides are validated before any worker starts.
     """
-    from marl_ribppo.ppo.trainer import train
+    from marl_ribppo.ppo.learners import learner_for
     from marl_ribppo.rundir import check_output_dir, locked, record_provenance
     from marl_ribppo.scenario import load_scenario
 
@@ -85,38 +85,15 @@ def train_run(
                 f"{verb} {config.algo} on {config.scenario} for {config.total_steps} steps "
                 f"-> {run_dir}"
             )
-        result = train(config, run_dir, resume=resume, env_fns=env_fns)
+        result = learner_for(config).train(config, run_dir, resume=resume, env_fns=env_fns)
     return RunOutcome(run_dir, config, result.global_step, result.episodes, resume)
 
 
 def completed_steps(run_dir: Path, config: TrainConfig) -> int:
     """Environment steps the run's checkpoint holds (a `CheckpointError` if it is unusable)."""
-    if config.variant.network == "sb3":
-        return _sb3_steps(run_dir / "sb3_model.zip")
-    from marl_ribppo.ppo.checkpoint import CHECKPOINT, load_checkpoint
-    from marl_ribppo.ppo.policy import restore_agent
+    from marl_ribppo.ppo.learners import learner_for
 
-    data = load_checkpoint(run_dir / CHECKPOINT, config.algo)
-    restore_agent(run_dir / CHECKPOINT, config, data)  # the weights fit the run's network
-    return int(data["global_step"])
-
-
-def _sb3_steps(path: Path) -> int:
-    import json
-    import zipfile
-
-    from marl_ribppo.ppo.checkpoint import CheckpointError
-
-    if not path.is_file():
-        raise CheckpointError(f"{path}: no Stable-Baselines3 model to resume from")
-    try:
-        with zipfile.ZipFile(path) as archive:
-            data = json.loads(archive.read("data"))
-        return int(data["num_timesteps"])
-    except (OSError, KeyError, ValueError, TypeError, zipfile.BadZipFile) as exc:
-        raise CheckpointError(
-            f"{path}: corrupt or unreadable Stable-Baselines3 model ({type(exc).__name__}: {exc})"
-        ) from None
+    return learner_for(config).completed_steps(run_dir, config)
 
 
 def main_job(

@@ -53,25 +53,10 @@ from marl_ribppo.ppo.core import (
     set_learning_rate,
 )
 from marl_ribppo.ppo.envs import make_vector_env, vector_env_of
+from marl_ribppo.ppo.learners import TrainingInterrupted, TrainResult
 from marl_ribppo.ppo.logging import MetricsLogger, Progress
 
 EPISODE_WINDOW = 20  # episodes averaged in the progress line and charts
-
-
-class TrainingInterrupted(Exception):
-    """Raised after Ctrl-C once the checkpoint has been written."""
-
-    def __init__(self, global_step: int) -> None:
-        super().__init__(f"interrupted at step {global_step}; checkpoint saved")
-        self.global_step = global_step
-
-
-@dataclass
-class TrainResult:
-    run_dir: Path
-    global_step: int
-    updates: int
-    episodes: int
 
 
 def seed_everything(seed: int) -> None:
@@ -186,11 +171,6 @@ def train(
     the variant's observation), for training on a mixture of scenes (robust training).
     """
     torch.set_num_threads(config.torch_threads)  # the baselines' too: no oversubscription
-    if config.variant.network == "sb3":
-        from marl_ribppo.ppo.baselines import train_sb3
-
-        return train_sb3(config, run_dir, resume=resume)
-
     seed_everything(config.seed)
     checkpoint = load_checkpoint(run_dir / CHECKPOINT, config.algo) if resume else None
     start_update = int(checkpoint["update"]) + 1 if checkpoint else 1

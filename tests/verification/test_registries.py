@@ -22,14 +22,16 @@ def test_a_registry_refuses_a_taken_name_and_names_the_nearest():
     reg.register("alpha", 1)  # the same object again is a no-op
     with pytest.raises(ValueError, match="widget name 'alpha' is taken"):
         reg.register("alpha", 2)
-    with pytest.raises(ValueError, match="must be an identifier"):
-        reg.register("two words", 3)
+    for bad in ("two words", "a,b", "", "-x"):
+        with pytest.raises(ValueError, match="name must be letters"):
+            reg.register(bad, 3)
+    reg.register("ribppo-s", 4)
     with pytest.raises(ConfigError, match="unknown widget 'alpah'; did you mean 'alpha'"):
         reg.lookup("alpah")
     with pytest.raises(ConfigError, match="did you mean 'beta'"):
         reg.lookup("bta", extra=("beta",))
     reg.unregister("alpha")
-    assert reg.names() == ()
+    assert reg.names() == ("ribppo-s",)
 
 
 class DummySampler(RandomSampler):
