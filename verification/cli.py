@@ -586,9 +586,9 @@ def bench_falsify(
         by_family: dict[str, dict[str, Any]] = {}
         for fam in names:
             rows = {}
-            family = get_family(fam)
+            box = get_family(fam)
             for name in samplers:
-                if sampler_class(name).refusal(family) is not None:
+                if sampler_class(name).refusal(box) is not None:
                     continue  # e.g. cvxpy on a family without a longitudinal adversary
                 counts: list[int] = []
                 found = 0
