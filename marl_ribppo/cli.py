@@ -244,10 +244,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         table = bench.bench_env(args.scenario, steps=args.steps, repeats=args.repeats)
         print(bench.format_table(table))
     elif args.target == "falsify":
-        from verification.cli import bench_falsify, format_falsify_table, parse_families
-
-        table = bench_falsify(families=parse_families(args.families))
-        print(format_falsify_table(table))
+        table = plugin("marl_ribppo.bench", "falsify")(args)
     elif args.target == "shield":
         from marl_ribppo.shield.benchmark import bench_shield, format_shield_table
 
@@ -468,7 +465,7 @@ def cmd_adversary_train(args: argparse.Namespace) -> int:
     from marl_ribppo.adversary.config import AdversaryConfig
     from marl_ribppo.adversary.runs import adversary_run, resumed_adversary_config
     from marl_ribppo.ppo.config import resolve
-    from marl_ribppo.ppo.learners import TrainingInterrupted
+    from marl_ribppo.ppo.results import TrainingInterrupted
 
     if args.resume is not None:
         out: Path = args.resume
@@ -616,7 +613,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
 
 def cmd_train(args: argparse.Namespace) -> int:
     from marl_ribppo.ppo.config import TrainConfig, load_train_toml, resolve
-    from marl_ribppo.ppo.learners import TrainingInterrupted
+    from marl_ribppo.ppo.results import TrainingInterrupted
     from marl_ribppo.ppo.runs import default_run_dir, resumed_config, train_run
     from marl_ribppo.rundir import check_output_dir
 
@@ -739,7 +736,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     _positive("--total-steps", args.total_steps)
     _positive("--episodes", args.episodes)
     _non_negative("--seed", args.seed)
-    from marl_ribppo.ppo.learners import TrainingInterrupted
+    from marl_ribppo.ppo.results import TrainingInterrupted
     from marl_ribppo.ppo.runs import main_job
 
     try:
@@ -776,19 +773,39 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run(sub)
     _add_experiment(sub)
     _add_adversary(sub)
-    # The verification package plugs in its own commands (it imports nothing heavy here).
-    from verification.cli import (
-        add_falsify_parser,
-        add_matrix_parser,
-        add_replay_parser,
-        add_robust_parser,
-    )
-
-    add_falsify_parser(sub)
-    add_replay_parser(sub)
-    add_matrix_parser(sub)
-    add_robust_parser(sub)
+    # Other packages (the verifier) plug in their commands through the entry-point group
+    # `marl_ribppo.commands`, in COMMANDS order, then by name (they import nothing heavy).
+    order = {name: k for k, name in enumerate(COMMANDS)}
+    for name in sorted(plugins(COMMAND_GROUP), key=lambda n: (order.get(n, len(order)), n)):
+        plugin(COMMAND_GROUP, name)(sub)
     return parser
+
+
+COMMAND_GROUP = "marl_ribppo.commands"
+"""Entry-point group of sub-commands: NAME = "module:function adding NAME's parser"."""
+
+
+def plugins(group: str) -> list[str]:
+    """The names registered in entry-point ``group`` (the installed distributions')."""
+    from importlib import metadata
+
+    return sorted({ep.name for ep in metadata.entry_points(group=group)})
+
+
+def plugin(group: str, name: str) -> Any:
+    """The object entry point ``name`` of ``group`` refers to (loaded now); a `ConfigError`
+    when no installed distribution provides it."""
+    from importlib import metadata
+
+    from marl_ribppo.config import ConfigError
+
+    found = [ep for ep in metadata.entry_points(group=group) if ep.name == name]
+    if not found:
+        raise ConfigError(
+            f"{name!r}: no installed package provides it (entry-point group {group}); "
+            "reinstall marl-ribppo (pip install -e .)"
+        )
+    return found[0].load()
 
 
 COMMANDS = (

@@ -117,12 +117,12 @@ class SafetyModel:
 
     @classmethod
     def from_rules(cls, rules: Any = None, **assumptions: Any) -> SafetyModel:
-        """The model whose RSS numbers are ``rules``' (a `ResponsibilityParams`; default
-        the rules' defaults), with ``assumptions`` (the other fields) as given."""
+        """The model whose RSS numbers are ``rules``' (a `ResponsibilityParams`; None: this
+        class's defaults, which are the rules' defaults, as a test checks), with
+        ``assumptions`` (the other fields) as given. (The rules call this module, never
+        the other way round.)"""
         if rules is None:
-            from marl_ribppo.responsibility import ResponsibilityParams
-
-            rules = ResponsibilityParams()
+            return cls(**assumptions)
         return cls(
             response_time=rules.response_time,
             accel_max=rules.accel_max,

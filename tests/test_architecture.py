@@ -180,7 +180,7 @@ def violations(root: Path) -> list[str]:
         if _within(start, "marl_ribppo.env"):
             for forbidden in ("marl_ribppo.ppo", "marl_ribppo.nets", "verification"):
                 check(start, forbidden)
-        if _within(start, "marl_ribppo") and start != "marl_ribppo.cli":
+        if _within(start, "marl_ribppo"):
             check(start, "verification")
         if start in INFERENCE:
             for forbidden in ("marl_ribppo.ppo.trainer", "marl_ribppo.ppo.baselines"):
@@ -188,7 +188,62 @@ def violations(root: Path) -> list[str]:
         direct = graph.edges[start]
         if any(_within(e, "highway_env") for e in direct) and start not in HIGHWAY_ENV_USERS:
             found.append(f"{start} imports highway_env (only {', '.join(HIGHWAY_ENV_USERS)} may)")
+    found += [f"import cycle: {' -> '.join(cycle)}" for cycle in cycles(graph)]
     return found
+
+
+def cycles(graph: Graph) -> list[list[str]]:
+    """One cycle (``a -> ... -> a``) per strongly connected group of modules, counting
+    imports inside functions; a submodule's implicit import of its own packages is not an
+    edge (every submodule has it, and the package's re-exports point back)."""
+    edges = {
+        n: sorted(e for e in graph.edges[n] if e in graph.trees and not n.startswith(e + "."))
+        for n in graph.trees
+    }
+    found: list[list[str]] = []
+    done: set[str] = set()
+    for start in sorted(edges):
+        if start in done:
+            continue
+        # the modules that reach back to start, among those start reaches
+        reach = graph_reach(edges, start)
+        group = sorted(m for m in reach if start in graph_reach(edges, m))
+        done.update(group)
+        if len(group) > 1:
+            found.append(_cycle_through(edges, start, set(group)))
+    return found
+
+
+def graph_reach(edges: dict[str, list[str]], start: str) -> set[str]:
+    seen, stack = {start}, [start]
+    while stack:
+        for nxt in edges[stack.pop()]:
+            if nxt not in seen:
+                seen.add(nxt)
+                stack.append(nxt)
+    return seen
+
+
+def _cycle_through(edges: dict[str, list[str]], start: str, group: set[str]) -> list[str]:
+    """A shortest path from ``start`` back to itself inside ``group`` (breadth first)."""
+    parent: dict[str, str] = {}
+    frontier = [start]
+    while frontier:
+        nxt_frontier = []
+        for node in frontier:
+            for nxt in edges[node]:
+                if nxt not in group:
+                    continue
+                if nxt == start:
+                    chain = [node]
+                    while chain[-1] != start:
+                        chain.append(parent[chain[-1]])
+                    return [start, *reversed(chain[:-1]), start]
+                if nxt not in parent:
+                    parent[nxt] = node
+                    nxt_frontier.append(nxt)
+        frontier = nxt_frontier
+    raise AssertionError(f"{start} is in a group with no cycle through it")
 
 
 def test_the_package_keeps_its_dependency_rules() -> None:
@@ -228,6 +283,10 @@ PLANTS = {
     "inference imports training": (
         "marl_ribppo/ppo/policy.py",
         "def _planted():\n    from marl_ribppo.ppo.trainer import train\n",
+    ),
+    "an import cycle inside a function": (
+        "marl_ribppo/safety.py",
+        "def _planted():\n    from marl_ribppo.shield.core import SafetyShield\n",
     ),
     "a circle through a transitive import": (
         "marl_ribppo/hdv/scripted.py",

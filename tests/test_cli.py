@@ -183,3 +183,35 @@ def test_experiment_simulator_joins_the_study_wide_scenario_overrides():
     assert numpy.env_overrides == {**spec.env_overrides, "simulator": "numpy"}
     assert numpy.identity() != spec.identity()  # a study directory of the other is refused
     assert _with_simulator(numpy, "numpy") is numpy
+
+
+def test_commands_come_from_the_entry_point_group(monkeypatch, capsys):
+    """Sub-commands of other packages plug in through `marl_ribppo.commands` (the verifier's
+    four do); a group without the bench target is one error naming it."""
+    from importlib import metadata
+
+    from marl_ribppo import cli as lib_cli
+
+    real = metadata.entry_points
+
+    def added(**kwargs):
+        found = list(real(**kwargs))
+        if kwargs.get("group") == lib_cli.COMMAND_GROUP:
+            found.append(metadata.EntryPoint("hello", f"{__name__}:_add_hello", kwargs["group"]))
+        if kwargs.get("group") == "marl_ribppo.bench":
+            return []
+        return found
+
+    monkeypatch.setattr(metadata, "entry_points", added)
+    assert {"falsify", "replay", "matrix", "robust-train", "hello"} <= set(
+        lib_cli.plugins(lib_cli.COMMAND_GROUP)
+    )
+    assert lib_cli.main(["hello"]) == 0
+    assert capsys.readouterr().out == "hello\n"
+    assert lib_cli.main(["bench", "falsify"]) == 2
+    assert "'falsify': no installed package provides it" in capsys.readouterr().err
+
+
+def _add_hello(sub):
+    p = sub.add_parser("hello", help="say hello")
+    p.set_defaults(func=lambda args: print("hello") or 0)

@@ -241,7 +241,7 @@ def _warm_up(_: int) -> int:
     return 0
 
 
-class _Pool:
+class WorkerPool:
     """Evaluate requests in-process, in worker processes, or as Ray tasks (by value:
     `verification.remote`), on a local Ray instance or on the cluster at ``address``."""
 
@@ -592,7 +592,7 @@ def _run_locked(camp: Campaign, t0: float, max_new: int | None) -> CampaignResul
     config = camp.config
     records = _open_record(camp)
     sampler = camp.make_sampler()
-    pool = _Pool(config.workers, config.backend, config.address)
+    pool = WorkerPool(config.workers, config.backend, config.address)
     shrunk: list[Path] = []
     report = None
     rerun: list[dict[str, Any]] | None = None
@@ -637,7 +637,7 @@ def _run_locked(camp: Campaign, t0: float, max_new: int | None) -> CampaignResul
     )
 
 
-def rerun_on_reference(camp: Campaign, pool: _Pool) -> list[dict[str, Any]]:
+def rerun_on_reference(camp: Campaign, pool: WorkerPool) -> list[dict[str, Any]]:
     """Every counterexample file of a campaign on another simulator, re-evaluated on
     highway-env (the reference): its scene with ``simulator = "highway"``, the same seed,
     ego and spec. One entry per file (``DIR/highway_rerun.json``): ``file``, the
@@ -743,7 +743,7 @@ class _Search:
         self.written = min(self.failing, camp.config.max_counterexamples)
         self.best = min((float(r["robustness"]) for r in records.values()), default=math.inf)
 
-    def run(self, sampler: Sampler, pool: _Pool, max_new: int | None) -> None:
+    def run(self, sampler: Sampler, pool: WorkerPool, max_new: int | None) -> None:
         config = self.camp.config
         path = self.camp.out / EVALUATIONS_FILE
         batch = max(1, 2 * config.workers)
@@ -796,7 +796,7 @@ class _Search:
         proposals: list[Proposal],
         outcomes: list[Outcome | None],
         todo: list[int],
-        pool: _Pool,
+        pool: WorkerPool,
         handle: TextIO,
     ) -> None:
         camp, config = self.camp, self.camp.config
@@ -905,7 +905,7 @@ def _shrink_jobs(camp: Campaign, failing: Sequence[Mapping[str, Any]]) -> list[_
     return jobs
 
 
-def _shrink_all(camp: Campaign, pool: _Pool, failing: Sequence[Mapping[str, Any]]) -> list[Path]:
+def _shrink_all(camp: Campaign, pool: WorkerPool, failing: Sequence[Mapping[str, Any]]) -> list[Path]:
     """Shrink every written counterexample (in lockstep: one bisection step each per round).
 
     ``t = 1`` (the benign end) first, then bisection between the failing ``t = lo`` and the

@@ -500,6 +500,14 @@ def parse_families(text: str | None) -> tuple[str, ...]:
     return names
 
 
+def bench_target(args: argparse.Namespace) -> dict[str, Any]:
+    """``marl-ribppo bench falsify`` (entry point ``marl_ribppo.bench``): measure, print and
+    return the table (``--families`` as `parse_families` reads it)."""
+    table = bench_falsify(families=parse_families(args.families))
+    print(format_falsify_table(table))
+    return table
+
+
 def bench_falsify(
     family: str = BENCH_FAMILY,
     spec: str = BENCH_SPEC,
@@ -654,11 +662,11 @@ def _ray_throughput(config: Any, tmp: Path) -> dict[str, float] | None:
 
 def first_counterexample(config: Any) -> int:
     """Evaluations up to and including the first failing one (budget + 1 when none)."""
-    from verification.campaign import Campaign, _Pool
+    from verification.campaign import Campaign, WorkerPool
 
     camp = Campaign(config, None)
     sampler = camp.make_sampler()
-    pool = _Pool(1, "process")
+    pool = WorkerPool(1, "process")
     done = 0
     try:
         while done < config.budget:

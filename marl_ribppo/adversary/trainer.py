@@ -49,8 +49,8 @@ from marl_ribppo.ppo.core import (
     ppo_update,
     set_learning_rate,
 )
-from marl_ribppo.ppo.learners import TrainingInterrupted
 from marl_ribppo.ppo.logging import MetricsLogger, Progress
+from marl_ribppo.ppo.results import TrainingInterrupted
 
 SCENARIO_FILE = "scenario.toml"
 WINDOW = 20

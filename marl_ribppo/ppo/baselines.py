@@ -90,8 +90,8 @@ def train_sb3(config: TrainConfig, run_dir: Path, resume: bool = False) -> Any:
 
     from marl_ribppo.ppo.checkpoint import CheckpointError
     from marl_ribppo.ppo.envs import make_env_fn
-    from marl_ribppo.ppo.learners import TrainingInterrupted, TrainResult
     from marl_ribppo.ppo.policy import SB3_MODEL
+    from marl_ribppo.ppo.results import TrainingInterrupted, TrainResult
 
     fns = [
         make_env_fn(

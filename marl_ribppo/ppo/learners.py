@@ -18,33 +18,15 @@ algorithm it trains; nothing else branches on it.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
 
+from marl_ribppo.ppo.results import TrainingInterrupted, TrainResult
 from marl_ribppo.registry import Registry
 
 if TYPE_CHECKING:
     from marl_ribppo.ppo.config import TrainConfig
     from marl_ribppo.ppo.policy import Policy
-
-
-class TrainingInterrupted(Exception):
-    """Raised after Ctrl-C once the checkpoint has been written."""
-
-    def __init__(self, global_step: int) -> None:
-        super().__init__(f"interrupted at step {global_step}; checkpoint saved")
-        self.global_step = global_step
-
-
-@dataclass
-class TrainResult:
-    """What a finished (or resumed and finished) training run reached."""
-
-    run_dir: Path
-    global_step: int
-    updates: int
-    episodes: int
 
 
 class Learner(Protocol):

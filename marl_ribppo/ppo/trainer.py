@@ -53,8 +53,8 @@ from marl_ribppo.ppo.core import (
     set_learning_rate,
 )
 from marl_ribppo.ppo.envs import make_vector_env, vector_env_of
-from marl_ribppo.ppo.learners import TrainingInterrupted, TrainResult
 from marl_ribppo.ppo.logging import MetricsLogger, Progress
+from marl_ribppo.ppo.results import TrainingInterrupted, TrainResult
 
 EPISODE_WINDOW = 20  # episodes averaged in the progress line and charts
 

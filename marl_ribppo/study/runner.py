@@ -353,8 +353,8 @@ def execute_run(spec_data: dict[str, Any], out: str, run: Run, scenario: str) ->
     """Train (or resume) and evaluate one run; None on success, else the error's summary
     (the traceback goes to the run's ``error.txt``). Runs in a worker process too."""
     from marl_ribppo.ppo.evaluate import evaluate, write_json
+    from marl_ribppo.ppo.results import TrainingInterrupted
     from marl_ribppo.ppo.runs import completed_steps, holds_run, train_run
-    from marl_ribppo.ppo.trainer import TrainingInterrupted
 
     spec = spec_from_mapping(spec_data)
     run_dir = Path(out) / run.relative_dir
