@@ -88,7 +88,7 @@ class MPCParams:
     """What solves the program: OSQP (``osqp``, the default, polished to the active set), or
     the batched interior-point method of `marl_ribppo.mpc.batched` (``ipm``), which a
     `marl_ribppo.env.vector.BatchedVectorEnv` runs once per step for all its scenes. The
-    two agree to about 1e-4 m/s^2 on the applied acceleration (tests/test_mpc_batched.py);
+    two agree to about 1e-4 m/s^2 on the applied acceleration (tests/mpc/test_mpc_batched.py);
     a program the interior-point method does not solve goes to OSQP."""
 
     def __post_init__(self) -> None:

@@ -265,7 +265,7 @@ def test_the_paper_spec_ships_inside_the_package() -> None:
 
 def test_the_front_gap_spec_is_the_paper_spec_with_the_constraint_on() -> None:
     paper = load_spec("paper").to_dict()
-    front_gap = load_spec(Path(__file__).parents[1] / "docs/study/ribppo_front_gap_on.toml")
+    front_gap = load_spec(Path(__file__).parents[2] / "docs/study/ribppo_front_gap_on.toml")
     other = front_gap.to_dict()
     assert other["train"] == {**paper["train"], "front_gap": "on"}
     for key in ("env_overrides", "total_steps", "eval_episodes", "eval_seed", "eval_policy"):
