@@ -108,10 +108,10 @@ def test_a_wreck_across_the_lane_line_is_the_ego_lanes_front_vehicle():
 
 
 def test_the_mpc_front_vehicle_is_the_wreck_too():
-    from marl_ribppo.env.parallel import HighwayParallelEnv
+    from marl_ribppo.ego_stack import ego_front
 
     state = TrafficState(x=[0.0, 40.0], y=[4.0, 1.99], vx=[19.0, 0.0], heading=[0.0, math.pi / 2])
-    gap, speed = HighwayParallelEnv._ego_front(state, 1)
+    gap, speed = ego_front(state, 1)
     assert gap == pytest.approx(36.5) and speed == 0.0
 
 
@@ -173,13 +173,13 @@ def test_a_wreck_in_the_lane_a_straddling_ego_leaves_still_blocks_it():
     wreck in lane 0; its label flips to lane 1 before its body has left lane 0. The wreck
     stays the MPC's front vehicle and the shield's lane-keeping front vehicle. (The wreck,
     at 0.3 rad, spans y in [-1.69, 1.69]: lane 0 alone.)"""
-    from marl_ribppo.env.parallel import HighwayParallelEnv
+    from marl_ribppo.ego_stack import front_row
 
     state = TrafficState(
         x=[0.0, 20.0], y=[2.1, 0.0], vx=[19.5, 0.0], heading=[-0.05, 0.3], crashed=[False, True]
     )
     assert state.lane.tolist() == [1, 0]
-    front, gap = HighwayParallelEnv._front_row(state, 1)
+    front, gap = front_row(state, 1)
     assert front == 1 and gap == pytest.approx(longitudinal_gap(state, 1))
     shield = SafetyShield(ShieldParams(lane_keeping="headway"))
     decision = shield.check(state, Action.IDLE, target_lane=1)
@@ -187,7 +187,7 @@ def test_a_wreck_in_the_lane_a_straddling_ego_leaves_still_blocks_it():
     assert reference_check(state, Action.IDLE, target_lane=1).allowed is False
     # Once its body has left lane 0 ([2.1, 4.1] at y = 3.1), the wreck no longer counts.
     clear = state.replace(y=np.array([3.1, 0.0]), heading=np.array([0.0, 0.3]))
-    assert HighwayParallelEnv._front_row(clear, 1)[0] == NO_VEHICLE
+    assert front_row(clear, 1)[0] == NO_VEHICLE
     assert shield.check(clear, Action.IDLE, target_lane=1).allowed
 
 

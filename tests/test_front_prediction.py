@@ -92,12 +92,12 @@ def test_the_braking_prediction_stops_behind_a_brake_check_the_constant_one_hits
 
 
 def test_the_gap_constraint_predicts_a_wreck_stopped_and_a_braking_car_by_its_chord():
-    from marl_ribppo.env.parallel import HighwayParallelEnv
+    from marl_ribppo.ego_stack import ego_front
     from marl_ribppo.state import TrafficState
 
     mpc = MPCParams()  # the default: braking, horizon 10 x 0.5 s = 5 s
     constant = MPCParams(front_prediction="constant_speed")
-    front = HighwayParallelEnv._ego_front
+    front = ego_front  # the stack's own prediction
     assert mpc.front_prediction == "braking"
 
     def scene(crashed, ax):
@@ -123,7 +123,7 @@ def test_the_emergency_brake_meets_a_wreck_inside_the_stopping_distance_at_once(
     def command(gap: float, crashed: bool, **mpc):
         env = marl_ribppo.parallel_env("normal", mpc=mpc, seed=0)
         env.reset(seed=0)
-        env._prev_accel = 0.0
+        env.ego_stack.prev_accel = 0.0
         state = TrafficState(
             x=[0.0, 5.0 + gap], y=[4.0, 4.0], vx=[25.0, 5.0], crashed=[False, crashed]
         )

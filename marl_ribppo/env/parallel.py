@@ -52,13 +52,12 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from marl_ribppo.actions import Action
+from marl_ribppo.ego_stack import EgoStack
 from marl_ribppo.env.backend import Backend, Spawn
 from marl_ribppo.env.highway import HighwayBackend
 from marl_ribppo.env.stats import EpisodeStats
-from marl_ribppo.footprint import NO_VEHICLE, front_in_corridors, guarded_lanes, occupants
 from marl_ribppo.hdv import (
     EXTERNAL,
-    Accelerate,
     Command,
     Control,
     HDVPolicy,
@@ -69,15 +68,13 @@ from marl_ribppo.hdv import (
     make_policy,
     policy_names,
 )
-from marl_ribppo.mpc import LongitudinalMPC, MPCRequest, MPCResult, solve_many
-from marl_ribppo.mpc.params import MPCParams, effective_front_speed
+from marl_ribppo.mpc import MPCRequest, MPCResult
 from marl_ribppo.observations import ImageObservation, KinematicsObservation
 from marl_ribppo.reward import components_array, reward_components
 from marl_ribppo.risk import vehicle_risks
-from marl_ribppo.safety import invariant_guard
 from marl_ribppo.scenario import ScenarioConfig, ScenarioError, load_scenario
 from marl_ribppo.selection import select_surrounding
-from marl_ribppo.shield import SafetyShield, ShieldReason
+from marl_ribppo.shield import ShieldReason
 from marl_ribppo.sim import NumpyBackend
 from marl_ribppo.state import TrafficState
 
@@ -196,19 +193,13 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         n = 1 + len(config.hdv)
         self.state_space = spaces.Box(-1e6, 1e6, shape=(n * STATE_FIELDS,), dtype=np.float32)
         self._backend: Backend = self._make_backend(config)
-        self._mpc = LongitudinalMPC(
-            config.mpc, front_gap_constraint=config.ego.front_gap_constraint
-        )
-        self._shield: SafetyShield | None = None
-        if config.shield.mode != "off":
-            self._shield = SafetyShield(config.shield_params)
-        self._safety = config.shield_params.model
+        self._ego = EgoStack(config)
+        """The ego's stack: shield, target speed and lane, safety model, MPC."""
         self._renderer: Any = None
         self._state: TrafficState | None = None
         self._previous: TrafficState | None = None
         """The state before the step in progress (between `step_begin` and `step_end`)."""
         self._pending_commands: list[Command | None] | None = None
-        self._mpc_request: tuple[MPCRequest, int] | None = None
         self.defer_mpc = False
         """Whether `step_begin` leaves the ego's MPC solve to the caller (`mpc_request`,
         `step_begin_finish`), as a batched vector env does."""
@@ -307,6 +298,7 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         n = 1 + len(config.hdv)
         self.state_space = spaces.Box(-1e6, 1e6, shape=(n * STATE_FIELDS,), dtype=np.float32)
         self.config = config
+        self._ego.config = config
         self.agents = []
         self._state = None
 
@@ -360,18 +352,10 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
             role = "agent" if i + 1 in agent_rows else "hdv"
             spawns.append(Spawn(x, hdv.lane, float(rng.uniform(*hdv.speed)), hdv.idm, role))
         state = self._backend.reset(spawns, seed=int(rng.integers(2**31 - 1)))
-        self._desired_speed = float(rng.uniform(*ego.desired_speed))
-        self._target_speed = self._desired_speed
-        self._prev_accel = 0.0
-        self._emergency_row = NO_VEHICLE  # the wreck an emergency brake holds for
-        self._unsafe_steps = 0  # consecutive steps begun inside the judge's RSS distance
-        self._accel_cap = math.inf  # the safety model's bound on this step's acceleration
-        self._mpc_fallback = False
-        self._mpc.reset()  # cold start: an episode's solves never depend on the previous one
+        self._ego.reset(float(rng.uniform(*ego.desired_speed)))
         self._state = state
         self._previous = None
         self._pending_commands = None
-        self._mpc_request = None
         self._context = PolicyContext(
             rng=rng, policy_period=1.0 / cfg.policy_frequency, observe=self._observe_row
         )
@@ -381,9 +365,6 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         self._cycles = 0
         self._start_x = float(state.x[0])
         self._stats = EpisodeStats()
-        self._shield_reason = ShieldReason.OK
-        self._executed: Action | None = None
-        self._lane_change_started = False
         self._measure_ego(state)
         observations = {a: self._observe(a, reset=True) for a in self.agents}
         infos = {a: self._info(a, state, goal=False) for a in self.agents}
@@ -425,7 +406,7 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         self._validate_actions(actions)
         self._previous = self._state
         self._pending_commands = self._commands(self._state, actions)
-        if self._mpc_request is None or not self.defer_mpc:
+        if self._ego.request is None or not self.defer_mpc:
             self.step_begin_finish()
 
     def step_end(self) -> StepOutputs:
@@ -476,9 +457,7 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
     def _commands(self, state: TrafficState, actions: Mapping[str, Any]) -> list[Command | None]:
         """Every row's command: the agents' actions (the ego's through its stack), then the
         scripted and learned policies'."""
-        self._lane_change_started = False
-        self._shield_reason = ShieldReason.OK
-        self._executed = None
+        self._ego.clear_step()
         commands: list[Command | None] = [None] * state.n_vehicles
         for agent in self.agents:
             row = self._row[agent]
@@ -545,9 +524,9 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         self._risk = float(vehicle_risks(state, self.config.risk, kept=kept).sum())
         self._rewards = reward_components(
             float(state.vx[0]),
-            self._desired_speed,
+            self._ego.desired_speed,
             self._ego_crashed(state),
-            self._lane_change_started,
+            self._ego.lane_change_started,
             self._risk,
             self.config.reward,
         )
@@ -558,105 +537,19 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
             return Control(ACCEL_RANGE * a[0], STEER_RANGE * a[1])
         meta = self._discrete(action, EGO)
         target_lane = self._backend.target_lane(0)
-        if self._shield is not None:
-            decision = self._shield.check(state, meta, target_lane=target_lane)
-            self._shield_reason = decision.reason
-            if not decision.allowed:
-                self._stats.shield[decision.reason.value] += 1
-            meta = decision.action
-        cfg = self.config.ego
-        self._executed = meta
-        if cfg.speed_step_from == "speed" and meta in (Action.FASTER, Action.SLOWER):
-            # as highway-env's MDPVehicle: a step from the speed the MPC is fed
-            step = cfg.speed_step if meta is Action.FASTER else -cfg.speed_step
-            self._target_speed = min(max(self._backend.speed(0) + step, 0.0), cfg.max_speed)
-        elif meta is Action.FASTER:
-            self._target_speed = min(self._target_speed + cfg.speed_step, cfg.max_speed)
-        elif meta is Action.SLOWER:
-            self._target_speed = max(self._target_speed - cfg.speed_step, 0.0)
-        elif meta.is_lane_change:
-            wanted = min(max(target_lane + meta.lane_delta, 0), self.config.lane_count - 1)
-            self._lane_change_started = wanted != target_lane
-            target_lane = wanted
-        front, gap = self._front_row(state, target_lane)
-        self._accel_cap = math.inf
-        if self._guards_invariant:
-            lanes = guarded_lanes(state, target_lane)
-            period = 1.0 / self.config.policy_frequency
-            guard = invariant_guard(state, lanes, self._safety, period)
-            self._unsafe_steps = self._unsafe_steps + 1 if guard.unsafe else 0
-            if guard.binding != NO_VEHICLE:
-                self._accel_cap = guard.cap
-                if self._safety.needs_fail_safe(guard, self._unsafe_steps, period):
-                    # The fail-safe manoeuvre: the proper response is owed, or nothing
-                    # milder keeps the next step safe (`SafetyModel.needs_fail_safe`).
-                    # From a safe state even the fail-safe falling short is a shield miss.
-                    if not guard.unsafe and guard.fail_safe_margin < 0.0:
-                        self._stats.shield_misses += 1
-                    accel = self._safety.fail_safe()
-                    self._prev_accel = accel
-                    self._mpc_fallback = False
-                    self._stats.emergency_brakes += 1
-                    return Accelerate(accel, target_lane)
-                front, gap = guard.binding, guard.gap  # the MPC's gap constraint: the binding one
-        gap, front_speed = self._front_prediction(state, front, gap, self.config.mpc)
-        if self._emergency(state, front, gap, target_lane):
-            accel = self.config.mpc.a_min
-            self._prev_accel = accel
-            self._mpc_fallback = False
-            self._stats.emergency_brakes += 1
-            return Accelerate(accel, target_lane)
-        request = self._mpc.prepare(
-            speed=self._backend.speed(0),
-            prev_acceleration=self._prev_accel,
-            target_speed=self._target_speed,
-            front_gap=gap,
-            front_speed=front_speed,
-        )
-        self._mpc_request = (request, target_lane)
-        return None  # the MPC's acceleration, once solved (`step_begin_finish`)
-
-    @property
-    def _guards_invariant(self) -> bool:
-        """Whether the ego's controller enforces the safety model (`marl_ribppo.safety`):
-        the MPC's gap constraint is on and the shield's lane keeping is the invariant rule."""
-        return bool(
-            self.config.ego.front_gap_constraint
-            and self._shield is not None
-            and self._shield.params.lane_keeping == "invariant"
-        )
-
-    def _emergency(self, state: TrafficState, front: int, gap: float, target_lane: int) -> bool:
-        """Whether the MPC's emergency brake applies (`MPCParams.emergency_brake`).
-
-        It begins when the front vehicle of the gap constraint (row ``front``, ``gap``
-        ahead) is a wreck inside the stopping distance ``gap_min + v^2 / (2 |a_min|)``. Once
-        begun it holds, whatever the front vehicle is, while that wreck is still ahead of
-        the ego's centre in a lane the ego guards and the ego still moves; the episode's
-        reset ends it.
-        """
-        mpc = self.config.mpc
-        if not (mpc.emergency_brake and self.config.ego.front_gap_constraint):
-            return False
-        speed = float(state.vx[0])
-        if front != NO_VEHICLE and bool(state.crashed[front]):
-            if gap < mpc.gap_min + speed * speed / (2.0 * abs(mpc.a_min)):
-                self._emergency_row = front
-                return True
-        held = self._emergency_row
-        if held == NO_VEHICLE:
-            return False
-        in_path = bool(occupants(state, guarded_lanes(state, target_lane))[held])
-        if speed > 0.0 and in_path and float(state.x[held]) >= float(state.x[0]):
-            return True
-        self._emergency_row = NO_VEHICLE
-        return False
+        speed = self._backend.speed(0)
+        return self._ego.begin(state, meta, target_lane, speed, self._stats)
 
     @property
     def mpc_request(self) -> MPCRequest | None:
         """The ego's MPC solve this step still waits for (between `step_begin` and
         `step_begin_finish` when the MPC is deferred), None if none."""
-        return None if self._mpc_request is None else self._mpc_request[0]
+        return self._ego.mpc_request
+
+    @property
+    def ego_stack(self) -> EgoStack:
+        """The ego's stack (`marl_ribppo.ego_stack.EgoStack`)."""
+        return self._ego
 
     def step_begin_finish(self, result: MPCResult | None = None) -> None:
         """Complete `step_begin`: the ego's command from its MPC ``result`` (solved here when
@@ -664,62 +557,15 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
 
         `step_begin` calls it itself unless the env's MPC solves are deferred
         (``defer_mpc``): a `marl_ribppo.env.vector.BatchedVectorEnv` solves the MPCs of all
-        its envs in one call (`marl_ribppo.mpc.solve_many`) and hands each its result.
+        its envs in one call (`marl_ribppo.ego_stack.finish_all`) and hands each its result.
         """
         commands = self._pending_commands
         if commands is None:
             raise RuntimeError("step_begin_finish without step_begin")
-        if self._mpc_request is not None:
-            request, target_lane = self._mpc_request
-            if result is None:
-                result = solve_many([self._mpc], [request])[0]
-            accel = result.acceleration
-            if accel > self._accel_cap:  # the safety model's bound (`invariant_guard`)
-                accel = self._accel_cap
-            self._prev_accel = accel
-            self._mpc_fallback = result.used_fallback
-            self._stats.mpc_fallbacks += int(result.used_fallback)
-            commands[0] = Accelerate(accel, target_lane)
-            self._mpc_request = None
+        if self._ego.request is not None:
+            commands[0] = self._ego.finish(result, self._stats)
         self._pending_commands = None
         self._backend.apply(commands)
-
-    @staticmethod
-    def _ego_front(
-        state: TrafficState, target_lane: int, mpc: MPCParams | None = None
-    ) -> tuple[float, float]:
-        """The MPC's front vehicle: the nearest ahead whose body occupies a lane the ego
-        guards (its own, any its body reaches into, its target lane;
-        `marl_ribppo.footprint.guarded_lanes`): (gap between the bodies [m], the speed
-        the gap constraint predicts it at).
-
-        With ``mpc.front_prediction = "braking"`` a braking front vehicle is predicted at
-        `effective_front_speed`, and a wreck (``crashed``) at 0: it stops where it is, however
-        fast it is still sliding, since the deceleration a crash gives it is not yet in
-        ``ax`` the step it happens.
-        """
-        front, gap = HighwayParallelEnv._front_row(state, target_lane)
-        return HighwayParallelEnv._front_prediction(state, front, gap, mpc)
-
-    @staticmethod
-    def _front_row(state: TrafficState, target_lane: int) -> tuple[int, float]:
-        """The row of the MPC's front vehicle (`NO_VEHICLE` if none) and the gap to it: the
-        nearest ahead in the lanes the ego guards (`marl_ribppo.footprint.guarded_lanes`)."""
-        return front_in_corridors(state, guarded_lanes(state, target_lane), 0)
-
-    @staticmethod
-    def _front_prediction(
-        state: TrafficState, front: int, gap: float, mpc: MPCParams | None
-    ) -> tuple[float, float]:
-        """`_ego_front` for the front vehicle in row ``front`` at ``gap``."""
-        if front == NO_VEHICLE:
-            return math.inf, 0.0
-        speed = float(state.vx[front])
-        if mpc is None or mpc.front_prediction != "braking":
-            return gap, speed
-        if state.crashed[front]:
-            return gap, 0.0
-        return gap, effective_front_speed(speed, float(state.ax[front]), mpc.horizon * mpc.dt)
 
     def _hdv_command(self, action: Any, agent: str = "learned HDV") -> Command:
         if self.config.hdv_action == "continuous":
@@ -794,22 +640,23 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
                 off_road=self._stats.off_road,
                 distance=float(state.x[0]) - self._start_x,
                 goal_reached=bool(goal),
-                target_speed=float(self._target_speed),
-                desired_speed=float(self._desired_speed),
-                mpc_fallback=bool(self._mpc_fallback),
+                target_speed=float(self._ego.target_speed),
+                desired_speed=float(self._ego.desired_speed),
+                mpc_fallback=bool(self._ego.mpc_fallback),
                 target_lane=self.ego_target_lane(),
                 risk=float(self._risk),
                 n_surrounding=self._n_surrounding,
                 rewards=components_array(self._rewards),
                 reward_raw=float(self._rewards["total"]),
-                lane_change_started=bool(self._lane_change_started),
-                shield_intervened=self._shield_reason is not ShieldReason.OK,
-                shield_reason=SHIELD_REASONS.index(self._shield_reason),
-                executed_action=-1 if self._executed is None else int(self._executed),
+                lane_change_started=bool(self._ego.lane_change_started),
+                shield_intervened=self._ego.shield_reason is not ShieldReason.OK,
+                shield_reason=SHIELD_REASONS.index(self._ego.shield_reason),
+                executed_action=-1 if self._ego.executed is None else int(self._ego.executed),
             )
-            if self.config.shield.mode == "mask" and self._shield is not None:
+            shield = self._ego.shield
+            if self.config.shield.mode == "mask" and shield is not None:
                 target = self._backend.target_lane(0)
-                info["action_mask"] = self._shield.mask(state, target_lane=target).astype(np.int8)
+                info["action_mask"] = shield.mask(state, target_lane=target).astype(np.int8)
         return info
 
     def ego_target_lane(self) -> int:

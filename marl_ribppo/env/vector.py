@@ -34,8 +34,8 @@ import numpy as np
 from gymnasium.vector import SyncVectorEnv
 from gymnasium.vector.utils import concatenate, iterate
 
+from marl_ribppo.ego_stack import solve_pending
 from marl_ribppo.env.parallel import HighwayParallelEnv
-from marl_ribppo.mpc import solve_many
 from marl_ribppo.scenario import ScenarioConfig
 from marl_ribppo.sim import BatchSim, SceneBackend
 
@@ -79,13 +79,12 @@ def join_batch(env: HighwayParallelEnv, sim: BatchSim, b: int) -> None:
 
 def finish_step_begins(envs: Sequence[HighwayParallelEnv]) -> None:
     """Complete the `HighwayParallelEnv.step_begin` of every env of a batch: the MPC solves
-    they wait for in one call (`marl_ribppo.mpc.solve_many`), each env given its result."""
-    waiting = [(env, env.mpc_request) for env in envs]
-    pending = [(env, request) for env, request in waiting if request is not None]
+    they wait for in one call (`marl_ribppo.ego_stack.solve_pending`), each env given its result."""
+    pending = [env for env in envs if env.mpc_request is not None]
     if not pending:
         return
-    results = solve_many([env._mpc for env, _ in pending], [request for _, request in pending])
-    for (env, _), result in zip(pending, results, strict=True):
+    results = solve_pending([env.ego_stack for env in pending])
+    for env, result in zip(pending, results, strict=True):
         env.step_begin_finish(result)
 
 

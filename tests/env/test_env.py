@@ -397,9 +397,9 @@ def test_a_reconfigured_env_runs_exactly_like_a_new_one():
     fresh = run(parallel_env("cut_in"), 4)
     reused = parallel_env("normal")
     run(reused, 1)
-    mpc = reused._mpc
+    mpc = reused.ego_stack.mpc
     reused.reconfigure("cut_in")
-    assert run(reused, 4) == fresh and reused._mpc is mpc
+    assert run(reused, 4) == fresh and reused.ego_stack.mpc is mpc
     assert reused.state_space.shape == (4 * 10,)
     with pytest.raises(ConfigError, match="differs from 'cut_in' in lane_count"):
         reused.reconfigure("normal", lane_count=4)

@@ -89,5 +89,5 @@ def test_the_shield_reads_the_scenario_risk_table():
     env = parallel_env(
         "normal", shield={"mode": "replace", "params": {"r_safe": 7.5}}, risk={"w_d": 0.5}
     )
-    assert env._shield is not None
-    assert env._shield.params.r_safe == 7.5 and env._shield.params.risk.w_d == 0.5
+    assert env.ego_stack.shield is not None
+    assert env.ego_stack.shield.params.r_safe == 7.5 and env.ego_stack.shield.params.risk.w_d == 0.5
