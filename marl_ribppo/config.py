@@ -164,8 +164,7 @@ def check_bounds(obj: Any, where: str | None = None) -> None:
         tp = hints.get(f.name, Any)
         checked = _coerce(here, value, tp, meta)
         if meta.get("choices") is not None and checked not in meta["choices"]:
-            options = ", ".join(repr(c) for c in meta["choices"])
-            raise ConfigError(f"{here}: must be one of {options}, got {checked!r}")
+            raise ConfigError(_not_a_choice(here, checked, meta["choices"]))
         if checked is not value:
             object.__setattr__(obj, f.name, checked)
 
@@ -182,6 +181,15 @@ def deep_merge(base: Mapping[str, Any], overrides: Mapping[str, Any]) -> dict[st
         else:
             out[key] = copy.deepcopy(value)
     return out
+
+
+def _not_a_choice(where: str, value: Any, choices: tuple[Any, ...]) -> str:
+    """The error for a value outside a field's choices, with the nearest one if any."""
+    options = ", ".join(repr(c) for c in choices)
+    names = [c for c in choices if isinstance(c, str)]
+    match = difflib.get_close_matches(str(value), names, n=1, cutoff=0.5)
+    hint = f"; did you mean {match[0]!r}?" if match else ""
+    return f"{where}: must be one of {options}, got {value!r}{hint}"
 
 
 def nearest_key(key: str, valid: list[str]) -> str:
@@ -271,8 +279,7 @@ def _convert(where: str, value: Any, tp: Any, meta: Mapping[str, Any]) -> Any:
         if not isinstance(value, str):
             raise ConfigError(f"{where}: must be a string, got {type(value).__name__} {value!r}")
         if meta.get("choices") is not None and value not in meta["choices"]:
-            options = ", ".join(repr(c) for c in meta["choices"])
-            raise ConfigError(f"{where}: must be one of {options}, got {value!r}")
+            raise ConfigError(_not_a_choice(where, value, meta["choices"]))
         return value
     if isinstance(tp, type) and isinstance(value, tp):
         return value
@@ -335,3 +342,115 @@ def to_mapping(obj: Any) -> Any:
     if isinstance(obj, Mapping):
         return {k: to_mapping(v) for k, v in obj.items()}
     return obj
+
+
+# --------------------------------------------------------------------------- flags
+
+
+def add_config_flags(
+    parser: Any,
+    cls: type,
+    skip: tuple[str, ...] = (),
+    required: tuple[str, ...] = (),
+    more_help: Mapping[str, str] | None = None,
+) -> None:
+    """One flag per field of the config dataclass ``cls`` (``--total-steps``...), each
+    defaulting to None (unset: the dataclass's default applies), with the field's ``doc``
+    (and ``more_help``'s text for it) as its help. A bool field is ``--x / --no-x``, a tuple
+    of ints takes a comma-separated list (``--hdvs 0,1``); fields in ``required`` must be
+    given; mappings and nested tables have no flag (``--config F``, or the command's own
+    ``NAME=VALUE`` flags), nor have the fields in ``skip``. Every command that has a config
+    dataclass builds its flags here, so the dataclass is the one source of names, defaults,
+    bounds and help."""
+    import argparse
+
+    extra = dict(more_help or {})
+    for f in dataclasses.fields(cls):
+        text = str(f.type)
+        if f.name in skip or text.startswith(("dict", "Mapping")) or _is_table(f):
+            continue
+        flag = "--" + f.name.replace("_", "-")
+        doc = f.metadata.get("doc", "")
+        if f.name in extra:
+            doc = f"{doc}: {extra[f.name]}" if doc else extra[f.name]
+        default = f.default if f.default is not dataclasses.MISSING else "see the docs"
+        if f.name in required or default is None:  # None: the doc says what unset means
+            tail = ""
+            kwargs: dict[str, Any] = {"required": True} if f.name in required else {"default": None}
+        else:
+            shown = ",".join(map(str, default)) if isinstance(default, tuple) else default
+            tail, kwargs = f" (default: {shown})", {"default": None}
+        if text in ("bool", str(bool)):
+            parser.add_argument(
+                flag, dest=f.name, action=argparse.BooleanOptionalAction, help=doc + tail, **kwargs
+            )
+            continue
+        if text.startswith("tuple[int"):
+            parser.add_argument(
+                flag,
+                dest=f.name,
+                type=_int_list,
+                metavar="I[,J...]",
+                help=doc + tail,
+                **kwargs,
+            )
+            continue
+        kind = {"int": int, "float": float}.get(text.split(" ")[0], str)
+        choices = [str(c) for c in f.metadata.get("choices") or () if c is not None]
+        # choices are checked by the dataclass (with the nearest one on a typo), not argparse
+        parser.add_argument(
+            flag,
+            dest=f.name,
+            type=kind,
+            metavar="{" + ",".join(choices) + "}" if choices else f.name.upper(),
+            help=doc + tail,
+            **kwargs,
+        )
+
+
+def _is_table(f: Any) -> bool:
+    return (
+        f.default is dataclasses.MISSING
+        and f.default_factory is not dataclasses.MISSING
+        and (dataclasses.is_dataclass(f.default_factory))
+    )
+
+
+def _int_list(text: str) -> list[int]:
+    import argparse
+
+    try:
+        return [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected integers like 0,1, got {text!r}") from None
+
+
+def config_from_flags(
+    args: Any,
+    cls: type,
+    where: str,
+    base: Mapping[str, Any] | None = None,
+    extra: Mapping[str, Any] | None = None,
+) -> Any:
+    """The config ``cls`` from ``base`` (a TOML file's table or a saved config), the flags
+    given (`add_config_flags`; they win) and ``extra`` (values the command parsed itself,
+    such as ``NAME=VALUE`` flags), in that order of precedence, merged once. A bad value is
+    one `ConfigError` naming both the flag and the field (``--budget (campaign.budget):
+    ...``)."""
+    data = dict(base or {})
+    given: dict[str, str] = {}
+    for f in dataclasses.fields(cls):
+        value = getattr(args, f.name, None)
+        if value is not None:
+            data[f.name] = value
+            given[f.name] = "--" + f.name.replace("_", "-")
+    data.update(extra or {})
+    try:
+        return from_mapping(cls, data, where)
+    except ConfigError as exc:
+        text = str(exc)
+        for name, flag in given.items():
+            prefix = f"{where}.{name}:"
+            if text.startswith(prefix):
+                raise ConfigError(f"{flag} ({where}.{name}):{text[len(prefix) :]}") from None
+        raise

@@ -121,7 +121,9 @@ class CampaignConfig:
     """One falsification campaign (``falsify``'s flags)."""
 
     family: str = param("cut_in", doc="manoeuvre family")
-    adversary: str | None = param(None, doc="the adversary run of --family adversary")
+    adversary: str | None = param(
+        None, doc="the trained adversary run of --family adversary (its scene is the box)"
+    )
     family_params: dict[str, Any] = param(
         default_factory=dict, doc="the family's parameters (free: --family-param NAME=VALUE)"
     )
@@ -138,7 +140,9 @@ class CampaignConfig:
     ego: str = param("greedy", doc="'greedy' or a trained run directory")
     workers: int = param(1, lo=1, hi=512, doc="worker processes")
     backend: str = param("process", choices=("process", "ray"), doc="how workers run")
-    address: str | None = param(None, doc="a Ray cluster's address (backend ray; None: local)")
+    address: str | None = param(
+        None, doc="with backend ray, the cluster's address (None: a local Ray of --workers CPUs)"
+    )
     max_counterexamples: int = param(10, lo=0, hi=100_000, doc="counterexamples written")
     shrink_steps: int = param(8, lo=0, hi=60, doc="bisection steps per shrink")
     progress_every: int = param(10, lo=1, doc="evaluations per progress line")
@@ -905,7 +909,9 @@ def _shrink_jobs(camp: Campaign, failing: Sequence[Mapping[str, Any]]) -> list[_
     return jobs
 
 
-def _shrink_all(camp: Campaign, pool: WorkerPool, failing: Sequence[Mapping[str, Any]]) -> list[Path]:
+def _shrink_all(
+    camp: Campaign, pool: WorkerPool, failing: Sequence[Mapping[str, Any]]
+) -> list[Path]:
     """Shrink every written counterexample (in lockstep: one bisection step each per round).
 
     ``t = 1`` (the benign end) first, then bisection between the failing ``t = lo`` and the

@@ -27,7 +27,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from marl_ribppo.config import ConfigError
+from marl_ribppo.config import ConfigError, config_from_flags
 from marl_ribppo.exit_codes import EXIT_INTERRUPTED, EXIT_USAGE
 from verification.specs import SPECS
 
@@ -58,6 +58,8 @@ def _one_line_errors(command: Callable[[argparse.Namespace], int]) -> Callable[.
 
 def add_falsify_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Add the ``falsify`` sub-command (a falsification campaign)."""
+    from marl_ribppo.config import add_config_flags
+    from verification.campaign import CampaignConfig
     from verification.families import FAMILIES
     from verification.samplers import SAMPLERS
 
@@ -68,15 +70,20 @@ def add_falsify_parser(subparsers: Any) -> argparse.ArgumentParser:
         "evaluation, appended as it goes), counterexamples/*.json (self-contained replays, "
         "shrunk), report.md with plots. Running it again with the same flags and DIR resumes.",
     )
-    p.add_argument("--scenario", default=None, help="base scenario (default: the family's)")
-    p.add_argument(
-        "--family", required=True, help="manoeuvre family: " + ", ".join([*FAMILIES, "adversary"])
-    )
-    p.add_argument(
-        "--adversary",
-        default=None,
-        metavar="DIR",
-        help="the trained adversary of --family adversary (its scene's gaps and speeds are the box)",
+    # One flag per CampaignConfig field (its doc, default and bounds); the mappings come
+    # from the repeatable NAME=VALUE flags below, the simulator from the shared flag.
+    add_config_flags(
+        p,
+        CampaignConfig,
+        skip=("simulator",),
+        required=("family", "out"),
+        more_help={
+            "family": ", ".join([*FAMILIES, "adversary"]),
+            "sampler": ", ".join(SAMPLERS),
+            "spec": ", ".join(SPECS),
+            "shield": "on, the shield and the MPC's front-gap constraint; off, neither",
+            "address": "ray start --head prints it",
+        },
     )
     p.add_argument(
         "--family-param",
@@ -85,40 +92,6 @@ def add_falsify_parser(subparsers: Any) -> argparse.ArgumentParser:
         metavar="NAME=VALUE",
         help="a parameter of --family free (slots, steps, gap_behind, gap_ahead, min_gap, "
         "duration); repeatable",
-    )
-    p.add_argument("--sampler", default="random", help="sampler: " + ", ".join(SAMPLERS))
-    p.add_argument("--budget", type=int, default=100, help="evaluations (default: 100)")
-    p.add_argument("--workers", type=int, default=1, help="worker processes (default: 1)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the sampler and the scene")
-    p.add_argument("--out", type=Path, required=True, help="campaign directory")
-    p.add_argument(
-        "--spec",
-        default="not_at_fault",
-        help="spec: " + ", ".join(SPECS) + " (default: not_at_fault)",
-    )
-    p.add_argument(
-        "--shield",
-        default="on",
-        help="on: the shield and the MPC's front-gap constraint; off: neither (default: on)",
-    )
-    p.add_argument(
-        "--front-gap",
-        default=None,
-        help="on / off: the MPC's front-gap constraint on its own (default: as --shield)",
-    )
-    p.add_argument("--ego", default="greedy", help="'greedy' (default) or a trained run directory")
-    p.add_argument("--backend", default="process", help="process (default) or ray")
-    p.add_argument(
-        "--address",
-        default=None,
-        help="with --backend ray: the cluster to run on (ray start --head prints it; "
-        "default: a local Ray instance of --workers CPUs)",
-    )
-    p.add_argument(
-        "--max-counterexamples",
-        type=int,
-        default=10,
-        help="counterexamples written and shrunk (default: 10)",
     )
     p.add_argument(
         "--sampler-param",
@@ -336,50 +309,28 @@ def _choice(kind: str, value: str, valid: Sequence[str]) -> None:
 
 
 def config_from_args(args: argparse.Namespace) -> Any:
-    """The `CampaignConfig` of ``falsify``'s flags (names checked, nearest name on a typo)."""
+    """The `CampaignConfig` of ``falsify``'s flags: `config_from_flags` (the dataclass's
+    defaults and bounds), names checked first with the nearest name on a typo."""
+    from marl_ribppo.rundir import check_output_dir
     from verification.campaign import CampaignConfig
     from verification.families import family_names
     from verification.samplers import SAMPLERS
 
     _choice("family", args.family, family_names())
-    _choice("sampler", args.sampler, list(SAMPLERS))
-    _choice("spec", args.spec, list(SPECS))
-    _choice("shield setting", args.shield, ["on", "off"])
-    if args.front_gap is not None:
-        _choice("front-gap setting", args.front_gap, ["on", "off"])
-    _choice("backend", args.backend, ["process", "ray"])
-    if args.budget < 1:
-        raise ConfigError(f"--budget must be >= 1, got {args.budget}")
-    if args.workers < 1:
-        raise ConfigError(f"--workers must be >= 1, got {args.workers}")
-    if args.seed < 0:
-        raise ConfigError(f"--seed must be >= 0, got {args.seed}")
-    from marl_ribppo.rundir import check_output_dir
-
-    check_output_dir(args.out, "--out")
-    if args.max_counterexamples < 0:
-        raise ConfigError(f"--max-counterexamples must be >= 0, got {args.max_counterexamples}")
-    return CampaignConfig(
-        family=args.family,
-        # resolved, so that its counterexample files replay from any directory
-        adversary=str(Path(args.adversary).resolve()) if args.adversary else None,
-        sampler=args.sampler,
-        budget=args.budget,
-        seed=args.seed,
-        out=str(args.out),
-        scenario=args.scenario,
-        spec=args.spec,
-        shield=args.shield,
-        front_gap=args.front_gap,
-        ego=args.ego,
-        workers=args.workers,
-        backend=args.backend,
-        address=args.address,
-        max_counterexamples=args.max_counterexamples,
-        sampler_params=parse_assignments(args.sampler_param, "--sampler-param"),
-        family_params=parse_assignments(getattr(args, "family_param", []), "--family-param"),
-        simulator=getattr(args, "simulator", None),
-    )
+    if args.sampler is not None:
+        _choice("sampler", args.sampler, list(SAMPLERS))
+    if args.spec is not None:
+        _choice("spec", args.spec, list(SPECS))
+    check_output_dir(Path(args.out), "--out")
+    extra: dict[str, Any] = {
+        "out": str(args.out),
+        "sampler_params": parse_assignments(args.sampler_param, "--sampler-param"),
+        "family_params": parse_assignments(getattr(args, "family_param", []), "--family-param"),
+        "simulator": getattr(args, "simulator", None),
+    }
+    if args.adversary:  # resolved, so that its counterexample files replay from any directory
+        extra["adversary"] = str(Path(args.adversary).resolve())
+    return config_from_flags(args, CampaignConfig, "campaign", extra=extra)
 
 
 def parse_assignments(items: Sequence[str], flag: str) -> dict[str, Any]:

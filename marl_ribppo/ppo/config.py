@@ -15,7 +15,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from marl_ribppo.config import ConfigError, check_bounds, from_mapping, param
+from marl_ribppo.config import (
+    ConfigError,
+    add_config_flags,
+    check_bounds,
+    config_from_flags,
+    from_mapping,
+    param,
+)
 from marl_ribppo.registry import Registry
 
 SIMULATOR_SETTINGS = ("scenario", "highway", "numpy")
@@ -215,53 +222,8 @@ def legacy_defaults(data: dict[str, Any]) -> dict[str, Any]:
 def add_arguments(
     parser: argparse.ArgumentParser, cls: type = TrainConfig, skip: tuple[str, ...] = ()
 ) -> None:
-    """One flag per field of the config dataclass ``cls`` (``--total-steps``...), each
-    defaulting to None (unset), with the field's ``doc`` as its help. A tuple field takes a
-    comma-separated list (``--hdvs 0,1``); nested tables have no flag (``--config F``)."""
-    for f in dataclasses.fields(cls):
-        if f.name in skip:
-            continue
-        flag = "--" + f.name.replace("_", "-")
-        doc = f.metadata.get("doc", "")
-        default = f.default if f.default is not dataclasses.MISSING else "see the docs"
-        text = str(f.type)
-        if text in ("bool", str(bool)):
-            parser.add_argument(
-                flag,
-                dest=f.name,
-                default=None,
-                action=argparse.BooleanOptionalAction,
-                help=f"{doc} (default: {default})",
-            )
-            continue
-        if text.startswith("tuple[int"):
-            parser.add_argument(
-                flag,
-                dest=f.name,
-                default=None,
-                type=_int_list,
-                metavar="I[,J...]",
-                help=f"{doc} (default: {','.join(map(str, default))})",
-            )
-            continue
-        kind = {"int": int, "float": float, "str": str}.get(text, str)
-        choices = f.metadata.get("choices")
-        parser.add_argument(
-            flag,
-            dest=f.name,
-            default=None,
-            type=kind,
-            choices=choices,
-            metavar=None if choices else f.name.upper(),
-            help=f"{doc} (default: {default})",
-        )
-
-
-def _int_list(text: str) -> list[int]:
-    try:
-        return [int(v) for v in text.split(",") if v.strip()]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected integers like 0,1, got {text!r}") from None
+    """`marl_ribppo.config.add_config_flags` for a training config (``cls``)."""
+    add_config_flags(parser, cls, skip)
 
 
 def resolve(
@@ -270,11 +232,6 @@ def resolve(
     cls: type = TrainConfig,
     where: str = "train",
 ) -> Any:
-    """The config ``cls`` from a base mapping (a TOML file or a saved config) and the flags
-    given (flags win)."""
-    data = dict(base or {})
-    for f in dataclasses.fields(cls):
-        value = getattr(args, f.name, None)
-        if value is not None:
-            data[f.name] = value
-    return from_mapping(cls, data, where)
+    """`marl_ribppo.config.config_from_flags` for a training config (flags win over
+    ``base``)."""
+    return config_from_flags(args, cls, where, base)

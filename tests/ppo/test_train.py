@@ -247,7 +247,7 @@ def test_corrupt_missing_and_mismatched_checkpoints_are_clear_errors(tmp_path, c
 
 def test_bad_train_flags(tmp_path, capsys):
     assert main(["train", "--algo", "ppo", "--total-steps", "0", "--out", str(tmp_path / "x")]) == 2
-    assert "train.total_steps: must be >= 1" in capsys.readouterr().err
+    assert "--total-steps (train.total_steps): must be >= 1" in capsys.readouterr().err
     bad = tmp_path / "bad.toml"
     bad.write_text("learning_rat = 0.1\n")
     assert main(["train", "--config", str(bad), "--out", str(tmp_path / "y")]) == 2

@@ -59,7 +59,7 @@ def test_replay_exits_1_when_the_trace_differs(campaign, tmp_path):
         (["--family", "cutin"], "did you mean 'cut_in'"),
         (["--family", "cut_in", "--sampler", "sobolev"], "did you mean 'sobol'"),
         (["--family", "cut_in", "--spec", "no_colision"], "did you mean 'no_collision'"),
-        (["--family", "cut_in", "--budget", "0"], "--budget must be >= 1"),
+        (["--family", "cut_in", "--budget", "0"], "--budget (campaign.budget): must be in [1,"),
         (["--family", "cut_in", "--shield", "of"], "did you mean 'off'"),
         (["--family", "cut_in", "--sampler", "cvxpy"], "no longitudinal adversary"),
         (["--family", "free", "--family-param", "slots=7"], "free.slots: must be in [1, 6]"),
