@@ -41,7 +41,8 @@ the ego (an *own break*, `REASONS`) when, for some pair:
     vehicle is responsible when it braked harder than ``brake_max`` within ``lookback``
     (``-ax``, at states before it crashed: a collision's deceleration is not braking) or
     entered the rear one's lane at ``t`` (its lane index became the rear one's, or it is
-    moving laterally towards it as `responsibility` sees a lateral move; a pair unrelated at
+    moving laterally towards it as `responsibility` sees a lateral move, unless the two were
+    already one behind the other at ``t - 1``: a move under way is not a new entry; a pair unrelated at
     ``t - 1`` that neither entered so, a body drifting into the other's corridor slower
     than ``lateral_speed``, was entered by the one whose lateral displacement in the step
     brought it closer to the other, a crashed vehicle never); the rear
@@ -249,9 +250,15 @@ def _onset_blame(
     # imparts (recorded from the crash on) is not the vehicle braking hard.
     braking = np.where(st.crashed[w0 : t + 1, front], 0.0, st.ax[w0 : t + 1, front])
     hard = float(-np.min(braking)) > rp.brake_max + 1e-9
-    entered = _entered(st, t, front, rear, dt, rp)
-    ego_entered = _entered(st, t, 0, j, dt, rp)
-    if pm.kind[t - 1, c] == NONE and not (entered or _entered(st, t, rear, front, dt, rp)):
+    # A pair already one behind the other (and safe) at t - 1 is entered by nobody now: a
+    # lateral move still under way does not make a new entry, and the gap's closing is
+    # judged below (the front's hard braking, or the rear's own driving).
+    behind_before = bool(pm.kind[t - 1, c] == LONGITUDINAL)
+    entered = _entered(st, t, front, rear, dt, rp, behind_before)
+    ego_entered = _entered(st, t, 0, j, dt, rp, behind_before)
+    if pm.kind[t - 1, c] == NONE and not (
+        entered or _entered(st, t, rear, front, dt, rp, behind_before)
+    ):
         # The pair became related in this step although neither changed its lane index
         # nor moved laterally as fast as lateral_speed: a body drifted into the other's
         # corridor. The one whose lateral motion in the step brought it closer entered.
@@ -277,11 +284,22 @@ def _onset_blame(
     return "following"
 
 
-def _entered(st: Stacked, t: int, i: int, other: int, dt: float, rp: ResponsibilityParams) -> bool:
+def _entered(
+    st: Stacked,
+    t: int,
+    i: int,
+    other: int,
+    dt: float,
+    rp: ResponsibilityParams,
+    behind_before: bool = False,
+) -> bool:
     """Whether vehicle ``i`` entered ``other``'s lane at state ``t``: its lane index became
-    the other's in the step, or it is moving laterally towards it (`_moving`)."""
+    the other's in the step, or it is moving laterally towards it (`_moving`) and the two
+    were not already one behind the other at ``t - 1`` (``behind_before``)."""
     changed = bool(st.lane[t, i] == st.lane[t, other] and st.lane[t - 1, i] != st.lane[t, i])
-    return changed or _moving(st, t, i, other, dt, rp) is not None
+    if changed:
+        return True
+    return not behind_before and _moving(st, t, i, other, dt, rp) is not None
 
 
 def _approach(st: Stacked, t: int, i: int, other: int) -> float:

@@ -414,3 +414,31 @@ def test_a_collisions_push_into_the_next_lane_is_not_the_ego_cutting_in():
         states[k] = states[k].replace(crashed=crashed)
     result = rss_invariant(StateHistory(tuple(states), DT))
     assert not result.own_break[2]
+
+
+def lane_change_ahead(gap_at_entry):
+    """The ego at 20 m/s leaves lane 1 for lane 0 at 1 m/s laterally (its body reaches lane
+    0's corridor at state 2, its lane index turns 0 at state 4) ahead of an HDV at 25 m/s in
+    lane 0, ``gap_at_entry`` metres behind it at state 2 (closing 2.5 m per step)."""
+    n = 6
+    ego_x = positions(100.0, [20.0] * n)
+    gaps = gap_at_entry + 2.5 * (2 - np.arange(n))
+    x = np.column_stack([ego_x, ego_x - 5.0 - gaps])
+    y = np.column_stack([[4.0, 3.5, 2.9, 2.4, 1.9, 1.4], np.zeros(n)])
+    vy = np.column_stack([[0.0, -1.0, -1.2, -1.0, -1.0, -1.0], np.zeros(n)])
+    vx = np.column_stack([np.full(n, 20.0), np.full(n, 25.0)])
+    return history(x, y, vx, vy=vy)
+
+
+def test_a_lane_change_begun_at_a_safe_distance_is_not_a_cut_in_when_the_rear_closes():
+    d = RP.safe_distance(25.0, 20.0)  # 55.35 m
+    # related at state 2 with 0.65 m to spare; the faster HDV closes in to 1.85 m inside the
+    # distance at state 3 while the ego is still moving over: the HDV, now behind a vehicle
+    # in its lane, owes the response; the ego broke nothing
+    safe = rss_invariant(lane_change_ahead(d + 0.65))
+    assert safe.min_margin[2] == pytest.approx(0.65) and safe.min_margin[3] < 0.0
+    assert safe.own_breaks == 0, safe.first
+    # entering inside the distance is a cut-in at the entry
+    unsafe = rss_invariant(lane_change_ahead(d - 5.0))
+    assert unsafe.first is not None and unsafe.first.reason == "cut_in"
+    assert unsafe.first.step == 2 and unsafe.first.margin == pytest.approx(-5.0)
