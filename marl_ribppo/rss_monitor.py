@@ -262,7 +262,8 @@ def _onset_blame(
         # The pair became related in this step although neither changed its lane index
         # nor moved laterally as fast as lateral_speed: a body drifted into the other's
         # corridor. The one whose lateral motion in the step brought it closer entered.
-        ego_closer = _approach(st, t, 0, j) > _approach(st, t, j, 0)
+        # (Neither approached, as when a collision pushed one over: not the ego's entry.)
+        ego_closer = _approach(st, t, 0, j) > max(_approach(st, t, j, 0), 0.0)
         entered = ego_closer if ego_front else not ego_closer
         ego_entered = ego_closer
     if ego_front:

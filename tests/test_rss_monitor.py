@@ -442,3 +442,21 @@ def test_a_lane_change_begun_at_a_safe_distance_is_not_a_cut_in_when_the_rear_cl
     unsafe = rss_invariant(lane_change_ahead(d - 5.0))
     assert unsafe.first is not None and unsafe.first.reason == "cut_in"
     assert unsafe.first.step == 2 and unsafe.first.margin == pytest.approx(-5.0)
+
+
+def test_a_vehicle_pushed_into_the_egos_corridor_by_a_collision_is_nobodys_entry():
+    # The HDV ahead in lane 0 crashes at state 2 and is thrown into the ego's corridor, 10 m
+    # ahead; the ego has not moved across the road: not its entry, and braking by 5 m/s^2
+    # after its response time it breaks nothing.
+    h = drift(
+        [0.85, 0.95, 1.05, 1.15, 1.25, 1.35],
+        ego_front=False,
+        ego_speeds=[20.0, 20.0, 20.0, 20.0, 17.5, 15.0],
+    )
+    states = list(h.states)
+    for k in range(2, len(states)):
+        crashed = states[k].crashed.copy()
+        crashed[1] = True
+        states[k] = states[k].replace(crashed=crashed)
+    result = rss_invariant(StateHistory(tuple(states), DT))
+    assert result.own_breaks == 0, result.first
