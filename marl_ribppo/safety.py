@@ -131,14 +131,24 @@ class SafetyModel:
             **assumptions,
         )
 
-    def check_vehicle_limits(self, a_min: float) -> None:
-        """Refuse a fail-safe deceleration above what the ego's controller can command
-        (``-a_min``). (The simulators put no bound on an HDV's braking for the rules'
-        ``brake_max`` to contradict.)"""
+    def check_vehicle_limits(self, a_min: float, idm_accel: float = 0.0) -> None:
+        """Refuse assumptions the vehicles contradict: a fail-safe deceleration above what
+        the ego's controller can command (``-a_min``), or an HDV acceleration bound
+        ``hdv_accel_max`` below what the scenario's IDM drivers apply (``idm_accel``, the
+        largest ``idm.comfort_acc_max``: IDM's acceleration never exceeds it). (The
+        simulators put no bound on an HDV's braking for the rules' ``brake_max`` to
+        contradict; HDVs driven by meta-actions, scripts or a learned policy track their
+        targets at up to ``idm.acc_max`` and are outside the assumption, docs/shield.md.)"""
         if self.fail_safe_brake > -a_min + 1e-9:
             raise ConfigError(
                 f"safety.fail_safe_brake: {self.fail_safe_brake:g} m/s^2 is more than the "
                 f"ego's controller can brake (mpc.a_min = {a_min:g} m/s^2)"
+            )
+        if idm_accel > self.hdv_accel_max + 1e-9:
+            raise ConfigError(
+                f"safety.hdv_accel_max: the shield assumes HDVs accelerate at most "
+                f"{self.hdv_accel_max:g} m/s^2, but an HDV's IDM driver accelerates up to "
+                f"{idm_accel:g} m/s^2 (hdv.idm.comfort_acc_max)"
             )
 
     # ------------------------------------------------------------------ distances

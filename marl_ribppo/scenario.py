@@ -232,7 +232,8 @@ class ScenarioConfig:
         try:
             shield = self.shield_params  # validates the parameters now, not at reset
             if self.shield.mode != "off" and shield.lane_keeping == "invariant":
-                shield.model.check_vehicle_limits(self.mpc.a_min)
+                idm_accel = max((h.idm.comfort_acc_max for h in self.hdv), default=0.0)
+                shield.model.check_vehicle_limits(self.mpc.a_min, idm_accel)
         except ConfigError as exc:
             raise ScenarioError(str(exc)) from None
         if self.shield.mode != "off" and self.ego.action == "continuous":

@@ -93,6 +93,11 @@ def test_a_fail_safe_that_cannot_reach_brake_min_is_refused():
     with pytest.raises(ScenarioError, match="more than the ego's controller can brake"):
         load_scenario("normal", **scenario)
     load_scenario("normal", **{**scenario, "shield": {"mode": "off"}})  # no shield, no claim
+    # an IDM driver accelerating beyond the shield's HDV bound contradicts (A2)
+    base = load_scenario("normal").to_dict()
+    base["hdv"][0]["idm"] = {**base["hdv"][0].get("idm", {}), "comfort_acc_max": 4.0}
+    with pytest.raises(ScenarioError, match="accelerates up to 4 m/s"):
+        load_scenario({**base, "shield": {"mode": "mask"}})
 
 
 # --- the scenes ---------------------------------------------------------------------------
