@@ -228,21 +228,11 @@ def add_robust_parser(subparsers: Any) -> argparse.ArgumentParser:
         "adversary trains against it and a falsification campaign tests it. Run it again to "
         "resume. Exits 1 when a round failed.",
     )
-    p.add_argument("--algo", default=None, help="the ego's algorithm (default: ribppo-s)")
-    p.add_argument(
-        "--rounds",
-        type=int,
-        default=None,
-        help="rounds (default: 3); may grow when resuming a directory",
-    )
-    p.add_argument("--steps-per-round", type=int, default=None, help="ego steps per round")
-    p.add_argument("--adversary-steps", type=int, default=None, help="adversary steps per round")
-    p.add_argument("--campaign-budget", type=int, default=None, help="campaign budget per round")
-    p.add_argument("--seed", type=int, default=None, help="seed (default: 0)")
-    p.add_argument("--init", default=None, help="a trained run round 1 starts from")
-    p.add_argument("--workers", type=int, default=None, help="campaign workers (default: 2)")
-    p.add_argument("--backend", default=None, help="the campaigns' backend: process or ray")
-    p.add_argument("--address", default=None, help="with --backend ray: the Ray cluster")
+    from marl_ribppo.config import add_config_flags
+    from verification.robust import RobustConfig
+
+    # One flag per RobustConfig field; tables (mixture, train, ...) come from --config.
+    add_config_flags(p, RobustConfig, skip=("simulator",))
     p.add_argument("--config", type=Path, default=None, help="TOML of RobustConfig values")
     p.add_argument("--out", type=Path, required=True, help="robust-training directory")
     _add_simulator(p, "as the scenarios say; for every round's training, campaign and evaluation")
@@ -254,7 +244,7 @@ def add_robust_parser(subparsers: Any) -> argparse.ArgumentParser:
 def cmd_robust(args: argparse.Namespace) -> int:
     import tomllib
 
-    from verification.robust import config_from_mapping, robust_train
+    from verification.robust import RobustConfig, robust_train
 
     data: dict[str, Any] = {}
     if args.config is not None:
@@ -262,23 +252,8 @@ def cmd_robust(args: argparse.Namespace) -> int:
             data = tomllib.loads(args.config.read_text(encoding="utf-8"))
         except (OSError, tomllib.TOMLDecodeError) as exc:
             raise ConfigError(f"--config: {args.config}: {exc}") from None
-    for key in (
-        "algo",
-        "rounds",
-        "steps_per_round",
-        "adversary_steps",
-        "campaign_budget",
-        "seed",
-        "init",
-        "workers",
-        "backend",
-        "address",
-        "simulator",
-    ):
-        value = getattr(args, key)
-        if value is not None:
-            data[key] = value
-    config = config_from_mapping(data)
+    extra = {} if args.simulator is None else {"simulator": args.simulator}
+    config = config_from_flags(args, RobustConfig, "robust", base=data, extra=extra)
     try:
         result = robust_train(config, args.out)
     except ConfigError:

@@ -132,6 +132,44 @@ class RobustConfig:
         if reserved:
             raise ConfigError(f"robust.adversary_train.{reserved[0]}: set by robust-train itself")
         self.ego_config(1)  # the train table is valid
+        self._check_later_phases()
+
+    def _check_later_phases(self) -> None:
+        """Settings each round reads only in its adversary and campaign phases, checked
+        before anything is written: the adversaries' scene and HDVs, their PPO table, the
+        campaign's family and sampler (one error naming the nearest name)."""
+        from marl_ribppo.adversary.config import AdversaryConfig
+        from marl_ribppo.scenario import load_scenario
+        from verification.families import get_family
+        from verification.samplers import sampler_class
+
+        try:
+            scene = load_scenario(self.adversary_scenario, **self.scene)
+        except ConfigError as exc:
+            raise ConfigError(f"robust.adversary_scenario: {exc}") from None
+        beyond = [i for i in self.adversary_hdvs if i >= len(scene.hdv)]
+        if beyond or not self.adversary_hdvs:
+            raise ConfigError(
+                f"robust.adversary_hdvs: HDV indices of {self.adversary_scenario!r}, which has "
+                f"{len(scene.hdv)} HDVs (0..{len(scene.hdv) - 1}), got {list(self.adversary_hdvs)}"
+            )
+        fields = {
+            **self.adversary_train,
+            "scenario": self.adversary_scenario,
+            "hdvs": list(self.adversary_hdvs),
+            "total_steps": self.adversary_steps,
+        }
+        from_mapping(AdversaryConfig, fields, "robust.adversary_train")
+        try:
+            family = get_family(self.campaign_family)
+        except ConfigError as exc:
+            raise ConfigError(f"robust.campaign_family: {exc}") from None
+        try:
+            refusal = sampler_class(self.campaign_sampler).refusal(family)
+        except ConfigError as exc:
+            raise ConfigError(f"robust.campaign_sampler: {exc}") from None
+        if refusal is not None:
+            raise ConfigError(f"robust.campaign_sampler: {refusal}")
 
     def ego_config(self, round_: int, base_steps: int = 0) -> Any:
         """The TrainConfig of round ``round_``'s ego: its budget is ``base_steps`` (the steps

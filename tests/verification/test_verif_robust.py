@@ -184,6 +184,15 @@ def test_the_mixture_draws_opponents_by_weight_and_seed() -> None:
         ({"train": {"num_envs": 0}}, "num_envs"),
         ({"scene": {"mpc": {"front_predictoin": "braking"}}}, "robust.scene: .*front_predictoin"),
         ({"scene": {"mpc": {"front_prediction": "psychic"}}}, "robust.scene: .*front_prediction"),
+        # the adversary and campaign phases' settings, checked before round 1 starts
+        ({"adversary_hdvs": [7]}, "robust.adversary_hdvs: .*3 HDVs"),
+        ({"adversary_hdvs": []}, "robust.adversary_hdvs"),
+        ({"adversary_scenario": "nosuch"}, "robust.adversary_scenario: unknown scenario"),
+        ({"adversary_train": {"lerning_rate": 1e-3}}, "did you mean 'learning_rate'"),
+        ({"campaign_family": "cutin"}, "robust.campaign_family: .*did you mean 'cut_in'"),
+        ({"campaign_family": "adversary"}, "robust.campaign_family: .*--adversary"),
+        ({"campaign_sampler": "cme"}, "robust.campaign_sampler: .*did you mean 'cem'"),
+        ({"campaign_sampler": "cvxpy"}, "robust.campaign_sampler: .*no longitudinal"),
     ],
 )
 def test_bad_configurations_are_one_line_errors(data, names) -> None:
@@ -258,3 +267,11 @@ def test_the_documented_configurations_load(name) -> None:
             "adversaries": 0.15,
             "counterexamples": 0.1,
         }
+
+
+def test_a_bad_later_phase_setting_writes_nothing(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "robust"
+    assert main(["robust-train", "--campaign-sampler", "cme", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--campaign-sampler (robust.campaign_sampler)" in err[0]
+    assert not out.exists()
