@@ -256,3 +256,38 @@ def test_the_results_page_fills_its_blocks_and_names_a_missing_one() -> None:
     )
     with pytest.raises(SystemExit, match="no block z"):
         script["fill"](page, {"x": "1", "z": "2"})
+
+
+def test_the_free_tables_recount_what_the_campaign_recorded(tmp_path, capsys) -> None:
+    """free_tables.py on a tiny `free` campaign: re-run with the code that recorded it, every
+    evaluation replays and the recounted own breaks equal the recorded ones."""
+    import json
+
+    from marl_ribppo.cli import main
+
+    campaign = tmp_path / "uniform_greedy"
+    argv = ["falsify", "--family", "free", "--sampler", "random", "--budget", "12"]
+    argv += ["--simulator", "numpy", "--max-counterexamples", "0", "--out", str(campaign)]
+    assert main(argv) == 0
+    recorded = [json.loads(line) for line in (campaign / "evaluations.jsonl").open()]
+    import importlib.util
+
+    script = ROOT / "docs" / "verification" / "free_tables.py"
+    spec = importlib.util.spec_from_file_location("free_tables", script)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["free_tables"] = module  # its worker processes find _judge by name
+    try:
+        spec.loader.exec_module(module)
+        out = tmp_path / "tables.json"
+        capsys.readouterr()
+        code = module.main([str(tmp_path), "--rejudge", "--all", "greedy", "--out", str(out)])
+    finally:
+        del sys.modules["free_tables"]
+    assert code == 0
+    (row,) = json.loads(out.read_text())["uniform"]
+    assert row["evaluations"] == 12 and row["own_breaks_recounted"]
+    assert row["own_breaks"] == sum(int(r.get("own_breaks", 0)) for r in recorded)
+    assert row["ego_at_fault"] == sum(bool(r["failed"]) for r in recorded)
+    assert row["at_fault_spawned_unsafe"] is not None
+    assert "greedy:" in capsys.readouterr().out

@@ -43,33 +43,44 @@ def records(campaign: Path) -> list[dict[str, Any]]:
     return [json.loads(line) for line in lines if line.strip()]
 
 
-def rejudge(campaign: Path, recs: list[dict[str, Any]]) -> None:
-    """Re-run the failing evaluations of ``campaign`` and count their own breaks with this
-    code's monitor (the trace must be the recorded one: same stack, same episode)."""
+def _judge(job: tuple[str, dict[str, Any]]) -> tuple[int, int, bool]:
+    """(index, own breaks, spawned unsafe) of one recorded evaluation, re-run."""
     from marl_ribppo.rss_monitor import rss_invariant
     from verification.campaign import config_from_mapping
     from verification.evaluate import make_request, trace_of
 
-    saved = json.loads((campaign / "campaign.json").read_text())
+    campaign, rec = job
+    saved = json.loads((Path(campaign) / "campaign.json").read_text())
     known = {k: v for k, v in saved.items() if k in ("family", "family_params", "scenario")}
     config = config_from_mapping({**known, "ego": saved["ego"], "seed": saved["seed"]})
-    family = config.get_family()
-    for rec in recs:
-        if not rec["failed"]:
-            continue
-        request = make_request(
-            family,
-            rec["point"],
-            scenario=config.scenario,
-            seed=config.seed,
-            ego=config.ego,
-            simulator=saved.get("simulator"),
-        )
-        trace, _ = trace_of(request)
-        if trace.hash() != rec["trace_hash"]:
-            raise SystemExit(f"{campaign}: evaluation {rec['index']} does not replay")
-        rec["own_breaks"] = rss_invariant(trace).own_breaks
-        rec["spawn_unsafe"] = spawned_unsafe(trace)
+    request = make_request(
+        config.get_family(),
+        rec["point"],
+        scenario=config.scenario,
+        seed=config.seed,
+        ego=config.ego,
+        simulator=saved.get("simulator"),
+    )
+    trace, _ = trace_of(request)
+    if trace.hash() != rec["trace_hash"]:
+        raise SystemExit(f"{campaign}: evaluation {rec['index']} does not replay")
+    return int(rec["index"]), rss_invariant(trace).own_breaks, spawned_unsafe(trace)
+
+
+def rejudge(campaign: Path, recs: list[dict[str, Any]], every: bool = False) -> None:
+    """Re-run the failing evaluations of ``campaign`` (``every``: all of them) and count
+    their own breaks with this code's monitor (the trace must be the recorded one: same
+    stack, same episode), on two processes."""
+    import multiprocessing
+
+    chosen = [r for r in recs if every or r["failed"]]
+    by_index = {int(r["index"]): r for r in chosen}
+    with multiprocessing.get_context("fork").Pool(2) as pool:
+        for index, own, spawned in pool.imap_unordered(
+            _judge, [(str(campaign), r) for r in chosen], chunksize=16
+        ):
+            by_index[index]["own_breaks"] = own
+            by_index[index]["spawn_unsafe"] = spawned
 
 
 def spawned_unsafe(trace: Any) -> bool:
@@ -83,13 +94,15 @@ def spawned_unsafe(trace: Any) -> bool:
     return bool(np.any((rear | (pm.kind[0] == LATERAL)) & (pm.margin[0] < 0.0)))
 
 
-def uniform_row(directory: Path, name: str, again: bool = False) -> dict[str, Any] | None:
+def uniform_row(
+    directory: Path, name: str, again: bool = False, every: bool = False
+) -> dict[str, Any] | None:
     campaign = directory / f"uniform_{name}"
     if not (campaign / "evaluations.jsonl").is_file():
         return None
     recs = records(campaign)
-    if again:
-        rejudge(campaign, recs)
+    if again or every:
+        rejudge(campaign, recs, every)
     failed = [r for r in recs if r["failed"]]
     rules = collections.Counter(str(r["detail"].get("rule")) for r in failed)
     own = [r for r in failed if int(r.get("own_breaks", 0)) > 0]
@@ -111,6 +124,9 @@ def uniform_row(directory: Path, name: str, again: bool = False) -> dict[str, An
         ),
         "ego_crashed": sum(bool(r["ego_crashed"]) for r in recs),
         "policy_steps": sum(int(r["steps"]) for r in recs),
+        # over every evaluation (as recorded, or recounted by --all)
+        "own_breaks": sum(int(r.get("own_breaks", 0)) for r in recs),
+        "own_breaks_recounted": every,
     }
     start, end = directory / f"uniform_{name}.start", directory / f"uniform_{name}.end"
     if start.is_file() and end.is_file():
@@ -143,9 +159,19 @@ def main(argv: list[str] | None = None) -> int:
         help="re-run the failing evaluations and count their own breaks with this code's "
         "monitor (for campaigns recorded with an earlier one)",
     )
+    parser.add_argument(
+        "--all",
+        default=None,
+        metavar="EGO[,EGO]",
+        help="also recount the own breaks of every evaluation of these egos' campaigns "
+        "(for the own breaks per 1,000 steps), not only the failing ones",
+    )
     args = parser.parse_args(argv)
+    every = set((args.all or "").split(",")) - {""}
     rows = [
-        row for name in EGOS if (row := uniform_row(args.directory, name, args.rejudge)) is not None
+        row
+        for name in EGOS
+        if (row := uniform_row(args.directory, name, args.rejudge, name in every)) is not None
     ]
     firsts = first_failures(args.directory)
     print(
@@ -163,6 +189,13 @@ def main(argv: list[str] | None = None) -> int:
             f"| {row['ego']} | {row['evaluations']:,} | {row['ego_at_fault']} | {_pct(rate)} | "
             f"{row['at_fault_with_own_break']} | {_pct(own)} | {'' if spawned is None else spawned} "
             f"| {'' if neither is None else neither} | {rules} | {clock} |"
+        )
+    for row in rows:
+        per_1000 = 1000.0 * row["own_breaks"] / max(row["policy_steps"], 1)
+        how = "recounted" if row["own_breaks_recounted"] else "as recorded"
+        print(
+            f"{row['ego']}: {row['own_breaks']} own breaks in {row['policy_steps']:,} policy "
+            f"steps ({per_1000:.2f} per 1,000, {how})"
         )
     if firsts:
         seeds = sorted({s for by_seed in firsts.values() for s in by_seed})
