@@ -322,6 +322,17 @@ CLI_CASES = [
         "takes no parameters",
     ),
     CliCase(
+        "matrix_no_opponents", ("matrix", "--egos", "greedy", "--opponents", ","), "--opponents"
+    ),
+    CliCase(
+        "matrix_empty_opponents", ("matrix", "--egos", "greedy", "--opponents", ""), "--opponents"
+    ),
+    CliCase(
+        "robust_train_sampler_typo",
+        ("robust-train", "--campaign-sampler", "cme", "--out", "{tmp}/r"),
+        "did you mean 'cem'",
+    ),
+    CliCase(
         "falsify_zero_budget",
         ("falsify", "--family", "cut_in", "--budget", "0", "--out", "{tmp}/c"),
         "--budget",

@@ -193,6 +193,11 @@ def cmd_matrix(args: argparse.Namespace) -> int:
     check_output_file(args.out, "--out")
     text = ",".join(default_opponents()) if args.opponents is None else args.opponents
     opponents = [o.strip() for o in text.split(",") if o.strip()]
+    if not opponents:
+        raise ConfigError(
+            f"--opponents: give one or more, comma-separated (idm, a family, adversary:DIR), "
+            f"got {args.opponents!r}"
+        )
     check_outputs_apart(
         [("--json", args.json), ("--out", args.out)],
         matrix_inputs(args.egos, opponents, args.from_json),
