@@ -206,6 +206,7 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         self._context: PolicyContext | None = None
         self._cycles = 0
         self._stats = EpisodeStats()
+        self._closed = False
 
     def _make_policies(self, config: ScenarioConfig) -> dict[int, HDVPolicy]:
         """The scripted and learned HDV policies by row (agents have none)."""
@@ -338,6 +339,7 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
     ) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
         """Start an episode. ``options`` is accepted for the API; unknown keys are ignored."""
         seed = check_seed(seed)
+        self._closed = False
         if seed is not None:
             self._rng = np.random.default_rng(seed)
         elif self._rng is None:
@@ -374,6 +376,8 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
 
     def step(self, actions: Mapping[str, Any]) -> StepOutputs:
         """One policy step: validate, command, simulate, measure, observe (see the module doc)."""
+        if self._closed:
+            raise RuntimeError("step() after close(): call reset() to start a new episode")
         if self._state is None:
             raise RuntimeError("the episode has not started: call reset() first")
         if not self.agents:
@@ -699,9 +703,11 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         return frame if self.render_mode == "rgb_array" else None
 
     def close(self) -> None:
+        """Release the renderer; the env steps no more (`reset` opens it again)."""
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+        self._closed = True
 
 
 _EGO_IDM = IDMParams()  # unused while the ego is MPC-driven; highway-env needs one

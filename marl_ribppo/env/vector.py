@@ -135,6 +135,8 @@ class BatchedVectorEnv(SyncVectorEnv):
 
     def step(self, actions: Any) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         """Every sub-env's step, the frames of all scenes in one call (module docstring)."""
+        if self.closed:
+            raise RuntimeError("BatchedVectorEnv.step after close(); build a new vector env")
         for env, action in zip(self.envs, iterate(self.action_space, actions), strict=True):
             env.step_begin(action)  # type: ignore[attr-defined]
         finish_step_begins(self._pars)
@@ -182,6 +184,15 @@ def batched_vector_env(
     """
     from marl_ribppo.env.gym_env import gym_env
 
+    if isinstance(num_envs, bool) or not isinstance(num_envs, int) or not 1 <= num_envs <= 4096:
+        raise ValueError(
+            f"batched_vector_env: num_envs must be an integer in [1, 4096], got {num_envs!r}"
+        )
+    if overrides.get("simulator", "numpy") != "numpy":
+        raise ValueError(
+            f"batched_vector_env steps the numpy simulator only, got simulator="
+            f"{overrides['simulator']!r} (use gymnasium's vector envs over gym_env for highway-env)"
+        )
     overrides = {**overrides, "simulator": "numpy"}
 
     def thunk(i: int) -> Callable[[], gym.Env[Any, Any]]:

@@ -147,3 +147,25 @@ def test_training_on_a_batch_is_training_on_worker_processes(tmp_path: Path):
         torch.testing.assert_close(a[key], b[key], rtol=0, atol=0, msg=key)
     rows = (tmp_path / "batched" / "metrics.csv").read_text().splitlines()
     assert len(rows) > 3
+
+
+def test_a_closed_env_steps_no_more_and_bad_batches_are_refused():
+    import marl_ribppo
+    from marl_ribppo.env.vector import batched_vector_env
+
+    env = marl_ribppo.parallel_env("normal", seed=0)
+    env.reset(seed=0)
+    env.close()
+    with pytest.raises(RuntimeError, match="after close"):
+        env.step({"ego_0": 1})
+    env.reset(seed=0)  # a reset opens it again
+    env.step({"ego_0": 1})
+    vec = batched_vector_env("normal", 2, seed=0)
+    vec.reset(seed=0)
+    vec.close()
+    with pytest.raises(RuntimeError, match="after close"):
+        vec.step(np.array([1, 1]))
+    with pytest.raises(ValueError, match="num_envs must be an integer in"):
+        batched_vector_env("normal", 10**6)
+    with pytest.raises(ValueError, match="numpy simulator only, got simulator='highway'"):
+        batched_vector_env("normal", 2, simulator="highway")
