@@ -596,7 +596,9 @@ def _run_locked(camp: Campaign, t0: float, max_new: int | None) -> CampaignResul
     config = camp.config
     records = _open_record(camp)
     sampler = camp.make_sampler()
-    pool = WorkerPool(config.workers, config.backend, config.address)
+    # No more workers than evaluations: forking and warming a worker costs more than one
+    # evaluation (24 workers for a budget of 2 took 4 GB and two minutes).
+    pool = WorkerPool(min(config.workers, config.budget), config.backend, config.address)
     shrunk: list[Path] = []
     report = None
     rerun: list[dict[str, Any]] | None = None

@@ -394,3 +394,21 @@ def test_a_campaign_recorded_before_the_sloped_margin_goes_on_with_the_clearance
     assert robustness(old) == robustness(reference)
     with pytest.raises(ConfigError, match="holds a different campaign"):
         run_campaign(config(old, robustness="sloped"), log=None)
+
+
+def test_a_campaign_starts_no_more_workers_than_its_budget(tmp_path, monkeypatch):
+    from verification import campaign as camp
+
+    started = []
+    real = camp.WorkerPool.__init__
+
+    def spy(self, workers, backend, address=None):
+        started.append(workers)
+        real(self, workers, backend, address)
+
+    monkeypatch.setattr(camp.WorkerPool, "__init__", spy)
+    config = camp.CampaignConfig(
+        family="cut_in", budget=2, workers=24, out=str(tmp_path / "c"), simulator="numpy"
+    )
+    result = camp.run_campaign(config, log=None)
+    assert result.evaluations == 2 and started == [2]
