@@ -835,12 +835,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     from marl_ribppo.config import ConfigError
     from marl_ribppo.ppo.checkpoint import CheckpointError
+    from marl_ribppo.ppo.results import TrainingInterrupted
 
     try:
         return int(args.func(args))
     except (ConfigError, CheckpointError) as exc:
         print(f"marl-ribppo: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    except TrainingInterrupted as exc:  # a run inside a study or a round: checkpoint saved
+        print(f"interrupted: {exc}", file=sys.stderr)
+        return EXIT_INTERRUPTED
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED

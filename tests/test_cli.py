@@ -215,3 +215,20 @@ def test_commands_come_from_the_entry_point_group(monkeypatch, capsys):
 def _add_hello(sub):
     p = sub.add_parser("hello", help="say hello")
     p.set_defaults(func=lambda args: print("hello") or 0)
+
+
+def test_an_interrupted_run_inside_a_command_exits_130(monkeypatch, capsys):
+    """`experiment` (or any command) interrupted while a run trains: the run's checkpoint is
+    saved and the command exits 130 with one line, as every command does on Ctrl-C."""
+    from marl_ribppo import cli as lib_cli
+    from marl_ribppo.ppo.results import TrainingInterrupted
+
+    def interrupted(args):
+        raise TrainingInterrupted(128)
+
+    parser = lib_cli.build_parser()
+    monkeypatch.setattr(lib_cli, "build_parser", lambda: parser)
+    sub = next(a for a in parser._actions if a.dest == "command")
+    sub.choices["experiment"].set_defaults(func=interrupted)
+    assert lib_cli.main(["experiment", "spec.toml", "--out", "unused"]) == 130
+    assert capsys.readouterr().err == "interrupted: interrupted at step 128; checkpoint saved\n"
