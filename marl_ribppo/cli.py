@@ -460,7 +460,6 @@ def _add_adversary(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_adversary_train(args: argparse.Namespace) -> int:
-    import tomllib
 
     from marl_ribppo.adversary.config import AdversaryConfig
     from marl_ribppo.adversary.runs import adversary_run, resumed_adversary_config
@@ -480,10 +479,9 @@ def cmd_adversary_train(args: argparse.Namespace) -> int:
         out = args.out
         base = {}
         if args.config is not None:
-            try:
-                base = tomllib.loads(args.config.read_text(encoding="utf-8"))
-            except (OSError, tomllib.TOMLDecodeError) as exc:
-                _usage(f"--config: {args.config}: {exc}")
+            from marl_ribppo.config import read_toml
+
+            base = read_toml(args.config, "--config")
         config = resolve(args, base, AdversaryConfig, "adversary")
     try:
         result = adversary_run(config, out, resume=args.resume is not None)

@@ -454,3 +454,27 @@ def config_from_flags(
             if text.startswith(prefix):
                 raise ConfigError(f"{flag} ({where}.{name}):{text[len(prefix) :]}") from None
         raise
+
+
+def read_toml(path: Any, what: str = "") -> dict[str, Any]:
+    """The table of the TOML file ``path``; one `ConfigError` naming the file (after
+    ``what``, e.g. ``--config``) when it is missing or unreadable, not UTF-8, or malformed."""
+    import tomllib
+    from pathlib import Path
+
+    file = Path(path)
+    where = f"{what}: {file}" if what else str(file)
+    try:
+        text = file.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(f"{where}: file not found") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(
+            f"{where}: not UTF-8 text (byte {exc.start}); TOML files are UTF-8"
+        ) from None
+    except OSError as exc:
+        raise ConfigError(f"{where}: cannot read it ({exc.strerror or exc})") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{where}: malformed TOML: {exc}") from None

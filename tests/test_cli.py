@@ -232,3 +232,24 @@ def test_an_interrupted_run_inside_a_command_exits_130(monkeypatch, capsys):
     sub.choices["experiment"].set_defaults(func=interrupted)
     assert lib_cli.main(["experiment", "spec.toml", "--out", "unused"]) == 130
     assert capsys.readouterr().err == "interrupted: interrupted at step 128; checkpoint saved\n"
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ("train", "--config", "{bad}", "--out", "{tmp}/r"),
+        ("adversary", "train", "--config", "{bad}", "--out", "{tmp}/r"),
+        ("experiment", "{bad}", "--out", "{tmp}/r"),
+        ("robust-train", "--config", "{bad}", "--out", "{tmp}/r"),
+    ],
+)
+def test_a_config_file_that_is_not_utf8_is_one_error_naming_it(argv, tmp_path, capsys):
+    from marl_ribppo.cli import main as lib_main
+
+    bad = tmp_path / "latin1.toml"
+    bad.write_bytes('algo = "caf\xe9"\n'.encode("latin-1"))
+    args = [a.format(bad=bad, tmp=tmp_path) for a in argv]
+    assert lib_main(args) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"{bad}: not UTF-8 text" in err[0]
+    assert not (tmp_path / "r").exists()

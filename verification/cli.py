@@ -27,7 +27,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from marl_ribppo.config import ConfigError, config_from_flags
+from marl_ribppo.config import ConfigError, config_from_flags, read_toml
 from marl_ribppo.exit_codes import EXIT_INTERRUPTED, EXIT_USAGE
 from verification.specs import SPECS
 
@@ -247,16 +247,12 @@ def add_robust_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 @_one_line_errors
 def cmd_robust(args: argparse.Namespace) -> int:
-    import tomllib
 
     from verification.robust import RobustConfig, robust_train
 
     data: dict[str, Any] = {}
     if args.config is not None:
-        try:
-            data = tomllib.loads(args.config.read_text(encoding="utf-8"))
-        except (OSError, tomllib.TOMLDecodeError) as exc:
-            raise ConfigError(f"--config: {args.config}: {exc}") from None
+        data = read_toml(args.config, "--config")
     extra = {} if args.simulator is None else {"simulator": args.simulator}
     config = config_from_flags(args, RobustConfig, "robust", base=data, extra=extra)
     try:

@@ -3,13 +3,19 @@
 from __future__ import annotations
 
 import dataclasses
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from marl_ribppo.adversary.reward import AdversaryWeights
-from marl_ribppo.config import ConfigError, check_bounds, from_mapping, param, to_mapping
+from marl_ribppo.config import (
+    ConfigError,
+    check_bounds,
+    from_mapping,
+    param,
+    read_toml,
+    to_mapping,
+)
 from marl_ribppo.ppo.config import SIMULATOR_SETTINGS
 
 ADVERSARY_ALGO = "adversary"
@@ -86,10 +92,7 @@ def load_adversary_config(path: Path) -> AdversaryConfig:
     file = path / "config.toml" if path.is_dir() else path
     if not file.is_file():
         raise ConfigError(f"{path}: not an adversary run directory (no config.toml)")
-    try:
-        data = tomllib.loads(file.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{file}: malformed TOML: {exc}") from None
+    data = read_toml(file)
     try:
         return from_mapping(AdversaryConfig, data, "adversary")
     except ConfigError as exc:

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -22,6 +21,7 @@ from marl_ribppo.config import (
     config_from_flags,
     from_mapping,
     param,
+    read_toml,
 )
 from marl_ribppo.registry import Registry
 
@@ -184,12 +184,7 @@ def load_train_toml(path: str | Path, legacy: bool = False) -> dict[str, Any]:
     """Read a training TOML file (errors name the file). ``legacy``: a run's saved config,
     completed with `legacy_defaults`."""
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: config file not found") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: malformed TOML: {exc}") from None
+    data = read_toml(path)
     if legacy:
         data = legacy_defaults(data)
     try:

@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import tomllib
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -46,6 +45,7 @@ from marl_ribppo.config import (
     from_mapping,
     nearest_key,
     param,
+    read_toml,
     to_mapping,
 )
 from marl_ribppo.ppo.config import ALGOS, TrainConfig
@@ -217,10 +217,7 @@ def load_spec(spec: str | Path) -> StudySpec:
         if not path.is_file():
             hint = nearest_key(text, list(shipped)).replace("valid keys", "shipped specs")
             raise ConfigError(f"{text}: no such spec file or shipped spec{hint}")
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: malformed TOML: {exc}") from None
+    data = read_toml(path)
     data.setdefault("name", path.stem)
     try:
         return from_mapping(StudySpec, data, "spec")
