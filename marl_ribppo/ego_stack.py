@@ -118,7 +118,7 @@ class EgoStack:
         if self.guards_invariant:
             lanes = guarded_lanes(state, target_lane)
             period = 1.0 / self.config.policy_frequency
-            guard = invariant_guard(state, lanes, self.safety, period)
+            guard = invariant_guard(state, lanes, self.safety, period, speed)
             self.unsafe_steps = self.unsafe_steps + 1 if guard.unsafe else 0
             if guard.binding != NO_VEHICLE:
                 self.accel_cap = guard.cap

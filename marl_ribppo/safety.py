@@ -248,11 +248,21 @@ class Guard(NamedTuple):
 
 
 def invariant_guard(
-    state: TrafficState, lanes: tuple[int, ...], model: SafetyModel, dt: float
+    state: TrafficState,
+    lanes: tuple[int, ...],
+    model: SafetyModel,
+    dt: float,
+    speed: float | None = None,
 ) -> Guard:
     """The safety model against every vehicle whose body is in one of ``lanes`` (the lanes
     the ego guards, `marl_ribppo.footprint.guarded_lanes`) with its centre at or ahead of
-    the ego's: a wreck counts as standing, every other vehicle at its speed."""
+    the ego's: a wreck counts as standing, every other vehicle at its speed.
+
+    The ego's speed is the larger of its speed along the road (``state.vx[0]``) and
+    ``speed``, its speed along its heading (what the MPC tracks): while it changes lanes
+    its longitudinal speed is the smaller, and it grows back to the other as the heading
+    straightens, whatever the acceleration, so a cap computed from ``vx`` alone lets the
+    next step's gap fall short (by up to 1 m at 20 m/s on `normal`)."""
     ahead = occupants(state, lanes) & (state.x >= state.x[0])
     ahead[0] = False
     rows = np.flatnonzero(ahead)
@@ -261,7 +271,7 @@ def invariant_guard(
     hx, _ = state_extents(state)
     gap = state.x[rows] - hx[rows] - (state.x[0] + hx[0])
     v_front = np.where(state.crashed[rows], 0.0, state.vx[rows])
-    v0 = float(state.vx[0])
+    v0 = float(state.vx[0]) if speed is None else max(float(state.vx[0]), float(speed))
     caps = model.max_safe_acceleration(gap, v0, v_front, dt)
     unsafe = bool(np.any(gap - model.safe_gap(v0, v_front) < 0.0))
     k = int(np.argmin(caps))

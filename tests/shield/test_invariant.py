@@ -224,3 +224,18 @@ def test_from_an_unsafe_state_the_ego_responds_properly(state, wish):
         v_front = 0.0 if state.crashed[j] else float(state.vx[j])
         margin = float(M.next_margin(gap, float(state.vx[0]), v_front, accel, DT))
         assert margin >= M.tolerance - 1e-6, (j, gap, v_front, accel, guard)
+
+
+def test_the_guard_reads_the_speed_along_the_heading_as_the_egos_speed():
+    # Mid lane change the ego's speed along the road (vx) is below its speed along its
+    # heading; as the heading straightens vx grows back to it whatever the acceleration,
+    # so the cap must hold for the larger speed.
+    state = scene(20.0, (36.0, 4.0, 21.0))  # 31 m ahead in the ego's lane
+    along = invariant_guard(state, (1,), M, DT)
+    heading = invariant_guard(state, (1,), M, DT, speed=20.8)
+    assert heading.cap < along.cap
+    gap = heading.gap
+    # the cap leaves exactly the tolerance for an ego at 20.8 m/s
+    assert float(M.next_margin(gap, 20.8, 21.0, heading.cap, DT)) == pytest.approx(M.tolerance)
+    # a speed below vx changes nothing (vx is the ego's longitudinal speed at least)
+    assert invariant_guard(state, (1,), M, DT, speed=19.0).cap == along.cap
