@@ -155,9 +155,10 @@ def add_matrix_parser(subparsers: Any) -> argparse.ArgumentParser:
         help="comma-separated: idm, a family, adversary:DIR (default: idm and every family "
         "not held out: " + ",".join(default_opponents()) + ")",
     )
-    p.add_argument("--episodes", type=int, default=50, help="episodes per cell (default: 50)")
-    p.add_argument("--seed", type=int, default=0, help="seed of episode 0 of every cell")
-    p.add_argument("--workers", type=int, default=1, help="worker processes (default: 1)")
+    from marl_ribppo.config import add_config_flags
+    from verification.matrix import MatrixConfig
+
+    add_config_flags(p, MatrixConfig)
     p.add_argument("--json", type=Path, default=None, help="also write the matrix as JSON")
     p.add_argument("--out", type=Path, default=None, help="also draw the heatmap (PNG)")
     p.add_argument(
@@ -176,6 +177,7 @@ def add_matrix_parser(subparsers: Any) -> argparse.ArgumentParser:
 def cmd_matrix(args: argparse.Namespace) -> int:
     from marl_ribppo.rundir import check_output_file, check_outputs_apart
     from verification.matrix import (
+        MatrixConfig,
         format_matrix,
         matrix_inputs,
         plot_matrix,
@@ -184,11 +186,7 @@ def cmd_matrix(args: argparse.Namespace) -> int:
         write_json,
     )
 
-    for flag, value in (("--episodes", args.episodes), ("--workers", args.workers)):
-        if value < 1:
-            raise ConfigError(f"{flag} must be >= 1, got {value}")
-    if args.seed < 0:
-        raise ConfigError(f"--seed must be >= 0, got {args.seed}")
+    settings = config_from_flags(args, MatrixConfig, "matrix")
     check_output_file(args.json, "--json")
     check_output_file(args.out, "--out")
     text = ",".join(default_opponents()) if args.opponents is None else args.opponents
@@ -212,7 +210,12 @@ def cmd_matrix(args: argparse.Namespace) -> int:
         if args.egos is None:
             raise ConfigError("--egos: give one or more egos (greedy or run directories)")
         matrix = run_matrix(
-            args.egos, opponents, args.episodes, args.seed, args.workers, args.simulator
+            args.egos,
+            opponents,
+            settings.episodes,
+            settings.seed,
+            settings.workers,
+            args.simulator,
         )
     print(format_matrix(matrix))
     if args.json is not None:

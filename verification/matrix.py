@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from marl_ribppo.config import ConfigError, deep_merge, nearest_key
+from marl_ribppo.config import ConfigError, check_bounds, deep_merge, nearest_key, param
 from verification.families import FAMILIES
 
 IDM = "idm"
@@ -43,6 +43,18 @@ METRICS = (
     "mean_speed",
     "risky_time_fraction",
 )
+
+
+@dataclass(frozen=True)
+class MatrixConfig:
+    """How ``matrix`` plays every cell (its flags; egos and opponents are lists of names)."""
+
+    episodes: int = param(50, lo=1, hi=100_000, doc="episodes per cell")
+    seed: int = param(0, lo=0, doc="seed of episode 0 of every cell")
+    workers: int = param(1, lo=1, hi=64, doc="worker processes")
+
+    def __post_init__(self) -> None:
+        check_bounds(self, "matrix")
 
 
 @dataclass(frozen=True)
