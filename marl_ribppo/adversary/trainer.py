@@ -40,9 +40,9 @@ from marl_ribppo.ppo.checkpoint import (
     save_checkpoint,
 )
 from marl_ribppo.ppo.core import (
-    Batch,
     PPOLoss,
     ReturnNormalizer,
+    Rollout,
     bootstrap_truncations,
     compute_gae,
     episode_records,
@@ -135,12 +135,8 @@ def train_adversary(
         logger = MetricsLogger(run_dir)
         progress = Progress(config.total_steps, start=global_step)
         t_max = config.num_steps
-        shape = (t_max, n, k)
-        obs_buf = torch.zeros((*shape, obs_dim))
-        act_buf = torch.zeros(shape, dtype=torch.long)
-        logp_buf, rew_buf, val_buf = torch.zeros(shape), torch.zeros(shape), torch.zeros(shape)
-        start_buf = torch.zeros(shape)  # the stream starts a new episode / life at t
-        valid_buf = torch.zeros(shape, dtype=torch.bool)
+        # one stream per (env, slot); a crashed adversary's slot is invalid until the reset
+        rollout = Rollout.allocate(t_max, n * k, (obs_dim,), N_ACTIONS)
         recent: deque[dict[str, float]] = deque(maxlen=WINDOW)
 
         def save(update: int, step: int) -> None:
@@ -179,15 +175,17 @@ def train_adversary(
                 # ---- rollout
                 for t in range(steps):
                     global_step += n
-                    obs_buf[t], valid_buf[t], start_buf[t] = next_obs, next_alive, next_start
+                    rollout.obs[t] = next_obs.reshape(n * k, -1)
+                    rollout.valid[t] = next_alive.reshape(-1)
+                    rollout.starts[t] = next_start.reshape(-1)
                     with torch.no_grad():
-                        action, logp, _, value = agent.get_action_and_value(
-                            next_obs.reshape(n * k, -1)
-                        )
-                    act_buf[t] = action.reshape(n, k)
-                    logp_buf[t] = logp.reshape(n, k)
-                    val_buf[t] = value.reshape(n, k)
-                    obs_np, _, terminated, truncated, infos = envs.step(act_buf[t].numpy())
+                        action, logp, _, value = agent.get_action_and_value(rollout.obs[t])
+                    rollout.actions[t] = action
+                    rollout.logprobs[t] = logp
+                    rollout.values[t] = value
+                    obs_np, _, terminated, truncated, infos = envs.step(
+                        rollout.actions[t].reshape(n, k).numpy()
+                    )
                     ended = np.logical_or(terminated, truncated)
                     rewards = _step_values(infos, ended, "adversary_rewards").astype(np.float64)
                     slot_done = _step_values(infos, ended, "slot_done").astype(bool)
@@ -197,8 +195,9 @@ def train_adversary(
                     rew_t = torch.as_tensor(rewards, dtype=torch.float32)
                     cut = np.logical_and(truncated, np.logical_not(terminated))
                     if cut.any():
-                        rew_t = _bootstrap(agent, rew_t, cut, infos, valid_buf[t], config.gamma)
-                    rew_buf[t] = rew_t
+                        alive = rollout.valid[t].reshape(n, k)
+                        rew_t = _bootstrap(agent, rew_t, cut, infos, alive, config.gamma)
+                    rollout.rewards[t] = rew_t.reshape(-1)
                     next_obs = torch.as_tensor(obs_np, dtype=torch.float32)
                     next_alive = torch.as_tensor(np.asarray(infos["alive_next"], dtype=bool))
                     next_start = torch.as_tensor(slot_done, dtype=torch.float32)
@@ -210,24 +209,16 @@ def train_adversary(
                 with torch.no_grad():
                     next_value = agent.get_value(next_obs.reshape(n * k, -1))
                     adv, ret = compute_gae(
-                        rew_buf[:steps].reshape(steps, n * k),
-                        val_buf[:steps].reshape(steps, n * k),
-                        start_buf[:steps].reshape(steps, n * k),
+                        rollout.rewards[:steps],
+                        rollout.values[:steps],
+                        rollout.starts[:steps],
                         next_value,
                         next_start.reshape(n * k),
                         config.gamma,
                         config.gae_lambda,
                     )
                 # ---- update, on the live slots' transitions only
-                valid = valid_buf[:steps].reshape(-1)
-                batch = Batch(
-                    obs=obs_buf[:steps].reshape(-1, obs_dim)[valid],
-                    actions=act_buf[:steps].reshape(-1)[valid],
-                    logprobs=logp_buf[:steps].reshape(-1)[valid],
-                    advantages=adv.reshape(-1)[valid],
-                    returns=ret.reshape(-1)[valid],
-                    values=val_buf[:steps].reshape(-1)[valid],
-                )
+                batch = rollout.batch(steps, adv, ret, masked=False)
                 losses = _loss_values(ppo_update(agent, optimizer, batch, config, update))
                 _log_update(logger, global_step, losses, lr, steps * n, started, recent)
                 progress.update(global_step, *_window(recent))

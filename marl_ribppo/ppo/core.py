@@ -8,6 +8,7 @@ and so that a fix to PPO lands in every learner at once.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any, NamedTuple, Protocol
 
 import numpy as np
@@ -209,6 +210,59 @@ class PPOSettings(Protocol):
 
     @property
     def target_kl(self) -> float: ...
+
+
+@dataclass
+class Rollout:
+    """One update's storage over ``streams`` (an env, or an adversary slot of an env):
+    tensors of shape ``(steps, streams, ...)`` (CleanRL's buffers).
+
+    ``starts[t]`` marks a stream whose episode (or an adversary's life) starts at ``t``
+    (GAE cuts there); ``valid[t]`` whether the stream's transition at ``t`` counts (False
+    for an adversary that has crashed or a departed agent, whose slot keeps stepping);
+    ``masks`` the shield's action masks (all True without a shield).
+    """
+
+    obs: Tensor
+    actions: Tensor
+    logprobs: Tensor
+    rewards: Tensor
+    starts: Tensor
+    values: Tensor
+    valid: Tensor
+    masks: Tensor
+
+    @classmethod
+    def allocate(
+        cls, steps: int, streams: int, obs_shape: tuple[int, ...], n_actions: int
+    ) -> Rollout:
+        return cls(
+            obs=torch.zeros((steps, streams, *obs_shape)),
+            actions=torch.zeros((steps, streams), dtype=torch.long),
+            logprobs=torch.zeros((steps, streams)),
+            rewards=torch.zeros((steps, streams)),
+            starts=torch.zeros((steps, streams)),
+            values=torch.zeros((steps, streams)),
+            valid=torch.ones((steps, streams), dtype=torch.bool),
+            masks=torch.ones((steps, streams, n_actions), dtype=torch.bool),
+        )
+
+    def batch(self, steps: int, advantages: Tensor, returns: Tensor, masked: bool) -> Batch:
+        """The first ``steps`` steps flattened over time and streams, the invalid
+        transitions dropped, with their ``advantages`` and ``returns`` (same shape as the
+        rewards); the action masks when ``masked``."""
+        valid = self.valid[:steps].reshape(-1)
+        obs_shape = self.obs.shape[2:]
+        n_actions = self.masks.shape[-1]
+        return Batch(
+            obs=self.obs[:steps].reshape((-1, *obs_shape))[valid],
+            actions=self.actions[:steps].reshape(-1)[valid],
+            logprobs=self.logprobs[:steps].reshape(-1)[valid],
+            advantages=advantages.reshape(-1)[valid],
+            returns=returns.reshape(-1)[valid],
+            values=self.values[:steps].reshape(-1)[valid],
+            masks=self.masks[:steps].reshape(-1, n_actions)[valid] if masked else None,
+        )
 
 
 class Batch(NamedTuple):

@@ -43,9 +43,9 @@ from marl_ribppo.ppo.checkpoint import (
 )
 from marl_ribppo.ppo.config import TrainConfig
 from marl_ribppo.ppo.core import (
-    Batch,
     PPOLoss,
     ReturnNormalizer,
+    Rollout,
     bootstrap_truncations,
     compute_gae,
     episode_records,
@@ -74,31 +74,6 @@ def action_masks(infos: dict[str, Any], num_envs: int, n_actions: int) -> torch.
 
 
 # --------------------------------------------------------------------------- state
-
-
-@dataclass
-class Rollout:
-    """One update's storage, ``(num_steps, num_envs, ...)`` (CleanRL's buffers)."""
-
-    obs: torch.Tensor
-    actions: torch.Tensor
-    logprobs: torch.Tensor
-    rewards: torch.Tensor
-    dones: torch.Tensor
-    values: torch.Tensor
-    masks: torch.Tensor
-
-    @classmethod
-    def allocate(cls, steps: int, envs: int, obs_shape: tuple[int, ...], n_actions: int) -> Rollout:
-        return cls(
-            obs=torch.zeros((steps, envs, *obs_shape)),
-            actions=torch.zeros((steps, envs), dtype=torch.long),
-            logprobs=torch.zeros((steps, envs)),
-            rewards=torch.zeros((steps, envs)),
-            dones=torch.zeros((steps, envs)),
-            values=torch.zeros((steps, envs)),
-            masks=torch.ones((steps, envs, n_actions), dtype=torch.bool),
-        )
 
 
 @dataclass
@@ -284,7 +259,7 @@ def collect_rollout(learner: Learner, rollout: Rollout, state: LoopState, steps:
     for step in range(steps):
         state.global_step += n
         rollout.obs[step] = state.next_obs
-        rollout.dones[step] = state.next_done
+        rollout.starts[step] = state.next_done
         if state.next_mask is not None:
             rollout.masks[step] = state.next_mask
         with torch.no_grad():
@@ -340,7 +315,7 @@ def advantages(
         return compute_gae(
             rollout.rewards[:steps],
             rollout.values[:steps],
-            rollout.dones[:steps],
+            rollout.starts[:steps],
             next_value,
             state.next_done,
             config.gamma,
@@ -358,16 +333,7 @@ def update_policy(
 ) -> tuple[PPOLoss, float]:
     """``update_epochs`` epochs of minibatch PPO updates (`ppo_update`); the last loss and
     the clip fraction."""
-    masked = learner.config.variant.shield
-    batch = Batch(
-        obs=rollout.obs[:steps].reshape((-1, *learner.obs_shape)),
-        actions=rollout.actions[:steps].reshape(-1),
-        logprobs=rollout.logprobs[:steps].reshape(-1),
-        advantages=adv.reshape(-1),
-        returns=returns.reshape(-1),
-        values=rollout.values[:steps].reshape(-1),
-        masks=rollout.masks[:steps].reshape(-1, learner.n_actions) if masked else None,
-    )
+    batch = rollout.batch(steps, adv, returns, masked=learner.config.variant.shield)
     result = ppo_update(learner.agent, learner.optimizer, batch, learner.config, update)
     assert result is not None  # the ego's streams are never masked out
     return result
