@@ -236,3 +236,19 @@ def test_the_schedule_is_the_same_function_for_every_learner():
     assert set_learning_rate(optimizer, adversary, 250) == pytest.approx(0.75 * 3e-4)
     with pytest.raises(ConfigError, match="anneal_start"):
         AdversaryConfig(total_steps=1000, anneal_start=1000)
+
+
+def test_a_rollouts_batch_keeps_the_valid_transitions_in_time_major_order():
+    from marl_ribppo.ppo.core import Rollout
+
+    ro = Rollout.allocate(3, 2, (1,), 5)
+    ro.obs[:, :, 0] = torch.tensor([[0.0, 1.0], [2.0, 3.0], [4.0, 5.0]])
+    ro.valid[1, 0] = False  # stream 0's adversary crashed at step 1
+    ro.valid[2, 1] = False
+    adv = torch.arange(6.0).reshape(3, 2)
+    batch = ro.batch(3, adv, adv + 10.0, masked=True)
+    assert batch.obs[:, 0].tolist() == [0.0, 1.0, 3.0, 4.0]
+    assert batch.advantages.tolist() == [0.0, 1.0, 3.0, 4.0]
+    assert batch.returns.tolist() == [10.0, 11.0, 13.0, 14.0]
+    assert batch.masks is not None and batch.masks.shape == (4, 5)
+    assert ro.batch(2, adv[:2], adv[:2], masked=False).masks is None
