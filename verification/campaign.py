@@ -950,6 +950,16 @@ def _shrink_all(
     return paths
 
 
+def _summary(camp: Campaign, point: Mapping[str, float] | None) -> str | None:
+    """A ``free`` point's scene in a line (`describe_free`); None for the other families,
+    whose report lists their few coordinates."""
+    from verification.families import FREE, describe_free
+
+    if point is None or camp.config.family != FREE:
+        return None
+    return describe_free(point, camp.config._base(), camp.config.family_params)
+
+
 def _write_report(
     camp: Campaign,
     ordered: Sequence[Mapping[str, Any]],
@@ -969,6 +979,7 @@ def _write_report(
                 "file": f"{COUNTEREXAMPLES_DIR}/{path.name}",
                 "robustness": float(data["robustness"]),
                 "parameters": data["parameters"],
+                "summary": _summary(camp, data["parameters"]),
                 "detail": data.get("detail", {}),
                 "data": data,
             }

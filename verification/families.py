@@ -659,6 +659,26 @@ def decode_free(
     return FreeScene(tuple(slots), tuple(dropped))
 
 
+def describe_free(
+    point: Mapping[str, float],
+    base: Mapping[str, Any] | None = None,
+    params: FreeParams | Mapping[str, Any] | None = None,
+) -> str:
+    """A ``free`` point in a line: each HDV's lane, signed spawn gap and speed, and how
+    many of its meta-actions are not IDLE (the 144 coordinates are in the file)."""
+    scene = decode_free(point, base, params)
+    if not scene.slots:
+        return "no HDV (the empty road)"
+    parts = [
+        f"HDV {i}: lane {s.lane}, gap {s.gap:+.1f} m, {s.speed:.1f} m/s, "
+        f"{sum(a != 'IDLE' for a in s.actions)} of {len(s.actions)} actions not IDLE"
+        for i, s in enumerate(scene.slots)
+    ]
+    if scene.dropped:
+        parts.append(f"slots {', '.join(map(str, scene.dropped))} dropped (overlap)")
+    return "; ".join(parts)
+
+
 def encode_free(
     scene: Mapping[str, Any],
     base: Mapping[str, Any] | None = None,

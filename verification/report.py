@@ -306,7 +306,9 @@ def write_report(
         ]
         for cx in counterexamples:
             what = cx["parameters"] if cx["parameters"] is not None else "command sequence"
-            if isinstance(what, dict):
+            if cx.get("summary"):
+                what = cx["summary"]
+            elif isinstance(what, dict):
                 what = ", ".join(f"{k} {v:.3g}" for k, v in what.items())
             detail = cx.get("detail", {})
             rule = detail.get("rule") or detail.get("kind") or ""

@@ -68,6 +68,14 @@ def test_a_point_decodes_to_the_scene_it_claims():
     assert set(first.actions[2:]) == {"IDLE"} and len(first.actions) == 20
     # behind: front bumper min_gap + |gap| behind the ego's rear bumper
     assert second.offset == pytest.approx(-(20.0 + 2.0 + LENGTH))
+    # the campaign report's one-line description of the point
+    from verification.families import describe_free
+
+    assert describe_free(point) == (
+        "HDV 0: lane 1, gap +30.0 m, 0.0 m/s, 2 of 20 actions not IDLE; "
+        "HDV 1: lane 2, gap -20.0 m, 25.0 m/s, 0 of 20 actions not IDLE"
+    )
+    assert describe_free(encode_free({"slots": []})) == "no HDV (the empty road)"
     overrides = FREE.overrides(point)
     hdvs = overrides["hdv"]
     assert len(hdvs) == 2 and overrides["duration"] == 10.0
