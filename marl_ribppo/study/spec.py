@@ -98,6 +98,22 @@ class StudySpec:
 
     def __post_init__(self) -> None:
         check_bounds(self, "spec")
+        for table in ("algorithms", "scenarios", "seeds"):
+            values = list(getattr(self, table))
+            if not values:
+                raise ConfigError(f"spec.{table}: give at least one")
+            twice = sorted({str(v) for v in values if values.count(v) > 1})
+            if twice:
+                raise ConfigError(f"spec.{table}: {', '.join(twice)} given more than once")
+        stems: dict[str, str] = {}
+        for scenario in self.scenarios:
+            stem = Path(scenario).stem
+            if stem in stems:
+                raise ConfigError(
+                    f"spec.scenarios: {stems[stem]!r} and {scenario!r} share the name {stem!r}, "
+                    "which names their runs' directory and their rows in the tables; rename one"
+                )
+            stems[stem] = scenario
         for algo in (
             *self.algorithms,
             *self.seeds_by_algorithm,

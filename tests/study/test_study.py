@@ -222,6 +222,14 @@ def test_a_run_that_crashes_is_recorded_and_the_rest_go_on(
         (TINY.replace("num_envs = 1", "num_envs = 0"), "num_envs"),
         (TINY.replace("duration = 8.0", "duration = -8.0"), "duration"),
         (TINY.replace("seeds = [0, 1]", "seeds = [-1]"), "seeds"),
+        (TINY.replace("seeds = [0, 1]", "seeds = []"), "spec.seeds: give at least one"),
+        (TINY.replace('["ppo", "ribppo-s"]', "[]"), "spec.algorithms: give at least one"),
+        (TINY.replace("seeds = [0, 1]", "seeds = [1, 1]"), "spec.seeds: 1 given more than once"),
+        (TINY.replace('"ribppo-s"]', '"ppo"]'), "spec.algorithms: ppo given more than once"),
+        (
+            TINY.replace('["normal"]', '["normal", "scenarios/normal.toml"]'),
+            "share the name 'normal'",
+        ),
         (TINY.replace("eval_seed = 7", "eval_seed = 7\neval_policy = 'argmax'"), "eval_policy"),
     ],
 )
