@@ -23,6 +23,7 @@ Student-t intervals, and the counts ``episodes``, ``own_breaks`` and ``monitored
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
@@ -303,8 +304,20 @@ def read_json(path: Path) -> dict[str, Any]:
         egos, opponents, cells = matrix["egos"], matrix["opponents"], matrix["cells"]
         for ego in egos:
             for opponent in opponents:
-                cells[ego][opponent]["ego_at_fault_rate"]["mean"]
-        int(matrix["episodes"])
+                cell = cells[ego][opponent]
+                for metric in ("ego_at_fault_rate", "collision_rate"):
+                    if metric not in cell:
+                        continue
+                    rate = cell[metric]
+                    values = [float(rate[k]) for k in ("mean", "ci_low", "ci_high")]
+                    if not all(math.isfinite(v) and 0.0 <= v <= 1.0 for v in values):
+                        raise ValueError(
+                            f"cells.{ego}.{opponent}.{metric} holds {values}: a rate and its "
+                            "interval lie in [0, 1]"
+                        )
+        episodes = matrix["episodes"]
+        if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+            raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
     except OSError as exc:
         raise ConfigError(f"--from-json: cannot read {path} ({exc.strerror})") from None
     except (ValueError, KeyError, TypeError) as exc:

@@ -2,6 +2,7 @@
 opponents for every ego, and one-line errors for bad opponents."""
 
 import json
+import math
 
 import pytest
 
@@ -45,6 +46,18 @@ def test_the_matrix_json_and_heatmap(tmp_path, capsys):
     assert main(["matrix", "--from-json", str(js), "--out", str(again)]) == 0
     assert capsys.readouterr().out.startswith(out.split("wrote")[0])
     assert again.stat().st_size > 5000
+    # A hand-edited file with a rate outside [0, 1], a nan, or no episodes is refused.
+    for edit, message in (
+        (lambda d: d["cells"]["greedy"]["idm"]["ego_at_fault_rate"].update(mean=7.5), "[0, 1]"),
+        (lambda d: d["cells"]["greedy"]["idm"]["collision_rate"].update(ci_low=math.nan), "[0, 1]"),
+        (lambda d: d.update(episodes=0), "positive integer"),
+    ):
+        data = json.loads(js.read_text())
+        edit(data)
+        bad = tmp_path / "bad.json"
+        bad.write_text(json.dumps(data))
+        assert main(["matrix", "--from-json", str(bad)]) == 2
+        assert message in capsys.readouterr().err
 
 
 def test_every_ego_meets_the_same_opponents():
