@@ -111,7 +111,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     _non_negative("--seed", args.seed)
     if args.max_cycles is not None:
         _positive("--max-cycles", args.max_cycles)
-    check_output_file(args.gif, "--gif")
+    check_output_file(args.gif, "--gif", ".gif")
     check_output_file(args.json, "--json")
     from marl_ribppo.simulate import format_simulate_table, simulate, write_outputs
 
@@ -303,14 +303,14 @@ def _add_plot(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
-    from marl_ribppo.rundir import check_output_file
+    from marl_ribppo.rundir import FIGURE_SUFFIXES, check_output_file
 
     if args.figure == "study":
         return _plot_study(args)
     if args.rollout is not None or args.example_seeds is not None:
         _usage("--rollout and --example-seeds are for 'plot study' only")
     out = args.out or Path(f"{args.figure.replace('-', '_')}.png")
-    check_output_file(out, "--out")
+    check_output_file(out, "--out", FIGURE_SUFFIXES)
     if args.figure == "curves" and not args.runs:
         _usage("'plot curves' needs one or more run directories")
     if args.figure != "curves" and args.runs:
@@ -685,7 +685,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     _positive("--episodes", args.episodes)
     _non_negative("--seed", args.seed)
     check_output_file(args.json, "--json")
-    check_output_file(args.gif, "--gif")
+    check_output_file(args.gif, "--gif", ".gif")
     from marl_ribppo.ppo.evaluate import evaluate, format_report, write_json
 
     report = evaluate(

@@ -181,10 +181,22 @@ def record_provenance(directory: Path, kind: str) -> Path:
     return write_json_atomically(path, entries, indent=1)
 
 
-def check_output_file(path: Path | None, flag: str) -> None:
-    """A file to write: not a directory, and its parent not a file."""
+FIGURE_SUFFIXES = (".png", ".pdf", ".svg")
+"""The formats a figure (``--out`` of a plot) may be written in: matplotlib's, by suffix."""
+
+
+def check_output_file(
+    path: Path | None, flag: str, suffixes: str | tuple[str, ...] | None = None
+) -> None:
+    """A file to write: not a directory, its parent not a file, and, when ``suffixes`` are
+    given (``.gif``, `FIGURE_SUFFIXES`), a name ending in one (the format is the suffix's)."""
     if path is None:
         return
+    allowed = (suffixes,) if isinstance(suffixes, str) else suffixes
+    if allowed is not None and path.suffix.lower() not in allowed:
+        raise ConfigError(
+            f"{flag}: {path} does not end in {' or '.join(allowed)} (the format written)"
+        )
     if path.is_dir():
         raise ConfigError(f"{flag}: {path} is a directory; give a file name")
     for parent in path.parents:

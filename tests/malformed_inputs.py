@@ -322,6 +322,13 @@ CLI_CASES = [
         "takes no parameters",
     ),
     CliCase(
+        "matrix_heatmap_not_an_image",
+        ("matrix", "--egos", "greedy", "--episodes", "1", "--out", "{tmp}/m.txt"),
+        "does not end in .png",
+    ),
+    CliCase("replay_gif_not_a_gif", ("replay", "{cx}", "--gif", "{tmp}/o.json"), "end in .gif"),
+    CliCase("simulate_gif_not_a_gif", ("simulate", "--gif", "{tmp}/o.png"), "end in .gif"),
+    CliCase(
         "matrix_no_opponents", ("matrix", "--egos", "greedy", "--opponents", ","), "--opponents"
     ),
     CliCase(

@@ -175,7 +175,7 @@ def add_matrix_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 @_one_line_errors
 def cmd_matrix(args: argparse.Namespace) -> int:
-    from marl_ribppo.rundir import check_output_file, check_outputs_apart
+    from marl_ribppo.rundir import FIGURE_SUFFIXES, check_output_file, check_outputs_apart
     from verification.matrix import (
         MatrixConfig,
         format_matrix,
@@ -200,6 +200,7 @@ def cmd_matrix(args: argparse.Namespace) -> int:
         [("--json", args.json), ("--out", args.out)],
         matrix_inputs(args.egos, opponents, args.from_json),
     )
+    check_output_file(args.out, "--out", FIGURE_SUFFIXES)  # after: an overlap says more
     if args.from_json is not None:
         if args.egos is not None or args.simulator is not None:
             raise ConfigError(
@@ -366,7 +367,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from marl_ribppo.rundir import check_output_file
     from verification.replay import replay_counterexample
 
-    check_output_file(args.gif, "--gif")
+    check_output_file(args.gif, "--gif", ".gif")
     result = replay_counterexample(args.file, args.gif)
     verdict = "matches" if result.matches else "DIFFERS"
     print(
