@@ -150,9 +150,9 @@ def version_tuple(version: str) -> tuple[int, ...]:
     return tuple(numbers)
 
 
-def connect_ray(workers: int, address: str | None = None) -> tuple[Any, bool]:
-    """The ``ray`` module, initialised, and whether this call started it (so that the
-    caller shuts it down); an instance the caller already holds is used as it is."""
+def require_ray() -> Any:
+    """The ``ray`` module, imported but not started; one `ConfigError` when Ray is missing,
+    shadowed by a folder, or too old. Commands call it before they write anything."""
     try:
         import ray
     except ImportError:
@@ -172,6 +172,13 @@ def connect_ray(workers: int, address: str | None = None) -> tuple[Any, bool]:
             f"backend ray: Ray {found} is older than {RAY_MINIMUM}, the oldest marl-ribppo "
             "supports (pip install 'marl-ribppo[ray]')"
         )
+    return ray
+
+
+def connect_ray(workers: int, address: str | None = None) -> tuple[Any, bool]:
+    """The ``ray`` module, initialised, and whether this call started it (so that the
+    caller shuts it down); an instance the caller already holds is used as it is."""
+    ray = require_ray()
     if ray.is_initialized():
         return ray, False
     if address is not None:

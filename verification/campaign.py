@@ -581,6 +581,10 @@ def run_campaign(
     campaign resumes from there when run again).
     """
     t0 = time.perf_counter()
+    if config.backend == "ray":
+        from marl_ribppo.remote import require_ray
+
+        require_ray()  # before the campaign directory is written
     config = legacy_margin(config)
     camp = Campaign(config, sys.stderr if log == "stderr" else log)
     check_output_dir(camp.out, "--out")

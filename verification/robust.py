@@ -411,6 +411,10 @@ def robust_train(config: RobustConfig, out: Path, log: TextIO | None = None) -> 
     )
 
     stream = log if log is not None else sys.stderr
+    if config.backend == "ray":
+        from marl_ribppo.remote import require_ray
+
+        require_ray()  # before the directory is written, not when round 1's campaign starts
     check_output_dir(out, "--out")
     _check_dir(out, config)
     if config.init is not None:

@@ -125,6 +125,10 @@ def run_study(
         raise ConfigError(f"--backend: {backend!r} is not one of process, ray")
     if address is not None and backend != "ray":
         raise ConfigError("--address: only with --backend ray")
+    if backend == "ray":
+        from marl_ribppo.remote import require_ray
+
+        require_ray()  # before the study directory is written
     stream = log if log is not None else sys.stderr
     t0 = time.perf_counter()
     check_output_dir(out, "--out")

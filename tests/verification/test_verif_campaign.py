@@ -412,3 +412,33 @@ def test_a_campaign_starts_no_more_workers_than_its_budget(tmp_path, monkeypatch
     )
     result = camp.run_campaign(config, log=None)
     assert result.evaluations == 2 and started == [2]
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["falsify", "--family", "cut_in", "--budget", "2", "--backend", "ray", "--out", "{out}"],
+        ["experiment", "paper", "--backend", "ray", "--out", "{out}"],
+        ["robust-train", "--backend", "ray", "--out", "{out}"],
+    ],
+)
+def test_backend_ray_without_ray_is_one_error_before_anything_is_written(
+    argv, tmp_path, monkeypatch, capsys
+):
+    import builtins
+
+    from marl_ribppo.cli import main
+
+    real_import = builtins.__import__
+
+    def no_ray(name, *args, **kwargs):
+        if name == "ray" or name.startswith("ray."):
+            raise ImportError("No module named 'ray'")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_ray)
+    out = tmp_path / "out"
+    assert main([a.format(out=out) for a in argv]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "Ray is not installed" in err[0]
+    assert not out.exists()
