@@ -32,10 +32,32 @@ def default_run_dir(config: TrainConfig) -> Path:
 
 
 def resumed_config(run_dir: Path, changes: dict[str, Any]) -> TrainConfig:
-    """The saved config of ``run_dir`` with ``changes`` applied (only `config.RESUMABLE` keys)."""
+    """The saved config of ``run_dir`` with ``changes`` applied (only `config.RESUMABLE` keys).
+
+    The saved ``config.toml`` must be what the checkpoint trained with (the copy the
+    checkpoint holds), outside the resumable keys: a hand edit (a learning rate, the
+    scenario) would otherwise be applied silently half-way through the run."""
+    from marl_ribppo.config import RESUMABLE
+    from marl_ribppo.ppo.checkpoint import CHECKPOINT, load_checkpoint
     from marl_ribppo.ppo.config import load_run_config
 
-    return resumed(TrainConfig, load_run_config(run_dir).to_dict(), changes, "train")
+    saved = load_run_config(run_dir).to_dict()
+    checkpoint = run_dir / CHECKPOINT
+    if checkpoint.is_file():
+        trained = load_checkpoint(checkpoint, saved["algo"]).get("config")
+        if isinstance(trained, dict):
+            edited = sorted(
+                k
+                for k, v in saved.items()
+                if k not in RESUMABLE and k in trained and trained[k] != v
+            )
+            if edited:
+                shown = "; ".join(f"{k} {trained[k]!r} -> {saved[k]!r}" for k in edited)
+                raise ConfigError(
+                    f"{run_dir}/config.toml: differs from the config its checkpoint trained "
+                    f"with ({shown}); restore it, or train a new run with the new settings"
+                )
+    return resumed(TrainConfig, saved, changes, "train")
 
 
 @dataclass

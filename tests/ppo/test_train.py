@@ -491,3 +491,21 @@ def test_evaluate_cli_takes_the_policy_flag(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(["evaluate", str(run), "--policy", "softmax"])
     assert "invalid choice: 'softmax'" in capsys.readouterr().err
+
+
+def test_a_hand_edited_config_is_not_resumed_silently(tmp_path, capsys):
+    run = tmp_path / "r"
+    assert main(["train", "--algo", "ppo", "--out", str(run), *TINY]) == 0
+    path = run / "config.toml"
+    text = path.read_text()
+    path.write_text(text.replace("learning_rate = 0.00025", "learning_rate = 0.1"))
+    before = (run / "checkpoint.pt").read_bytes()
+    capsys.readouterr()
+    assert main(["train", "--resume", str(run), "--total-steps", "36"]) == 2
+    err = capsys.readouterr().err
+    assert (
+        "differs from the config its checkpoint trained with (learning_rate 0.00025 -> 0.1)" in err
+    )
+    assert (run / "checkpoint.pt").read_bytes() == before
+    path.write_text(text)  # restored: it resumes
+    assert main(["train", "--resume", str(run), "--total-steps", "36"]) == 0
