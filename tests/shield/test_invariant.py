@@ -162,6 +162,19 @@ def controller_acceleration(guard, wish, unsafe_steps=None):
     return min(wish, guard.cap)
 
 
+def next_margins(state, lanes, accel):
+    """(row, `next_margin`) one step ahead, the ego applying ``accel``, for every vehicle
+    whose body is in ``lanes`` with its centre at or ahead of the ego's (a wreck standing,
+    the others holding their speed)."""
+    hx, _ = state_extents(state)
+    inside = occupants(state, lanes) & (state.x >= state.x[0])
+    inside[0] = False
+    for j in np.flatnonzero(inside):
+        gap = float(state.x[j] - hx[j] - state.x[0] - hx[0])
+        v_front = 0.0 if state.crashed[j] else float(state.vx[j])
+        yield int(j), float(M.next_margin(gap, float(state.vx[0]), v_front, accel, DT))
+
+
 @settings(max_examples=3000, deadline=None)
 @given(
     state=traffic_states(max_hdvs=6),
@@ -187,14 +200,8 @@ def test_an_approved_action_keeps_the_invariant_one_step_ahead(state, action, wi
         return
     accel = controller_acceleration(guard, wish)
     assert accel >= M.fail_safe() and guard.fail_safe_margin >= 0.0  # no shield miss
-    hx, _ = state_extents(state)
-    inside = occupants(state, lanes) & (state.x >= state.x[0])
-    inside[0] = False
-    for j in np.flatnonzero(inside):
-        gap = float(state.x[j] - hx[j] - state.x[0] - hx[0])
-        v_front = 0.0 if state.crashed[j] else float(state.vx[j])
-        margin = float(M.next_margin(gap, float(state.vx[0]), v_front, accel, DT))
-        assert margin >= 0.0, (j, gap, v_front, accel, guard)
+    for j, margin in next_margins(state, lanes, accel):
+        assert margin >= 0.0, (j, margin, accel, guard)
 
 
 @settings(max_examples=1000, deadline=None)
@@ -216,14 +223,8 @@ def test_from_an_unsafe_state_the_ego_responds_properly(state, wish):
     if accel == M.fail_safe():
         return
     assert accel <= guard.cap
-    hx, _ = state_extents(state)
-    inside = occupants(state, lanes) & (state.x >= state.x[0])
-    inside[0] = False
-    for j in np.flatnonzero(inside):
-        gap = float(state.x[j] - hx[j] - state.x[0] - hx[0])
-        v_front = 0.0 if state.crashed[j] else float(state.vx[j])
-        margin = float(M.next_margin(gap, float(state.vx[0]), v_front, accel, DT))
-        assert margin >= M.tolerance - 1e-6, (j, gap, v_front, accel, guard)
+    for j, margin in next_margins(state, lanes, accel):
+        assert margin >= M.tolerance - 1e-6, (j, margin, accel, guard)
 
 
 def test_the_guard_reads_the_speed_along_the_heading_as_the_egos_speed():
