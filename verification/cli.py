@@ -188,7 +188,6 @@ def cmd_matrix(args: argparse.Namespace) -> int:
 
     settings = config_from_flags(args, MatrixConfig, "matrix")
     check_output_file(args.json, "--json")
-    check_output_file(args.out, "--out")
     text = ",".join(default_opponents()) if args.opponents is None else args.opponents
     opponents = [o.strip() for o in text.split(",") if o.strip()]
     if not opponents:
