@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import functools
 import json
 import re
 import sys
@@ -43,23 +44,31 @@ def records(campaign: Path) -> list[dict[str, Any]]:
     return [json.loads(line) for line in lines if line.strip()]
 
 
-def _judge(job: tuple[str, dict[str, Any]]) -> tuple[int, int, bool]:
-    """(index, own breaks, spawned unsafe) of one recorded evaluation, re-run."""
-    from marl_ribppo.rss_monitor import rss_invariant
+@functools.cache
+def _campaign(campaign: str) -> tuple[Any, Any, str | None]:
+    """A recorded campaign's config, family and simulator (read once per process)."""
     from verification.campaign import config_from_mapping
-    from verification.evaluate import make_request, trace_of
 
-    campaign, rec = job
     saved = json.loads((Path(campaign) / "campaign.json").read_text())
     known = {k: v for k, v in saved.items() if k in ("family", "family_params", "scenario")}
     config = config_from_mapping({**known, "ego": saved["ego"], "seed": saved["seed"]})
+    return config, config.get_family(), saved.get("simulator")
+
+
+def _judge(job: tuple[str, dict[str, Any]]) -> tuple[int, int, bool]:
+    """(index, own breaks, spawned unsafe) of one recorded evaluation, re-run."""
+    from marl_ribppo.rss_monitor import rss_invariant
+    from verification.evaluate import make_request, trace_of
+
+    campaign, rec = job
+    config, family, simulator = _campaign(campaign)
     request = make_request(
-        config.get_family(),
+        family,
         rec["point"],
         scenario=config.scenario,
         seed=config.seed,
         ego=config.ego,
-        simulator=saved.get("simulator"),
+        simulator=simulator,
     )
     trace, _ = trace_of(request)
     if trace.hash() != rec["trace_hash"]:
