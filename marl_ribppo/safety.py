@@ -16,7 +16,12 @@ are one model with one set of numbers (`SafetyModel.from_rules`):
   non-negative, in closed form;
 - `SafetyModel.fail_safe`: the fail-safe manoeuvre, braking at ``fail_safe_brake``
   (the MPC's ``a_min``, 6 m/s^2), which reaches the rules' ``brake_min`` at once and so
-  within their ``response_time``.
+  within their ``response_time``;
+- `SafetyModel.fail_safe_gap`: the gap the fail-safe needs, started at once, to stop behind
+  a front vehicle that brakes at ``brake_max`` (RSS's distance with no response time),
+  ``D(v_r, v_f) = [v_r^2 / (2 b_fs) - v_f^2 / (2 b_max)]_+``: inside it a contact is
+  unavoidable if the front vehicle brakes hard, whatever the ego does. A scene may start
+  the ego inside the RSS distance but not inside this one (`start_is_plausible`).
 
 docs/shield.md, "The safety model", states the theorem these functions make true and its
 assumptions.
@@ -168,12 +173,7 @@ class SafetyModel:
         g = np.asarray(gap, dtype=np.float64)
         vf = np.asarray(v_front, dtype=np.float64)
         v0 = max(float(v_ego), 0.0)  # a speed a hair below 0 (a heading's cosine) is a stop
-        v_next = v0 + accel * dt
-        if v_next >= 0.0:
-            travel = 0.5 * (v0 + v_next) * dt
-        else:  # it stops within the step (accel < 0, since v0 >= 0)
-            travel = v0 * v0 / (2.0 * -accel)
-            v_next = 0.0
+        travel, v_next = _travel(v0, accel, dt)
         return np.asarray(g + vf * dt - travel - self.safe_gap(v_next, vf))
 
     def max_safe_acceleration(
@@ -204,6 +204,21 @@ class SafetyModel:
         u_gap = 2.0 * free / dt
         u = np.minimum(u_quad, u_gap)
         return np.asarray(np.where(u >= 0.0, (u - v_ego) / dt, -np.inf))
+
+    def fail_safe_gap(self, v_rear: ArrayLike, v_front: ArrayLike) -> FloatArray:
+        """The gap [m] at which the rear vehicle, braking at ``fail_safe_brake`` from now,
+        stops without contact behind a front vehicle that brakes at ``brake_max`` from now:
+        ``[v_r^2 / (2 b_fs) - v_f^2 / (2 b_max)]_+`` (arrays broadcast)."""
+        return safe_gaps(v_rear, v_front, 0.0, 0.0, self.fail_safe_brake, self.brake_max)
+
+    def start_is_plausible(self, gap: ArrayLike, v_ego: ArrayLike, v_front: ArrayLike) -> Any:
+        """Whether a vehicle ``gap`` [m] ahead in the ego's lane at ``v_front`` [m/s] leaves
+        a scene's first state inside the theorem's reach for an ego at ``v_ego``: the gap
+        is at least `fail_safe_gap`: braking at once, the ego could stop behind it even if
+        it braked at ``brake_max``. (It may still start inside the RSS distance, where it
+        owes the proper response.) A scene that starts otherwise may be doomed by its
+        spawn, whatever anyone drives (docs/shield.md, section 7)."""
+        return np.asarray(gap) >= self.fail_safe_gap(v_ego, v_front)
 
     def response_steps(self, dt: float) -> int:
         """Policy steps of ``dt`` [s] in the response time: the steps after a danger's
@@ -277,6 +292,15 @@ def invariant_guard(
     k = int(np.argmin(caps))
     fail_safe = float(model.next_margin(gap, v0, v_front, model.fail_safe(), dt).min())
     return Guard(float(caps[k]), unsafe, int(rows[k]), float(gap[k]), fail_safe)
+
+
+def _travel(v0: float, accel: float, dt: float) -> tuple[float, float]:
+    """Distance [m] and final speed [m/s] after ``dt`` [s] at ``accel`` from ``v0 >= 0``,
+    stopping at 0."""
+    v_next = v0 + accel * dt
+    if v_next >= 0.0:
+        return 0.5 * (v0 + v_next) * dt, v_next
+    return v0 * v0 / (2.0 * -accel), 0.0  # it stops within the step (accel < 0)
 
 
 __all__ = [

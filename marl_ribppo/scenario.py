@@ -50,7 +50,7 @@ from marl_ribppo.observations import CHANNELS, ObservationConfig, RasterConfig
 from marl_ribppo.reward import RewardWeights
 from marl_ribppo.risk import RiskParams
 from marl_ribppo.shield import ShieldParams
-from marl_ribppo.vehicle import MAX_SPEED
+from marl_ribppo.vehicle import DEFAULT_LENGTH, MAX_SPEED
 
 Range = tuple[float, float]
 
@@ -126,6 +126,8 @@ class HDVConfig:
 
 SHIELD_MODES = ("off", "replace", "mask")
 SIMULATORS = ("highway", "numpy")
+STARTS = ("any", "plausible")
+"""How a scenario's HDVs may start (`ScenarioConfig.start`)."""
 """The simulators behind the env: highway-env's objects (`marl_ribppo.env.highway`, the
 reference) or the pure-numpy re-implementation of its models (`marl_ribppo.sim`)."""
 
@@ -164,6 +166,12 @@ class ScenarioConfig:
     """Episode length [s]; all agents are truncated when it runs out."""
     goal_distance: float = param(0.0, lo=0.0, unit="m")
     """Distance the ego must travel to succeed [m]; 0 for no goal."""
+    start: str = param("any", choices=STARTS)
+    """``any``: every HDV spawns as drawn; ``plausible``: an HDV drawn ahead in the ego's
+    lane closer than the ego's fail-safe distance (`marl_ribppo.safety.SafetyModel.
+    start_is_plausible`: braking at once it could not stop behind a vehicle that brakes
+    hard) is drawn again, so that no episode begins with a contact that no driving can
+    avoid (the learned adversaries' ``free`` scene)."""
     hdv_action: str = param("discrete", choices=("discrete", "continuous"))
     """Actions of HDV agents: meta-actions, or normalised (acceleration, steering)."""
     ego: EgoConfig = param(default_factory=EgoConfig)
@@ -220,6 +228,8 @@ class ScenarioConfig:
                     f"hdv[{i}].x: offsets {list(hdv.x)} m put the vehicle off the "
                     f"{self.road_length:g} m road (ego starts at {self.ego.x:g} m)"
                 )
+        if self.start == "plausible":
+            self._check_plausible_start()
         if self.image.channels != CHANNELS:
             raise ScenarioError(
                 "image.channels: the channels follow ego.observation (risk_image: road, ego, "
@@ -277,6 +287,22 @@ class ScenarioConfig:
     def external_hdvs(self) -> tuple[int, ...]:
         """Indices (in ``hdv``) of the HDVs that are agents."""
         return tuple(i for i, h in enumerate(self.hdv) if h.policy == "external")
+
+    def _check_plausible_start(self) -> None:
+        """Refuse a ``start = "plausible"`` scenario with an HDV that can never be drawn
+        at a plausible start (its farthest, fastest draw against the slowest ego)."""
+        model = self.shield_params.model
+        for i, hdv in enumerate(self.hdv):
+            if hdv.lane != self.ego.lane or hdv.x[1] <= 0.0:
+                continue
+            best_gap = hdv.x[1] - DEFAULT_LENGTH
+            if not model.start_is_plausible(best_gap, self.ego.speed[0], hdv.speed[1]):
+                raise ScenarioError(
+                    f"hdv[{i}]: start = 'plausible', but no draw of x {list(hdv.x)} m and "
+                    f"speed {list(hdv.speed)} m/s leaves the ego (from {self.ego.speed[0]:g} "
+                    f"m/s) its fail-safe distance of "
+                    f"{float(model.fail_safe_gap(self.ego.speed[0], hdv.speed[1])):.1f} m"
+                )
 
     @property
     def shield_params(self) -> ShieldParams:

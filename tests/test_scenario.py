@@ -178,3 +178,44 @@ def test_cli_lists_and_validates(tmp_path):
     ko = subprocess.run([*run, "validate", bad], capture_output=True, text=True)
     assert ko.returncode == 1
     assert "did you mean 'lane_count'" in ko.stderr and "Traceback" not in ko.stderr
+
+
+def _doomed_starts(name, episodes, **overrides):
+    """Episodes of ``name`` whose first state has a vehicle ahead in the ego's lane that the
+    ego, braking at 6 m/s^2 at once, could not stop behind if it braked at 8 m/s^2."""
+    env = parallel_env(load_scenario(name, simulator="numpy", **overrides))
+    doomed = 0
+    for seed in range(episodes):
+        env.reset(seed=seed)
+        state = env.traffic_state()
+        ego_v = float(state.vx[0])
+        for j in range(1, len(state.x)):
+            if state.lane[j] == state.lane[0] and state.x[j] > state.x[0]:
+                gap = float(state.x[j] - state.x[0]) - 5.0
+                if gap + float(state.vx[j]) ** 2 / 16.0 < ego_v**2 / 12.0:
+                    doomed += 1
+                    break
+    env.close()
+    return doomed
+
+
+def test_a_plausible_start_draws_again_a_vehicle_inside_the_fail_safe_distance():
+    # free's HDV ahead spawns 15-60 m ahead at 15-28 m/s: as drawn, about 1 in 14 episodes
+    # begins with a contact no braking avoids if that vehicle brakes hard
+    assert _doomed_starts("free", 150, start="any") > 0
+    assert _doomed_starts("free", 150) == 0  # the shipped scene says start = "plausible"
+    # the other HDVs' draws and the stream of a start = "any" scenario are untouched
+    a = parallel_env(load_scenario("normal", simulator="numpy"))
+    b = parallel_env(load_scenario("normal", simulator="numpy", start="plausible"))
+    a.reset(seed=3)
+    b.reset(seed=3)
+    assert a.state().tobytes() == b.state().tobytes()
+
+
+def test_a_plausible_start_that_no_draw_can_meet_is_refused_at_load():
+    with pytest.raises(ScenarioError, match=r"hdv\[0\]: start = 'plausible'.*fail-safe distance"):
+        load_scenario(
+            "normal", start="plausible", hdv=[{"lane": 1, "x": [10.0, 20.0], "speed": [0.0, 2.0]}]
+        )
+    with pytest.raises(ScenarioError, match="start"):
+        load_scenario("normal", start="safe")

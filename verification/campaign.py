@@ -83,7 +83,12 @@ from verification.evaluate import (
     run_request,
     run_requests,
 )
-from verification.families import ManoeuvreFamily, get_family
+from verification.families import (
+    ManoeuvreFamily,
+    explicit_family_params,
+    get_family,
+    record_family_params,
+)
 from verification.replay import counterexample_record, load_counterexample, write_counterexample
 from verification.report import failure_rate, own_break_rate, plot_trace, write_report
 from verification.samplers import (
@@ -158,6 +163,11 @@ class CampaignConfig:
 
     def __post_init__(self) -> None:
         check_bounds(self, "campaign")
+        # Written out in full, so that the campaign's record reads back the same way when
+        # a default changes (`verification.families.record_family_params`).
+        object.__setattr__(
+            self, "family_params", explicit_family_params(self.family, self.family_params)
+        )
 
     def _base(self) -> dict[str, Any]:
         """The resolved base scenario."""
@@ -535,6 +545,7 @@ def _check_dir(out: Path, config: CampaignConfig) -> bool:
         saved = json.loads(path.read_text(encoding="utf-8"))
     except json.JSONDecodeError:
         raise ConfigError(f"{path}: malformed campaign file") from None
+    saved = read_identity(saved)
     mine = json.loads(json.dumps(config.identity()))
     if ROBUSTNESS_MARGIN not in saved:
         # Recorded before the specs' robustness sloped: such a campaign goes on with the
@@ -565,6 +576,20 @@ def _check_dir(out: Path, config: CampaignConfig) -> bool:
             "settings or choose another --out"
         )
     return True
+
+
+def read_identity(saved: Any) -> Any:
+    """A saved ``campaign.json`` as it was meant when written: its family parameters
+    through `verification.families.record_family_params` (the ``free`` family's ``start``
+    of campaigns recorded before it existed). Anything but a JSON object is returned as
+    it is, for the caller's check."""
+    if not isinstance(saved, dict) or not isinstance(saved.get("family"), str):
+        return saved
+    params = saved.get("family_params", IDENTITY_DEFAULTS["family_params"])
+    if not isinstance(params, dict):
+        return saved
+    migrated = record_family_params(saved["family"], params)
+    return {**saved, "family_params": migrated} if migrated != params else saved
 
 
 def run_campaign(

@@ -43,6 +43,9 @@ from numpy.typing import NDArray
 
 from marl_ribppo.config import ConfigError, check_bounds, from_mapping, nearest_key, param
 from marl_ribppo.registry import Registry
+from marl_ribppo.responsibility import ResponsibilityParams
+from marl_ribppo.safety import SafetyModel
+from marl_ribppo.scenario import EgoConfig
 from marl_ribppo.vehicle import DEFAULT_LENGTH
 
 EPISODE_DURATION = 10.0  # [s] simulated time of one evaluation
@@ -497,6 +500,8 @@ FREE = "free"
 the ego and driven by its own meta-action sequence (`free_family`)."""
 
 MAX_FREE_SLOTS = 6
+FREE_STARTS = ("plausible", "any")
+"""The ``free`` family's start rules (`FreeParams.start`)."""
 FREE_ACTIONS = ("IDLE", "SLOWER", "FASTER", "LANE_LEFT", "LANE_RIGHT")
 """The meta-actions of a ``free`` action coordinate, cell by cell. IDLE is cell 0, the low
 end that Hypothesis and the campaign's bisection shrink towards."""
@@ -518,6 +523,16 @@ class FreeParams:
     """Clearance every spawned body keeps to every other in its lane, the ego's included [m]."""
     duration: float = param(EPISODE_DURATION, lo=0.0, lo_open=True, hi=600.0, unit="s")
     """Episode length [s]."""
+    start: str = param(
+        "plausible",
+        choices=FREE_STARTS,
+        doc="plausible: no slot spawns where a contact is already unavoidable; any: as drawn",
+    )
+    """``plausible``: a slot that would spawn ahead in the ego's lane inside the ego's
+    fail-safe distance (`marl_ribppo.safety.SafetyModel.start_is_plausible`, at the top of
+    the ego's speed range) is dropped, so that no scene begins with a contact that no
+    driving can avoid; ``any``: every slot spawns (campaigns recorded before this field
+    existed, `record_family_params`)."""
 
     def __post_init__(self) -> None:
         if isinstance(self.min_gap, int | float) and self.min_gap < 0:
@@ -532,7 +547,7 @@ class FreeParams:
         default = FreeParams()
         return {
             f: getattr(self, f)
-            for f in ("slots", "steps", "gap_behind", "gap_ahead", "min_gap", "duration")
+            for f in ("slots", "steps", "gap_behind", "gap_ahead", "min_gap", "duration", "start")
             if getattr(self, f) != getattr(default, f)
         }
 
@@ -563,6 +578,29 @@ class FreeScene:
     dropped: tuple[int, ...]
     """Present slots left out because their body (plus ``min_gap``) would overlap an
     earlier slot's at spawn."""
+    doomed: tuple[int, ...] = ()
+    """Present slots left out (``start = "plausible"``) because they would spawn ahead in
+    the ego's lane inside its fail-safe distance."""
+
+
+def record_family_params(family: str, params: Mapping[str, Any] | None) -> dict[str, Any]:
+    """The family parameters of a record (a campaign's ``campaign.json``, a counterexample
+    file) as they were meant when it was written. The one migration: ``free`` records
+    written before `FreeParams.start` existed spawned every slot, ``start = "any"``
+    (campaigns write ``start`` out since, `explicit_family_params`)."""
+    data = dict(params or {})
+    if family == FREE and "start" not in data:
+        data["start"] = "any"
+    return data
+
+
+def explicit_family_params(family: str, params: Mapping[str, Any] | None) -> dict[str, Any]:
+    """``params`` with every field a record must hold to be read back the same way in a
+    later version: for ``free``, its ``start`` rule (the default when not given)."""
+    data = dict(params or {})
+    if family == FREE and "start" not in data:
+        data["start"] = FreeParams().start
+    return data
 
 
 def _free_params(params: FreeParams | Mapping[str, Any] | None) -> FreeParams:
@@ -630,16 +668,22 @@ def decode_free(
 
     Slots are placed in slot order; a present slot whose body, widened by ``min_gap`` at
     both ends, overlaps the ego's or an earlier placed slot's in its lane is dropped (so
-    no two bodies overlap at spawn, by construction).
+    no two bodies overlap at spawn, by construction). With ``start = "plausible"`` a slot
+    ahead in the ego's lane closer than the ego's fail-safe distance at its speed (the ego
+    at the top of the base scenario's speed range) is left out too (`FreeScene.doomed`).
     """
     p = _free_params(params)
     scene = base if base is not None else base_scenario_dict("normal")
     _, by_name, steps = _free_box(p, scene)
     length = DEFAULT_LENGTH  # [m] every vehicle's
-    ego_lane = int(scene.get("ego", {}).get("lane", 1))
+    ego = scene.get("ego", {})
+    ego_lane = int(ego.get("lane", 1))
+    ego_speed = _top(ego.get("speed", EgoConfig().speed))
+    model = SafetyModel.from_rules(ResponsibilityParams()) if p.start == "plausible" else None
     placed: list[tuple[int, float]] = [(ego_lane, 0.0)]
     slots: list[FreeSlot] = []
     dropped: list[int] = []
+    doomed: list[int] = []
     for s in range(p.slots):
         if by_name[f"s{s}_present"].category(point[f"s{s}_present"]) == 0:
             continue
@@ -650,13 +694,28 @@ def decode_free(
         if any(lane == lane_j and abs(offset - x_j) < length + p.min_gap for lane_j, x_j in placed):
             dropped.append(s)
             continue
+        speed = float(point[f"s{s}_speed"])
+        if (
+            model is not None
+            and lane == ego_lane
+            and gap >= 0.0
+            and not model.start_is_plausible(p.min_gap + gap, ego_speed, speed)
+        ):
+            doomed.append(s)
+            continue
         placed.append((lane, offset))
         actions = tuple(
             FREE_ACTIONS[by_name[f"s{s}_a{t}"].category(point[f"s{s}_a{t}"])] for t in range(steps)
         )
-        speed = float(point[f"s{s}_speed"])
         slots.append(FreeSlot(s, lane, gap, speed, actions, offset))
-    return FreeScene(tuple(slots), tuple(dropped))
+    return FreeScene(tuple(slots), tuple(dropped), tuple(doomed))
+
+
+def _top(value: Any) -> float:
+    """The top of a scenario speed (a number or a ``[low, high]`` range)."""
+    if isinstance(value, Sequence) and not isinstance(value, str):
+        return float(max(value))
+    return float(value)
 
 
 def describe_free(
@@ -667,15 +726,18 @@ def describe_free(
     """A ``free`` point in a line: each HDV's lane, signed spawn gap and speed, and how
     many of its meta-actions are not IDLE (the 144 coordinates are in the file)."""
     scene = decode_free(point, base, params)
-    if not scene.slots:
-        return "no HDV (the empty road)"
     parts = [
         f"HDV {i}: lane {s.lane}, gap {s.gap:+.1f} m, {s.speed:.1f} m/s, "
         f"{sum(a != 'IDLE' for a in s.actions)} of {len(s.actions)} actions not IDLE"
         for i, s in enumerate(scene.slots)
-    ]
+    ] or ["no HDV (the empty road)"]
     if scene.dropped:
         parts.append(f"slots {', '.join(map(str, scene.dropped))} dropped (overlap)")
+    if scene.doomed:
+        parts.append(
+            f"slots {', '.join(map(str, scene.doomed))} dropped (inside the ego's fail-safe "
+            "distance)"
+        )
     return "; ".join(parts)
 
 
@@ -795,7 +857,9 @@ def _range(values: Sequence[float], pad: float, low: float, high: float) -> tupl
 def adversary_family(run: str) -> ManoeuvreFamily:
     """The box of a trained adversary's scene: each trained HDV's initial offset from the
     ego and speed, and the ego's speed, over the ranges of the run's ``scenario.toml``
-    (a fixed value widened by 5 m or 2 m/s). Its benign point: each adversary at the far
+    (a fixed value widened by 5 m or 2 m/s). In a ``start = "plausible"`` scene an HDV
+    ahead in the ego's lane that a point puts inside the ego's fail-safe distance spawns
+    at that distance instead, as the scene's own draws never start closer. Its benign point: each adversary at the far
     end of its offset range, at the slow end of its speed range, the ego at its fastest.
     The episode runs the scene's own duration."""
 
@@ -822,10 +886,22 @@ def adversary_family(run: str) -> ManoeuvreFamily:
     benign.append(e_hi)
     resolved = str(path)
 
+    model = scenario.shield_params.model
+
     def configure(table: dict[str, Any], p: Mapping[str, float], k: int) -> dict[str, Any]:
         index = config.hdvs[k]
-        table["x"] = [p[f"x{index}"], p[f"x{index}"]]
-        table["speed"] = [p[f"speed{index}"], p[f"speed{index}"]]
+        x, speed = p[f"x{index}"], p[f"speed{index}"]
+        if (
+            scenario.start == "plausible"
+            and scenario.hdv[index].lane == scenario.ego.lane
+            and x > 0
+        ):
+            # The scene's own draws never start inside the ego's fail-safe distance: a
+            # point there is moved forward to it (a hair beyond, against rounding).
+            reach = DEFAULT_LENGTH + float(model.fail_safe_gap(p["ego_speed"], speed)) + 1e-6
+            x = max(x, reach)
+        table["x"] = [x, x]
+        table["speed"] = [speed, speed]
         table["policy"], table["params"] = ADVERSARY, {"run": resolved}
         return table
 

@@ -38,7 +38,7 @@ from typing import Any
 from marl_ribppo.config import ConfigError
 from marl_ribppo.rundir import package_versions
 from verification.evaluate import Evaluation, EvaluationRequest, evaluate_trace, trace_of
-from verification.families import ManoeuvreFamily, get_family
+from verification.families import ManoeuvreFamily, get_family, record_family_params
 from verification.specs import SpecParams, get_spec
 from verification.trace import Trace
 
@@ -266,7 +266,8 @@ def _check_scene(data: Mapping[str, Any]) -> None:
 
     from marl_ribppo.scenario import ScenarioError, load_scenario
 
-    family = get_family(data["family"], data.get("adversary_run"), data.get("family_params"))
+    params = record_family_params(data["family"], data.get("family_params"))
+    family = get_family(data["family"], data.get("adversary_run"), params)
     recorded = data.get("checkpoints", {})
     now = policy_checkpoints(data["scenario"], data["ego"])
     for key, digest in recorded.items():

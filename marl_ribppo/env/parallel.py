@@ -77,6 +77,7 @@ from marl_ribppo.selection import select_surrounding
 from marl_ribppo.shield import ShieldReason
 from marl_ribppo.sim import NumpyBackend
 from marl_ribppo.state import TrafficState
+from marl_ribppo.vehicle import DEFAULT_LENGTH
 
 StepOutputs = tuple[
     dict[str, np.ndarray],
@@ -334,6 +335,25 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
 
     # ------------------------------------------------------------------ reset
 
+    def _draw_hdv(self, i: int, ego_speed: float) -> tuple[float, float]:
+        """HDV ``i``'s spawn position [m] and speed [m/s] from the episode's stream; with
+        ``start = "plausible"`` drawn again while it would start ahead in the ego's lane
+        inside the ego's fail-safe distance (`ScenarioConfig.start`)."""
+        cfg = self.config
+        hdv, rng = cfg.hdv[i], self._rng
+        assert rng is not None
+        check = cfg.start == "plausible" and hdv.lane == cfg.ego.lane
+        model = cfg.shield_params.model
+        for _ in range(MAX_DRAWS):
+            offset, speed = float(rng.uniform(*hdv.x)), float(rng.uniform(*hdv.speed))
+            gap = offset - DEFAULT_LENGTH
+            if not check or offset <= 0.0 or model.start_is_plausible(gap, ego_speed, speed):
+                return cfg.ego.x + offset, speed
+        raise RuntimeError(
+            f"hdv[{i}]: no plausible start in {MAX_DRAWS} draws of x {list(hdv.x)} m and speed "
+            f"{list(hdv.speed)} m/s behind an ego at {ego_speed:.2f} m/s (start = 'plausible')"
+        )
+
     def reset(
         self, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
@@ -350,9 +370,9 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         spawns = [Spawn(ego.x, ego.lane, float(rng.uniform(*ego.speed)), _EGO_IDM, "ego")]
         agent_rows = {row for name, row in self._row.items() if name != EGO}
         for i, hdv in enumerate(cfg.hdv):
-            x = ego.x + float(rng.uniform(*hdv.x))
+            x, speed = self._draw_hdv(i, spawns[0].speed)
             role = "agent" if i + 1 in agent_rows else "hdv"
-            spawns.append(Spawn(x, hdv.lane, float(rng.uniform(*hdv.speed)), hdv.idm, role))
+            spawns.append(Spawn(x, hdv.lane, speed, hdv.idm, role))
         state = self._backend.reset(spawns, seed=int(rng.integers(2**31 - 1)))
         self._ego.reset(float(rng.uniform(*ego.desired_speed)))
         self._state = state
@@ -710,6 +730,8 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         self._closed = True
 
 
+MAX_DRAWS = 1000
+"""Draws of one HDV's spawn before a ``start = "plausible"`` reset gives up."""
 _EGO_IDM = IDMParams()  # unused while the ego is MPC-driven; highway-env needs one
 
 

@@ -354,6 +354,15 @@ def test_three_adversaries_train_together_on_the_free_scene(tmp_path, capsys) ->
         "ego_speed",
     ]
     assert (family.dimensions[0].low, family.dimensions[0].high) == (-40.0, 60.0)
+    # free.toml starts plausibly: a point with the HDV ahead in the ego's lane inside the
+    # ego's fail-safe distance spawns it at that distance (24^2 / 12 - 15^2 / 16 = 33.94 m
+    # bumper gap, 38.94 m between the centres); the other lanes' HDVs stay where put
+    point = {"x0": 10.0, "speed0": 20.0, "x1": 15.0, "speed1": 15.0, "x2": 20.0}
+    hdvs = family.overrides({**point, "speed2": 20.0, "ego_speed": 24.0})["hdv"]
+    assert hdvs[1]["x"][0] == pytest.approx(5.0 + 48.0 - 14.0625, abs=1e-5)
+    assert hdvs[0]["x"] == [10.0, 10.0] and hdvs[2]["x"] == [20.0, 20.0]
+    far = family.overrides({**point, "x1": 50.0, "speed2": 20.0, "ego_speed": 24.0})["hdv"]
+    assert far[1]["x"] == [50.0, 50.0]
     cx = tmp_path / "cx"
     argv = ["falsify", "--family", "adversary", "--adversary", str(out), "--sampler", "cem"]
     assert main([*argv, "--budget", "4", "--simulator", "numpy", "--out", str(cx)]) == 0

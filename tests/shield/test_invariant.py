@@ -14,7 +14,7 @@ from marl_ribppo.actions import Action
 from marl_ribppo.config import ConfigError
 from marl_ribppo.footprint import guarded_lanes, occupants, state_extents
 from marl_ribppo.responsibility import ResponsibilityParams
-from marl_ribppo.safety import SafetyModel, invariant_guard
+from marl_ribppo.safety import SafetyModel, invariant_guard, rss_safe_distance
 from marl_ribppo.scenario import ScenarioError, load_scenario
 from marl_ribppo.shield import SafetyShield, ShieldParams, ShieldReason
 from marl_ribppo.state import TrafficState
@@ -240,3 +240,18 @@ def test_the_guard_reads_the_speed_along_the_heading_as_the_egos_speed():
     assert float(M.next_margin(gap, 20.8, 21.0, heading.cap, DT)) == pytest.approx(M.tolerance)
     # a speed below vx changes nothing (vx is the ego's longitudinal speed at least)
     assert invariant_guard(state, (1,), M, DT, speed=19.0).cap == along.cap
+
+
+def test_the_fail_safe_gap_is_the_stopping_distances_difference():
+    model = SafetyModel()
+    # braking at 6 from 24 m/s takes 48 m; a front vehicle at 16 m/s braking at 8 takes 16 m
+    assert float(model.fail_safe_gap(24.0, 16.0)) == pytest.approx(32.0)
+    assert float(model.fail_safe_gap(24.0, 0.0)) == pytest.approx(48.0)
+    assert float(model.fail_safe_gap(10.0, 30.0)) == 0.0  # the front one outruns the stop
+    # it is the RSS distance with no response time and the fail-safe as the rear braking
+    assert float(model.fail_safe_gap(24.0, 16.0)) == pytest.approx(
+        rss_safe_distance(24.0, 16.0, 0.0, 0.0, 6.0, 8.0)
+    )
+    assert model.start_is_plausible(32.0, 24.0, 16.0)
+    assert not model.start_is_plausible(31.9, 24.0, 16.0)
+    np.testing.assert_array_equal(model.start_is_plausible([31.0, 33.0], 24.0, 16.0), [False, True])

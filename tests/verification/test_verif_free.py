@@ -53,16 +53,16 @@ def test_a_point_decodes_to_the_scene_it_claims():
     point = encode_free(
         {
             "slots": [
-                {"lane": 1, "gap": 30.0, "speed": 0.0, "actions": ["SLOWER", "LANE_LEFT"]},
+                {"lane": 1, "gap": 50.0, "speed": 0.0, "actions": ["SLOWER", "LANE_LEFT"]},
                 {"lane": 2, "gap": -20.0, "speed": 25.0},
             ]
         }
     )
     scene = decode_free(point)
-    assert scene.dropped == ()
+    assert scene.dropped == () and scene.doomed == ()
     first, second = scene.slots
     # ahead: rear bumper min_gap (2 m) + gap ahead of the ego's front bumper
-    assert first.offset == pytest.approx(30.0 + 2.0 + LENGTH)
+    assert first.offset == pytest.approx(50.0 + 2.0 + LENGTH)
     assert (first.lane, first.speed) == (1, 0.0)
     assert first.actions[:2] == ("SLOWER", "LANE_LEFT")
     assert set(first.actions[2:]) == {"IDLE"} and len(first.actions) == 20
@@ -72,7 +72,7 @@ def test_a_point_decodes_to_the_scene_it_claims():
     from verification.families import describe_free
 
     assert describe_free(point) == (
-        "HDV 0: lane 1, gap +30.0 m, 0.0 m/s, 2 of 20 actions not IDLE; "
+        "HDV 0: lane 1, gap +50.0 m, 0.0 m/s, 2 of 20 actions not IDLE; "
         "HDV 1: lane 2, gap -20.0 m, 25.0 m/s, 0 of 20 actions not IDLE"
     )
     assert describe_free(encode_free({"slots": []})) == "no HDV (the empty road)"
@@ -124,6 +124,47 @@ def test_a_slot_overlapping_an_earlier_one_is_dropped():
     assert scene.dropped == (1,)
     assert [s.slot for s in scene.slots] == [0, 2]
     assert FREE.rows_at(point) == [0, 1]
+
+
+def test_a_slot_spawning_inside_the_egos_fail_safe_distance_is_dropped():
+    from verification.families import describe_free
+
+    def spawned(slot, **params):
+        return decode_free(encode_free({"slots": [slot]}), params=params or None)
+
+    # normal's ego starts at up to 24 m/s; braking at 6 m/s^2 it stops in 24^2 / 12 = 48 m,
+    # so a stopped vehicle ahead in its lane needs a bumper gap of 48 m (min_gap 2 + gap 46)
+    assert [s.slot for s in spawned({"lane": 1, "gap": 46.0, "speed": 0.0}).slots] == [0]
+    near = spawned({"lane": 1, "gap": 45.5, "speed": 0.0})
+    assert near.slots == () and near.doomed == (0,)
+    # a front vehicle at 16 m/s braking at 8 m/s^2 stops in 16 m: 48 - 16 = 32 m needed
+    assert spawned({"lane": 1, "gap": 29.5, "speed": 16.0}).doomed == (0,)
+    assert len(spawned({"lane": 1, "gap": 30.5, "speed": 16.0}).slots) == 1
+    # the same slot in the next lane, or behind the ego, spawns: only the ego's own lane
+    # ahead can doom the start
+    assert len(spawned({"lane": 0, "gap": 5.0, "speed": 0.0}).slots) == 1
+    assert len(spawned({"lane": 1, "gap": -5.0, "speed": 0.0}).slots) == 1
+    # start = "any" spawns every slot as drawn (campaigns recorded before the rule)
+    assert len(spawned({"lane": 1, "gap": 45.5, "speed": 0.0}, start="any").slots) == 1
+    point = encode_free({"slots": [{"lane": 1, "gap": 45.5, "speed": 0.0}]})
+    assert describe_free(point) == (
+        "no HDV (the empty road); slots 0 dropped (inside the ego's fail-safe distance)"
+    )
+    with pytest.raises(ConfigError, match="start"):
+        free_family({"start": "safe"})
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.floats(0.0, 1.0), min_size=FREE.ndim, max_size=FREE.ndim))
+def test_no_slot_starts_a_scene_with_an_unavoidable_contact(u):
+    """With the default start rule every vehicle ahead in the ego's lane is at least the
+    ego's fail-safe distance away: braking at 6 m/s^2 at once, the ego stops behind it
+    even if it brakes at 8 m/s^2 (checked here from the kinematics, not the model)."""
+    scene = decode_free(FREE.from_unit(u))
+    for s in scene.slots:
+        if s.lane == 1 and s.offset > 0:
+            bumper_gap = s.offset - LENGTH
+            assert bumper_gap + s.speed**2 / 16.0 >= 24.0**2 / 12.0 - 1e-9
 
 
 @settings(max_examples=60, deadline=None)
@@ -265,8 +306,10 @@ def test_an_evaluation_runs_the_scene_on_both_simulators_alike():
 @pytest.mark.parametrize("sampler", ["random", "cem"])
 def test_a_tiny_campaign_finds_and_replays_counterexamples(tmp_path, sampler):
     out = tmp_path / sampler
+    # start = "any": scenes doomed by their spawn fail often enough for 24 evaluations
     config = CampaignConfig(
         family="free",
+        family_params={"start": "any"},
         sampler=sampler,
         budget=24,
         seed=0,
@@ -316,3 +359,35 @@ def test_every_sampler_that_scales_searches_the_box(tmp_path, sampler):
     for record in records:
         point = family.point(record["point"])  # inside the box, every coordinate named
         assert len(point) == family.ndim == 2 * 4 + 2 * 3
+
+
+def test_a_campaign_recorded_before_the_start_rule_resumes_with_start_any(tmp_path):
+    out = tmp_path / "old"
+    params = {"slots": 2, "steps": 3}
+
+    def config(**extra):
+        return CampaignConfig(
+            family="free",
+            family_params={**params, **extra},
+            budget=3,
+            seed=0,
+            out=str(out),
+            simulator="numpy",
+            max_counterexamples=0,
+        )
+
+    # a new campaign writes its start rule out, the default included
+    run_campaign(config(), log=None, max_new=1)
+    saved = json.loads((out / "campaign.json").read_text())
+    assert saved["family_params"] == {**params, "start": "plausible"}
+    # a campaign recorded before the rule holds no start: its scenes spawned every slot
+    (out / "campaign.json").unlink()
+    (out / "evaluations.jsonl").unlink()
+    run_campaign(config(start="any"), log=None, max_new=1)
+    saved = json.loads((out / "campaign.json").read_text())
+    saved["family_params"].pop("start")
+    (out / "campaign.json").write_text(json.dumps(saved))
+    with pytest.raises(ConfigError, match=r"family_params .*'start': 'any'.*'start': 'plausible'"):
+        run_campaign(config(), log=None)
+    result = run_campaign(config(start="any"), log=None)  # read as what it was
+    assert result.evaluations == 3 and result.new_evaluations == 2
