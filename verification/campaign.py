@@ -49,7 +49,6 @@ Workers
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import math
 import sys
@@ -72,7 +71,7 @@ from marl_ribppo.rundir import (
     record_provenance,
     write_json_atomically,
 )
-from marl_ribppo.scenario import SIMULATORS
+from marl_ribppo.scenario import SIMULATORS, scenario_digest
 from verification.evaluate import (
     Evaluation,
     EvaluationRequest,
@@ -512,24 +511,6 @@ def legacy_margin(config: CampaignConfig) -> CampaignConfig:
 SCENARIO_DIGEST = "scenario_sha256"
 """The identity's key for the digest of the resolved base scenario, so that a campaign
 whose scenario file was edited is not resumed as if it were the same."""
-
-
-DIGEST_DEFAULTS: dict[str, dict[str, Any]] = {"ego": {"speed_step_from": "target"}}
-"""Scenario keys added after campaigns began to record the scenario's digest: left out of
-the digest at these values, so that a campaign recorded before a key existed resumes."""
-
-
-def scenario_digest(scenario: Mapping[str, Any]) -> str:
-    """sha256 of a resolved scenario dict (keys sorted, as JSON), without the keys of
-    `DIGEST_DEFAULTS` that hold their default."""
-    data = dict(scenario)
-    for table, defaults in DIGEST_DEFAULTS.items():
-        if isinstance(data.get(table), Mapping):
-            data[table] = {
-                k: v for k, v in data[table].items() if k not in defaults or v != defaults[k]
-            }
-    text = json.dumps(data, sort_keys=True, default=str)
-    return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
 
 def _check_dir(out: Path, config: CampaignConfig) -> bool:

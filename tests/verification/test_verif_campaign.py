@@ -313,15 +313,16 @@ def test_a_scenario_key_added_later_leaves_the_digest_as_it_was_at_its_default()
     import copy
     import hashlib
 
-    from marl_ribppo.scenario import load_scenario
-    from verification.campaign import scenario_digest
+    from marl_ribppo.scenario import load_scenario, scenario_digest
 
     data = load_scenario("cut_in").to_dict()
     assert data["ego"]["speed_step_from"] == "target"
+    assert data["start"] == "any"  # a top-level key added later (plausible starts)
     legacy = copy.deepcopy(data)
-    del legacy["ego"]["speed_step_from"]
+    del legacy["ego"]["speed_step_from"], legacy["start"]
     recorded = hashlib.sha256(json.dumps(legacy, sort_keys=True).encode("utf-8")).hexdigest()
     assert scenario_digest(data) == recorded
+    assert scenario_digest({**data, "start": "plausible"}) != recorded
     data["ego"]["speed_step_from"] = "speed"  # another scenario: another digest
     assert scenario_digest(data) != recorded
 
