@@ -79,7 +79,31 @@ def _check_study_dir(out: Path, spec: StudySpec) -> bool:
             f"{out}: holds another study (differs in {', '.join(diffs) or 'its identity'}); "
             "resume it with the same spec or choose another --out"
         )
+    recorded = saved.get(SCENARIO_DIGESTS)
+    if isinstance(recorded, dict):  # (a study.json from before digests were kept has none)
+        now = scenario_digests(spec)
+        changed = [s for s in spec.scenarios if s in recorded and recorded[s] != now[s]]
+        if changed:
+            raise ConfigError(
+                f"{out}: scenario {changed[0]!r} changed since the study started (sha256 "
+                f"{str(recorded[changed[0]])[:12]} -> {now[changed[0]][:12]}); its finished "
+                "runs trained on the old one: restore it, or start the study in another --out"
+            )
     return True
+
+
+SCENARIO_DIGESTS = "scenario_sha256"
+"""study.json's key for the digest of each scenario as its runs train on it."""
+
+
+def scenario_digests(spec: StudySpec) -> dict[str, str]:
+    """sha256 of each of the spec's scenarios, resolved with its ``env_overrides``
+    (`marl_ribppo.scenario.scenario_digest`, the digest campaigns keep)."""
+    from marl_ribppo.scenario import load_scenario, scenario_digest
+
+    return {
+        s: scenario_digest(load_scenario(s, **spec.env_overrides).to_dict()) for s in spec.scenarios
+    }
 
 
 def scenario_files(spec: StudySpec, out: Path) -> dict[str, str]:
@@ -136,7 +160,11 @@ def run_study(
     with locked(out, "study"):
         record_provenance(out, "experiment")
         if not resumed:
-            payload = {"identity": spec.identity(), "spec": spec.to_dict()}
+            payload = {
+                "identity": spec.identity(),
+                "spec": spec.to_dict(),
+                SCENARIO_DIGESTS: scenario_digests(spec),
+            }
             (out / STUDY_FILE).write_text(json.dumps(payload, indent=2) + "\n")
         names = scenario_files(spec, out)
         runs = spec.runs()

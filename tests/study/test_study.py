@@ -574,3 +574,36 @@ def test_a_curve_band_stays_within_what_its_metric_can_take() -> None:
     assert np.allclose(low, [-0.05, 0.7, 19.0]) and np.allclose(high, [0.15, 1.1, 21.0])
     assert np.allclose(band("charts/speed_var", mean, spread)[0], [0.0, 0.7, 19.0])
     assert np.allclose(band("charts/mean_speed", mean, spread)[0], [-0.05, 0.7, 19.0])
+
+
+def test_a_scenario_file_edited_between_sessions_is_refused_on_resume(tmp_path: Path) -> None:
+    import json
+
+    from marl_ribppo.config import ConfigError
+    from marl_ribppo.scenario import load_scenario, scenario_digest
+
+    scene = tmp_path / "road.toml"
+    scene.write_text('name = "road"\nlane_count = 3\nduration = 8.0\n')
+    spec_path = write_spec(
+        tmp_path, TINY.replace('scenarios = ["normal"]', f'scenarios = ["{scene}"]')
+    )
+    spec = load_spec(spec_path)
+    out = tmp_path / "study"
+    run_study(spec, out, max_runs=0)
+    saved = json.loads((out / "study.json").read_text())
+    overrides = spec.env_overrides
+    assert saved["scenario_sha256"] == {
+        str(scene): scenario_digest(load_scenario(str(scene), **overrides).to_dict())
+    }
+    run_study(spec, out, max_runs=0)  # unchanged: resumes
+    before = (out / "study.json").read_text()
+    scene.write_text('name = "road"\nlane_count = 2\nduration = 8.0\n')
+    with pytest.raises(
+        ConfigError, match=r"scenario '.*road.toml' changed since the study started"
+    ):
+        run_study(spec, out, max_runs=0)
+    assert (out / "study.json").read_text() == before
+    # a study.json written before the digests were kept resumes (nothing to compare)
+    saved.pop("scenario_sha256")
+    (out / "study.json").write_text(json.dumps(saved))
+    assert run_study(spec, out, max_runs=0).runs == 4
