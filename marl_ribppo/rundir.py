@@ -185,6 +185,46 @@ FIGURE_SUFFIXES = (".png", ".pdf", ".svg")
 """The formats a figure (``--out`` of a plot) may be written in: matplotlib's, by suffix."""
 
 
+EGO_RUN = "ego"
+ADVERSARY_RUN = "adversary"
+
+
+def run_kind(directory: Path) -> str | None:
+    """What ``directory`` holds, read from its ``config.toml``: `EGO_RUN` (``marl-ribppo
+    train``: an ``algo``), `ADVERSARY_RUN` (``marl-ribppo adversary train``: the ``ego`` it
+    trained against and its ``hdvs``), or None (no readable run config)."""
+    import tomllib
+
+    try:
+        data = tomllib.loads((Path(directory) / "config.toml").read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        return None
+    if "hdvs" in data and "ego" in data:
+        return ADVERSARY_RUN
+    if "algo" in data:
+        return EGO_RUN
+    return None
+
+
+def wrong_run_kind(directory: Path, wanted: str) -> str | None:
+    """The error message when ``directory`` holds a run of the other kind than ``wanted``
+    (`EGO_RUN` or `ADVERSARY_RUN`), with the command that reads it; None otherwise."""
+    kind = run_kind(directory)
+    if kind is None or kind == wanted:
+        return None
+    if kind == ADVERSARY_RUN:
+        return (
+            f"{directory}: holds an adversary run (marl-ribppo adversary train), not an ego "
+            f"run; evaluate it with `marl-ribppo adversary evaluate {directory}`, or search "
+            f"its scene with `marl-ribppo falsify --family adversary --adversary {directory}`"
+        )
+    return (
+        f"{directory}: holds an ego run (marl-ribppo train), not an adversary run; evaluate it "
+        f"with `marl-ribppo evaluate {directory}`, or train an adversary against it with "
+        f"`marl-ribppo adversary train --ego {directory}`"
+    )
+
+
 def check_output_file(
     path: Path | None, flag: str, suffixes: str | tuple[str, ...] | None = None
 ) -> None:

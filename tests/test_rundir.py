@@ -163,3 +163,75 @@ def test_workers_die_with_a_killed_parent(job: str, tmp_path: Path) -> None:
             proc.kill()
     assert proc.stderr is not None
     assert "Traceback" not in proc.stderr.read()
+
+
+def _fake_runs(tmp_path: Path) -> tuple[Path, Path]:
+    """An ego run and an adversary run as far as their config.toml goes (what the kind is
+    read from): every command below refuses them before it reads anything else."""
+    import tomli_w
+
+    from marl_ribppo.adversary.config import AdversaryConfig
+    from marl_ribppo.ppo.config import TrainConfig
+
+    ego, adversary = tmp_path / "ego_run", tmp_path / "adv_run"
+    for directory, config in ((ego, TrainConfig()), (adversary, AdversaryConfig())):
+        directory.mkdir()
+        (directory / "config.toml").write_text(tomli_w.dumps(config.to_dict()))
+    return ego, adversary
+
+
+def test_a_run_of_the_other_kind_is_named_with_the_command_that_reads_it(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from marl_ribppo.cli import main
+    from marl_ribppo.rundir import ADVERSARY_RUN, EGO_RUN, run_kind
+
+    ego, adversary = _fake_runs(tmp_path)
+    assert (run_kind(ego), run_kind(adversary), run_kind(tmp_path)) == (
+        EGO_RUN,
+        ADVERSARY_RUN,
+        None,
+    )
+    before = sorted(p.name for p in tmp_path.rglob("*"))
+    cases = [
+        (["evaluate", str(adversary), "--episodes", "1"], f"{adversary}: holds an adversary run"),
+        (["adversary", "evaluate", str(ego), "--episodes", "1"], f"{ego}: holds an ego run"),
+        (
+            [
+                "falsify",
+                "--family",
+                "cut_in",
+                "--ego",
+                str(adversary),
+                "--budget",
+                "1",
+                "--out",
+                str(tmp_path / "f"),
+            ],
+            "holds an adversary run",
+        ),
+        (
+            ["matrix", "--egos", str(adversary), "--opponents", "idm", "--episodes", "1"],
+            "holds an adversary run",
+        ),
+        (
+            ["adversary", "train", "--ego", str(adversary), "--out", str(tmp_path / "a")],
+            "holds an adversary run",
+        ),
+        (
+            ["adversary", "train", "--ego", "greedy", "--out", str(ego)],
+            f"--out {ego}: holds an ego run (marl-ribppo train), not an adversary run",
+        ),
+        (
+            ["train", "--out", str(adversary)],
+            f"--out {adversary}: holds an adversary run (marl-ribppo adversary train)",
+        ),
+    ]
+    for argv, message in cases:
+        try:
+            code = main(argv)
+        except SystemExit as exc:  # an argparse error is not what is tested here
+            code = exc.code
+        err = capsys.readouterr().err
+        assert code == 2 and message in err and err.count("\n") == 1, (argv, err)
+    assert sorted(p.name for p in tmp_path.rglob("*")) == before  # nothing written

@@ -89,9 +89,14 @@ FLAG_FIELDS = tuple(f.name for f in dataclasses.fields(AdversaryConfig) if f.nam
 
 def load_adversary_config(path: Path) -> AdversaryConfig:
     """The config of a run directory or a TOML file (errors name the file)."""
+    from marl_ribppo.rundir import ADVERSARY_RUN, wrong_run_kind
+
     file = path / "config.toml" if path.is_dir() else path
     if not file.is_file():
         raise ConfigError(f"{path}: not an adversary run directory (no config.toml)")
+    wrong = wrong_run_kind(path, ADVERSARY_RUN) if path.is_dir() else None
+    if wrong:
+        raise ConfigError(wrong)
     data = read_toml(file)
     try:
         return from_mapping(AdversaryConfig, data, "adversary")

@@ -25,13 +25,24 @@ def adversary_run(
     from marl_ribppo.adversary.policy import restore_net
     from marl_ribppo.adversary.trainer import train_adversary
     from marl_ribppo.ppo.checkpoint import CHECKPOINT, load_checkpoint
-    from marl_ribppo.rundir import check_output_dir, locked, record_provenance
+    from marl_ribppo.rundir import (
+        ADVERSARY_RUN,
+        EGO_RUN,
+        check_output_dir,
+        locked,
+        record_provenance,
+        run_kind,
+    )
 
     check_output_dir(out, "--out")
-    if not resume and (out / CHECKPOINT).exists():
+    if run_kind(out) == EGO_RUN:
         raise ConfigError(
-            f"{out} already holds an adversary run; use --resume {out} or another --out"
+            f"--out {out}: holds an ego run (marl-ribppo train), not an adversary run; "
+            "choose another --out"
         )
+    if not resume and (out / CHECKPOINT).exists():
+        held = "an adversary run" if run_kind(out) == ADVERSARY_RUN else "a checkpoint"
+        raise ConfigError(f"{out} already holds {held}; use --resume {out} or another --out")
     from marl_ribppo.scenario import load_scenario
 
     scene = load_scenario(config.scenario, **config.scenario_overrides())

@@ -196,9 +196,14 @@ def load_train_toml(path: str | Path, legacy: bool = False) -> dict[str, Any]:
 
 def load_run_config(run_dir: Path) -> TrainConfig:
     """The resolved config saved in a run directory (errors name the problem)."""
+    from marl_ribppo.rundir import EGO_RUN, wrong_run_kind
+
     path = run_dir / "config.toml"
     if not path.is_file():
         raise ConfigError(f"{run_dir}: not a run directory (no config.toml)")
+    wrong = wrong_run_kind(run_dir, EGO_RUN)
+    if wrong:
+        raise ConfigError(wrong)
     data = load_train_toml(path, legacy=True)
     return from_mapping(TrainConfig, data, "train")
 

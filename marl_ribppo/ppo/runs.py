@@ -82,10 +82,21 @@ def train_run(
     overrides are validated before any worker starts.
     """
     from marl_ribppo.ppo.learners import learner_for
-    from marl_ribppo.rundir import check_output_dir, locked, record_provenance
+    from marl_ribppo.rundir import (
+        ADVERSARY_RUN,
+        check_output_dir,
+        locked,
+        record_provenance,
+        run_kind,
+    )
     from marl_ribppo.scenario import load_scenario
 
     check_output_dir(run_dir, "--out")
+    if run_kind(run_dir) == ADVERSARY_RUN:
+        raise ConfigError(
+            f"--out {run_dir}: holds an adversary run (marl-ribppo adversary train), not an "
+            "ego run; choose another --out"
+        )
     if not resume and holds_run(run_dir):
         raise ConfigError(
             f"{run_dir} already holds a trained run; use --resume {run_dir} or another --out"
