@@ -846,6 +846,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except OSError as exc:  # met while writing: a full disk, a directory made read-only
+        from marl_ribppo.rundir import os_error_line
+
+        print(f"marl-ribppo: error: {os_error_line(exc)}", file=sys.stderr)
+        return EXIT_USAGE
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -22,6 +22,7 @@ reads, or anything inside a run directory it reads).
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import os
 import platform
@@ -237,6 +238,7 @@ def check_output_file(
         raise ConfigError(
             f"{flag}: {path} does not end in {' or '.join(allowed)} (the format written)"
         )
+    check_writable(path, flag)
     if path.is_dir():
         raise ConfigError(f"{flag}: {path} is a directory; give a file name")
     for parent in path.parents:
@@ -247,14 +249,63 @@ def check_output_file(
 
 
 def check_output_dir(path: Path | None, flag: str) -> None:
-    """A directory to write into: not an existing file (nor under one)."""
+    """A directory to write into: not an existing file (nor under one), and writable as
+    far as can be told before writing (`check_writable`)."""
     if path is None:
         return
+    check_writable(path, flag)
     for candidate in (path, *path.parents):
         if candidate.exists():
             if not candidate.is_dir():
                 raise ConfigError(f"{flag}: {candidate} is a file, not a directory")
             break
+
+
+def check_writable(path: Path, flag: str) -> None:
+    """Refuse, before any work, an output path that cannot be written: a component longer
+    than the file system allows, a symbolic link that loops or points nowhere (on the path
+    or above it), or a deepest existing directory that this process may not write into (a
+    read-only directory or file system). A full disk is only found when writing; the
+    commands report it as one line too (`marl_ribppo.cli.main`)."""
+    path = Path(path)
+    for part in path.parts:
+        if len(os.fsencode(part)) > NAME_MAX:
+            raise ConfigError(
+                f"{flag}: the name {part[:24]}... is {len(os.fsencode(part))} bytes, longer "
+                f"than a file name may be ({NAME_MAX})"
+            )
+    for candidate in (path, *path.parents):
+        if os.path.islink(candidate):
+            try:
+                os.stat(candidate)
+            except OSError as exc:
+                what = "loops" if exc.errno == errno.ELOOP else "points to nothing"
+                raise ConfigError(f"{flag}: {candidate} is a symbolic link that {what}") from None
+        if candidate.exists():
+            if candidate.is_dir() and _read_only_fs(candidate):
+                raise ConfigError(f"{flag}: {candidate} is on a read-only file system")
+            if candidate.is_dir() and not os.access(candidate, os.W_OK | os.X_OK):
+                raise ConfigError(f"{flag}: {candidate} is not writable (permission denied)")
+            return
+
+
+NAME_MAX = 255
+"""The longest file name [bytes] of the file systems the commands write to."""
+
+
+def _read_only_fs(directory: Path) -> bool:
+    try:
+        return bool(os.statvfs(directory).f_flag & os.ST_RDONLY)
+    except (OSError, AttributeError):
+        return False
+
+
+def os_error_line(exc: OSError) -> str:
+    """One line for an `OSError` met while writing (a full disk, a directory made read-only
+    meanwhile): the file and the system's reason."""
+    where = exc.filename if exc.filename is not None else "writing"
+    reason = exc.strerror or str(exc)
+    return f"{where}: {reason}"
 
 
 def check_outputs_apart(

@@ -235,3 +235,79 @@ def test_a_run_of_the_other_kind_is_named_with_the_command_that_reads_it(
         err = capsys.readouterr().err
         assert code == 2 and message in err and err.count("\n") == 1, (argv, err)
     assert sorted(p.name for p in tmp_path.rglob("*")) == before  # nothing written
+
+
+def test_outputs_that_cannot_be_written_are_refused_before_any_work(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from marl_ribppo.cli import main
+    from marl_ribppo.rundir import check_writable
+
+    (tmp_path / "loop_a").symlink_to(tmp_path / "loop_b")
+    (tmp_path / "loop_b").symlink_to(tmp_path / "loop_a")
+    (tmp_path / "dangling").symlink_to(tmp_path / "nowhere")
+    cases = {
+        str(tmp_path / "loop_a"): "is a symbolic link that loops",
+        str(tmp_path / "loop_a" / "run"): "is a symbolic link that loops",
+        str(tmp_path / "dangling"): "is a symbolic link that points to nothing",
+        str(tmp_path / ("x" * 300)): "is 300 bytes, longer than a file name may be (255)",
+    }
+    for out, message in cases.items():
+        for argv in (["train", "--out", out], ["falsify", "--family", "cut_in", "--out", out]):
+            assert main([*argv, "--total-steps", "64"] if argv[0] == "train" else argv) == 2
+            err = capsys.readouterr().err
+            assert message in err and err.count("\n") == 1, (argv, err)
+    json_out = str(tmp_path / "dangling")
+    assert main(["matrix", "--egos", "greedy", "--opponents", "idm", "--json", json_out]) == 2
+    assert "points to nothing" in capsys.readouterr().err
+    # a read-only file system (statvfs's flag), and a directory this user may not write
+    import os as _os
+
+    real = _os.statvfs
+    flags = type("F", (), {"f_flag": _os.ST_RDONLY})
+    monkeypatch.setattr(_os, "statvfs", lambda p: flags if Path(p) == tmp_path else real(p))
+    with pytest.raises(ConfigError, match="is on a read-only file system"):
+        check_writable(tmp_path / "run", "--out")
+    monkeypatch.setattr(_os, "statvfs", real)
+    monkeypatch.setattr(_os, "access", lambda p, mode: Path(p) != tmp_path)
+    with pytest.raises(ConfigError, match=r"is not writable \(permission denied\)"):
+        check_writable(tmp_path / "run" / "deeper", "--out")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["dangling", "loop_a", "loop_b"]
+
+
+def test_an_os_error_met_while_writing_is_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A full disk is found only when writing: torch's writer error becomes an OSError
+    naming the checkpoint (the one on disk untouched), and every command prints one line."""
+    import errno
+
+    import torch
+
+    from marl_ribppo import cli
+    from marl_ribppo.ppo.checkpoint import save_checkpoint
+
+    path = tmp_path / "checkpoint.pt"
+    save_checkpoint(path, {"global_step": 1})
+    before = path.read_bytes()
+
+    def full(*args: object, **kwargs: object) -> None:
+        raise RuntimeError("[enforce fail at inline_container.cc:672] . unexpected pos 76352")
+
+    monkeypatch.setattr(torch, "save", full)
+    with pytest.raises(OSError, match="is the disk full") as caught:
+        save_checkpoint(path, {"global_step": 2})
+    assert caught.value.filename == str(path) and path.read_bytes() == before
+    assert [p.name for p in tmp_path.iterdir()] == ["checkpoint.pt"]  # no temporary left
+
+    def no_space(args: object) -> int:
+        raise OSError(errno.ENOSPC, "No space left on device", str(tmp_path / "metrics.csv"))
+
+    parser = cli.build_parser()
+    monkeypatch.setattr(cli, "build_parser", lambda: parser)
+    args = parser.parse_args(["train"])
+    monkeypatch.setattr(args, "func", no_space, raising=False)
+    monkeypatch.setattr(parser, "parse_args", lambda argv: args)
+    assert cli.main(["train"]) == 2
+    err = capsys.readouterr().err
+    assert err == f"marl-ribppo: error: {tmp_path / 'metrics.csv'}: No space left on device\n"

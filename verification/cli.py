@@ -771,3 +771,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except OSError as exc:  # met while writing: a full disk, a directory made read-only
+        from marl_ribppo.rundir import os_error_line
+
+        return _error(os_error_line(exc))

@@ -9,6 +9,7 @@ previous or the new checkpoint, never a torn file.
 
 from __future__ import annotations
 
+import errno
 import os
 import tempfile
 from pathlib import Path
@@ -75,6 +76,11 @@ def save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
             handle.flush()
             os.fsync(handle.fileno())
         os.replace(tmp, path)
+    except RuntimeError as exc:  # torch's writer (inline_container.cc) failing: a full disk
+        Path(tmp).unlink(missing_ok=True)
+        raise OSError(
+            errno.EIO, f"the checkpoint could not be written, is the disk full? ({exc})", str(path)
+        ) from exc
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise

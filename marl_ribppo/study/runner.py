@@ -29,6 +29,7 @@ starts again from what the driver last held (for a new run, from scratch).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sys
 import time
@@ -419,12 +420,17 @@ def execute_run(spec_data: dict[str, Any], out: str, run: Run, scenario: str) ->
             timing[SESSION_KEY] = session
         raise  # an interruption, not a failure: the run resumes from its checkpoint
     except Exception as exc:  # a crashed run is recorded; the study goes on
-        run_dir.mkdir(parents=True, exist_ok=True)
-        error_file.write_text(traceback.format_exc(), encoding="utf-8")
-        return f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+        summary = f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+        try:
+            run_dir.mkdir(parents=True, exist_ok=True)
+            error_file.write_text(traceback.format_exc(), encoding="utf-8")
+        except OSError as write_error:  # the disk that failed the run fails this too
+            summary += f" ({ERROR_FILE} not written: {write_error.strerror or write_error})"
+        return summary
     finally:
         if run_dir.is_dir():
-            _write_timing(run_dir, timing)
+            with contextlib.suppress(OSError):  # timing is a convenience, never the error
+                _write_timing(run_dir, timing)
 
 
 def _read_timing(run_dir: Path) -> dict[str, float]:

@@ -607,3 +607,37 @@ def test_a_scenario_file_edited_between_sessions_is_refused_on_resume(tmp_path: 
     saved.pop("scenario_sha256")
     (out / "study.json").write_text(json.dumps(saved))
     assert run_study(spec, out, max_runs=0).runs == 4
+
+
+def test_a_crash_whose_error_file_cannot_be_written_is_still_reported(
+    tmp_path: Path, monkeypatch
+) -> None:
+    """The disk that failed the run (full, or made read-only) fails error.txt as well: the
+    run is reported with both reasons, and the handler raises nothing of its own."""
+    import errno
+
+    import marl_ribppo.ppo.runs as runs
+    from marl_ribppo.study.runner import ERROR_FILE, execute_run
+    from marl_ribppo.study.spec import Run
+
+    def full(config, run_dir, resume=False, quiet=False):
+        raise OSError(errno.ENOSPC, "No space left on device", str(run_dir / "checkpoint.pt"))
+
+    real_write = Path.write_text
+
+    def write_text(self, *args, **kwargs):
+        if self.name == ERROR_FILE:
+            raise OSError(errno.ENOSPC, "No space left on device", str(self))
+        return real_write(self, *args, **kwargs)
+
+    monkeypatch.setattr(runs, "train_run", full)
+    monkeypatch.setattr(Path, "write_text", write_text)
+    spec = load_spec(write_spec(tmp_path))
+    summary = execute_run(
+        spec.to_dict(), str(tmp_path / "study"), Run("normal", "ppo", 0), "normal"
+    )
+    assert summary == (
+        "OSError: [Errno 28] No space left on device: "
+        f"'{tmp_path / 'study/runs/normal/ppo/seed_0/checkpoint.pt'}' "
+        "(error.txt not written: No space left on device)"
+    )
