@@ -32,7 +32,14 @@ from typing import Any
 
 import numpy as np
 
-from marl_ribppo.config import ConfigError, check_bounds, deep_merge, nearest_key, param
+from marl_ribppo.config import (
+    ConfigError,
+    check_bounds,
+    deep_merge,
+    nearest_key,
+    param,
+    read_toml,
+)
 from verification.families import FAMILIES
 
 IDM = "idm"
@@ -103,8 +110,6 @@ def episode_scenario(
 ) -> dict[str, Any]:
     """The resolved scenario of episode ``seed`` against ``opponent``, the ego's stack on
     (stepped by ``simulator``; None: as the opponent's scene says)."""
-    import tomllib
-
     from marl_ribppo.egos import make_ego
     from marl_ribppo.scenario import load_scenario, simulator_overrides
 
@@ -120,7 +125,7 @@ def episode_scenario(
 
         run = Path(opponent.adversary)
         config = load_adversary_config(run)
-        scene = tomllib.loads((run / "scenario.toml").read_text(encoding="utf-8"))
+        scene = read_toml(run / "scenario.toml")
         for k in config.hdvs:
             scene["hdv"][k] |= {"policy": "adversary", "params": {"run": str(run.resolve())}}
     else:

@@ -39,6 +39,7 @@ from marl_ribppo.config import (
     deep_merge,
     from_mapping,
     param,
+    read_toml,
     to_mapping,
 )
 from marl_ribppo.scenario import SIMULATORS
@@ -376,8 +377,6 @@ def _check_dir(out: Path, config: RobustConfig) -> None:
 def pool_for(out: Path, round_: int) -> list[Opponent]:
     """The opponents of round ``round_``: IDM, the families, the adversaries and the
     counterexample scenes of the rounds before it."""
-    import tomllib
-
     from marl_ribppo.adversary.config import load_adversary_config
     from verification.families import pool_families
 
@@ -386,7 +385,7 @@ def pool_for(out: Path, round_: int) -> list[Opponent]:
         adversary = out / f"round_{k}" / "adversary"
         if (adversary / "checkpoint.pt").is_file():
             config = load_adversary_config(adversary)
-            scene = tomllib.loads((adversary / "scenario.toml").read_text(encoding="utf-8"))
+            scene = read_toml(adversary / "scenario.toml")
             for i in config.hdvs:
                 scene["hdv"][i] |= {
                     "policy": "adversary",
