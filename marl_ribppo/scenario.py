@@ -469,23 +469,8 @@ def load_scenario(
     return scenario_from_dict(deep_merge(raw, overrides), source)
 
 
-DIGEST_DEFAULTS: dict[str, Any] = {"ego": {"speed_step_from": "target"}, "start": "any"}
-"""Scenario keys added after records began to keep the scenario's digest (a table's
-keys, or a top-level key): left out of the digest at these values, so that a campaign or a
-study recorded before a key existed resumes."""
-
-
 def scenario_digest(scenario: Mapping[str, Any]) -> str:
-    """sha256 of a resolved scenario dict (keys sorted, as JSON), without the keys of
-    `DIGEST_DEFAULTS` that hold their default."""
-    data = dict(scenario)
-    for key, default in DIGEST_DEFAULTS.items():
-        if isinstance(default, Mapping):
-            if isinstance(data.get(key), Mapping):
-                data[key] = {
-                    k: v for k, v in data[key].items() if k not in default or v != default[k]
-                }
-        elif key in data and data[key] == default:
-            del data[key]
-    text = json.dumps(data, sort_keys=True, default=str)
+    """sha256 of a resolved scenario dict (keys sorted, as JSON): what campaigns and studies
+    keep, so that one whose scenario changed is not resumed as if it were the same."""
+    text = json.dumps(dict(scenario), sort_keys=True, default=str)
     return hashlib.sha256(text.encode("utf-8")).hexdigest()

@@ -64,6 +64,7 @@ from numpy.typing import NDArray
 
 from marl_ribppo.config import ConfigError, check_bounds, from_mapping, param
 from marl_ribppo.egos import SHIELD_SWITCH, make_ego
+from marl_ribppo.formats import RecordFormat, register_format
 from marl_ribppo.rundir import (
     check_output_dir,
     die_with_parent,
@@ -106,15 +107,6 @@ EVALUATIONS_FILE = "evaluations.jsonl"
 COUNTEREXAMPLES_DIR = "counterexamples"
 RUNTIME_FIELDS = ("out", "workers", "backend", "address", "progress_every")
 """Fields that may change when a campaign is resumed."""
-IDENTITY_DEFAULTS: dict[str, Any] = {
-    "sampler_params": {},
-    "front_gap": None,
-    "adversary": None,
-    "simulator": "highway",
-    "family_params": {},
-}
-"""Identity fields left out of ``campaign.json`` at these values (older campaigns, written
-before the fields existed, resume as they are)."""
 HIGHWAY_RERUN_FILE = "highway_rerun.json"
 REFERENCE = "highway"
 """The reference simulator: a campaign on another re-runs its counterexamples on it."""
@@ -191,9 +183,6 @@ class CampaignConfig:
         data["simulator"] = self.effective_simulator(base)
         data["scenario_sha256"] = scenario_digest(base)
         data[ROBUSTNESS_MARGIN] = SpecParams.from_dict(self.spec_params).robustness
-        for key, default in IDENTITY_DEFAULTS.items():
-            if data[key] == default:
-                del data[key]  # a campaign with the defaults keeps its old record
         return {k: v for k, v in data.items() if k not in RUNTIME_FIELDS}
 
     def validate(self) -> None:
@@ -490,22 +479,21 @@ ROBUSTNESS_MARGIN = "robustness_margin"
 """The identity's key for the specs' robustness margin (`SpecParams.robustness`)."""
 
 
-def legacy_margin(config: CampaignConfig) -> CampaignConfig:
-    """``config`` with the ``clearance`` margin when its directory holds a campaign
-    recorded before campaigns kept their margin (their robustness values are clearances),
-    unless the margin is given; otherwise ``config`` itself."""
+def recorded_margin(config: CampaignConfig) -> CampaignConfig:
+    """``config`` with the robustness margin its directory's campaign was recorded with,
+    unless the margin is given (``--spec-param robustness=...``): a resumed campaign goes
+    on computing its robustness as its records do. Otherwise ``config`` itself."""
     path = Path(config.out) / CAMPAIGN_FILE
     if "robustness" in config.spec_params or not path.is_file():
         return config
     try:
-        saved = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError):
+        saved = read_campaign_file(path)
+    except (OSError, ValueError, ConfigError):
         return config  # `_check_dir` reports it
-    if not isinstance(saved, dict) or ROBUSTNESS_MARGIN in saved:
+    margin = saved.get(ROBUSTNESS_MARGIN)
+    if margin is None or margin == SpecParams.from_dict(config.spec_params).robustness:
         return config
-    return dataclasses.replace(
-        config, spec_params={**config.spec_params, "robustness": "clearance"}
-    )
+    return dataclasses.replace(config, spec_params={**config.spec_params, "robustness": margin})
 
 
 SCENARIO_DIGEST = "scenario_sha256"
@@ -522,29 +510,15 @@ def _check_dir(out: Path, config: CampaignConfig) -> bool:
                 f"{out}: has {EVALUATIONS_FILE} but no {CAMPAIGN_FILE}; use another --out"
             )
         return False
-    try:
-        saved = json.loads(path.read_text(encoding="utf-8"))
-    except json.JSONDecodeError:
-        raise ConfigError(f"{path}: malformed campaign file") from None
-    saved = read_identity(saved)
+    saved, version = _read_campaign(path)
     mine = json.loads(json.dumps(config.identity()))
-    if ROBUSTNESS_MARGIN not in saved:
-        # Recorded before the specs' robustness sloped: such a campaign goes on with the
-        # clearance margin its records hold (`legacy_margin`).
-        mine.pop(ROBUSTNESS_MARGIN, None)
-        params = dict(mine.get("spec_params", {}))
-        if params.get("robustness") == "clearance":
-            params.pop("robustness")
-            mine["spec_params"] = params
-
-    def shown(data: Mapping[str, Any], key: str) -> Any:
-        return data.get(key, IDENTITY_DEFAULTS.get(key))  # a field left out: its default
-
+    if version == 1 and SCENARIO_DIGEST in saved:
+        mine[SCENARIO_DIGEST] = _scenario_digest_v1(config._base())  # its digest's rule
     keys = set(saved) | set(mine)
     if SCENARIO_DIGEST not in saved:
         keys.discard(SCENARIO_DIGEST)  # recorded before campaigns kept the scenario's digest
     diffs = [
-        f"{k} {shown(saved, k)!r} -> {shown(mine, k)!r}"
+        f"{k} {saved.get(k)!r} -> {mine.get(k)!r}"
         if k != SCENARIO_DIGEST
         else "the scenario's content changed since the campaign started "
         f"(sha256 {str(saved.get(k))[:12]} -> {str(mine.get(k))[:12]})"
@@ -559,18 +533,77 @@ def _check_dir(out: Path, config: CampaignConfig) -> bool:
     return True
 
 
-def read_identity(saved: Any) -> Any:
-    """A saved ``campaign.json`` as it was meant when written: its family parameters
-    through `verification.families.record_family_params` (the ``free`` family's ``start``
-    of campaigns recorded before it existed). Anything but a JSON object is returned as
-    it is, for the caller's check."""
-    if not isinstance(saved, dict) or not isinstance(saved.get("family"), str):
-        return saved
-    params = saved.get("family_params", IDENTITY_DEFAULTS["family_params"])
-    if not isinstance(params, dict):
-        return saved
-    migrated = record_family_params(saved["family"], params)
-    return {**saved, "family_params": migrated} if migrated != params else saved
+# --------------------------------------------------------------------------- the record
+
+_V1_LEFT_OUT: dict[str, Any] = {
+    "sampler_params": {},
+    "front_gap": None,
+    "adversary": None,
+    "simulator": "highway",
+    "family_params": {},
+}
+"""Identity fields a version-1 ``campaign.json`` left out at these values."""
+_V1_DIGEST_LEFT_OUT: dict[str, Any] = {"ego": {"speed_step_from": "target"}, "start": "any"}
+"""Scenario keys a version-1 digest left out at these values (a table's keys, or a
+top-level key): keys added after campaigns began to keep the digest."""
+
+
+def _campaign_v1(saved: dict[str, Any]) -> dict[str, Any]:
+    """Version 1 (no ``format_version``) to 2: the fields it left out at their defaults
+    written in; a campaign recorded before the margin existed has the ``clearance`` margin
+    (its robustness values are clearances); the ``free`` family's ``start`` of a campaign
+    recorded before the rule is ``any``. (Its scenario digest keeps version 1's rule,
+    `_scenario_digest_v1`.)"""
+    out = {**{k: v for k, v in _V1_LEFT_OUT.items() if k not in saved}, **saved}
+    if ROBUSTNESS_MARGIN not in out:
+        out[ROBUSTNESS_MARGIN] = "clearance"
+        out["spec_params"] = {**dict(out.get("spec_params") or {}), "robustness": "clearance"}
+    if isinstance(out.get("family"), str) and isinstance(out.get("family_params"), dict):
+        out["family_params"] = record_family_params(out["family"], out["family_params"])
+    return out
+
+
+def _scenario_digest_v1(scenario: Mapping[str, Any]) -> str:
+    """The scenario digest a version-1 campaign recorded: `scenario_digest` without the
+    keys of `_V1_DIGEST_LEFT_OUT` that hold their default."""
+    data = dict(scenario)
+    for key, default in _V1_DIGEST_LEFT_OUT.items():
+        if isinstance(default, Mapping):
+            if isinstance(data.get(key), Mapping):
+                data[key] = {
+                    k: v for k, v in data[key].items() if k not in default or v != default[k]
+                }
+        elif key in data and data[key] == default:
+            del data[key]
+    return scenario_digest(data)
+
+
+CAMPAIGN_FORMAT = register_format(
+    RecordFormat(
+        "campaign",
+        2,
+        {1: _campaign_v1},
+        doc="2: every identity field written out; from 1: `_campaign_v1`",
+    )
+)
+"""``campaign.json``'s format (`marl_ribppo.formats`)."""
+
+
+def _read_campaign(path: Path) -> tuple[dict[str, Any], int]:
+    try:
+        raw = json.loads(path.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        raise ConfigError(f"{path}: malformed campaign file") from None
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{path}: malformed campaign file (not a JSON object)")
+    version = CAMPAIGN_FORMAT.version_of(raw, str(path))
+    return CAMPAIGN_FORMAT.read(raw, str(path)), version
+
+
+def read_campaign_file(path: Path) -> dict[str, Any]:
+    """A campaign's ``campaign.json`` in the current format (`CAMPAIGN_FORMAT`; a version
+    this code cannot read, or a malformed file, is one `ConfigError`)."""
+    return _read_campaign(Path(path))[0]
 
 
 def run_campaign(
@@ -591,7 +624,7 @@ def run_campaign(
         from marl_ribppo.remote import require_ray
 
         require_ray()  # before the campaign directory is written
-    config = legacy_margin(config)
+    config = recorded_margin(config)
     camp = Campaign(config, sys.stderr if log == "stderr" else log)
     check_output_dir(camp.out, "--out")
     _check_dir(camp.out, config)  # read-only checks first: bad input changes nothing
@@ -729,7 +762,9 @@ def _open_record(camp: Campaign) -> dict[int, dict[str, Any]]:
     out.mkdir(parents=True, exist_ok=True)
     camp.cx_dir.mkdir(exist_ok=True)
     if not resumed:
-        (out / CAMPAIGN_FILE).write_text(json.dumps(config.identity(), indent=2) + "\n")
+        (out / CAMPAIGN_FILE).write_text(
+            json.dumps(CAMPAIGN_FORMAT.stamp(config.identity()), indent=2) + "\n"
+        )
     if broken:  # drop the half-written last line before appending
         kept = [json.dumps(records[i]) + "\n" for i in sorted(records)]
         path.write_text("".join(kept), encoding="utf-8")

@@ -5,7 +5,8 @@ re-run the episode without the campaign: the full resolved scenario dict (manoeu
 the ego's stack included), the seed, the family and its parameters or the explicit command
 sequence, the ego and shield settings, the spec and the robustness found, the expected
 trace hash (states rounded to 1e-6), the package versions of the run, and a checksum of
-all of it. Fields (``FORMAT`` = ``marl-ribppo-counterexample/1``)::
+all of it. Fields (``FORMAT`` = ``marl-ribppo-counterexample/2``; a ``/1`` file, written
+before the ``free`` family's ``start`` rule, is read through `CX_FORMAT`'s migration)::
 
     format, scenario_name, scenario, seed, family, parameters | null, commands | null,
     nominal_commands | null, adversaries, ego, shield, spec, spec_params, robustness,
@@ -36,13 +37,34 @@ from pathlib import Path
 from typing import Any
 
 from marl_ribppo.config import ConfigError
+from marl_ribppo.formats import FORMAT_KEY, RecordFormat, register_format
 from marl_ribppo.rundir import package_versions
 from verification.evaluate import Evaluation, EvaluationRequest, evaluate_trace, trace_of
-from verification.families import ManoeuvreFamily, get_family, record_family_params
+from verification.families import FREE, ManoeuvreFamily, get_family, record_family_params
 from verification.specs import SpecParams, get_spec
 from verification.trace import Trace
 
-FORMAT = "marl-ribppo-counterexample/1"
+FORMAT = "marl-ribppo-counterexample/2"
+FORMAT_PREFIX = "marl-ribppo-counterexample/"
+
+
+def _counterexample_v1(data: dict[str, Any]) -> dict[str, Any]:
+    """A ``/1`` counterexample as ``/2`` reads it: a ``free`` scene recorded before the
+    ``start`` rule spawned every slot (``start = "any"``)."""
+    params = record_family_params(str(data.get("family")), data.get("family_params"))
+    return {**data, "family_params": params} if data.get("family") == FREE else data
+
+
+CX_FORMAT = register_format(
+    RecordFormat(
+        "counterexample",
+        2,
+        {1: _counterexample_v1},
+        doc="the version is the `format` string's suffix; from 1: `_counterexample_v1`",
+    )
+)
+"""The counterexample file's format (`marl_ribppo.formats`); its version is the number
+after ``FORMAT_PREFIX`` in the file's ``format`` field."""
 REQUIRED = (
     "format",
     "scenario_name",
@@ -184,12 +206,17 @@ def load_counterexample(path: str | Path) -> dict[str, Any]:
     missing = [k for k in REQUIRED if k not in data]
     if missing:
         raise ConfigError(f"{path}: malformed counterexample file: missing {', '.join(missing)}")
-    if data["format"] != FORMAT:
-        raise ConfigError(f"{path}: unsupported format {data['format']!r}; expected {FORMAT!r}")
+    tag = data["format"]
+    suffix = (
+        tag[len(FORMAT_PREFIX) :] if isinstance(tag, str) and tag.startswith(FORMAT_PREFIX) else ""
+    )
+    if not suffix.isdigit():
+        raise ConfigError(f"{path}: unsupported format {tag!r}; expected {FORMAT!r}")
     if data["checksum"] != checksum(data):
         raise ConfigError(
             f"{path}: checksum mismatch: the file was edited after it was written (tampered)"
         )
+    data = CX_FORMAT.read({**data, FORMAT_KEY: int(suffix)}, str(path))  # as version 2
     try:
         _check_fields(data)
         _check_scene(data)
@@ -266,8 +293,7 @@ def _check_scene(data: Mapping[str, Any]) -> None:
 
     from marl_ribppo.scenario import ScenarioError, load_scenario
 
-    params = record_family_params(data["family"], data.get("family_params"))
-    family = get_family(data["family"], data.get("adversary_run"), params)
+    family = get_family(data["family"], data.get("adversary_run"), data.get("family_params"))
     recorded = data.get("checkpoints", {})
     now = policy_checkpoints(data["scenario"], data["ego"])
     for key, digest in recorded.items():

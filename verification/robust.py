@@ -42,6 +42,7 @@ from marl_ribppo.config import (
     read_toml,
     to_mapping,
 )
+from marl_ribppo.formats import RecordFormat, register_format
 from marl_ribppo.scenario import SIMULATORS
 
 ROBUST_FILE = "robust.json"
@@ -194,10 +195,6 @@ class RobustConfig:
         data: dict[str, Any] = to_mapping(self)
         for key in ("workers", "backend", "address"):  # may change between runs
             data.pop(key, None)
-        if data.get("simulator") is None:
-            data.pop("simulator", None)  # a run without it keeps its old record
-        if not data.get("scene"):
-            data.pop("scene", None)  # likewise
         return json.loads(json.dumps(data))
 
     def scene_file(self, out: Path, name: str) -> str:
@@ -344,6 +341,23 @@ class RobustResult:
     """The latest finished round's ego."""
 
 
+def _robust_v1(saved: dict[str, Any]) -> dict[str, Any]:
+    """``robust.json`` version 1 (no ``format_version``) to 2: ``scene``, left out when
+    empty, written in (``simulator`` stays out at None: None is no TOML value)."""
+    return {"scene": {}, **saved}
+
+
+ROBUST_FORMAT = register_format(
+    RecordFormat(
+        "robust-training run",
+        2,
+        {1: _robust_v1},
+        doc="2: every field written out; from 1: `_robust_v1`",
+    )
+)
+"""``robust.json``'s format (`marl_ribppo.formats`)."""
+
+
 def _check_dir(out: Path, config: RobustConfig) -> None:
     """Refuse a directory of another run (read-only: bad input changes nothing)."""
     path = out / ROBUST_FILE
@@ -352,9 +366,12 @@ def _check_dir(out: Path, config: RobustConfig) -> None:
             raise ConfigError(f"{out}: has rounds but no {ROBUST_FILE}; use another --out")
         return
     try:
-        saved = json.loads(path.read_text(encoding="utf-8"))
+        raw = json.loads(path.read_text(encoding="utf-8"))
     except ValueError:
         raise ConfigError(f"{path}: malformed robust-training file") from None
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{path}: malformed robust-training file (not a JSON object)")
+    saved = ROBUST_FORMAT.read(raw, str(path))
     mine = config.identity()
     # ``rounds`` may grow: round k's settings do not depend on how many rounds follow it,
     # so a finished run continues with more rounds (its record is updated once it does).
@@ -425,7 +442,7 @@ def robust_train(config: RobustConfig, out: Path, log: TextIO | None = None) -> 
     with locked(out, "robust-training run"):
         record_provenance(out, "robust-train")
         # Written on every start: a resume that grew `rounds` leaves the new count.
-        write_json_atomically(out / ROBUST_FILE, config.identity(), indent=2)
+        write_json_atomically(out / ROBUST_FILE, ROBUST_FORMAT.stamp(config.identity()), indent=2)
         latest = None
         for k in range(1, config.rounds + 1):
             folder = out / f"round_{k}"

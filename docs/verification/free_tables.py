@@ -47,9 +47,9 @@ def records(campaign: Path) -> list[dict[str, Any]]:
 @functools.cache
 def _campaign(campaign: str) -> tuple[Any, Any, str | None]:
     """A recorded campaign's config, family and simulator (read once per process)."""
-    from verification.campaign import config_from_mapping, read_identity
+    from verification.campaign import config_from_mapping, read_campaign_file
 
-    saved = read_identity(json.loads((Path(campaign) / "campaign.json").read_text()))
+    saved = read_campaign_file(Path(campaign) / "campaign.json")
     known = {k: v for k, v in saved.items() if k in ("family", "family_params", "scenario")}
     config = config_from_mapping({**known, "ego": saved["ego"], "seed": saved["seed"]})
     return config, config.get_family(), saved.get("simulator")

@@ -16,6 +16,7 @@ from marl_ribppo.config import (
     read_toml,
     to_mapping,
 )
+from marl_ribppo.formats import RecordFormat, register_format
 from marl_ribppo.ppo.config import SIMULATOR_SETTINGS
 
 ADVERSARY_ALGO = "adversary"
@@ -87,6 +88,12 @@ FLAG_FIELDS = tuple(f.name for f in dataclasses.fields(AdversaryConfig) if f.nam
 """The fields ``marl-ribppo adversary train`` has flags for (the reward: ``--config``)."""
 
 
+ADVERSARY_FORMAT = register_format(
+    RecordFormat("adversary run", 1, doc="1: config.toml stamped from the start")
+)
+"""An adversary run's ``config.toml`` format (`marl_ribppo.formats`)."""
+
+
 def load_adversary_config(path: Path) -> AdversaryConfig:
     """The config of a run directory or a TOML file (errors name the file)."""
     from marl_ribppo.rundir import ADVERSARY_RUN, wrong_run_kind
@@ -97,7 +104,7 @@ def load_adversary_config(path: Path) -> AdversaryConfig:
     wrong = wrong_run_kind(path, ADVERSARY_RUN) if path.is_dir() else None
     if wrong:
         raise ConfigError(wrong)
-    data = read_toml(file)
+    data = ADVERSARY_FORMAT.read(read_toml(file), str(file))
     try:
         return from_mapping(AdversaryConfig, data, "adversary")
     except ConfigError as exc:

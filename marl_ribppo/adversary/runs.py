@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from marl_ribppo.adversary.config import AdversaryConfig, load_adversary_config
+from marl_ribppo.adversary.config import ADVERSARY_FORMAT, AdversaryConfig, load_adversary_config
 from marl_ribppo.config import ConfigError, resumed
 
 
@@ -57,7 +57,8 @@ def adversary_run(
             )
     with locked(out, "adversary run"):
         record_provenance(out, "adversary")
-        (out / "config.toml").write_text(tomli_w.dumps(config.to_dict()), encoding="utf-8")
+        record = ADVERSARY_FORMAT.stamp(config.to_dict())
+        (out / "config.toml").write_text(tomli_w.dumps(record), encoding="utf-8")
         if not quiet:
             verb = "resuming" if resume else "training"
             print(

@@ -23,6 +23,7 @@ from marl_ribppo.config import (
     param,
     read_toml,
 )
+from marl_ribppo.formats import FORMAT_KEY, RecordFormat, register_format
 from marl_ribppo.registry import Registry
 
 SIMULATOR_SETTINGS = ("scenario", "highway", "numpy")
@@ -182,11 +183,16 @@ def dump_toml(data: dict[str, Any]) -> str:
 
 def load_train_toml(path: str | Path, legacy: bool = False) -> dict[str, Any]:
     """Read a training TOML file (errors name the file). ``legacy``: a run's saved config,
-    completed with `legacy_defaults`."""
+    brought to the current format by `RUN_FORMAT` (a version-1 one completed by
+    `legacy_defaults`); otherwise a ``--config`` file, whose ``format_version`` (a run's
+    config.toml copied as a template) is checked and dropped, nothing else migrated."""
     path = Path(path)
     data = read_toml(path)
     if legacy:
-        data = legacy_defaults(data)
+        data = RUN_FORMAT.read(data, str(path))
+    else:
+        RUN_FORMAT.version_of(data, str(path))
+        data.pop(FORMAT_KEY, None)
     try:
         from_mapping(TrainConfig, data)
     except ConfigError as exc:
@@ -209,14 +215,26 @@ def load_run_config(run_dir: Path) -> TrainConfig:
 
 
 def legacy_defaults(data: dict[str, Any]) -> dict[str, Any]:
-    """A saved config from before ``front_gap`` and ``norm_reward`` existed, as it ran: the
-    gap constraint came with the shield, and rewards were not scaled."""
+    """A run's config.toml of format version 1 (no ``format_version``) as version 2 writes
+    it: a config from before ``front_gap`` and ``norm_reward`` existed, as it ran (the gap
+    constraint came with the shield, and rewards were not scaled)."""
     out = dict(data)
     algo = out.get("algo", "ribppo-s")
     if "front_gap" not in out and algo in VARIANTS:
         out["front_gap"] = "on" if VARIANTS[algo].shield else "off"
     out.setdefault("norm_reward", False)
     return out
+
+
+RUN_FORMAT = register_format(
+    RecordFormat(
+        "ego run",
+        2,
+        {1: legacy_defaults},
+        doc="2: config.toml stamped; from 1: `legacy_defaults` (front_gap, norm_reward)",
+    )
+)
+"""A run directory's ``config.toml`` format (`marl_ribppo.formats`)."""
 
 
 def add_arguments(

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from marl_ribppo.config import ConfigError, resumed
-from marl_ribppo.ppo.config import TrainConfig, dump_toml
+from marl_ribppo.ppo.config import RUN_FORMAT, TrainConfig, dump_toml
 
 """The settings a resumed run may change."""
 TRAINED_FILES = ("checkpoint.pt", "sb3_model.zip")
@@ -111,7 +111,7 @@ def train_run(
             )
     with locked(run_dir, "training run"):
         record_provenance(run_dir, "train")
-        (run_dir / "config.toml").write_text(dump_toml(config.to_dict()))
+        (run_dir / "config.toml").write_text(dump_toml(RUN_FORMAT.stamp(config.to_dict())))
         if not quiet:
             verb = "resuming" if resume else "training"
             print(

@@ -307,24 +307,27 @@ def test_a_campaign_whose_scenario_file_changed_is_not_resumed(tmp_path):
     assert run_campaign(config(), log=None).evaluations == 2
 
 
-def test_a_scenario_key_added_later_leaves_the_digest_as_it_was_at_its_default():
-    """A campaign recorded before ``ego.speed_step_from`` existed resumes: its digest was of
-    the scenario without the key, and the key at its default is left out of the digest."""
+def test_a_version_1_digest_leaves_out_the_keys_added_later_at_their_default():
+    """A version-1 campaign (recorded before ``ego.speed_step_from`` and ``start`` existed)
+    resumes: its digest was of the scenario without those keys, and its rule leaves them
+    out at their defaults; version 2 digests the whole scenario."""
     import copy
     import hashlib
 
     from marl_ribppo.scenario import load_scenario, scenario_digest
+    from verification.campaign import _scenario_digest_v1
 
     data = load_scenario("cut_in").to_dict()
-    assert data["ego"]["speed_step_from"] == "target"
-    assert data["start"] == "any"  # a top-level key added later (plausible starts)
+    assert data["ego"]["speed_step_from"] == "target" and data["start"] == "any"
     legacy = copy.deepcopy(data)
     del legacy["ego"]["speed_step_from"], legacy["start"]
     recorded = hashlib.sha256(json.dumps(legacy, sort_keys=True).encode("utf-8")).hexdigest()
-    assert scenario_digest(data) == recorded
-    assert scenario_digest({**data, "start": "plausible"}) != recorded
+    assert _scenario_digest_v1(data) == recorded
+    assert _scenario_digest_v1({**data, "start": "plausible"}) != recorded
     data["ego"]["speed_step_from"] = "speed"  # another scenario: another digest
-    assert scenario_digest(data) != recorded
+    assert _scenario_digest_v1(data) != recorded
+    whole = hashlib.sha256(json.dumps(data, sort_keys=True).encode("utf-8")).hexdigest()
+    assert scenario_digest(data) == whole
 
 
 def test_a_batched_numpy_campaign_records_what_highway_env_records(tmp_path):
@@ -387,7 +390,8 @@ def test_a_campaign_recorded_before_the_sloped_margin_goes_on_with_the_clearance
     old = tmp_path / "old"
     run_campaign(config(old, robustness="clearance"), log=None, max_new=2)
     saved = json.loads((old / "campaign.json").read_text())
-    for key in ("robustness_margin", "scenario_sha256"):  # as campaigns were recorded before
+    # as campaigns were recorded before the margin existed (format version 1)
+    for key in ("format_version", "robustness_margin", "scenario_sha256"):
         saved.pop(key)
     saved["spec_params"] = {}
     (old / "campaign.json").write_text(json.dumps(saved))

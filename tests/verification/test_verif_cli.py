@@ -225,10 +225,10 @@ def test_resuming_with_another_simulator_is_refused_untouched(numpy_campaign, ca
         assert len(err) == 1 and "holds a different campaign" in err[0]
         assert "simulator 'numpy' -> 'highway'" in err[0]
     assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
-    # and a highway-env campaign (its campaign.json has no simulator) refuses numpy
+    # and a highway-env campaign refuses numpy
     argv = ["falsify", "--family", "cut_in", "--sampler", "random", "--budget", "8"]
     argv += ["--workers", "1", "--seed", "1", "--out", str(campaign), "--shield", "off"]
     argv += ["--max-counterexamples", "1"]
-    assert "simulator" not in json.loads((campaign / "campaign.json").read_text())
+    assert json.loads((campaign / "campaign.json").read_text())["simulator"] == "highway"
     assert call([*argv, "--simulator", "numpy"]) == 2
     assert "simulator 'highway' -> 'numpy'" in capsys.readouterr().err

@@ -386,6 +386,11 @@ def test_a_campaign_recorded_before_the_start_rule_resumes_with_start_any(tmp_pa
     run_campaign(config(start="any"), log=None, max_new=1)
     saved = json.loads((out / "campaign.json").read_text())
     saved["family_params"].pop("start")
+    saved.pop("format_version")  # format version 1, as campaigns were written then,
+    from verification.campaign import _scenario_digest_v1  # with version 1's digest
+
+    base = CampaignConfig(family="free", family_params={**params, "start": "any"})._base()
+    saved["scenario_sha256"] = _scenario_digest_v1(base)
     (out / "campaign.json").write_text(json.dumps(saved))
     with pytest.raises(ConfigError, match=r"family_params .*'start': 'any'.*'start': 'plausible'"):
         run_campaign(config(), log=None)

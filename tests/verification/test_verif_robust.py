@@ -222,7 +222,7 @@ def test_the_simulator_reaches_the_ego_the_adversary_and_the_identity() -> None:
     from marl_ribppo.config import ConfigError
 
     plain = config_from_mapping({})
-    assert plain.simulator is None and "simulator" not in plain.identity()  # old records
+    assert plain.simulator is None and "simulator" not in plain.identity()  # None: no value
     assert "simulator" not in plain.ego_config(1).env_overrides()
     config = config_from_mapping({"simulator": "numpy"})
     assert config.identity()["simulator"] == "numpy"
@@ -232,8 +232,14 @@ def test_the_simulator_reaches_the_ego_the_adversary_and_the_identity() -> None:
 
 
 def test_scene_keys_reach_the_mixture_and_leave_old_identities_alone() -> None:
+    from verification.robust import ROBUST_FORMAT
+
     plain = config_from_mapping({})
-    assert "scene" not in plain.identity()  # a run recorded before `scene` resumes
+    assert plain.identity()["scene"] == {}
+    # a run recorded before `scene` (robust.json version 1) resumes
+    old = {k: v for k, v in plain.identity().items() if k != "scene"}
+    assert ROBUST_FORMAT.read(old, "robust.json") == plain.identity()
+    assert ROBUST_FORMAT.read(ROBUST_FORMAT.stamp(plain.identity()), "-") == plain.identity()
     scene = {"mpc": {"front_prediction": "constant_speed"}}
     config = config_from_mapping({"scene": scene})
     assert config.identity()["scene"] == scene
