@@ -46,11 +46,12 @@ def adversary_scenario(
     base = load_scenario(scenario)
     if not hdvs:
         raise ConfigError("hdvs: name at least one HDV row of the scenario to train")
+    if not base.hdv:
+        raise ConfigError(f"hdvs: the scenario {base.name!r} has no HDVs to train")
     bad = [i for i in hdvs if not 0 <= i < len(base.hdv)]
     if bad:
-        raise ConfigError(
-            f"hdvs: the scenario {base.name!r} has HDVs 0..{len(base.hdv) - 1}, got {bad[0]}"
-        )
+        which = "HDV 0" if len(base.hdv) == 1 else f"HDVs 0..{len(base.hdv) - 1}"
+        raise ConfigError(f"hdvs: the scenario {base.name!r} has {which}, got {bad[0]}")
     config = base.with_hdv_policy_for(tuple(hdvs), "external")
     overrides = make_ego(ego).overrides(shield)
     return load_scenario(deep_merge(config.to_dict(), overrides))

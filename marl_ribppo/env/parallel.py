@@ -317,6 +317,17 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
             return spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         return spaces.Discrete(len(Action))
 
+    @property
+    def observation_spaces(self) -> dict[str, spaces.Space[Any]]:
+        """Every possible agent's observation space (PettingZoo's ``ParallelEnv`` dict, which
+        skrl's and other wrappers read)."""
+        return dict(self._observation_space)
+
+    @property
+    def action_spaces(self) -> dict[str, spaces.Space[Any]]:
+        """Every possible agent's action space (PettingZoo's ``ParallelEnv`` dict)."""
+        return dict(self._action_space)
+
     def observation_space(self, agent: str) -> spaces.Space[Any]:
         try:
             return self._observation_space[agent]
@@ -599,9 +610,21 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
 
     @staticmethod
     def _discrete(action: Any, agent: str) -> Action:
+        """A meta-action from an integral scalar of any numeric type (a Python int, a numpy
+        integer, a 0-d integer array or tensor, as SB3, SuperSuit and TorchRL pass them),
+        an `Action` or its name; a float, a bool or an array with a shape raises."""
         value = action
-        if isinstance(value, np.ndarray) and value.size == 1:
-            value = value.reshape(()).item()
+        if hasattr(value, "ndim") and hasattr(value, "shape") and not isinstance(value, np.generic):
+            if value.ndim != 0:
+                raise ValueError(
+                    f"invalid action for {agent}: expected one integer meta-action (an int, a "
+                    f"numpy integer or a 0-d array), got an array of shape {tuple(value.shape)}"
+                )
+            value = value.item()
+        if isinstance(value, bool | np.bool_ | float | np.floating):
+            raise ValueError(
+                f"invalid action for {agent}: expected an integer meta-action, got {action!r}"
+            )
         try:
             return Action.parse(value)
         except ValueError as exc:

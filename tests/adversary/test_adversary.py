@@ -370,3 +370,17 @@ def test_three_adversaries_train_together_on_the_free_scene(tmp_path, capsys) ->
     assert len(records) == 4 and all("own_breaks" in r for r in records)
     scene = json.loads((cx / "campaign.json").read_text())
     assert scene["family"] == "adversary"
+
+
+def test_a_scenario_without_hdvs_has_none_to_train(tmp_path) -> None:
+    from marl_ribppo.adversary.env import adversary_scenario
+    from marl_ribppo.config import ConfigError
+
+    empty = tmp_path / "empty.toml"
+    empty.write_text('name = "empty"\n')
+    with pytest.raises(ConfigError, match="hdvs: the scenario 'empty' has no HDVs to train"):
+        adversary_scenario(str(empty), (0,), "greedy", "on")
+    one = tmp_path / "one.toml"
+    one.write_text('name = "one"\n[[hdv]]\nlane = 1\nx = 30.0\n')
+    with pytest.raises(ConfigError, match="hdvs: the scenario 'one' has HDV 0, got 2"):
+        adversary_scenario(str(one), (2,), "greedy", "on")

@@ -149,6 +149,43 @@ def test_invalid_actions_name_the_agent_and_the_problem():
         cont.step({"ego_0": IDLE})
 
 
+def test_discrete_actions_are_integral_scalars_of_any_numeric_type():
+    """SB3, SuperSuit and TorchRL pass numpy integers and 0-d arrays: accepted; a float, a
+    bool or an array with a shape is an error, as the docs say."""
+    import torch
+
+    env = parallel_env("normal", simulator="numpy")
+    for action in (3, np.int64(3), np.uint8(3), np.array(3), torch.tensor(3), "FASTER"):
+        env.reset(seed=0)
+        env.step({"ego_0": action})
+        assert env.ego_stack.executed is Action.FASTER, repr(action)
+    env.reset(seed=0)
+    for action, message in (
+        (3.0, "expected an integer meta-action, got 3.0"),
+        (np.float32(3), "expected an integer meta-action"),
+        (True, "expected an integer meta-action, got True"),
+        (np.array([3]), r"got an array of shape \(1,\)"),
+        (torch.tensor([[3]]), r"got an array of shape \(1, 1\)"),
+        (np.array(3.0), "expected an integer meta-action"),
+    ):
+        with pytest.raises(ValueError, match=f"invalid action for ego_0: .*{message}"):
+            env.step({"ego_0": action})
+
+
+def test_the_spaces_dicts_and_an_unknown_agent_in_aec():
+    from marl_ribppo import highway_v0
+
+    env = parallel_env("normal", hdv_policy="external", simulator="numpy")
+    assert list(env.observation_spaces) == list(env.action_spaces) == env.possible_agents
+    assert env.observation_spaces["hdv_1"] == env.observation_space("hdv_1")
+    assert env.action_spaces["ego_0"] == env.action_space("ego_0")
+    aec = highway_v0.env("normal", simulator="numpy")
+    aec.reset(seed=0)
+    with pytest.raises(KeyError, match=r"unknown agent 'hdv_99'; possible agents: \['ego_0'\]"):
+        aec.observe("hdv_99")
+    assert aec.observe("ego_0").shape == aec.observation_space("ego_0").shape
+
+
 def test_step_before_reset_and_after_the_end():
     env = parallel_env("normal", duration=0.5)
     with pytest.raises(RuntimeError, match="reset"):
