@@ -70,6 +70,8 @@ class EgoStack:
         self.shield_reason = ShieldReason.OK
         self.executed: Action | None = None
         self.lane_change_started = False
+        self.shield_miss = False  # this step: even the fail-safe fell short from a safe state
+        self.rss_margin = math.inf  # this step began this far outside the judge's distance
 
     @property
     def guards_invariant(self) -> bool:
@@ -119,6 +121,7 @@ class EgoStack:
             lanes = guarded_lanes(state, target_lane)
             period = 1.0 / self.config.policy_frequency
             guard = invariant_guard(state, lanes, self.safety, period, speed)
+            self.rss_margin = guard.margin
             self.unsafe_steps = self.unsafe_steps + 1 if guard.unsafe else 0
             if guard.binding != NO_VEHICLE:
                 self.accel_cap = guard.cap
@@ -128,6 +131,7 @@ class EgoStack:
                     # From a safe state even the fail-safe falling short is a shield miss.
                     if not guard.unsafe and guard.fail_safe_margin < 0.0:
                         stats.shield_misses += 1
+                        self.shield_miss = True
                     return self._brake(self.safety.fail_safe(), target_lane, stats)
                 front, gap = guard.binding, guard.gap  # the MPC's gap constraint: the binding one
         gap, front_speed = front_prediction(state, front, gap, self.config.mpc)

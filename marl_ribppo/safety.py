@@ -260,6 +260,9 @@ class Guard(NamedTuple):
     """The smallest margin [m] one step ahead if the ego brakes at ``fail_safe_brake``
     (no tolerance; inf with none ahead). From a safe state it is >= 0 (docs/shield.md,
     the theorem); < 0 there is a shield miss."""
+    margin: float = math.inf
+    """The smallest gap minus RSS distance [m] now over the vehicles ahead (< 0: the ego is
+    inside the judge's distance; inf with none ahead)."""
 
 
 def invariant_guard(
@@ -288,10 +291,13 @@ def invariant_guard(
     v_front = np.where(state.crashed[rows], 0.0, state.vx[rows])
     v0 = float(state.vx[0]) if speed is None else max(float(state.vx[0]), float(speed))
     caps = model.max_safe_acceleration(gap, v0, v_front, dt)
-    unsafe = bool(np.any(gap - model.safe_gap(v0, v_front) < 0.0))
+    margins = gap - model.safe_gap(v0, v_front)
+    unsafe = bool(np.any(margins < 0.0))
     k = int(np.argmin(caps))
     fail_safe = float(model.next_margin(gap, v0, v_front, model.fail_safe(), dt).min())
-    return Guard(float(caps[k]), unsafe, int(rows[k]), float(gap[k]), fail_safe)
+    return Guard(
+        float(caps[k]), unsafe, int(rows[k]), float(gap[k]), fail_safe, float(margins.min())
+    )
 
 
 def _travel(v0: float, accel: float, dt: float) -> tuple[float, float]:

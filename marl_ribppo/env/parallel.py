@@ -699,12 +699,44 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
                 shield_intervened=self._ego.shield_reason is not ShieldReason.OK,
                 shield_reason=SHIELD_REASONS.index(self._ego.shield_reason),
                 executed_action=-1 if self._ego.executed is None else int(self._ego.executed),
+                shield_miss=bool(self._ego.shield_miss),
+                rss_margin=min(float(self._ego.rss_margin), RSS_MARGIN_CAP),
             )
             shield = self._ego.shield
             if self.config.shield.mode == "mask" and shield is not None:
                 target = self._backend.target_lane(0)
                 info["action_mask"] = shield.mask(state, target_lane=target).astype(np.int8)
+        else:
+            # The ego's keys with neutral values, so that every agent's info has one
+            # structure (consumers that group agents stack them: TorchRL, skrl).
+            info.update(self._neutral_info(row))
         return info
+
+    def _neutral_info(self, row: int) -> dict[str, Any]:
+        """The ego's info keys for an HDV agent, each at a neutral value (docs/environment.md,
+        "Infos")."""
+        neutral: dict[str, Any] = {
+            "off_road": False,
+            "distance": 0.0,
+            "goal_reached": False,
+            "target_speed": 0.0,
+            "desired_speed": 0.0,
+            "mpc_fallback": False,
+            "target_lane": -1,
+            "risk": 0.0,
+            "n_surrounding": 0,
+            "rewards": np.zeros_like(components_array(self._rewards)),
+            "reward_raw": 0.0,
+            "lane_change_started": False,
+            "shield_intervened": False,
+            "shield_reason": SHIELD_REASONS.index(ShieldReason.OK),
+            "executed_action": -1,
+            "shield_miss": False,
+            "rss_margin": RSS_MARGIN_CAP,
+        }
+        if self.config.shield.mode == "mask" and self._ego.shield is not None:
+            neutral["action_mask"] = np.ones(len(Action), dtype=np.int8)  # nothing vetoed
+        return neutral
 
     def ego_target_lane(self) -> int:
         """The lane the ego's lane controller is heading for (the shield checks against it);
@@ -755,6 +787,9 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
 
 MAX_DRAWS = 1000
 """Draws of one HDV's spawn before a ``start = "plausible"`` reset gives up."""
+RSS_MARGIN_CAP = 1000.0
+"""[m] The info's ``rss_margin`` is capped here (also its value with no vehicle ahead or
+the safety model off): infos stay finite for consumers that stack and average them."""
 _EGO_IDM = IDMParams()  # unused while the ego is MPC-driven; highway-env needs one
 
 

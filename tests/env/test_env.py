@@ -186,6 +186,39 @@ def test_the_spaces_dicts_and_an_unknown_agent_in_aec():
     assert aec.observe("ego_0").shape == aec.observation_space("ego_0").shape
 
 
+def test_every_agent_s_info_has_one_structure_and_the_safety_keys():
+    """Consumers that group agents (TorchRL's one group, skrl) stack the infos: every agent
+    has the ego's keys, HDVs at neutral values; the ego reports its RSS margin and shield
+    misses."""
+    env = parallel_env("normal", hdv_policy="external", simulator="numpy", shield={"mode": "mask"})
+    _, infos = env.reset(seed=0)
+    for _ in range(4):
+        keys = {a: sorted(i) for a, i in infos.items()}
+        assert len({tuple(k) for k in keys.values()}) == 1, keys
+        for key, value in infos["ego_0"].items():
+            other = infos["hdv_1"][key]
+            assert type(other) is type(value), key
+            assert np.shape(other) == np.shape(value), key
+        assert infos["hdv_1"]["executed_action"] == -1 and infos["hdv_1"]["target_lane"] == -1
+        assert infos["hdv_1"]["action_mask"].tolist() == [1] * len(Action)
+        before = env.traffic_state()
+        _, _, _, _, infos = env.step(dict.fromkeys(env.agents, IDLE))
+    # the margin is the judge's, against every vehicle ahead in the ego's lane, at the
+    # state the step began from (the ego keeps its lane: its speed is its vx)
+    from marl_ribppo.responsibility import ResponsibilityParams
+
+    rules = ResponsibilityParams()
+    margins = [
+        float(before.x[j] - before.x[0] - 5.0)
+        - rules.safe_distance(float(before.vx[0]), float(before.vx[j]))
+        for j in range(1, before.n_vehicles)
+        if before.lane[j] == before.lane[0] and before.x[j] > before.x[0]
+    ]
+    ego = infos["ego_0"]
+    assert ego["shield_miss"] is False
+    assert ego["rss_margin"] == pytest.approx(min(margins), abs=1e-6)
+
+
 def test_step_before_reset_and_after_the_end():
     env = parallel_env("normal", duration=0.5)
     with pytest.raises(RuntimeError, match="reset"):
