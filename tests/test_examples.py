@@ -1,8 +1,9 @@
 """Every script under docs/examples runs with a tiny budget and reports what it learned on.
 
-The RLlib and AgileRL examples need virtual environments of their own (RLlib pins
-gymnasium, AgileRL pettingzoo); they are skipped without their library, and `.ci/ray.sh`
-and `.ci/agilerl.sh` run them there."""
+The RLlib, AgileRL, skrl and Tianshou examples need virtual environments of their own
+(RLlib pins gymnasium, AgileRL pettingzoo; skrl and Tianshou are not dependencies of the
+package); they are skipped without their library, and `.ci/ray.sh`, `.ci/agilerl.sh` and
+`.ci/clients.sh` run them there."""
 
 from __future__ import annotations
 
@@ -69,3 +70,22 @@ def test_agilerl_ippo_runs_with_black_death(monkeypatch, capsys):
     assert result["steps"] == 32
     lines = capsys.readouterr().out.strip().splitlines()
     assert [line.split()[1] for line in lines] == ["16", "32"]
+
+
+@pytest.mark.parametrize("algo", ["ippo", "mappo"])
+def test_skrl_trains_every_agent_with_black_death(algo, monkeypatch, capsys):
+    pytest.importorskip("skrl")  # its own virtual environment: .ci/clients.sh
+    result = run_example("skrl_ippo.py", ["--algo", algo, "--timesteps", "1000"], monkeypatch)
+    assert result["timesteps"] == 1000
+    assert result["agents"] == ["ego_0", "hdv_0", "hdv_1", "hdv_2", "hdv_3"]
+    assert f"{algo}: trained 1000 steps on normal" in capsys.readouterr().out
+
+
+def test_tianshou_runs_each_episode_while_the_ego_drives(monkeypatch, capsys):
+    pytest.importorskip("tianshou")  # its own virtual environment: .ci/clients.sh
+    result = run_example("tianshou_marl.py", ["--episodes", "8", "--seed", "0"], monkeypatch)
+    assert result["episodes"] == 8 and len(result["ends"]) == 8
+    # each episode ends at the step the ego is done (a crash or the time limit), never
+    # at an HDV's crash; and HDVs did crash before the ego in some of them
+    assert all(steps == ego_done for steps, ego_done, _ in result["ends"])
+    assert any(hdv is not None and hdv < steps for steps, _, hdv in result["ends"])
