@@ -35,7 +35,7 @@ from gymnasium.vector import SyncVectorEnv
 from gymnasium.vector.utils import concatenate, iterate
 
 from marl_ribppo.ego_stack import solve_pending
-from marl_ribppo.env.parallel import HighwayParallelEnv
+from marl_ribppo.env.parallel import HighwayParallelEnv, check_seed
 from marl_ribppo.scenario import ScenarioConfig
 from marl_ribppo.sim import BatchSim, SceneBackend
 
@@ -133,10 +133,34 @@ class BatchedVectorEnv(SyncVectorEnv):
             join_batch(par, self.sim, b)
         self._pars = pars
 
+    def reset(
+        self, *, seed: int | Sequence[int | None] | None = None, options: Any = None
+    ) -> tuple[Any, dict[str, Any]]:
+        """Gymnasium's reset, the seed checked first: None, a non-negative integer (numpy
+        integers too; scene ``i`` gets ``seed + i``), or one such seed (or None) per scene."""
+        if seed is not None:
+            if isinstance(seed, Sequence) and not isinstance(seed, str):
+                if len(seed) != self.num_envs:
+                    raise ValueError(
+                        f"reset(seed=...): {len(seed)} seeds for {self.num_envs} scenes; give "
+                        "one per scene, or one integer"
+                    )
+                seed = [check_seed(s) for s in seed]
+            else:
+                seed = check_seed(seed)
+        return super().reset(seed=seed, options=options)
+
     def step(self, actions: Any) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         """Every sub-env's step, the frames of all scenes in one call (module docstring)."""
         if self.closed:
             raise RuntimeError("BatchedVectorEnv.step after close(); build a new vector env")
+        count = len(actions) if hasattr(actions, "__len__") else None
+        if count != self.num_envs:
+            got = "one scalar" if count is None else f"{count} actions"
+            raise ValueError(
+                f"step(actions): {got} for {self.num_envs} scenes; give one per scene "
+                f"(shape ({self.num_envs},) for meta-actions)"
+            )
         for env, action in zip(self.envs, iterate(self.action_space, actions), strict=True):
             env.step_begin(action)  # type: ignore[attr-defined]
         finish_step_begins(self._pars)

@@ -169,3 +169,31 @@ def test_a_closed_env_steps_no_more_and_bad_batches_are_refused():
         batched_vector_env("normal", 10**6)
     with pytest.raises(ValueError, match="numpy simulator only, got simulator='highway'"):
         batched_vector_env("normal", 2, simulator="highway")
+
+
+def test_bad_seeds_and_action_counts_are_one_clear_error():
+    from marl_ribppo.env.vector import batched_vector_env
+
+    vec = batched_vector_env("normal", 2, seed=0)
+    for seed, error, message in (
+        ("a", TypeError, "seed must be a non-negative integer or None, got 'a'"),
+        (1.5, TypeError, "got 1.5"),
+        (True, TypeError, "got True"),
+        (-1, ValueError, "got -1"),
+        ([1], ValueError, r"1 seeds for 2 scenes"),
+        ([1, "b"], TypeError, "got 'b'"),
+    ):
+        with pytest.raises(error, match=message):
+            vec.reset(seed=seed)
+    first, _ = vec.reset(seed=np.int64(3))  # numpy integers are seeds
+    again, _ = vec.reset(seed=[3, 4])  # scene i gets seed + i
+    np.testing.assert_array_equal(first, again)
+    for actions, message in (
+        (np.array([1]), r"1 actions for 2 scenes"),
+        (np.array([1, 1, 1]), r"3 actions for 2 scenes"),
+        (1, r"one scalar for 2 scenes"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            vec.step(actions)
+    vec.step([1, 1])
+    vec.close()
