@@ -152,7 +152,8 @@ def add_matrix_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument(
         "--opponents",
         default=None,
-        help="comma-separated: idm, a family, adversary:DIR (default: idm and every family "
+        help="comma-separated: idm, a family, adversary:DIR, scenario:FILE (default: idm and "
+        "every family "
         "not held out: " + ",".join(default_opponents()) + ")",
     )
     from marl_ribppo.config import add_config_flags
@@ -192,7 +193,8 @@ def cmd_matrix(args: argparse.Namespace) -> int:
     opponents = [o.strip() for o in text.split(",") if o.strip()]
     if not opponents:
         raise ConfigError(
-            f"--opponents: give one or more, comma-separated (idm, a family, adversary:DIR), "
+            f"--opponents: give one or more, comma-separated (idm, a family, adversary:DIR, "
+            "scenario:FILE), "
             f"got {args.opponents!r}"
         )
     check_outputs_apart(

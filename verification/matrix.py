@@ -6,7 +6,9 @@ Opponents:
 - a manoeuvre family (``cut_in``, ``brake_check``, ``tailgate``, ``squeeze``,
   ``target_lane_cut``): each episode draws the family's parameters uniformly from its box;
 - ``adversary:DIR``: a trained adversary in its own scene (``DIR/scenario.toml``), its HDVs
-  driven by the adversary policy, the spawns drawn as the scene draws them.
+  driven by the adversary policy, the spawns drawn as the scene draws them;
+- ``scenario:FILE``: the user's own scene, a scenario TOML file (or a shipped scenario's
+  name), its HDVs driven as the file says, the spawns drawn as it draws them.
 
 Every ego runs with its shield on (and the MPC's front-gap constraint); ``simulator``
 (``--simulator``) steps every scene on highway-env or the numpy simulator, and is recorded
@@ -44,6 +46,7 @@ from verification.families import FAMILIES
 
 IDM = "idm"
 ADVERSARY_PREFIX = "adversary:"
+SCENARIO_PREFIX = "scenario:"
 METRICS = (
     "ego_at_fault_rate",
     "collision_rate",
@@ -70,6 +73,7 @@ class Opponent:
     name: str
     family: str | None = None
     adversary: str | None = None
+    scenario: str | None = None
 
 
 def parse_opponent(name: str) -> Opponent:
@@ -84,7 +88,18 @@ def parse_opponent(name: str) -> Opponent:
         run = name[len(ADVERSARY_PREFIX) :]
         check_adversary_dir(run, f"opponent {name!r}")
         return Opponent(name, adversary=run)
-    valid = [IDM, *FAMILIES, "adversary:DIR"]
+    if name.startswith(SCENARIO_PREFIX):
+        from marl_ribppo.scenario import ScenarioError, load_scenario
+
+        scene = name[len(SCENARIO_PREFIX) :]
+        if not scene:
+            raise ConfigError(f"opponent {name!r}: give a scenario file or name after 'scenario:'")
+        try:
+            load_scenario(scene)  # a bad file is refused before any episode runs
+        except ScenarioError as exc:
+            raise ConfigError(f"opponent {name!r}: {exc}") from None
+        return Opponent(name, scenario=scene)
+    valid = [IDM, *FAMILIES, "adversary:DIR", "scenario:FILE"]
     hint = nearest_key(name, valid).replace("valid keys", "opponents")
     raise ConfigError(f"unknown opponent {name!r}{hint}")
 
@@ -102,6 +117,8 @@ def matrix_inputs(
     for name in opponents:
         if name.startswith(ADVERSARY_PREFIX):
             reads.append(("adversary run", Path(name[len(ADVERSARY_PREFIX) :])))
+        elif name.startswith(SCENARIO_PREFIX) and name.endswith(".toml"):
+            reads.append(("opponent's scenario file", Path(name[len(SCENARIO_PREFIX) :])))
     return reads
 
 
@@ -128,6 +145,8 @@ def episode_scenario(
         scene = read_toml(run / "scenario.toml")
         for k in config.hdvs:
             scene["hdv"][k] |= {"policy": "adversary", "params": {"run": str(run.resolve())}}
+    elif opponent.scenario is not None:
+        scene = load_scenario(opponent.scenario).to_dict()
     else:
         scene = load_scenario("normal").to_dict()
     merged = deep_merge(scene, make_ego(ego).overrides("on"))

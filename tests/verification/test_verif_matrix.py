@@ -60,6 +60,29 @@ def test_the_matrix_json_and_heatmap(tmp_path, capsys):
         assert message in capsys.readouterr().err
 
 
+def test_a_users_own_scene_is_an_opponent(tmp_path, capsys):
+    """``scenario:FILE``: the file's HDVs and draws, the ego's stack on; seed k, scene k."""
+    scene = tmp_path / "mine.toml"
+    scene.write_text(
+        'name = "mine"\nlane_count = 2\nduration = 5.0\n[[hdv]]\nlane = 1\n'
+        "x = [20.0, 30.0]\nspeed = [10.0, 12.0]\n"
+    )
+    opponent = parse_opponent(f"scenario:{scene}")
+    a = episode_scenario(opponent, "greedy", 5)
+    assert a["lane_count"] == 2 and len(a["hdv"]) == 1 and a["duration"] == 5.0
+    assert a["shield"]["mode"] == "replace" and a["ego"]["front_gap_constraint"] is True
+    js = tmp_path / "m.json"
+    argv = ["matrix", "--egos", "greedy", "--opponents", f"idm,scenario:{scene}"]
+    assert main([*argv, "--episodes", "2", "--simulator", "numpy", "--json", str(js)]) == 0
+    cells = json.loads(js.read_text())["cells"]["greedy"]
+    assert set(cells) == {"idm", f"scenario:{scene}"}
+    assert cells[f"scenario:{scene}"]["episodes"] == 2
+    capsys.readouterr()
+    # the scene file is read: --json over it is refused before any work
+    assert main([*argv, "--episodes", "1", "--json", str(scene)]) == 2
+    assert "which this command reads" in capsys.readouterr().err
+
+
 def test_every_ego_meets_the_same_opponents():
     """Episode k's scene depends on the opponent and the seed, not on the ego."""
     family = parse_opponent("cut_in")
@@ -77,6 +100,9 @@ def test_every_ego_meets_the_same_opponents():
     [
         ("idm,cutin", "unknown opponent 'cutin'; did you mean 'cut_in'"),
         ("adversary:/no/such/run", "adversary run '/no/such/run' not found"),
+        ("scenario:/no/such.toml", "opponent 'scenario:/no/such.toml': "),
+        ("scenario:", "give a scenario file or name after 'scenario:'"),
+        ("scenario:nromal", "unknown scenario 'nromal'; did you mean"),
     ],
 )
 def test_bad_opponents_are_one_line_errors(opponents, names, capsys):
