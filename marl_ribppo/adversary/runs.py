@@ -47,6 +47,11 @@ def adversary_run(
 
     scene = load_scenario(config.scenario, **config.scenario_overrides())
     adversary_scenario(scene.to_dict(), config.hdvs, config.ego, config.shield)
+    if resume and not (out / CHECKPOINT).exists() and run_kind(out) == ADVERSARY_RUN:
+        # Interrupted before its first checkpoint: nothing trained, from step 0.
+        resume = False
+        if not quiet:
+            print(f"{out}: no checkpoint yet (interrupted before the first); from step 0")
     if resume:
         data = load_checkpoint(out / CHECKPOINT, "adversary")
         restore_net(out / CHECKPOINT, data)  # the weights fit the network

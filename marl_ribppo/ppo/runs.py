@@ -102,6 +102,12 @@ def train_run(
             f"{run_dir} already holds a trained run; use --resume {run_dir} or another --out"
         )
     load_scenario(config.scenario, **config.env_overrides())
+    if resume and not holds_run(run_dir) and (run_dir / "config.toml").is_file():
+        # Interrupted before its first checkpoint (while its environments started):
+        # nothing was trained, so the run starts from step 0 with its saved config.
+        resume = False
+        if not quiet:
+            print(f"{run_dir}: no checkpoint yet (interrupted before the first); from step 0")
     if resume:
         done = completed_steps(run_dir, config)  # the checkpoint is readable and finite
         if config.total_steps < done:

@@ -509,3 +509,31 @@ def test_a_hand_edited_config_is_not_resumed_silently(tmp_path, capsys):
     assert (run / "checkpoint.pt").read_bytes() == before
     path.write_text(text)  # restored: it resumes
     assert main(["train", "--resume", str(run), "--total-steps", "36"]) == 0
+
+
+def test_an_interrupt_before_the_first_checkpoint_leaves_a_run_that_resumes(
+    tmp_path, monkeypatch, capsys
+):
+    """Ctrl-C while the environments start (before any network exists): exit 130, the
+    run's config.toml kept, and --resume trains it from step 0 with that config."""
+    import marl_ribppo.ppo.trainer as trainer
+
+    run = tmp_path / "r"
+    tiny = ["--total-steps", "24", "--num-steps", "12", "--num-envs", "1", "--max-cycles", "8"]
+    real = trainer.make_vector_env
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(trainer, "make_vector_env", interrupted)
+    argv = ["train", "--algo", "ppo", "--simulator", "numpy", "--out", str(run)]
+    assert main([*argv, *tiny, "--seed", "4"]) == 130
+    assert (run / "config.toml").is_file() and not (run / "checkpoint.pt").exists()
+    monkeypatch.setattr(trainer, "make_vector_env", real)
+    capsys.readouterr()
+    assert main(["train", "--resume", str(run)]) == 0
+    out = capsys.readouterr().out
+    assert "no checkpoint yet (interrupted before the first); from step 0" in out
+    data = torch.load(run / "checkpoint.pt", weights_only=False)
+    assert data["global_step"] == 24
+    assert "seed = 4" in (run / "config.toml").read_text()  # the saved config trained
