@@ -264,6 +264,8 @@ class CliCase:
 
 
 MATRIX_OF_THE_RUN = ("matrix", "--egos", "{run}", "--opponents", "idm", "--episodes", "1")
+LONG = "{tmp}/" + "x" * 300
+"""An output path whose last name is over the 255 bytes a file name may have."""
 CLI_CASES = [
     CliCase("simulate_negative_seed", ("simulate", "--seed", "-1"), "--seed"),
     CliCase("evaluate_negative_seed", ("evaluate", "{run}", "--seed", "-1"), "--seed"),
@@ -388,6 +390,56 @@ CLI_CASES = [
         "adversary_evaluate_json_inside_its_ego_run",
         ("adversary", "evaluate", "{tmp}/adversary", "--ego", "{run}", "--json", "{run}/a.json"),
         "a.json lies inside the ego run",
+    ),
+    # Outputs that cannot be written, refused before any work (names over 255 bytes).
+    *(
+        CliCase(f"{name}_name_too_long", (*argv, LONG + suffix), "longer than a file name may be")
+        for name, argv, suffix in (
+            ("train_out", ("train", "--total-steps", "8", "--out"), ""),
+            ("falsify_out", ("falsify", "--family", "cut_in", "--budget", "1", "--out"), ""),
+            ("adversary_train_out", ("adversary", "train", "--ego", "greedy", "--out"), ""),
+            ("robust_train_out", ("robust-train", "--out"), ""),
+            ("matrix_json", (*MATRIX_OF_THE_RUN, "--json"), ".json"),
+            ("matrix_heatmap", (*MATRIX_OF_THE_RUN, "--out"), ".png"),
+            ("simulate_json", ("simulate", "--json"), ".json"),
+        )
+    ),
+    # A run of the other kind where one kind is read or written.
+    CliCase(
+        "adversary_train_out_is_an_ego_run",
+        ("adversary", "train", "--ego", "greedy", "--out", "{run}"),
+        "holds an ego run (marl-ribppo train), not an adversary run",
+    ),
+    CliCase(
+        "adversary_evaluate_of_an_ego_run",
+        ("adversary", "evaluate", "{run}", "--episodes", "1"),
+        "holds an ego run (marl-ribppo train), not an adversary run",
+    ),
+    CliCase(
+        "adversary_train_against_no_run",
+        ("adversary", "train", "--ego", "{tmp}/none", "--out", "{tmp}/a"),
+        "none",
+    ),
+    # matrix opponents of the user's own scenes.
+    CliCase(
+        "matrix_opponent_scenario_missing",
+        ("matrix", "--egos", "greedy", "--opponents", "scenario:{tmp}/none.toml"),
+        "opponent 'scenario:",
+    ),
+    CliCase(
+        "matrix_opponent_scenario_empty",
+        ("matrix", "--egos", "greedy", "--opponents", "scenario:"),
+        "give a scenario file or name after 'scenario:'",
+    ),
+    CliCase(
+        "matrix_opponent_scenario_unknown_name",
+        ("matrix", "--egos", "greedy", "--opponents", "scenario:nromal"),
+        "unknown scenario 'nromal'",
+    ),
+    CliCase(
+        "matrix_opponent_scenario_malformed",
+        ("matrix", "--egos", "greedy", "--opponents", "scenario:{file}"),
+        "opponent 'scenario:",
     ),
 ]
 
