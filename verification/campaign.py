@@ -526,9 +526,11 @@ def _check_dir(out: Path, config: CampaignConfig) -> bool:
         if saved.get(k) != mine.get(k)
     ]
     if diffs:
+        start = [dict(d.get("family_params") or {}).get("start") for d in (saved, mine)]
+        hint = " (--family-param start=any resumes it)" if start == ["any", "plausible"] else ""
         raise ConfigError(
             f"{out}: holds a different campaign ({'; '.join(diffs)}); resume it with the same "
-            "settings or choose another --out"
+            f"settings{hint} or choose another --out"
         )
     return True
 

@@ -392,7 +392,8 @@ def test_a_campaign_recorded_before_the_start_rule_resumes_with_start_any(tmp_pa
     base = CampaignConfig(family="free", family_params={**params, "start": "any"})._base()
     saved["scenario_sha256"] = _scenario_digest_v1(base)
     (out / "campaign.json").write_text(json.dumps(saved))
-    with pytest.raises(ConfigError, match=r"family_params .*'start': 'any'.*'start': 'plausible'"):
+    match = r"family_params .*'start': 'any'.*'start': 'plausible'.*--family-param start=any"
+    with pytest.raises(ConfigError, match=match):
         run_campaign(config(), log=None)
     result = run_campaign(config(start="any"), log=None)  # read as what it was
     assert result.evaluations == 3 and result.new_evaluations == 2
