@@ -74,7 +74,11 @@ def test_agilerl_ippo_runs_with_black_death(monkeypatch, capsys):
 
 @pytest.mark.parametrize("algo", ["ippo", "mappo"])
 def test_skrl_trains_every_agent_with_black_death(algo, monkeypatch, capsys):
-    pytest.importorskip("skrl")  # its own virtual environment: .ci/clients.sh
+    skrl = pytest.importorskip("skrl")  # its own virtual environment: .ci/clients.sh
+    # skrl's logger writes to the stderr of its import, which pytest's capture may close
+    # before skrl's exit hook logs again: point it at the process's own stderr
+    for handler in skrl.logger.handlers:
+        handler.setStream(sys.__stderr__)
     result = run_example("skrl_ippo.py", ["--algo", algo, "--timesteps", "1000"], monkeypatch)
     assert result["timesteps"] == 1000
     assert result["agents"] == ["ego_0", "hdv_0", "hdv_1", "hdv_2", "hdv_3"]
