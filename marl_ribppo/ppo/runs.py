@@ -102,7 +102,7 @@ def train_run(
             f"{run_dir} already holds a trained run; use --resume {run_dir} or another --out"
         )
     load_scenario(config.scenario, **config.env_overrides())
-    if resume and not holds_run(run_dir) and (run_dir / "config.toml").is_file():
+    if resume and _before_first_checkpoint(run_dir, config):
         # Interrupted before its first checkpoint (while its environments started):
         # nothing was trained, so the run starts from step 0 with its saved config.
         resume = False
@@ -126,6 +126,20 @@ def train_run(
             )
         result = learner_for(config).train(config, run_dir, resume=resume, env_fns=env_fns)
     return RunOutcome(run_dir, config, result.global_step, result.episodes, resume)
+
+
+def _before_first_checkpoint(run_dir: Path, config: TrainConfig) -> bool:
+    """Whether ``run_dir`` holds a run's config but nothing its learner can resume from:
+    no model file at all (a corrupt one is an error, never overwritten)."""
+    from marl_ribppo.ppo.checkpoint import CheckpointError
+
+    if holds_run(run_dir) or not (run_dir / "config.toml").is_file():
+        return False
+    try:
+        completed_steps(run_dir, config)
+    except (CheckpointError, FileNotFoundError):
+        return True
+    return False  # a learner that keeps its state elsewhere has something to resume
 
 
 def completed_steps(run_dir: Path, config: TrainConfig) -> int:
