@@ -173,9 +173,9 @@ class ShieldedDriving(RuleBasedStateMachine):
     def random_action(self, action):
         self.step(action)
 
-    @precondition(lambda self: getattr(self, "alive", False))
+    @precondition(lambda self: getattr(self, "alive", False) and bool(self.env._policies))
     @rule(data=st.data())
-    def switch_manoeuvre(self, data):
+    def switch_manoeuvre(self, data):  # (a free scene may have no HDV to switch)
         rows = sorted(self.env._policies)  # the scripted HDVs
         row = data.draw(st.sampled_from(rows))
         name = data.draw(st.sampled_from(sorted(MANOEUVRES)))
