@@ -128,10 +128,10 @@ class HDVConfig:
 
 SHIELD_MODES = ("off", "replace", "mask")
 SIMULATORS = ("highway", "numpy")
-STARTS = ("any", "plausible")
-"""How a scenario's HDVs may start (`ScenarioConfig.start`)."""
 """The simulators behind the env: highway-env's objects (`marl_ribppo.env.highway`, the
 reference) or the pure-numpy re-implementation of its models (`marl_ribppo.sim`)."""
+STARTS = ("any", "plausible")
+"""How a scenario's HDVs may start (`ScenarioConfig.start`)."""
 
 
 @dataclass(frozen=True)
@@ -297,8 +297,7 @@ class ScenarioConfig:
         for i, hdv in enumerate(self.hdv):
             if hdv.lane != self.ego.lane or hdv.x[1] <= 0.0:
                 continue
-            best_gap = hdv.x[1] - DEFAULT_LENGTH
-            if not model.start_is_plausible(best_gap, self.ego.speed[0], hdv.speed[1]):
+            if hdv.x[1] < least_plausible_offset(model, self.ego.speed[0], hdv.speed[1]):
                 raise ScenarioError(
                     f"hdv[{i}]: start = 'plausible', but no draw of x {list(hdv.x)} m and "
                     f"speed {list(hdv.speed)} m/s leaves the ego (from {self.ego.speed[0]:g} "
@@ -467,6 +466,14 @@ def load_scenario(
         raise ScenarioError(f"{source}: cannot read scenario file: {exc}") from None
     raw.setdefault("name", path.stem)
     return scenario_from_dict(deep_merge(raw, overrides), source)
+
+
+def least_plausible_offset(model: Any, ego_speed: float, hdv_speed: float) -> float:
+    """The smallest centre offset [m] ahead of the ego at which an HDV in its lane starts
+    plausibly (``model``, a `marl_ribppo.safety.SafetyModel`): one vehicle length (every
+    vehicle is `DEFAULT_LENGTH` long) plus the ego's fail-safe distance, the bumper gap
+    `SafetyModel.start_is_plausible` asks for."""
+    return DEFAULT_LENGTH + float(model.fail_safe_gap(ego_speed, hdv_speed))
 
 
 def scenario_digest(scenario: Mapping[str, Any]) -> str:

@@ -45,7 +45,7 @@ from marl_ribppo.config import ConfigError, check_bounds, from_mapping, nearest_
 from marl_ribppo.registry import Registry
 from marl_ribppo.responsibility import ResponsibilityParams
 from marl_ribppo.safety import SafetyModel
-from marl_ribppo.scenario import EgoConfig
+from marl_ribppo.scenario import EgoConfig, least_plausible_offset
 from marl_ribppo.vehicle import DEFAULT_LENGTH
 
 EPISODE_DURATION = 10.0  # [s] simulated time of one evaluation
@@ -679,7 +679,7 @@ def decode_free(
     ego = scene.get("ego", {})
     ego_lane = int(ego.get("lane", 1))
     ego_speed = _top(ego.get("speed", EgoConfig().speed))
-    model = SafetyModel.from_rules(ResponsibilityParams()) if p.start == "plausible" else None
+    model = _JUDGES_MODEL if p.start == "plausible" else None
     placed: list[tuple[int, float]] = [(ego_lane, 0.0)]
     slots: list[FreeSlot] = []
     dropped: list[int] = []
@@ -709,6 +709,11 @@ def decode_free(
         )
         slots.append(FreeSlot(s, lane, gap, speed, actions, offset))
     return FreeScene(tuple(slots), tuple(dropped), tuple(doomed))
+
+
+_JUDGES_MODEL = SafetyModel.from_rules(ResponsibilityParams())
+"""The safety model with the rules' default parameters, which `decode_free`'s start rule
+uses (built once: decoding runs for every evaluation)."""
 
 
 def _top(value: Any) -> float:
@@ -898,8 +903,7 @@ def adversary_family(run: str) -> ManoeuvreFamily:
         ):
             # The scene's own draws never start inside the ego's fail-safe distance: a
             # point there is moved forward to it (a hair beyond, against rounding).
-            reach = DEFAULT_LENGTH + float(model.fail_safe_gap(p["ego_speed"], speed)) + 1e-6
-            x = max(x, reach)
+            x = max(x, least_plausible_offset(model, p["ego_speed"], speed) + 1e-6)
         table["x"] = [x, x]
         table["speed"] = [speed, speed]
         table["policy"], table["params"] = ADVERSARY, {"run": resolved}

@@ -72,12 +72,16 @@ from marl_ribppo.mpc import MPCRequest, MPCResult
 from marl_ribppo.observations import ImageObservation, KinematicsObservation
 from marl_ribppo.reward import components_array, reward_components
 from marl_ribppo.risk import vehicle_risks
-from marl_ribppo.scenario import ScenarioConfig, ScenarioError, load_scenario
+from marl_ribppo.scenario import (
+    ScenarioConfig,
+    ScenarioError,
+    least_plausible_offset,
+    load_scenario,
+)
 from marl_ribppo.selection import select_surrounding
 from marl_ribppo.shield import ShieldReason
 from marl_ribppo.sim import NumpyBackend
 from marl_ribppo.state import TrafficState
-from marl_ribppo.vehicle import DEFAULT_LENGTH
 
 StepOutputs = tuple[
     dict[str, np.ndarray],
@@ -354,11 +358,13 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         hdv, rng = cfg.hdv[i], self._rng
         assert rng is not None
         check = cfg.start == "plausible" and hdv.lane == cfg.ego.lane
-        model = cfg.shield_params.model
         for _ in range(MAX_DRAWS):
             offset, speed = float(rng.uniform(*hdv.x)), float(rng.uniform(*hdv.speed))
-            gap = offset - DEFAULT_LENGTH
-            if not check or offset <= 0.0 or model.start_is_plausible(gap, ego_speed, speed):
+            if (
+                not check
+                or offset <= 0.0
+                or offset >= least_plausible_offset(self._ego.safety, ego_speed, speed)
+            ):
                 return cfg.ego.x + offset, speed
         raise RuntimeError(
             f"hdv[{i}]: no plausible start in {MAX_DRAWS} draws of x {list(hdv.x)} m and speed "
