@@ -194,11 +194,14 @@ def run_kind(directory: Path) -> str | None:
     """What ``directory`` holds, read from its ``config.toml``: `EGO_RUN` (``marl-ribppo
     train``: an ``algo``), `ADVERSARY_RUN` (``marl-ribppo adversary train``: the ``ego`` it
     trained against and its ``hdvs``), or None (no readable run config)."""
-    import tomllib
+    from marl_ribppo.config import read_toml
 
+    file = Path(directory) / "config.toml"
+    if not file.is_file():
+        return None
     try:
-        data = tomllib.loads((Path(directory) / "config.toml").read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        data = read_toml(file)
+    except ConfigError:  # unreadable or malformed: the command's own reader reports it
         return None
     if "hdvs" in data and "ego" in data:
         return ADVERSARY_RUN
@@ -224,6 +227,20 @@ def wrong_run_kind(directory: Path, wanted: str) -> str | None:
         f"with `marl-ribppo evaluate {directory}`, or train an adversary against it with "
         f"`marl-ribppo adversary train --ego {directory}`"
     )
+
+
+def check_out_kind(out: Path, wanted: str) -> None:
+    """Refuse an ``--out`` that holds a run of the other kind than ``wanted`` (`EGO_RUN`
+    or `ADVERSARY_RUN`): a command never writes one kind of run over the other."""
+    kind = run_kind(out)
+    if kind is None or kind == wanted:
+        return
+    held, cmd, other = (
+        ("an adversary run", "marl-ribppo adversary train", "an ego run")
+        if kind == ADVERSARY_RUN
+        else ("an ego run", "marl-ribppo train", "an adversary run")
+    )
+    raise ConfigError(f"--out {out}: holds {held} ({cmd}), not {other}; choose another --out")
 
 
 def check_output_file(

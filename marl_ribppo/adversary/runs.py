@@ -27,7 +27,7 @@ def adversary_run(
     from marl_ribppo.ppo.checkpoint import CHECKPOINT, load_checkpoint
     from marl_ribppo.rundir import (
         ADVERSARY_RUN,
-        EGO_RUN,
+        check_out_kind,
         check_output_dir,
         locked,
         record_provenance,
@@ -35,19 +35,16 @@ def adversary_run(
     )
 
     check_output_dir(out, "--out")
-    if run_kind(out) == EGO_RUN:
-        raise ConfigError(
-            f"--out {out}: holds an ego run (marl-ribppo train), not an adversary run; "
-            "choose another --out"
-        )
+    check_out_kind(out, ADVERSARY_RUN)
+    kind = run_kind(out)  # None or an adversary run, from here on
     if not resume and (out / CHECKPOINT).exists():
-        held = "an adversary run" if run_kind(out) == ADVERSARY_RUN else "a checkpoint"
+        held = "an adversary run" if kind == ADVERSARY_RUN else "a checkpoint"
         raise ConfigError(f"{out} already holds {held}; use --resume {out} or another --out")
     from marl_ribppo.scenario import load_scenario
 
     scene = load_scenario(config.scenario, **config.scenario_overrides())
     adversary_scenario(scene.to_dict(), config.hdvs, config.ego, config.shield)
-    if resume and not (out / CHECKPOINT).exists() and run_kind(out) == ADVERSARY_RUN:
+    if resume and not (out / CHECKPOINT).exists() and kind == ADVERSARY_RUN:
         # Interrupted before its first checkpoint: nothing trained, from step 0.
         resume = False
         if not quiet:

@@ -83,20 +83,16 @@ def train_run(
     """
     from marl_ribppo.ppo.learners import learner_for
     from marl_ribppo.rundir import (
-        ADVERSARY_RUN,
+        EGO_RUN,
+        check_out_kind,
         check_output_dir,
         locked,
         record_provenance,
-        run_kind,
     )
     from marl_ribppo.scenario import load_scenario
 
     check_output_dir(run_dir, "--out")
-    if run_kind(run_dir) == ADVERSARY_RUN:
-        raise ConfigError(
-            f"--out {run_dir}: holds an adversary run (marl-ribppo adversary train), not an "
-            "ego run; choose another --out"
-        )
+    check_out_kind(run_dir, EGO_RUN)
     if not resume and holds_run(run_dir):
         raise ConfigError(
             f"{run_dir} already holds a trained run; use --resume {run_dir} or another --out"
