@@ -418,7 +418,7 @@ CLI_CASES = [
     CliCase(
         "adversary_train_against_no_run",
         ("adversary", "train", "--ego", "{tmp}/none", "--out", "{tmp}/a"),
-        "none",
+        "/none' is neither a scripted ego",
     ),
     # matrix opponents of the user's own scenes.
     CliCase(
