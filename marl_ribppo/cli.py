@@ -442,6 +442,7 @@ def _add_adversary(sub: argparse._SubParsersAction) -> None:
         "--config", type=Path, default=None, help="TOML file of AdversaryConfig values (flags win)"
     )
     train.add_argument("--resume", type=Path, default=None, metavar="DIR", help="continue DIR")
+    _add_override(train)
     add_arguments(train, AdversaryConfig, skip=("reward", "simulator"))
     add_simulator_argument(train, "as the scenario says; with --resume, as the run was trained")
     train.set_defaults(func=cmd_adversary_train)
@@ -472,8 +473,10 @@ def cmd_adversary_train(args: argparse.Namespace) -> int:
             _usage(f"--resume: {out} is not an adversary run directory")
         given = {k: v for k, v in vars(args).items() if v is not None}
         changes = {k: given[k] for k in AdversaryConfig.__dataclass_fields__ if k in given}
-        config = resumed_adversary_config(out, changes)
+        config, overrides = resumed_adversary_config(out, changes, args.override)
     else:
+        _no_override_without_resume(args)
+        overrides = {}
         if args.out is None:
             _usage("adversary train needs --out DIR")
         out = args.out
@@ -484,7 +487,7 @@ def cmd_adversary_train(args: argparse.Namespace) -> int:
             base = read_toml(args.config, "--config")
         config = resolve(args, base, AdversaryConfig, "adversary")
     try:
-        result = adversary_run(config, out, resume=args.resume is not None)
+        result = adversary_run(config, out, args.resume is not None, overrides=overrides)
     except TrainingInterrupted as exc:
         print(
             f"interrupted at step {exc.global_step}; checkpoint saved; resume with: "
@@ -604,9 +607,24 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         metavar="DIR",
         help="continue the run in DIR from its checkpoint",
     )
+    _add_override(p)
     add_arguments(p, skip=("simulator",))
     add_simulator_argument(p, "as the scenario says; with --resume, as the run was trained")
     p.set_defaults(func=cmd_train)
+
+
+def _add_override(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--override",
+        action="store_true",
+        help="with --resume: apply settings that differ from what the checkpoint trained "
+        "with (hand edits of DIR/config.toml, flags); recorded in DIR/provenance.json",
+    )
+
+
+def _no_override_without_resume(args: argparse.Namespace) -> None:
+    if args.override:
+        _usage("--override applies to --resume DIR only")
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -622,13 +640,15 @@ def cmd_train(args: argparse.Namespace) -> int:
             _usage(f"--resume: {run_dir} is not a run directory")
         given = {k: v for k, v in vars(args).items() if v is not None}
         changes = {k: given[k] for k in TrainConfig.__dataclass_fields__ if k in given}
-        config = resumed_config(run_dir, changes)
+        config, overrides = resumed_config(run_dir, changes, args.override)
     else:
+        _no_override_without_resume(args)
+        overrides = {}
         base = load_train_toml(args.config) if args.config is not None else {}
         config = resolve(args, base)
         run_dir = args.out or default_run_dir(config)
     try:
-        outcome = train_run(config, run_dir, resume=args.resume is not None)
+        outcome = train_run(config, run_dir, args.resume is not None, overrides=overrides)
     except TrainingInterrupted as exc:
         print(
             f"interrupted at step {exc.global_step}; checkpoint saved; resume with: "

@@ -15,7 +15,8 @@ import functools
 import math
 import types
 import typing
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
+from pathlib import Path
 from typing import Any, TypeVar, Union, get_args, get_origin
 
 import numpy as np
@@ -290,17 +291,65 @@ RESUMABLE = ("total_steps", "checkpoint_every", "torch_threads")
 """The settings ``--resume`` may change in a saved training config."""
 
 
-def resumed(cls: type[T], saved: Mapping[str, Any], changes: Mapping[str, Any], where: str) -> T:
+def resumed(
+    cls: type[T],
+    saved: Mapping[str, Any],
+    changes: Mapping[str, Any],
+    where: str,
+    override: bool = False,
+) -> T:
     """The saved config ``saved`` with ``changes`` applied; a change to any setting outside
-    `RESUMABLE` is one `ConfigError` naming them all."""
+    `RESUMABLE` is one `ConfigError` naming them all, unless ``override``."""
     differ = sorted(k for k, v in changes.items() if k in saved and saved[k] != v)
     refused = [k for k in differ if k not in RESUMABLE]
-    if refused:
+    if refused and not override:
         raise ConfigError(
             f"--resume continues the saved config; these settings differ from it: "
-            f"{', '.join(refused)} (only {', '.join(RESUMABLE)} may change)"
+            f"{', '.join(refused)} (only {', '.join(RESUMABLE)} may change, unless "
+            "--override is given)"
         )
     return from_mapping(cls, {**saved, **changes}, where)
+
+
+def changed_settings(
+    before: Mapping[str, Any], after: Mapping[str, Any], skip: Iterable[str] = RESUMABLE
+) -> dict[str, dict[str, Any]]:
+    """The settings whose parsed values differ between two configs, by dotted name
+    (``reward.ego_at_fault``), as ``{name: {"before": ..., "after": ...}}``; top-level
+    names in ``skip`` and settings that only one of them has are left out."""
+    out: dict[str, dict[str, Any]] = {}
+
+    def walk(a: Mapping[str, Any], b: Mapping[str, Any], prefix: str) -> None:
+        for key in sorted(set(a) & set(b)):
+            if not prefix and key in skip:
+                continue
+            x, y = a[key], b[key]
+            if isinstance(x, Mapping) and isinstance(y, Mapping):
+                walk(x, y, f"{prefix}{key}.")
+            elif x != y:
+                out[f"{prefix}{key}"] = {"before": x, "after": y}
+
+    walk(before, after, "")
+    return out
+
+
+def check_resumed_settings(
+    file: Path | str, trained: Mapping[str, Any] | None, now: Mapping[str, Any], override: bool
+) -> dict[str, dict[str, Any]]:
+    """The settings of ``now`` (the config a resume will train with) that differ from
+    ``trained`` (what the checkpoint trained with), outside `RESUMABLE`: one `ConfigError`
+    naming each unless ``override``; returned, for the run's provenance, when it is."""
+    if trained is None:
+        return {}
+    changed = changed_settings(trained, now)
+    if changed and not override:
+        shown = "; ".join(f"{k} {v['before']!r} -> {v['after']!r}" for k, v in changed.items())
+        raise ConfigError(
+            f"{file}: differs from the config its checkpoint trained with ({shown}); restore "
+            "it, train a new run with the new settings, or resume with --override to apply "
+            "them (recorded in provenance.json)"
+        )
+    return changed
 
 
 def from_mapping(cls: type[T], data: Mapping[str, Any], where: str = "") -> T:

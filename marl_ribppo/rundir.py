@@ -168,8 +168,10 @@ def write_json_atomically(path: Path, data: Any, **dump: Any) -> Path:
     return path
 
 
-def record_provenance(directory: Path, kind: str) -> Path:
-    """Append this invocation's entry to ``DIR/provenance.json`` (written atomically)."""
+def record_provenance(directory: Path, kind: str, overrides: dict[str, Any] | None = None) -> Path:
+    """Append this invocation's entry to ``DIR/provenance.json`` (written atomically);
+    ``overrides`` are the settings a ``--resume --override`` changed (``{name: {"before":
+    ..., "after": ...}}``), kept in the entry."""
     path = Path(directory) / PROVENANCE_FILE
     entries: list[Any] = []
     if path.is_file():
@@ -178,7 +180,10 @@ def record_provenance(directory: Path, kind: str) -> Path:
             entries = loaded if isinstance(loaded, list) else [loaded]
         except ValueError:
             entries = []  # a torn file from an older crash: start the record again
-    entries.append(provenance(kind))
+    entry = provenance(kind)
+    if overrides:
+        entry["overrides"] = overrides
+    entries.append(entry)
     return write_json_atomically(path, entries, indent=1)
 
 

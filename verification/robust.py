@@ -462,6 +462,7 @@ def _round(config: RobustConfig, out: Path, k: int) -> None:
     from marl_ribppo.adversary.evaluate import evaluate_adversary
     from marl_ribppo.adversary.runs import adversary_run
     from marl_ribppo.ppo.evaluate import evaluate
+    from marl_ribppo.ppo.learners import LEARNERS
     from marl_ribppo.ppo.runs import completed_steps, holds_run, train_run
     from verification.campaign import CampaignConfig, run_campaign
 
@@ -511,7 +512,8 @@ def _round(config: RobustConfig, out: Path, k: int) -> None:
         "robust.adversary_train",
     )
     adv_resume = (adversary_dir / "checkpoint.pt").is_file()
-    if not adv_resume or _adversary_steps(adversary_dir) < adv.total_steps:
+    learner = LEARNERS.lookup("adversary")
+    if not adv_resume or learner.completed_steps(adversary_dir, adv) < adv.total_steps:
         adversary_run(adv, adversary_dir, resume=adv_resume)
     from verification.families import get_family
 
@@ -556,12 +558,6 @@ def _init_steps(config: RobustConfig) -> int:
             f"robust.init: {init} is a {saved.algo} run, robust.algo is {config.algo}"
         )
     return completed_steps(init, saved)
-
-
-def _adversary_steps(run: Path) -> int:
-    from marl_ribppo.ppo.checkpoint import load_checkpoint
-
-    return int(load_checkpoint(run / "checkpoint.pt", "adversary")["global_step"])
 
 
 def config_from_mapping(data: Mapping[str, Any]) -> RobustConfig:

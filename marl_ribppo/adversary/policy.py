@@ -68,15 +68,20 @@ class AdversaryParams:
 
 
 class AdversaryNetwork:
-    """A trained adversary's network, loaded from its run directory (greedy actions)."""
+    """A trained adversary's network, loaded from its run directory: its most likely
+    action (``greedy``, what the ``adversary`` HDV policy drives by) or one drawn from its
+    distribution (``sample``, from torch's global generator)."""
 
-    def __init__(self, run: str | Path) -> None:
+    def __init__(self, run: str | Path, mode: str = "greedy") -> None:
         import torch
 
         from marl_ribppo.adversary.config import ADVERSARY_ALGO
         from marl_ribppo.ppo.checkpoint import CHECKPOINT, load_checkpoint
 
+        if mode not in ("greedy", "sample"):
+            raise ConfigError(f"mode: 'greedy' or 'sample', got {mode!r}")
         self.run = Path(run)
+        self.mode = mode
         data = load_checkpoint(self.run / CHECKPOINT, ADVERSARY_ALGO)
         self.obs_dim = int(data["obs_shape"][0])
         self.net = restore_net(self.run / CHECKPOINT, data)
@@ -96,6 +101,8 @@ class AdversaryNetwork:
     def act(self, obs: np.ndarray) -> int:
         x = self._torch.as_tensor(np.asarray(obs, dtype=np.float32).reshape(1, -1))
         with self._torch.no_grad():
+            if self.mode == "sample":
+                return int(self.net.get_action_and_value(x)[0].item())
             return int(self.net.greedy(x).item())
 
 

@@ -6,25 +6,45 @@ from pathlib import Path
 from typing import Any
 
 from marl_ribppo.adversary.config import ADVERSARY_FORMAT, AdversaryConfig, load_adversary_config
-from marl_ribppo.config import ConfigError, resumed
+from marl_ribppo.config import ConfigError, check_resumed_settings, resumed
+from marl_ribppo.ppo.results import TrainResult
 
 
-def resumed_adversary_config(run_dir: Path, changes: dict[str, Any]) -> AdversaryConfig:
-    """The saved config of ``run_dir`` with ``changes`` (only `config.RESUMABLE` keys)."""
-    return resumed(AdversaryConfig, load_adversary_config(run_dir).to_dict(), changes, "adversary")
+def resumed_adversary_config(
+    run_dir: Path, changes: dict[str, Any], override: bool = False
+) -> tuple[AdversaryConfig, dict[str, dict[str, Any]]]:
+    """The saved config of ``run_dir`` with ``changes`` (only `config.RESUMABLE` keys, unless
+    ``override``), and the settings it changes from what the checkpoint trained with (an
+    error naming them unless ``override``; as `marl_ribppo.ppo.runs.resumed_config`)."""
+    from marl_ribppo.adversary.config import ADVERSARY_ALGO
+    from marl_ribppo.ppo.checkpoint import CHECKPOINT, load_checkpoint
+
+    saved = load_adversary_config(run_dir).to_dict()
+    config = resumed(AdversaryConfig, saved, changes, "adversary", override)
+    trained = None
+    if (run_dir / CHECKPOINT).is_file():
+        trained = load_checkpoint(run_dir / CHECKPOINT, ADVERSARY_ALGO).get("config")
+    if not isinstance(trained, dict):
+        return config, {}
+    where = run_dir / "config.toml"
+    return config, check_resumed_settings(where, trained, config.to_dict(), override)
 
 
 def adversary_run(
-    config: AdversaryConfig, out: Path, resume: bool = False, quiet: bool = False
-) -> Any:
-    """Train (or resume) the adversary run ``out``; every input is checked before anything
+    config: AdversaryConfig,
+    out: Path,
+    resume: bool = False,
+    quiet: bool = False,
+    overrides: dict[str, Any] | None = None,
+) -> TrainResult:
+    """Train (or resume) the adversary run ``out`` (the ``adversary`` learner of
+    `marl_ribppo.ppo.learners`); every input is checked before anything
     is written, then the directory is locked while the run writes into it."""
     import tomli_w
 
     from marl_ribppo.adversary.env import adversary_scenario
-    from marl_ribppo.adversary.policy import restore_net
-    from marl_ribppo.adversary.trainer import train_adversary
-    from marl_ribppo.ppo.checkpoint import CHECKPOINT, load_checkpoint
+    from marl_ribppo.ppo.checkpoint import CHECKPOINT
+    from marl_ribppo.ppo.learners import LEARNERS
     from marl_ribppo.rundir import (
         ADVERSARY_RUN,
         check_out_kind,
@@ -49,16 +69,15 @@ def adversary_run(
         resume = False
         if not quiet:
             print(f"{out}: no checkpoint yet (interrupted before the first); from step 0")
+    learner = LEARNERS.lookup("adversary")
     if resume:
-        data = load_checkpoint(out / CHECKPOINT, "adversary")
-        restore_net(out / CHECKPOINT, data)  # the weights fit the network
-        done = int(data["global_step"])
+        done = learner.completed_steps(out, config)  # readable, and fits the network
         if config.total_steps < done:
             raise ConfigError(
                 f"--total-steps: the run in {out} has done {done} steps already; give at least {done}"
             )
     with locked(out, "adversary run"):
-        record_provenance(out, "adversary")
+        record_provenance(out, "adversary", overrides=overrides or None)
         record = ADVERSARY_FORMAT.stamp(config.to_dict())
         (out / "config.toml").write_text(tomli_w.dumps(record), encoding="utf-8")
         if not quiet:
@@ -67,4 +86,4 @@ def adversary_run(
                 f"{verb} an adversary (HDVs {list(config.hdvs)} of {config.scenario}) against "
                 f"ego {config.ego} for {config.total_steps} steps -> {out}"
             )
-        return train_adversary(config, out, resume=resume)
+        return learner.train(config, out, resume=resume)

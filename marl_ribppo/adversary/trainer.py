@@ -1,6 +1,7 @@
 """PPO for the adversaries: one policy shared by the trained HDVs (parameter sharing).
 
-The loop is the ego trainer's (`marl_ribppo.ppo.trainer`), over slots: ``num_envs``
+Registered as the ``adversary`` learner (`marl_ribppo.ppo.learners`). The loop is the one
+of `marl_ribppo.ppo.loop` that the ego's PPO runs too; an update runs over slots: ``num_envs``
 `AdversaryEnv` copies stepped in worker processes, each with ``K`` adversary slots, give
 ``num_envs * K`` streams of transitions. A slot's stream ends when its adversary crashes
 or the episode ends; while an adversary is gone its slot's transitions are masked out of
@@ -17,9 +18,6 @@ Run directory: ``config.toml``, ``scenario.toml`` (the training scene, which the
 
 from __future__ import annotations
 
-import math
-import random
-import time
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,34 +31,40 @@ from marl_ribppo.adversary.config import ADVERSARY_ALGO, AdversaryConfig
 from marl_ribppo.adversary.env import RULE_NAMES, AdversaryEnv
 from marl_ribppo.config import ConfigError
 from marl_ribppo.nets.mlp import MLPActorCritic, MLPConfig
-from marl_ribppo.ppo.checkpoint import (
-    CHECKPOINT,
-    load_checkpoint,
-    restore_training,
-    save_checkpoint,
-)
+from marl_ribppo.ppo.checkpoint import CHECKPOINT, restore_training
 from marl_ribppo.ppo.core import (
     PPOLoss,
-    ReturnNormalizer,
     Rollout,
     bootstrap_truncations,
     compute_gae,
     episode_records,
     ppo_update,
-    set_learning_rate,
 )
 from marl_ribppo.ppo.logging import MetricsLogger, Progress
-from marl_ribppo.ppo.results import TrainingInterrupted
+from marl_ribppo.ppo.loop import (
+    Counters,
+    begin,
+    counters_of,
+    reward_normalizer,
+    run_updates,
+    save_training,
+    steps_per_second,
+)
+from marl_ribppo.ppo.results import TrainResult
 
 SCENARIO_FILE = "scenario.toml"
 WINDOW = 20
 
 
 @dataclass
-class AdversaryResult:
-    run_dir: Path
-    global_step: int
-    episodes: int
+class SlotState(Counters):
+    """What carries over from one update to the next: the counters, and per (env, slot)
+    stream the next observation, whether its adversary is alive, whether a life starts."""
+
+    next_obs: torch.Tensor
+    next_alive: torch.Tensor
+    next_start: torch.Tensor
+    recent: deque[dict[str, float]]
 
 
 def make_env_fn(config: AdversaryConfig, scenario: dict[str, Any], seed: int) -> Any:
@@ -97,20 +101,14 @@ def _step_values(infos: dict[str, Any], ended: np.ndarray, key: str) -> np.ndarr
     return out
 
 
-def train_adversary(
-    config: AdversaryConfig, run_dir: Path, resume: bool = False
-) -> AdversaryResult:
+def train_adversary(config: AdversaryConfig, run_dir: Path, resume: bool = False) -> TrainResult:
     """Train the shared adversary policy into ``run_dir`` (see the module docstring)."""
     from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
 
-    torch.set_num_threads(config.torch_threads)
-    random.seed(config.seed)
-    torch.manual_seed(config.seed)
-    checkpoint = load_checkpoint(run_dir / CHECKPOINT, ADVERSARY_ALGO) if resume else None
-    start_update = int(checkpoint["update"]) + 1 if checkpoint else 1
+    start = begin(config, run_dir, ADVERSARY_ALGO, resume)
+    checkpoint = start.checkpoint
     scenario = _training_scenario(config, run_dir)
-    seed = config.seed * 10_007 + start_update
-    fns = [make_env_fn(config, scenario, seed + i) for i in range(config.num_envs)]
+    fns = [make_env_fn(config, scenario, start.env_seed + i) for i in range(config.num_envs)]
     vector = SyncVectorEnv if config.num_envs == 1 else AsyncVectorEnv
     envs = vector(fns, autoreset_mode=AutoresetMode.SAME_STEP)
     progress: Progress | None = None
@@ -118,117 +116,62 @@ def train_adversary(
     try:
         n, k = config.num_envs, len(config.hdvs)
         obs_dim = int((envs.single_observation_space.shape or (0,))[-1])
-        agent = MLPActorCritic(obs_dim, N_ACTIONS, MLPConfig(config.hidden))
-        optimizer = torch.optim.Adam(agent.parameters(), lr=config.learning_rate, eps=1e-5)
-        normalizer = ReturnNormalizer(n * k, config.gamma) if config.norm_reward else None
-        global_step, episodes = 0, 0
-        if checkpoint:
-            if list(checkpoint["obs_shape"]) != [obs_dim]:
-                raise ConfigError(
-                    f"{run_dir}: the checkpoint reads observations of {checkpoint['obs_shape']}, "
-                    f"the scenario gives [{obs_dim}]"
-                )
-            restore_training(run_dir / CHECKPOINT, "adversary", agent, optimizer, checkpoint)
-            global_step, episodes = int(checkpoint["global_step"]), int(checkpoint["episodes"])
-            if normalizer is not None and checkpoint.get("reward_scale"):
-                normalizer.load_state_dict(checkpoint["reward_scale"])
+        agent, optimizer = _build(config, run_dir, obs_dim, checkpoint)
+        normalizer = reward_normalizer(config, n * k, checkpoint)
         logger = MetricsLogger(run_dir)
-        progress = Progress(config.total_steps, start=global_step)
-        t_max = config.num_steps
+        obs_np, _ = envs.reset(seed=start.env_seed)
+        state = SlotState(
+            **counters_of(checkpoint),
+            next_obs=torch.as_tensor(obs_np, dtype=torch.float32),
+            next_alive=torch.ones((n, k), dtype=torch.bool),
+            next_start=torch.ones((n, k)),
+            recent=deque(maxlen=WINDOW),
+        )
+        progress = Progress(config.total_steps, start=state.global_step)
         # one stream per (env, slot); a crashed adversary's slot is invalid until the reset
-        rollout = Rollout.allocate(t_max, n * k, (obs_dim,), N_ACTIONS)
-        recent: deque[dict[str, float]] = deque(maxlen=WINDOW)
+        rollout = Rollout.allocate(config.num_steps, n * k, (obs_dim,), N_ACTIONS)
 
-        def save(update: int, step: int) -> None:
-            save_checkpoint(
+        def save(update: int) -> None:
+            save_training(
                 run_dir / CHECKPOINT,
-                {
-                    "algo": ADVERSARY_ALGO,
-                    "model": agent.state_dict(),
-                    "optimizer": optimizer.state_dict(),
-                    "global_step": step,
-                    "update": update,
-                    "episodes": episodes,
-                    "obs_shape": [obs_dim],
-                    "n_actions": N_ACTIONS,
-                    "net": {"hidden": config.hidden},
-                    "config": config.to_dict(),
-                    "torch_rng": torch.get_rng_state(),
-                    "reward_scale": None if normalizer is None else normalizer.state_dict(),
-                },
+                ADVERSARY_ALGO,
+                agent,
+                optimizer,
+                update,
+                state,
+                (obs_dim,),
+                N_ACTIONS,
+                {"hidden": config.hidden},
+                config.to_dict(),
+                normalizer,
             )
             assert logger is not None
             logger.flush()
 
-        obs_np, infos = envs.reset(seed=seed)
-        next_obs = torch.as_tensor(obs_np, dtype=torch.float32)
-        next_alive = torch.ones((n, k), dtype=torch.bool)
-        next_start = torch.ones((n, k))
-        update = start_update - 1
-        completed = (update, global_step)
-        try:
-            while global_step < config.total_steps or update == 0:
-                update += 1
-                started = time.perf_counter()
-                steps = max(1, min(t_max, math.ceil((config.total_steps - global_step) / n)))
-                lr = set_learning_rate(optimizer, config, global_step)
-                # ---- rollout
-                for t in range(steps):
-                    global_step += n
-                    rollout.obs[t] = next_obs.reshape(n * k, -1)
-                    rollout.valid[t] = next_alive.reshape(-1)
-                    rollout.starts[t] = next_start.reshape(-1)
-                    with torch.no_grad():
-                        action, logp, _, value = agent.get_action_and_value(rollout.obs[t])
-                    rollout.actions[t] = action
-                    rollout.logprobs[t] = logp
-                    rollout.values[t] = value
-                    obs_np, _, terminated, truncated, infos = envs.step(
-                        rollout.actions[t].reshape(n, k).numpy()
-                    )
-                    ended = np.logical_or(terminated, truncated)
-                    rewards = _step_values(infos, ended, "adversary_rewards").astype(np.float64)
-                    slot_done = _step_values(infos, ended, "slot_done").astype(bool)
-                    if normalizer is not None:
-                        flat = normalizer(rewards.reshape(-1), slot_done.reshape(-1))
-                        rewards = np.asarray(flat).reshape(n, k)
-                    rew_t = torch.as_tensor(rewards, dtype=torch.float32)
-                    cut = np.logical_and(truncated, np.logical_not(terminated))
-                    if cut.any():
-                        alive = rollout.valid[t].reshape(n, k)
-                        rew_t = _bootstrap(agent, rew_t, cut, infos, alive, config.gamma)
-                    rollout.rewards[t] = rew_t.reshape(-1)
-                    next_obs = torch.as_tensor(obs_np, dtype=torch.float32)
-                    next_alive = torch.as_tensor(np.asarray(infos["alive_next"], dtype=bool))
-                    next_start = torch.as_tensor(slot_done, dtype=torch.float32)
-                    for record in episode_records(infos):
-                        episodes += 1
-                        recent.append(record)
-                        _log_episode(logger, global_step, record)
-                # ---- advantages (per stream)
-                with torch.no_grad():
-                    next_value = agent.get_value(next_obs.reshape(n * k, -1))
-                    adv, ret = compute_gae(
-                        rollout.rewards[:steps],
-                        rollout.values[:steps],
-                        rollout.starts[:steps],
-                        next_value,
-                        next_start.reshape(n * k),
-                        config.gamma,
-                        config.gae_lambda,
-                    )
-                # ---- update, on the live slots' transitions only
-                batch = rollout.batch(steps, adv, ret, masked=False)
-                losses = _loss_values(ppo_update(agent, optimizer, batch, config, update))
-                _log_update(logger, global_step, losses, lr, steps * n, started, recent)
-                progress.update(global_step, *_window(recent))
-                completed = (update, global_step)
-                if update % config.checkpoint_every == 0 or global_step >= config.total_steps:
-                    save(update, global_step)
-        except KeyboardInterrupt:
-            save(*completed)
-            raise TrainingInterrupted(completed[1]) from None
-        return AdversaryResult(run_dir, global_step, episodes)
+        def one_update(steps: int, lr: float, started: float) -> None:
+            assert logger is not None and progress is not None
+            for t in range(steps):
+                _slot_step(config, envs, agent, rollout, state, t, normalizer, logger)
+            # ---- advantages (per stream)
+            with torch.no_grad():
+                next_value = agent.get_value(state.next_obs.reshape(n * k, -1))
+                adv, ret = compute_gae(
+                    rollout.rewards[:steps],
+                    rollout.values[:steps],
+                    rollout.starts[:steps],
+                    next_value,
+                    state.next_start.reshape(n * k),
+                    config.gamma,
+                    config.gae_lambda,
+                )
+            # ---- update, on the live slots' transitions only
+            batch = rollout.batch(steps, adv, ret, masked=False)
+            losses = _loss_values(ppo_update(agent, optimizer, batch, config, state.update))
+            _log_update(logger, state.global_step, losses, lr, steps * n, started, state.recent)
+            progress.update(state.global_step, *_window(state.recent))
+
+        run_updates(config, state, optimizer, one_update, save)
+        return TrainResult(run_dir, state.global_step, state.update, state.episodes)
     finally:
         if progress is not None:
             progress.close()
@@ -238,6 +181,65 @@ def train_adversary(
             envs.close()
         except Exception:  # workers may already have received the same Ctrl-C
             pass
+
+
+def _build(
+    config: AdversaryConfig, run_dir: Path, obs_dim: int, checkpoint: dict[str, Any] | None
+) -> tuple[MLPActorCritic, torch.optim.Optimizer]:
+    """The shared policy and its optimiser, restored from ``checkpoint`` when resuming."""
+    agent = MLPActorCritic(obs_dim, N_ACTIONS, MLPConfig(config.hidden))
+    optimizer = torch.optim.Adam(agent.parameters(), lr=config.learning_rate, eps=1e-5)
+    if checkpoint:
+        if list(checkpoint["obs_shape"]) != [obs_dim]:
+            raise ConfigError(
+                f"{run_dir}: the checkpoint reads observations of {checkpoint['obs_shape']}, "
+                f"the scenario gives [{obs_dim}]"
+            )
+        restore_training(run_dir / CHECKPOINT, ADVERSARY_ALGO, agent, optimizer, checkpoint)
+    return agent, optimizer
+
+
+def _slot_step(
+    config: AdversaryConfig,
+    envs: Any,
+    agent: MLPActorCritic,
+    rollout: Rollout,
+    state: SlotState,
+    t: int,
+    normalizer: Any,
+    logger: MetricsLogger,
+) -> None:
+    """Step the envs once with the shared policy on every slot, filling ``rollout[t]``."""
+    n, k = state.next_alive.shape
+    state.global_step += n
+    rollout.obs[t] = state.next_obs.reshape(n * k, -1)
+    rollout.valid[t] = state.next_alive.reshape(-1)
+    rollout.starts[t] = state.next_start.reshape(-1)
+    with torch.no_grad():
+        action, logp, _, value = agent.get_action_and_value(rollout.obs[t])
+    rollout.actions[t] = action
+    rollout.logprobs[t] = logp
+    rollout.values[t] = value
+    obs_np, _, terminated, truncated, infos = envs.step(rollout.actions[t].reshape(n, k).numpy())
+    ended = np.logical_or(terminated, truncated)
+    rewards = _step_values(infos, ended, "adversary_rewards").astype(np.float64)
+    slot_done = _step_values(infos, ended, "slot_done").astype(bool)
+    if normalizer is not None:
+        flat = normalizer(rewards.reshape(-1), slot_done.reshape(-1))
+        rewards = np.asarray(flat).reshape(n, k)
+    rew_t = torch.as_tensor(rewards, dtype=torch.float32)
+    cut = np.logical_and(truncated, np.logical_not(terminated))
+    if cut.any():
+        alive = rollout.valid[t].reshape(n, k)
+        rew_t = _bootstrap(agent, rew_t, cut, infos, alive, config.gamma)
+    rollout.rewards[t] = rew_t.reshape(-1)
+    state.next_obs = torch.as_tensor(obs_np, dtype=torch.float32)
+    state.next_alive = torch.as_tensor(np.asarray(infos["alive_next"], dtype=bool))
+    state.next_start = torch.as_tensor(slot_done, dtype=torch.float32)
+    for record in episode_records(infos):
+        state.episodes += 1
+        state.recent.append(record)
+        _log_episode(logger, state.global_step, record)
 
 
 def _training_scenario(config: AdversaryConfig, run_dir: Path) -> dict[str, Any]:
@@ -327,10 +329,10 @@ def _log_update(
 ) -> None:
     values = dict(losses)
     values["charts/learning_rate"] = lr
-    values["charts/SPS"] = transitions / max(time.perf_counter() - started, 1e-9)
+    values["charts/SPS"] = steps_per_second(transitions, started)
     if recent:
         values["adversary/ego_at_fault_rate"] = float(np.mean([r["ego_at_fault"] for r in recent]))
     logger.log_many(step, values)
 
 
-__all__ = ["AdversaryResult", "train_adversary"]
+__all__ = ["SlotState", "train_adversary"]

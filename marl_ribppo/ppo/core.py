@@ -1,6 +1,7 @@
 """PPO's arithmetic: generalised advantage estimation, the clipped losses, the minibatch
 update and the learning-rate schedule (Algorithm 1), shared by every PPO learner: the ego's
-(`marl_ribppo.ppo.trainer`) and the adversaries' (`marl_ribppo.adversary.trainer`).
+(`marl_ribppo.ppo.trainer`) and the adversaries' (`marl_ribppo.adversary.trainer`), which
+also share the loop around them (`marl_ribppo.ppo.loop`).
 
 Kept apart from the training loops so that each piece is checked against hand computations,
 and so that a fix to PPO lands in every learner at once.

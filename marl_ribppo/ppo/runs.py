@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from marl_ribppo.config import ConfigError, resumed
+from marl_ribppo.config import ConfigError
 from marl_ribppo.ppo.config import RUN_FORMAT, TrainConfig, dump_toml
 
 """The settings a resumed run may change."""
@@ -31,33 +31,30 @@ def default_run_dir(config: TrainConfig) -> Path:
     return Path("runs") / f"{Path(config.scenario).stem}__{config.algo}__{config.seed}__{stamp}"
 
 
-def resumed_config(run_dir: Path, changes: dict[str, Any]) -> TrainConfig:
-    """The saved config of ``run_dir`` with ``changes`` applied (only `config.RESUMABLE` keys).
+def resumed_config(
+    run_dir: Path, changes: dict[str, Any], override: bool = False
+) -> tuple[TrainConfig, dict[str, dict[str, Any]]]:
+    """The saved config of ``run_dir`` with ``changes`` applied (only `config.RESUMABLE`
+    keys, unless ``override``), and the settings it changes from what the checkpoint
+    trained with.
 
     The saved ``config.toml`` must be what the checkpoint trained with (the copy the
     checkpoint holds), outside the resumable keys: a hand edit (a learning rate, the
-    scenario) would otherwise be applied silently half-way through the run."""
-    from marl_ribppo.config import RESUMABLE
+    scenario) would otherwise be applied silently half-way through the run. With
+    ``override`` it is applied, and `train_run` records it in ``provenance.json``."""
+    from marl_ribppo.config import check_resumed_settings, resumed
     from marl_ribppo.ppo.checkpoint import CHECKPOINT, load_checkpoint
     from marl_ribppo.ppo.config import load_run_config
 
     saved = load_run_config(run_dir).to_dict()
-    checkpoint = run_dir / CHECKPOINT
-    if checkpoint.is_file():
-        trained = load_checkpoint(checkpoint, saved["algo"]).get("config")
-        if isinstance(trained, dict):
-            edited = sorted(
-                k
-                for k, v in saved.items()
-                if k not in RESUMABLE and k in trained and trained[k] != v
-            )
-            if edited:
-                shown = "; ".join(f"{k} {trained[k]!r} -> {saved[k]!r}" for k in edited)
-                raise ConfigError(
-                    f"{run_dir}/config.toml: differs from the config its checkpoint trained "
-                    f"with ({shown}); restore it, or train a new run with the new settings"
-                )
-    return resumed(TrainConfig, saved, changes, "train")
+    config = resumed(TrainConfig, saved, changes, "train", override)
+    trained = None
+    if (run_dir / CHECKPOINT).is_file():
+        trained = load_checkpoint(run_dir / CHECKPOINT, saved["algo"]).get("config")
+    if not isinstance(trained, dict):
+        return config, {}
+    where = run_dir / "config.toml"
+    return config, check_resumed_settings(where, trained, config.to_dict(), override)
 
 
 @dataclass
@@ -75,11 +72,14 @@ def train_run(
     resume: bool = False,
     quiet: bool = False,
     env_fns: Any = None,
+    overrides: dict[str, Any] | None = None,
 ) -> RunOutcome:
     """Train ``config`` into ``run_dir`` (resuming its checkpoint when ``resume``).
 
     A new run refuses a directory that already holds one. The scenario and the variant's
-    overrides are validated before any worker starts.
+    overrides are validated before any worker starts. ``overrides`` (the settings a
+    ``--resume --override`` changes, from `resumed_config`) are recorded in the run's
+    ``provenance.json``.
     """
     from marl_ribppo.ppo.learners import learner_for
     from marl_ribppo.rundir import (
@@ -112,7 +112,7 @@ def train_run(
                 f"least {done}"
             )
     with locked(run_dir, "training run"):
-        record_provenance(run_dir, "train")
+        record_provenance(run_dir, "train", overrides=overrides or None)
         (run_dir / "config.toml").write_text(dump_toml(RUN_FORMAT.stamp(config.to_dict())))
         if not quiet:
             verb = "resuming" if resume else "training"
@@ -165,7 +165,7 @@ def main_job(
     check_output_dir(out, "--out")
     if holds_run(out):
         print(f"{out} holds a run: resuming it up to {total_steps} steps")
-        config = resumed_config(out, {"total_steps": total_steps})
+        config, _ = resumed_config(out, {"total_steps": total_steps})
     else:
         config = from_mapping(
             TrainConfig,

@@ -19,9 +19,7 @@ fresh, seeded episodes). The environments are closed on every way out of `train`
 from __future__ import annotations
 
 import math
-import random
 import sys
-import time
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -34,13 +32,7 @@ import torch
 from marl_ribppo.config import deep_merge, to_mapping
 from marl_ribppo.nets import ActorCritic
 from marl_ribppo.ppo.agent import build_agent
-from marl_ribppo.ppo.checkpoint import (
-    CHECKPOINT,
-    CheckpointError,
-    load_checkpoint,
-    restore_training,
-    save_checkpoint,
-)
+from marl_ribppo.ppo.checkpoint import CHECKPOINT, CheckpointError, restore_training
 from marl_ribppo.ppo.config import TrainConfig
 from marl_ribppo.ppo.core import (
     PPOLoss,
@@ -50,19 +42,21 @@ from marl_ribppo.ppo.core import (
     compute_gae,
     episode_records,
     ppo_update,
-    set_learning_rate,
 )
 from marl_ribppo.ppo.envs import make_vector_env, vector_env_of
 from marl_ribppo.ppo.logging import MetricsLogger, Progress
-from marl_ribppo.ppo.results import TrainingInterrupted, TrainResult
+from marl_ribppo.ppo.loop import (
+    Counters,
+    begin,
+    counters_of,
+    reward_normalizer,
+    run_updates,
+    save_training,
+    steps_per_second,
+)
+from marl_ribppo.ppo.results import TrainResult
 
 EPISODE_WINDOW = 20  # episodes averaged in the progress line and charts
-
-
-def seed_everything(seed: int) -> None:
-    """Seed Python's and torch's global generators (numpy draws use explicit Generators)."""
-    random.seed(seed)
-    torch.manual_seed(seed)
 
 
 def action_masks(infos: dict[str, Any], num_envs: int, n_actions: int) -> torch.Tensor | None:
@@ -77,15 +71,12 @@ def action_masks(infos: dict[str, Any], num_envs: int, n_actions: int) -> torch.
 
 
 @dataclass
-class LoopState:
-    """What carries over from one update to the next."""
+class LoopState(Counters):
+    """What carries over from one update to the next (beside the loop's counters)."""
 
     next_obs: torch.Tensor
     next_mask: torch.Tensor | None
     next_done: torch.Tensor
-    global_step: int
-    update: int
-    episodes: int
     recent: deque[dict[str, float]]
     """The last `EPISODE_WINDOW` finished episodes' records."""
 
@@ -107,22 +98,18 @@ class Learner:
 
     def save(self, update: int, state: LoopState) -> None:
         """Write the checkpoint of the last whole update (atomically)."""
-        save_checkpoint(
+        save_training(
             self.run_dir / CHECKPOINT,
-            {
-                "algo": self.config.algo,
-                "model": self.agent.state_dict(),
-                "optimizer": self.optimizer.state_dict(),
-                "global_step": state.global_step,
-                "update": update,
-                "episodes": state.episodes,
-                "obs_shape": list(self.obs_shape),
-                "n_actions": self.n_actions,
-                "net": to_mapping(self.agent.config),
-                "config": self.config.to_dict(),
-                "torch_rng": torch.get_rng_state(),
-                "reward_scale": None if self.normalizer is None else self.normalizer.state_dict(),
-            },
+            self.config.algo,
+            self.agent,
+            self.optimizer,
+            update,
+            state,
+            self.obs_shape,
+            self.n_actions,
+            to_mapping(self.agent.config),
+            self.config.to_dict(),
+            self.normalizer,
         )
         if self.logger is not None:
             self.logger.flush()
@@ -145,11 +132,8 @@ def train(
     environments (one thunk per env, each building an `EpisodeMetrics`-wrapped ego env with
     the variant's observation), for training on a mixture of scenes (robust training).
     """
-    torch.set_num_threads(config.torch_threads)  # the baselines' too: no oversubscription
-    seed_everything(config.seed)
-    checkpoint = load_checkpoint(run_dir / CHECKPOINT, config.algo) if resume else None
-    start_update = int(checkpoint["update"]) + 1 if checkpoint else 1
-    env_seed = config.seed * 10_007 + start_update
+    start = begin(config, run_dir, config.algo, resume)
+    checkpoint, env_seed = start.checkpoint, start.env_seed
     if env_fns is not None:
         envs = vector_env_of(list(env_fns))
     else:
@@ -171,31 +155,17 @@ def train(
         rollout = Rollout.allocate(
             config.num_steps, config.num_envs, learner.obs_shape, learner.n_actions
         )
-        completed, completed_step = start_update - 1, state.global_step
-        try:
-            # Until the budget is spent; a fresh run always makes at least one update.
-            while state.global_step < config.total_steps or state.update == 0:
-                state.update += 1
-                started = time.perf_counter()
-                # A budget that ends inside this rollout shortens it (at least one step).
-                remaining = config.total_steps - state.global_step
-                steps = max(1, min(config.num_steps, math.ceil(remaining / config.num_envs)))
-                lr = _anneal(learner, state.global_step)
-                collect_rollout(learner, rollout, state, steps)
-                adv, returns = advantages(learner, rollout, state, steps)
-                loss, clipfrac = update_policy(learner, rollout, adv, returns, steps, state.update)
-                log_update(learner, rollout, returns, state, loss, clipfrac, lr, steps, started)
-                progress.update(state.global_step, *_window(state))
-                completed, completed_step = state.update, state.global_step
-                due = state.update % config.checkpoint_every == 0
-                if due or state.global_step >= config.total_steps:
-                    learner.save(state.update, state)
-        except KeyboardInterrupt:
-            # The interrupted rollout is dropped: resume restarts from the last whole update.
-            state.global_step = completed_step
-            learner.save(completed, state)
-            raise TrainingInterrupted(state.global_step) from None
-        return TrainResult(run_dir, state.global_step, completed, state.episodes)
+
+        def one_update(steps: int, lr: float, started: float) -> None:
+            assert learner is not None and progress is not None
+            collect_rollout(learner, rollout, state, steps)
+            adv, returns = advantages(learner, rollout, state, steps)
+            loss, clipfrac = update_policy(learner, rollout, adv, returns, steps, state.update)
+            log_update(learner, rollout, returns, state, loss, clipfrac, lr, steps, started)
+            progress.update(state.global_step, *_window(state))
+
+        run_updates(config, state, learner.optimizer, one_update, lambda u: learner.save(u, state))
+        return TrainResult(run_dir, state.global_step, state.update, state.episodes)
     finally:
         if progress is not None:
             progress.close()
@@ -225,32 +195,20 @@ def _build_learner(
             )
         restore_training(run_dir / CHECKPOINT, config.algo, agent, optimizer, checkpoint)
     learner = Learner(config, run_dir, envs, agent, optimizer, obs_shape, n_actions)
-    if config.norm_reward:
-        learner.normalizer = ReturnNormalizer(config.num_envs, config.gamma)
-        saved = checkpoint.get("reward_scale") if checkpoint else None
-        if saved:
-            learner.normalizer.load_state_dict(saved)
+    learner.normalizer = reward_normalizer(config, config.num_envs, checkpoint)
     return learner
 
 
 def _start(learner: Learner, checkpoint: dict[str, Any] | None, env_seed: int) -> LoopState:
     """The loop's state at the first update: the counters, and the envs' first observation."""
     obs, infos = learner.envs.reset(seed=env_seed)
-    update = int(checkpoint["update"]) if checkpoint else 0
     return LoopState(
+        **counters_of(checkpoint),
         next_obs=torch.as_tensor(obs, dtype=torch.float32),
         next_mask=action_masks(infos, learner.config.num_envs, learner.n_actions),
         next_done=torch.zeros(learner.config.num_envs),
-        global_step=int(checkpoint["global_step"]) if checkpoint else 0,
-        update=update,
-        episodes=int(checkpoint.get("episodes", 0)) if checkpoint else 0,
         recent=deque(maxlen=EPISODE_WINDOW),
     )
-
-
-def _anneal(learner: Learner, global_step: int) -> float:
-    """Set and return this update's learning rate (`set_learning_rate`)."""
-    return set_learning_rate(learner.optimizer, learner.config, global_step)
 
 
 def collect_rollout(learner: Learner, rollout: Rollout, state: LoopState, steps: int) -> None:
@@ -356,10 +314,9 @@ def log_update(
     var_y = float(np.var(y_true))
     explained = math.nan if var_y == 0 else 1.0 - float(np.var(y_true - y_pred)) / var_y
     _, collision_rate = _window(state)
-    elapsed = max(time.perf_counter() - started, 1e-9)
     values = {
         "charts/learning_rate": lr,
-        "charts/SPS": steps * learner.config.num_envs / elapsed,
+        "charts/SPS": steps_per_second(steps * learner.config.num_envs, started),
         "losses/policy_loss": loss.policy.item(),
         "losses/value_loss": loss.value.item(),
         "losses/entropy": loss.entropy.item(),

@@ -189,6 +189,59 @@ def test_a_tiny_adversary_run_end_to_end(trained: Path, capsys) -> None:
     assert "done: 320 steps" in capsys.readouterr().out
 
 
+def test_the_adversary_learner_loads_its_run_greedy_or_sampled(trained: Path) -> None:
+    import torch
+
+    from marl_ribppo.adversary.config import load_adversary_config
+    from marl_ribppo.config import ConfigError
+    from marl_ribppo.ppo.learners import LEARNERS
+
+    learner = LEARNERS["adversary"]
+    config = load_adversary_config(trained)
+    assert learner.completed_steps(trained, config) == config.total_steps
+    greedy = learner.load(trained, config)
+    sample = learner.load(trained, config, "sample")
+    obs = np.linspace(-1.0, 1.0, greedy.obs_dim, dtype=np.float32)
+    logits = greedy.net.forward(torch.as_tensor(obs).reshape(1, -1))[0][0]
+    assert greedy.act(obs) == int(torch.argmax(logits))
+    torch.manual_seed(0)
+    draws = [sample.act(obs) for _ in range(400)]
+    assert {greedy.act(obs) for _ in range(5)} == {int(torch.argmax(logits))}
+    # sampled: the most likely action about as often as the network says (4 sigma)
+    p = float(torch.softmax(logits, dim=-1).max())
+    share = draws.count(int(torch.argmax(logits))) / len(draws)
+    assert abs(share - p) < 4 * (p * (1 - p) / len(draws)) ** 0.5 and len(set(draws)) > 1
+    with pytest.raises(ConfigError, match="mode: 'greedy' or 'sample'"):
+        learner.load(trained, config, "argmax")
+
+
+def test_an_edited_adversary_config_resumes_only_with_override(tmp_path, capsys) -> None:
+    run = tmp_path / "adv"
+    argv = ["adversary", "train", "--ego", "greedy", "--total-steps", "32", "--num-steps", "16"]
+    assert main([*argv, "--num-envs", "1", "--simulator", "numpy", "--out", str(run)]) == 0
+    path = run / "config.toml"
+    text = path.read_text()
+    assert "ego_at_fault = 20.0" in text and "ent_coef = 0.03" in text
+    edited = text.replace("ego_at_fault = 20.0", "ego_at_fault = 50.0")
+    path.write_text(edited.replace("ent_coef = 0.03", "ent_coef = 0.1"))
+    before = (run / "checkpoint.pt").read_bytes()
+    capsys.readouterr()
+    resume = ["adversary", "train", "--resume", str(run), "--total-steps", "48"]
+    assert main(resume) == 2
+    err = capsys.readouterr().err
+    assert (
+        "differs from the config its checkpoint trained with (ent_coef 0.03 -> 0.1; "
+        "reward.ego_at_fault 20.0 -> 50.0)" in err
+    )
+    assert (run / "checkpoint.pt").read_bytes() == before
+    assert main([*resume, "--override"]) == 0
+    last = json.loads((run / "provenance.json").read_text())[-1]
+    assert last["overrides"] == {
+        "ent_coef": {"before": 0.03, "after": 0.1},
+        "reward.ego_at_fault": {"before": 20.0, "after": 50.0},
+    }
+
+
 def test_the_run_drives_an_hdv_as_policy_adversary(trained: Path) -> None:
     from marl_ribppo import parallel_env
     from marl_ribppo.scenario import load_scenario

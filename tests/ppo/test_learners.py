@@ -22,6 +22,21 @@ def test_every_algorithm_has_a_registered_learner_and_policy_loader():
     assert learner_for(TrainConfig(algo="dqn")).shield_mode == "replace"
 
 
+def test_the_adversary_is_a_registered_learner_but_not_an_ego_one():
+    from marl_ribppo.adversary.learner import AdversaryPPO
+    from marl_ribppo.config import ConfigError
+
+    assert isinstance(LEARNERS["adversary"], AdversaryPPO)
+    VARIANTS.register("adv-as-ego", Variant("kinematics", "mlp", False, False, learner="adversary"))
+    try:
+        with pytest.raises(ConfigError, match="learner 'adversary' does not train an ego"):
+            learner_for(TrainConfig(algo="adv-as-ego"))
+    finally:
+        VARIANTS.unregister("adv-as-ego")
+    with pytest.raises(ConfigError, match="adversary: this learner trains on its scenario only"):
+        LEARNERS["adversary"].train(None, Path("."), env_fns=[])
+
+
 class Constant:
     """A policy that always picks IDLE."""
 

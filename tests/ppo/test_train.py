@@ -511,6 +511,35 @@ def test_a_hand_edited_config_is_not_resumed_silently(tmp_path, capsys):
     assert main(["train", "--resume", str(run), "--total-steps", "36"]) == 0
 
 
+def test_a_resume_with_override_applies_the_edit_and_records_it(tmp_path, capsys):
+    run = tmp_path / "r"
+    assert main(["train", "--algo", "ppo", "--out", str(run), *TINY]) == 0
+    path = run / "config.toml"
+    path.write_text(path.read_text().replace("learning_rate = 0.00025", "learning_rate = 0.1"))
+    # a flag outside the resumable settings is refused without --override, too
+    assert main(["train", "--resume", str(run), "--total-steps", "36", "--ent-coef", "0.5"]) == 2
+    assert (
+        "ent_coef (only total_steps, checkpoint_every, torch_threads may change, unless "
+        "--override is given)" in capsys.readouterr().err
+    )
+    argv = ["train", "--resume", str(run), "--total-steps", "36", "--ent-coef", "0.5"]
+    assert main([*argv, "--override"]) == 0
+    last = json.loads((run / "provenance.json").read_text())[-1]
+    assert last["overrides"] == {
+        "ent_coef": {"before": 0.01, "after": 0.5},
+        "learning_rate": {"before": 0.00025, "after": 0.1},
+    }
+    saved = torch.load(run / "checkpoint.pt", weights_only=False)["config"]
+    assert saved["learning_rate"] == 0.1 and saved["ent_coef"] == 0.5
+    # the checkpoint now trained with them: a plain resume needs no --override
+    assert main(["train", "--resume", str(run), "--total-steps", "48"]) == 0
+    assert "overrides" not in json.loads((run / "provenance.json").read_text())[-1]
+    capsys.readouterr()
+    assert main(["train", "--algo", "ppo", "--out", str(tmp_path / "n"), "--override"]) == 2
+    assert "--override applies to --resume DIR only" in capsys.readouterr().err
+    assert not (tmp_path / "n").exists()
+
+
 def test_an_interrupt_before_the_first_checkpoint_leaves_a_run_that_resumes(
     tmp_path, monkeypatch, capsys
 ):
