@@ -8,6 +8,13 @@ frequencies (all vehicles controlled with its MultiAgent action and observation,
 controlled vehicle), and reports the ratios. The numpy rows do the scripted-HDV row's work
 per step, the ego's MPC included (OSQP per scene; for the batch also the batched
 interior-point solver, ``mpc.solver = "ipm"``).
+
+When EnvPool is importable (``pip install envpool``; its ``highway-v0`` is a C++ port of
+highway-env's, kinematics only), `bench_env` adds it, one thread, at B = 1 and B = `BATCH`,
+configured as the scenario (lanes, vehicles, simulation and policy frequencies), beside the
+numpy simulator doing comparable work: the kinematics observation and a continuous ego
+action, which bypasses the MPC (and so runs with the shield off); the like-for-like ratios
+are printed with them.
 """
 
 from __future__ import annotations
@@ -53,20 +60,41 @@ def _time_ours(
     return done, elapsed
 
 
+KINEMATIC_EGO: dict[str, Any] = {
+    "ego": {"action": "continuous", "observation": "kinematics"},
+    "shield": {"mode": "off"},
+}
+"""The overrides of the rows beside EnvPool: kinematics observation, continuous ego action
+(no MPC; a continuous ego has no shield), driven with random acceleration and no steering."""
+
+
 def _time_batched(
-    scenario: str, batch: int, steps: int, seed: int, solver: str = "osqp"
+    scenario: str,
+    batch: int,
+    steps: int,
+    seed: int,
+    solver: str = "osqp",
+    kinematic: bool = False,
 ) -> tuple[int, float]:
     """Scene-steps (policy steps of every scene) of ``batch`` ego envs with scripted HDVs
-    on one batched numpy simulator, the ego's MPC solved by ``solver``, and the seconds
-    they took."""
+    on one batched numpy simulator, the ego's MPC solved by ``solver`` (or, ``kinematic``,
+    the `KINEMATIC_EGO`'s continuous action), and the seconds they took."""
     from marl_ribppo.env.vector import batched_vector_env
 
-    envs = batched_vector_env(scenario, batch, seed=seed, hdv_policy="idm", mpc={"solver": solver})
+    extra = KINEMATIC_EGO if kinematic else {"mpc": {"solver": solver}}
+    envs = batched_vector_env(scenario, batch, seed=seed, hdv_policy="idm", **extra)
     rng = np.random.default_rng(seed)
     envs.reset(seed=seed)
     elapsed = 0.0
     for _ in range(steps):
-        actions = rng.integers(5, size=batch)
+        if kinematic:
+            # random acceleration, no steering: the scenes drive on as EnvPool's random
+            # meta-actions do (random steering leaves the road within a few steps, and
+            # the row would time resets)
+            actions: Any = np.zeros((batch, 2), dtype=np.float32)
+            actions[:, 0] = rng.uniform(-1.0, 1.0, size=batch)
+        else:
+            actions = rng.integers(5, size=batch)
         t0 = time.perf_counter()
         envs.step(actions)  # a scene whose episode ends is reset inside the step, and timed
         elapsed += time.perf_counter() - t0
@@ -129,6 +157,43 @@ def _time_highway_env(
     return done, elapsed
 
 
+def envpool_available() -> bool:
+    """Whether EnvPool (and its ``highway-v0``) can be imported."""
+    import importlib.util
+
+    return importlib.util.find_spec("envpool") is not None
+
+
+def _time_envpool(
+    lanes: int, vehicles: int, sim_hz: int, policy_hz: int, batch: int, steps: int, seed: int
+) -> tuple[int, float]:
+    """Env-steps of EnvPool's ``highway-v0`` (``batch`` envs, one thread, synchronous)."""
+    import envpool
+
+    env = envpool.make(
+        "highway-v0",
+        env_type="gymnasium",
+        num_envs=batch,
+        batch_size=batch,
+        num_threads=1,
+        lanes_count=lanes,
+        vehicles_count=vehicles,
+        simulation_frequency=sim_hz,
+        policy_frequency=policy_hz,
+        seed=seed,
+    )
+    rng = np.random.default_rng(seed)
+    env.reset()
+    elapsed = 0.0
+    for _ in range(steps):
+        actions = rng.integers(5, size=batch)
+        t0 = time.perf_counter()
+        env.step(actions)  # its envs reset themselves at the end of an episode
+        elapsed += time.perf_counter() - t0
+    env.close()
+    return steps * batch, elapsed
+
+
 def bench_env(
     scenario: str = "normal", steps: int = 400, repeats: int = 3, seed: int = 0
 ) -> dict[str, Any]:
@@ -157,7 +222,40 @@ def bench_env(
             lambda: _time_batched(scenario, BATCH, max(1, steps // 8), seed, "ipm"), repeats
         ),
     }
-    one = rates["highway_env_one_controlled"]
+    ratios = {
+        "all_agents_vs_highway_env_all_controlled": rates["ours_all_agents"]
+        / rates["highway_env_all_controlled"],
+        "scripted_vs_highway_env_one_controlled": rates["ours_scripted_hdvs"]
+        / rates["highway_env_one_controlled"],
+    }
+    for key in ("numpy_b1", "numpy_b64", "numpy_b64_ipm"):
+        ratios[f"{key}_vs_highway_env_one_controlled"] = (
+            rates[key] / rates["highway_env_one_controlled"]
+        )
+    targets = dict(BENCH_ENV_TARGETS)
+    if envpool_available():
+        kin = max(1, steps // 8)
+        rates["numpy_kinematic_b1"] = _best_rate(
+            lambda: _time_batched(scenario, 1, steps, seed, kinematic=True), repeats
+        )
+        rates["numpy_kinematic_b64"] = _best_rate(
+            lambda: _time_batched(scenario, BATCH, kin, seed, kinematic=True), repeats
+        )
+        rates["envpool_b1"] = _best_rate(
+            lambda: _time_envpool(lanes, vehicles, sim_hz, pol_hz, 1, steps * 4, seed), repeats
+        )
+        rates["envpool_b64"] = _best_rate(
+            lambda: _time_envpool(lanes, vehicles, sim_hz, pol_hz, BATCH, steps, seed), repeats
+        )
+        ratios["numpy_kinematic_b1_vs_envpool_b1"] = (
+            rates["numpy_kinematic_b1"] / rates["envpool_b1"]
+        )
+        ratios["numpy_kinematic_b64_vs_envpool_b64"] = (
+            rates["numpy_kinematic_b64"] / rates["envpool_b64"]
+        )
+    else:
+        for key in ENVPOOL_TARGETS:
+            targets.pop(key)
     return {
         "scenario": config.name,
         "vehicles": vehicles,
@@ -166,22 +264,36 @@ def bench_env(
         "policy_frequency": pol_hz,
         "steps": steps,
         "steps_per_s": rates,
-        "ratios": {
-            "all_agents_vs_highway_env_all_controlled": rates["ours_all_agents"]
-            / rates["highway_env_all_controlled"],
-            "scripted_vs_highway_env_one_controlled": rates["ours_scripted_hdvs"] / one,
-            "numpy_b1_vs_highway_env_one_controlled": rates["numpy_b1"] / one,
-            "numpy_b64_vs_highway_env_one_controlled": rates["numpy_b64"] / one,
-            "numpy_b64_ipm_vs_highway_env_one_controlled": rates["numpy_b64_ipm"] / one,
-        },
-        "targets": {
-            "all_agents_vs_highway_env_all_controlled": 3.0,
-            "scripted_vs_highway_env_one_controlled": 1.0,
-            "numpy_b1_vs_highway_env_one_controlled": 10.0,
-            "numpy_b64_vs_highway_env_one_controlled": 100.0,
-            "numpy_b64_ipm_vs_highway_env_one_controlled": 100.0,
-        },
+        "ratios": ratios,
+        "targets": targets,
+        "envpool": envpool_version(),
     }
+
+
+ENVPOOL_TARGETS = {
+    "numpy_kinematic_b1_vs_envpool_b1": 0.1,
+    "numpy_kinematic_b64_vs_envpool_b64": 1 / 3,
+}
+"""The targets against EnvPool (measured only when it is importable)."""
+BENCH_ENV_TARGETS = {
+    "all_agents_vs_highway_env_all_controlled": 3.0,
+    "scripted_vs_highway_env_one_controlled": 1.0,
+    "numpy_b1_vs_highway_env_one_controlled": 10.0,
+    "numpy_b64_vs_highway_env_one_controlled": 100.0,
+    "numpy_b64_ipm_vs_highway_env_one_controlled": 100.0,
+    **ENVPOOL_TARGETS,
+}
+"""`bench_env`'s target ratios."""
+
+
+def envpool_version() -> str | None:
+    """EnvPool's version, or None where it is not installed."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("envpool")
+    except PackageNotFoundError:
+        return None
 
 
 def format_table(table: dict[str, Any]) -> str:
@@ -202,8 +314,20 @@ def format_table(table: dict[str, Any]) -> str:
         "  (scene-steps/s)",
         f"{'  the same, batched MPC (mpc.solver = ipm)':<44} {r['numpy_b64_ipm']:>9.1f}"
         "  (scene-steps/s)",
-        f"{'ratio':<44} {'value':>9} {'target':>7}",
     ]
+    if "envpool_b1" in r:
+        lines += [
+            f"{'numpy B = 1, kinematics, continuous ego':<44} {r['numpy_kinematic_b1']:>9.1f}",
+            f"{f'numpy B = {BATCH}, kinematics, continuous ego':<44} "
+            f"{r['numpy_kinematic_b64']:>9.1f}  (scene-steps/s)",
+            f"{'EnvPool ' + str(table['envpool']) + ' highway-v0, 1 env':<44} "
+            f"{r['envpool_b1']:>9.1f}",
+            f"{f'EnvPool highway-v0, {BATCH} envs, 1 thread':<44} {r['envpool_b64']:>9.1f}"
+            "  (env-steps/s)",
+        ]
+    else:
+        lines.append("EnvPool: not installed (pip install envpool), its rows left out")
+    lines.append(f"{'ratio':<44} {'value':>9} {'target':>7}")
     for key, label in (
         ("all_agents_vs_highway_env_all_controlled", "all agents / highway-v0 all controlled"),
         ("scripted_vs_highway_env_one_controlled", "scripted HDVs / highway-v0 one controlled"),
@@ -213,9 +337,16 @@ def format_table(table: dict[str, Any]) -> str:
             f"numpy B = {BATCH} / highway-v0 one controlled",
         ),
         ("numpy_b64_ipm_vs_highway_env_one_controlled", "  the same, mpc.solver = ipm"),
+        ("numpy_kinematic_b1_vs_envpool_b1", "numpy kinematics B = 1 / EnvPool 1 env"),
+        (
+            "numpy_kinematic_b64_vs_envpool_b64",
+            f"numpy kinematics B = {BATCH} / EnvPool {BATCH} envs",
+        ),
     ):
+        if key not in q:
+            continue
         ok = "ok" if q[key] >= t[key] else "BELOW TARGET"
-        lines.append(f"{label:<44} {q[key]:>8.2f}x {t[key]:>6.1f}x  {ok}")
+        lines.append(f"{label:<44} {q[key]:>8.2f}x {t[key]:>6.2f}x  {ok}")
     return "\n".join(lines)
 
 
@@ -399,9 +530,12 @@ def bench_train(scenario: str = "normal", steps: int = 1024, seed: int = 0) -> d
         "torch_threads": torch.get_num_threads(),
         "steps_per_s": rates,
         "ratios": {name: rate / reference for name, rate in rates.items()},
+        "projected_seconds": {name: PROJECTED_STEPS / rate for name, rate in rates.items()},
     }
 
 
+PROJECTED_STEPS = 50_000
+"""The run `bench_train` projects each row's wall time to (the study's run length)."""
 BATCHED_ENVS = 8
 """Environments of `bench_train`'s numpy-simulator rows, stepped as one batch."""
 
@@ -463,13 +597,19 @@ def format_train_table(table: dict[str, Any]) -> str:
         f"bench train: scenario {table['scenario']}, {table['steps']} steps, image observation "
         f"{shape}, 128 samples per rollout, 4 epochs x 4 minibatches, "
         f"{table['torch_threads']} torch threads",
-        f"{'learner':<42} {'simulator, envs':<24} {'env steps/s':>12} {'vs SB3':>8}",
+        f"{'learner':<42} {'simulator, envs':<24} {'env steps/s':>12} {'vs SB3':>8} "
+        f"{'50k steps':>10}",
     ]
+    projected = table["projected_seconds"]
     for label, where, key in TRAIN_ROWS:
         where = where.format(b=table["batched_envs"])
-        lines.append(f"{label:<42} {where:<24} {r[key]:>12.1f} {q[key]:>7.2f}x")
+        lines.append(
+            f"{label:<42} {where:<24} {r[key]:>12.1f} {q[key]:>7.2f}x "
+            f"{projected[key] / 60:>7.1f} min"
+        )
     lines.append(
-        "vs SB3: the ratio to Stable-Baselines3 on highway-env with 1 env; "
-        "target: ribppo-s at least 1.00x"
+        "vs SB3: the ratio to Stable-Baselines3 on highway-env with 1 env (target: ribppo-s at "
+        f"least 3.00x); 50k steps: a {PROJECTED_STEPS:,}-step run's wall time at the measured "
+        "rate (target: ribppo-s within 10 min)"
     )
     return "\n".join(lines)

@@ -100,6 +100,13 @@ def test_bench_env_runs_and_prints_ratios(tmp_path):
     assert all(v > 0 for v in table["steps_per_s"].values())
     assert "numpy B = 64" in out.stdout and "(scene-steps/s)" in out.stdout
     assert set(table["ratios"]) == set(table["targets"])
+    # EnvPool is an optional install: without it, its rows are said to be left out
+    # (tests/test_bench.py covers them with a stand-in)
+    from marl_ribppo.bench import envpool_available
+
+    if not envpool_available():
+        assert table["envpool"] is None
+        assert "EnvPool: not installed (pip install envpool)" in out.stdout
 
 
 def test_plot_risk_field_writes_a_png(tmp_path):

@@ -366,6 +366,10 @@ def test_bench_train_runs(tmp_path):
     assert table["observation"] == [12, 64, 90]  # ppo's image: 4 frames x 3 channels, res_y 0.25
     assert out.stdout.count("Stable-Baselines3 PPO, CnnPolicy") == 2
     assert "numpy, 8 envs batched" in out.stdout
+    # each row's 50,000-step wall time, projected from its own rate
+    for key, rate in table["steps_per_s"].items():
+        assert table["projected_seconds"][key] == pytest.approx(50_000 / rate)
+    assert "50k steps" in out.stdout and " min" in out.stdout
 
 
 def test_main_job_trains_evaluates_and_writes_the_report(tmp_path):
