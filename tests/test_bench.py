@@ -6,6 +6,7 @@ from __future__ import annotations
 import importlib.machinery
 import sys
 import types
+from typing import ClassVar
 
 import numpy as np
 import pytest
@@ -16,7 +17,7 @@ from marl_ribppo import bench
 class FakePool:
     """EnvPool's synchronous gymnasium interface, counting what it is asked."""
 
-    made: list[dict] = []
+    made: ClassVar[list[dict]] = []
 
     def __init__(self, task: str, **kwargs) -> None:
         self.made.append({"task": task, **kwargs})

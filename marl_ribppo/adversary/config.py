@@ -17,7 +17,7 @@ from marl_ribppo.config import (
     to_mapping,
 )
 from marl_ribppo.formats import RecordFormat, register_format
-from marl_ribppo.ppo.config import SIMULATOR_SETTINGS
+from marl_ribppo.ppo.config import SIMULATOR_SETTINGS, ppo_param
 
 ADVERSARY_ALGO = "adversary"
 """The checkpoint's ``algo``."""
@@ -34,29 +34,25 @@ class AdversaryConfig:
     total_steps: int = param(50_000, lo=1, doc="environment steps (all envs together)")
     seed: int = param(0, lo=0, doc="seed of torch, numpy and the environments")
     num_envs: int = param(2, lo=1, hi=64, doc="environments stepped in worker processes")
-    num_steps: int = param(256, lo=1, doc="steps per environment per rollout")
-    learning_rate: float = param(3e-4, lo=0.0, lo_open=True, doc="Adam learning rate")
-    anneal_lr: bool = param(True, doc="anneal the learning rate linearly to 0")
-    anneal_start: int = param(
-        0, lo=0, doc="step the linear schedule starts from (0: over the whole budget)"
-    )
-    gamma: float = param(0.99, lo=0.0, hi=1.0, doc="discount factor")
-    gae_lambda: float = param(0.95, lo=0.0, hi=1.0, doc="GAE lambda")
-    num_minibatches: int = param(4, lo=1, doc="minibatches per epoch")
-    update_epochs: int = param(4, lo=1, doc="epochs per update")
-    norm_adv: bool = param(True, doc="normalise advantages per minibatch")
-    clip_coef: float = param(0.2, lo=0.0, lo_open=True, doc="surrogate clipping coefficient")
-    clip_vloss: bool = param(True, doc="clip the value loss")
-    ent_coef: float = param(0.03, lo=0.0, doc="entropy bonus coefficient")
-    vf_coef: float = param(0.5, lo=0.0, doc="value loss coefficient")
-    max_grad_norm: float = param(0.5, lo=0.0, lo_open=True, doc="gradient clipping norm")
-    target_kl: float = param(
-        0.0, lo=0.0, doc="stop an update's epochs when approx KL exceeds it (0: never)"
-    )
+    num_steps: int = ppo_param("num_steps", 256)
+    learning_rate: float = ppo_param("learning_rate", 3e-4)
+    anneal_lr: bool = ppo_param("anneal_lr", True)
+    anneal_start: int = ppo_param("anneal_start", 0)
+    gamma: float = ppo_param("gamma", 0.99)
+    gae_lambda: float = ppo_param("gae_lambda", 0.95)
+    num_minibatches: int = ppo_param("num_minibatches", 4)
+    update_epochs: int = ppo_param("update_epochs", 4)
+    norm_adv: bool = ppo_param("norm_adv", True)
+    clip_coef: float = ppo_param("clip_coef", 0.2)
+    clip_vloss: bool = ppo_param("clip_vloss", True)
+    ent_coef: float = ppo_param("ent_coef", 0.03)
+    vf_coef: float = ppo_param("vf_coef", 0.5)
+    max_grad_norm: float = ppo_param("max_grad_norm", 0.5)
+    target_kl: float = ppo_param("target_kl", 0.0)
     norm_reward: bool = param(True, doc="divide rewards by a running std of the return")
     hidden: int = param(256, lo=1, hi=4096, doc="width of the MLP's hidden layers")
     max_cycles: int = param(0, lo=0, doc="truncate episodes after this many steps (0: never)")
-    checkpoint_every: int = param(5, lo=1, doc="write a checkpoint every this many updates")
+    checkpoint_every: int = ppo_param("checkpoint_every", 5)
     torch_threads: int = param(1, lo=1, hi=64, doc="torch intra-op threads in the learner")
     simulator: str = param(
         "scenario",

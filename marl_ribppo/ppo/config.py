@@ -76,6 +76,42 @@ SB3_ALGOS = tuple(name for name, v in VARIANTS.items() if v.learner == "sb3")
 ALGOS = tuple(VARIANTS)
 
 
+PPO_PARAMS: dict[str, dict[str, Any]] = {
+    "num_steps": {"lo": 1, "doc": "steps per environment per rollout"},
+    "learning_rate": {"lo": 0.0, "lo_open": True, "doc": "Adam learning rate"},
+    "anneal_lr": {"doc": "anneal the learning rate linearly to 0"},
+    "anneal_start": {
+        "lo": 0,
+        "doc": "step the linear schedule starts from: 0 anneals over the whole budget (a "
+        "resumed run continues the schedule); a continued run's own first step anneals "
+        "over its own steps",
+    },
+    "gamma": {"lo": 0.0, "hi": 1.0, "doc": "discount factor"},
+    "gae_lambda": {"lo": 0.0, "hi": 1.0, "doc": "GAE lambda"},
+    "num_minibatches": {"lo": 1, "doc": "minibatches per epoch"},
+    "update_epochs": {"lo": 1, "doc": "epochs per update"},
+    "norm_adv": {"doc": "normalise advantages per minibatch"},
+    "clip_coef": {"lo": 0.0, "lo_open": True, "doc": "surrogate clipping coefficient"},
+    "clip_vloss": {"doc": "clip the value loss"},
+    "ent_coef": {"lo": 0.0, "doc": "entropy bonus coefficient"},
+    "vf_coef": {"lo": 0.0, "doc": "value loss coefficient"},
+    "max_grad_norm": {"lo": 0.0, "lo_open": True, "doc": "gradient clipping norm"},
+    "target_kl": {
+        "lo": 0.0,
+        "doc": "stop an update's epochs when approx KL exceeds it (0: never)",
+    },
+    "checkpoint_every": {"lo": 1, "doc": "write a checkpoint every this many updates"},
+}
+"""PPO's settings, declared once: the bounds and help line of each field that every PPO
+learner's config (`TrainConfig`, `marl_ribppo.adversary.config.AdversaryConfig`) has, which
+`ppo_param` gives to their fields (each config keeps its own default)."""
+
+
+def ppo_param(name: str, default: Any) -> Any:
+    """The field ``name`` of `PPO_PARAMS` with this config's ``default``."""
+    return param(default, **PPO_PARAMS[name])
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """Hyperparameters of a training run (CleanRL's names where they exist)."""
@@ -87,36 +123,28 @@ class TrainConfig:
     num_envs: int = param(
         2, lo=1, hi=64, doc="environments: worker processes on highway-env, one batch on numpy"
     )
-    num_steps: int = param(128, lo=1, doc="steps per environment per rollout")
-    learning_rate: float = param(2.5e-4, lo=0.0, lo_open=True, doc="Adam learning rate")
-    anneal_lr: bool = param(True, doc="anneal the learning rate linearly to 0")
-    anneal_start: int = param(
-        0,
-        lo=0,
-        doc="step the linear schedule starts from: 0 anneals over the whole budget (a "
-        "resumed run continues the schedule); a continued run's own first step anneals "
-        "over its own steps",
-    )
-    gamma: float = param(0.99, lo=0.0, hi=1.0, doc="discount factor")
-    gae_lambda: float = param(0.95, lo=0.0, hi=1.0, doc="GAE lambda")
-    num_minibatches: int = param(4, lo=1, doc="minibatches per epoch")
-    update_epochs: int = param(4, lo=1, doc="epochs per update")
-    norm_adv: bool = param(True, doc="normalise advantages per minibatch")
-    clip_coef: float = param(0.2, lo=0.0, lo_open=True, doc="surrogate clipping coefficient")
-    clip_vloss: bool = param(True, doc="clip the value loss")
-    ent_coef: float = param(0.01, lo=0.0, doc="entropy bonus coefficient")
-    vf_coef: float = param(0.5, lo=0.0, doc="value loss coefficient")
-    max_grad_norm: float = param(0.5, lo=0.0, lo_open=True, doc="gradient clipping norm")
-    target_kl: float = param(
-        0.0, lo=0.0, doc="stop an update's epochs when approx KL exceeds it (0: never)"
-    )
+    num_steps: int = ppo_param("num_steps", 128)
+    learning_rate: float = ppo_param("learning_rate", 2.5e-4)
+    anneal_lr: bool = ppo_param("anneal_lr", True)
+    anneal_start: int = ppo_param("anneal_start", 0)
+    gamma: float = ppo_param("gamma", 0.99)
+    gae_lambda: float = ppo_param("gae_lambda", 0.95)
+    num_minibatches: int = ppo_param("num_minibatches", 4)
+    update_epochs: int = ppo_param("update_epochs", 4)
+    norm_adv: bool = ppo_param("norm_adv", True)
+    clip_coef: float = ppo_param("clip_coef", 0.2)
+    clip_vloss: bool = ppo_param("clip_vloss", True)
+    ent_coef: float = ppo_param("ent_coef", 0.01)
+    vf_coef: float = ppo_param("vf_coef", 0.5)
+    max_grad_norm: float = ppo_param("max_grad_norm", 0.5)
+    target_kl: float = ppo_param("target_kl", 0.0)
     frame_stack: int = param(
         4, lo=1, hi=16, doc="frames per image observation (the GRU's time axis)"
     )
     max_cycles: int = param(
         0, lo=0, doc="truncate training episodes after this many steps (0: the scenario's duration)"
     )
-    checkpoint_every: int = param(5, lo=1, doc="write a checkpoint every this many updates")
+    checkpoint_every: int = ppo_param("checkpoint_every", 5)
     torch_threads: int = param(
         1, lo=1, hi=64, doc="torch intra-op threads in training and evaluation"
     )

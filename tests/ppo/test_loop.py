@@ -111,3 +111,21 @@ def test_a_checkpoint_is_read_back_as_the_counters_it_saved():
     }
     # checkpoints from before ``episodes`` was kept start it at 0
     assert counters_of({"global_step": 40, "update": 5})["episodes"] == 0
+
+
+def test_ppo_settings_are_declared_once_for_every_ppo_learner():
+    import dataclasses
+
+    from marl_ribppo.adversary.config import AdversaryConfig
+    from marl_ribppo.ppo.config import PPO_PARAMS, TrainConfig
+    from marl_ribppo.ppo.loop import LoopSettings
+
+    settings = {n for n in dir(LoopSettings) if not n.startswith("_")}
+    for cls in (TrainConfig, AdversaryConfig):
+        fields = {f.name: f for f in dataclasses.fields(cls)}
+        assert settings <= set(fields), cls  # both configs drive the one loop
+        for name, meta in PPO_PARAMS.items():
+            for key, value in meta.items():
+                assert fields[name].metadata[key] == value, (cls, name, key)
+    # their own defaults stay theirs
+    assert TrainConfig().ent_coef == 0.01 and AdversaryConfig().ent_coef == 0.03
