@@ -93,3 +93,15 @@ def test_tianshou_runs_each_episode_while_the_ego_drives(monkeypatch, capsys):
     # at an HDV's crash; and HDVs did crash before the ego in some of them
     assert all(steps == ego_done for steps, ego_done, _ in result["ends"])
     assert any(hdv is not None and hdv < steps for steps, _, hdv in result["ends"])
+
+
+def test_benchmarl_mappo_runs_an_iteration_on_a_custom_task(monkeypatch, capsys):
+    pytest.importorskip("benchmarl")  # its own virtual environment: .ci/benchmarl.sh
+    # imported by name, not run from its path: BenchMARL pickles the example's task class
+    monkeypatch.syspath_prepend(str(EXAMPLES))
+    import benchmarl_mappo
+
+    result = benchmarl_mappo.main(["--iterations", "1", "--frames", "200"])
+    assert result["iterations"] == 1 and result["frames"] == 200
+    assert result["groups"] == {"ego": ["ego_0"], "hdv": ["hdv_0", "hdv_1", "hdv_2", "hdv_3"]}
+    assert "benchmarl mappo: 1 iteration(s), 200 frames on normal" in capsys.readouterr().out

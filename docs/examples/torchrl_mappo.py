@@ -3,8 +3,9 @@ centralised critic (each HDV's value reads every HDV's observation), beside an e
 keeps its lane and speed (IDLE, through its MPC and shield).
 
 The wrapper's default group map puts ``ego_0`` in group ``ego`` and ``hdv_0 .. hdv_3`` in
-group ``hdv`` (their info dicts differ, so the two cannot share one group); the collector's
-policy is the ego's fixed module followed by the HDVs' actor.
+group ``hdv``; this example trains the ``hdv`` group only, and the collector's policy is the
+ego's fixed module followed by the HDVs' actor. (Every agent's info has the same keys, so
+``group_map=MarlGroupMapType.ALL_IN_ONE_GROUP`` works as well, for a policy shared by all.)
 
 ``PettingZooWrapper(..., done_on_any=False)``: with TorchRL's default (True) any crash
 between two HDVs would end the whole episode. ``use_mask=True`` marks the agents still in

@@ -5,7 +5,14 @@ import warnings
 
 import pytest
 from gymnasium.utils.env_checker import check_env
-from pettingzoo.test import max_cycles_test, parallel_api_test, parallel_seed_test, render_test
+from pettingzoo.test import (
+    api_test,
+    max_cycles_test,
+    parallel_api_test,
+    parallel_seed_test,
+    render_test,
+    seed_test,
+)
 
 import marl_ribppo
 from marl_ribppo import highway_v0, list_scenarios
@@ -32,6 +39,14 @@ def test_parallel_seed(scenario, mode):
         functools.partial(marl_ribppo.parallel_env, scenario, hdv_policy=mode, max_cycles=20),
         num_cycles=20,
     )
+
+
+@pytest.mark.parametrize("mode", MODES)
+@pytest.mark.parametrize("scenario", ["normal", "free", "cut_in"])
+def test_aec_api_and_seed(scenario, mode):
+    """The AEC view (`highway_v0.env`) passes PettingZoo's AEC checks too."""
+    api_test(highway_v0.env(scenario, hdv_policy=mode, seed=0), num_cycles=25)
+    seed_test(lambda: highway_v0.env(scenario, hdv_policy=mode, max_cycles=20), num_cycles=20)
 
 
 @pytest.mark.parametrize("mode", MODES)
