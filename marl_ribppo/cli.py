@@ -368,7 +368,9 @@ def _add_experiment(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("spec", help="study spec: a TOML file or a shipped name (paper)")
     p.add_argument("--out", type=Path, required=True, help="study directory")
-    p.add_argument("--workers", type=int, default=1, help="runs at a time (default: 1)")
+    p.add_argument(
+        "--workers", type=int, default=1, help="runs at a time (default: 1; at most 64)"
+    )
     p.add_argument(
         "--backend", default="process", help="process (default) or ray: how runs are spread"
     )

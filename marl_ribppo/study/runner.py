@@ -127,6 +127,11 @@ def scenario_files(spec: StudySpec, out: Path) -> dict[str, str]:
     return files
 
 
+MAX_WORKERS = 64
+"""The most runs `run_study` trains at a time (``--workers``), as `verification.matrix`'s
+and robust training's campaign workers; each holds its own environments and learner."""
+
+
 def run_study(
     spec: StudySpec,
     out: Path,
@@ -144,8 +149,8 @@ def run_study(
     from marl_ribppo.rundir import check_output_dir, locked, record_provenance
     from marl_ribppo.study.aggregate import write_results
 
-    if workers < 1:
-        raise ConfigError(f"--workers must be >= 1, got {workers}")
+    if isinstance(workers, bool) or not 1 <= workers <= MAX_WORKERS:
+        raise ConfigError(f"--workers must be in [1, {MAX_WORKERS}], got {workers}")
     if backend not in ("process", "ray"):
         raise ConfigError(f"--backend: {backend!r} is not one of process, ray")
     if address is not None and backend != "ray":
@@ -179,8 +184,9 @@ def run_study(
             for run in todo:
                 progress.start(run)
                 progress.end(run, execute_run(spec.to_dict(), str(out), run, names[run.scenario]))
-        else:
-            _run_pool(spec, out, todo, names, workers, progress)
+        elif todo:
+            # no more processes than runs left to train
+            _run_pool(spec, out, todo, names, min(workers, len(todo)), progress)
         results = write_results(spec, out)
     return _study_result(spec, out, results, t0)
 

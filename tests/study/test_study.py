@@ -3,6 +3,7 @@ aggregate's keys, failures recorded per run, refused specs, and the figures."""
 
 from __future__ import annotations
 
+import io
 import json
 import re
 import signal
@@ -294,6 +295,26 @@ def test_an_address_without_the_ray_backend_is_refused(tmp_path: Path, capsys) -
     assert not (tmp_path / "x").exists()
     assert main([*argv, "--backend", "rayy"]) == 2
     assert "--backend: 'rayy' is not one of process, ray" in capsys.readouterr().err
+
+
+def test_workers_beyond_the_documented_maximum_are_refused_before_anything_is_written(
+    tmp_path: Path, capsys, monkeypatch
+) -> None:
+    import marl_ribppo.study.runner as runner
+
+    argv = ["experiment", str(write_spec(tmp_path)), "--out", str(tmp_path / "x")]
+    assert main([*argv, "--workers", "65"]) == 2
+    assert "--workers must be in [1, 64], got 65" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
+    # within it, no more processes start than there are runs left
+    started = []
+    monkeypatch.setattr(runner, "_run_pool", lambda spec, out, todo, names, w, p: started.append(w))
+    monkeypatch.setattr(runner, "_study_result", lambda spec, out, results, t0: results)
+    import marl_ribppo.study.aggregate as aggregate
+
+    monkeypatch.setattr(aggregate, "write_results", lambda spec, out: {})
+    run_study(load_spec(write_spec(tmp_path)), tmp_path / "y", workers=64, log=io.StringIO())
+    assert started == [4]  # 2 algorithms x 2 seeds
 
 
 def test_a_study_evaluates_with_the_sampled_policy_when_its_spec_says_so(tmp_path: Path) -> None:
