@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -151,10 +152,11 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
         if args.file is None:
             print("marl-ribppo: error: 'scenarios validate' needs a FILE", file=sys.stderr)
             return 2
+        text = str(args.file)  # a path as given; a bare name is a file here, not a shipped one
+        if not text.endswith(".toml") and "/" not in text and os.sep not in text:
+            text = f"./{text}"
         try:
-            config = load_scenario(
-                str(args.file) if str(args.file).endswith(".toml") else f"./{args.file}"
-            )
+            config = load_scenario(text)
         except ScenarioError as exc:
             print(f"invalid: {exc}", file=sys.stderr)
             return 1
@@ -368,9 +370,7 @@ def _add_experiment(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("spec", help="study spec: a TOML file or a shipped name (paper)")
     p.add_argument("--out", type=Path, required=True, help="study directory")
-    p.add_argument(
-        "--workers", type=int, default=1, help="runs at a time (default: 1; at most 64)"
-    )
+    p.add_argument("--workers", type=int, default=1, help="runs at a time (default: 1; at most 64)")
     p.add_argument(
         "--backend", default="process", help="process (default) or ray: how runs are spread"
     )
@@ -470,6 +470,7 @@ def cmd_adversary_train(args: argparse.Namespace) -> int:
     from marl_ribppo.ppo.results import TrainingInterrupted
 
     if args.resume is not None:
+        _nothing_new_with_resume(args)
         out: Path = args.resume
         if not out.is_dir():
             _usage(f"--resume: {out} is not an adversary run directory")
@@ -547,11 +548,11 @@ def _add_render_obs(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_render_obs(args: argparse.Namespace) -> int:
-    from marl_ribppo.rundir import check_output_file
+    from marl_ribppo.rundir import FIGURE_SUFFIXES, check_output_file
 
     _non_negative("--step", args.step)
     _non_negative("--seed", args.seed)
-    check_output_file(args.out, "--out")
+    check_output_file(args.out, "--out", FIGURE_SUFFIXES)
     from marl_ribppo.actions import Action
     from marl_ribppo.env.parallel import EGO, HighwayParallelEnv
     from marl_ribppo.env.plots import plot_observation
@@ -624,6 +625,18 @@ def _add_override(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _nothing_new_with_resume(args: argparse.Namespace) -> None:
+    """``--out`` and ``--config`` start a new run; a resumed one stays in its directory with
+    its saved config."""
+    if args.out is not None:
+        _usage(f"--out: not with --resume {args.resume} (a resumed run stays in its directory)")
+    if args.config is not None:
+        _usage(
+            f"--config: not with --resume {args.resume} (a resumed run keeps its saved config; "
+            "edit it and pass --override)"
+        )
+
+
 def _no_override_without_resume(args: argparse.Namespace) -> None:
     if args.override:
         _usage("--override applies to --resume DIR only")
@@ -637,6 +650,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     check_output_dir(args.out, "--out")
     if args.resume is not None:
+        _nothing_new_with_resume(args)
         run_dir: Path = args.resume
         if not run_dir.is_dir():
             _usage(f"--resume: {run_dir} is not a run directory")

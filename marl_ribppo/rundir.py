@@ -234,18 +234,44 @@ def wrong_run_kind(directory: Path, wanted: str) -> str | None:
     )
 
 
+CAMPAIGN_DIR = "campaign"
+STUDY_DIR = "study"
+ROBUST_DIR = "robust"
+
+DIRECTORY_KINDS: dict[str, tuple[str, str, str]] = {
+    EGO_RUN: ("config.toml", "an ego run", "marl-ribppo train"),
+    ADVERSARY_RUN: ("config.toml", "an adversary run", "marl-ribppo adversary train"),
+    CAMPAIGN_DIR: ("campaign.json", "a campaign", "marl-ribppo falsify"),
+    STUDY_DIR: ("study.json", "a study", "marl-ribppo experiment"),
+    ROBUST_DIR: ("robust.json", "a robust-training run", "marl-ribppo robust-train"),
+}
+"""Each kind of directory a command writes: the file that marks it, how messages name it,
+and the command that writes it."""
+
+
+def directory_kind(directory: Path) -> str | None:
+    """What ``directory`` holds, by the file that marks each kind (`DIRECTORY_KINDS`): a run
+    (`run_kind`), a campaign, a study, a robust-training run; None for none of them."""
+    kind = run_kind(directory)
+    if kind is not None:
+        return kind
+    for name, (marker, _, _) in DIRECTORY_KINDS.items():
+        if name not in (EGO_RUN, ADVERSARY_RUN) and (Path(directory) / marker).is_file():
+            return name
+    return None
+
+
 def check_out_kind(out: Path, wanted: str) -> None:
-    """Refuse an ``--out`` that holds a run of the other kind than ``wanted`` (`EGO_RUN`
-    or `ADVERSARY_RUN`): a command never writes one kind of run over the other."""
-    kind = run_kind(out)
+    """Refuse an ``--out`` that holds another kind of directory than ``wanted`` (a key of
+    `DIRECTORY_KINDS`): a command never writes into an ego run, a campaign, a study or a
+    robust-training run of another command's."""
+    kind = directory_kind(out)
     if kind is None or kind == wanted:
         return
-    held, cmd, other = (
-        ("an adversary run", "marl-ribppo adversary train", "an ego run")
-        if kind == ADVERSARY_RUN
-        else ("an ego run", "marl-ribppo train", "an adversary run")
+    _, held, cmd = DIRECTORY_KINDS[kind]
+    raise ConfigError(
+        f"--out {out}: holds {held} ({cmd}), not {DIRECTORY_KINDS[wanted][1]}; choose another --out"
     )
-    raise ConfigError(f"--out {out}: holds {held} ({cmd}), not {other}; choose another --out")
 
 
 def check_output_file(
@@ -255,14 +281,14 @@ def check_output_file(
     given (``.gif``, `FIGURE_SUFFIXES`), a name ending in one (the format is the suffix's)."""
     if path is None:
         return
+    check_writable(path, flag)  # first: a name too long for the file system is one
+    if path.is_dir():
+        raise ConfigError(f"{flag}: {path} is a directory; give a file name")
     allowed = (suffixes,) if isinstance(suffixes, str) else suffixes
     if allowed is not None and path.suffix.lower() not in allowed:
         raise ConfigError(
             f"{flag}: {path} does not end in {' or '.join(allowed)} (the format written)"
         )
-    check_writable(path, flag)
-    if path.is_dir():
-        raise ConfigError(f"{flag}: {path} is a directory; give a file name")
     for parent in path.parents:
         if parent.exists():
             if not parent.is_dir():
@@ -375,15 +401,21 @@ def die_with_parent() -> None:
     """Ask the kernel to end this (worker) process when its parent dies (Linux only).
 
     Called first thing in every worker process: a killed campaign or training run leaves
-    no orphans behind, and they exit without tracebacks (SIGTERM's default action). In a
-    process that is not a multiprocessing child it does nothing.
+    no orphans behind, and they exit without tracebacks (SIGTERM's default action, which a
+    forked worker gets back here: a handler its parent installed, as torchrl's memory-map
+    storages do, would keep it alive through both that signal and a pool's ``terminate``).
+    In a process that is not a multiprocessing child it does nothing.
     """
     import multiprocessing
 
-    if not sys.platform.startswith("linux") or multiprocessing.parent_process() is None:
+    if multiprocessing.parent_process() is None:
         return  # the main process keeps its own fate
-    import ctypes
     import signal
+
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    if not sys.platform.startswith("linux"):
+        return
+    import ctypes
 
     try:
         libc = ctypes.CDLL("libc.so.6", use_errno=True)

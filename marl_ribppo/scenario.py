@@ -449,6 +449,8 @@ def load_scenario(
     if text.endswith(".toml") or os.sep in text or "/" in text:
         path = Path(text)
         source = str(path)
+        if path.is_dir():
+            raise ScenarioError(f"{source}: is a directory, not a scenario file")
         if not path.is_file():
             raise ScenarioError(f"{source}: scenario file not found")
     else:

@@ -6,6 +6,10 @@
 - no traceback;
 - nothing written or changed on disk (the working directory included).
 
+The fault cases (`FAULT_CASES`) make the file system fail in-process (a read-only file
+system, a full disk, monkeypatched: chmod does not stop root): one ``error:`` line, the last
+one, and what was already written (a checkpoint, a campaign's records) left as it was.
+
 Everything runs in-process through ``marl_ribppo.cli.main``; the locks need a second
 process, which `test_a_locked_directory_names_its_holder` starts.
 """
@@ -26,16 +30,21 @@ from malformed_inputs import (
     CLI_CASES,
     DIRECTORY_CASES,
     FALSIFY,
+    FAULT_CASES,
+    FILE_CASES,
     REPLAY_CASES,
     SCENARIO_CASES,
     CheckpointCase,
     CliCase,
     DirectoryCase,
+    FaultCase,
+    FileCase,
     ReplayCase,
     ScenarioCase,
     Snapshot,
     _api_cases,
     edited_counterexample,
+    make_files,
     scenario_text,
 )
 
@@ -69,6 +78,8 @@ def test_the_corpus_has_its_sizes() -> None:
     assert len(CHECKPOINT_CASES) >= 10
     assert len(REPLAY_CASES) >= 10
     assert len(DIRECTORY_CASES) >= 10
+    assert len(FILE_CASES) >= 20
+    assert len(FAULT_CASES) >= 10
 
 
 @pytest.fixture
@@ -123,7 +134,9 @@ def fixtures(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 
 
 def fill(argv: tuple[str, ...], tmp: Path, fixtures: dict[str, Path]) -> list[str]:
+    """``argv`` with ``{tmp}``, ``{run}``, ``{cx}``, ``{campaign}`` and ``{file}`` filled in."""
     values = {"tmp": str(tmp), "run": str(fixtures["run"]), "cx": str(fixtures["cx"])}
+    values["campaign"] = str(fixtures["campaign"])
     values["file"] = str(fixtures["file"])
     return [a.format(**values) for a in argv]
 
@@ -131,14 +144,22 @@ def fill(argv: tuple[str, ...], tmp: Path, fixtures: dict[str, Path]) -> list[st
 # --------------------------------------------------------------------------- CLI flags
 
 
-@pytest.mark.parametrize("case", CLI_CASES, ids=lambda c: c.id)
-def test_malformed_command_lines(case: CliCase, workdir: Path, fixtures, capsys) -> None:
+def refused_untouched(
+    argv: tuple[str, ...], code: int, names: str, workdir: Path, fixtures, capsys
+) -> None:
+    """``argv`` exits ``code`` with one error line naming ``names``, and changes nothing in
+    the working directory or the shared run and campaign."""
     watched = [workdir, fixtures["run"], fixtures["campaign"]]
     before = [Snapshot.of(p) for p in watched]
-    code, err = run_cli(fill(case.argv, workdir, fixtures), capsys)
-    assert code == case.code
-    one_error_line(err, case.names)
+    got, err = run_cli(fill(argv, workdir, fixtures), capsys)
+    assert got == code
+    one_error_line(err, names)
     assert [Snapshot.of(p) for p in watched] == before
+
+
+@pytest.mark.parametrize("case", CLI_CASES, ids=lambda c: c.id)
+def test_malformed_command_lines(case: CliCase, workdir: Path, fixtures, capsys) -> None:
+    refused_untouched(case.argv, case.code, case.names, workdir, fixtures, capsys)
 
 
 def test_the_cli_knows_its_commands() -> None:
@@ -146,6 +167,44 @@ def test_the_cli_knows_its_commands() -> None:
 
     parser = build_parser()
     assert set(parser._subparsers._group_actions[0].choices) == set(COMMANDS)
+
+
+# --------------------------------------------------------------------------- files
+
+
+@pytest.mark.parametrize("case", FILE_CASES, ids=lambda c: c.id)
+def test_malformed_files_and_outputs(case: FileCase, workdir: Path, fixtures, capsys) -> None:
+    make_files(case, workdir)
+    refused_untouched(case.argv, case.code, case.names, workdir, fixtures, capsys)
+
+
+# --------------------------------------------------------------------------- faults
+
+
+def _kept(snapshot: Snapshot, prefixes: tuple[str, ...]) -> dict[str, tuple[int, int, bytes]]:
+    return {k: v for k, v in snapshot.files.items() if k.startswith(prefixes)}
+
+
+@pytest.mark.parametrize("case", FAULT_CASES, ids=lambda c: c.id)
+def test_file_system_faults(
+    case: FaultCase, workdir: Path, fixtures, capsys, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    argv = list(case.prepare(workdir, fixtures))
+    watched = [fixtures["run"], fixtures["campaign"]]
+    before, others = Snapshot.of(workdir), [Snapshot.of(p) for p in watched]
+    with monkeypatch.context() as mp:
+        case.patch(mp)
+        code, err = run_cli(argv, capsys)
+    after = Snapshot.of(workdir)
+    assert code == 2, err
+    assert "Traceback" not in err, err
+    lines = [line for line in err.strip().splitlines() if line.strip()]
+    errors = [line for line in lines if "error:" in line]
+    assert len(errors) == 1 and errors[0] == lines[-1], err
+    assert case.names in errors[0], (case.names, errors[0])
+    assert _kept(after, case.kept) == _kept(before, case.kept)
+    assert not [k for k in set(after.files) - set(before.files) if ".tmp" in k], after.files
+    assert [Snapshot.of(p) for p in watched] == others
 
 
 # --------------------------------------------------------------------------- checkpoints

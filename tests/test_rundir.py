@@ -311,3 +311,31 @@ def test_an_os_error_met_while_writing_is_one_line(
     assert cli.main(["train"]) == 2
     err = capsys.readouterr().err
     assert err == f"marl-ribppo: error: {tmp_path / 'metrics.csv'}: No space left on device\n"
+
+
+def _sigterm_disposition(_: int) -> bool:
+    return signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
+
+
+def test_a_worker_gets_sigterms_default_back_whatever_its_parent_installed() -> None:
+    """A SIGTERM handler installed in the parent (torchrl's memory-map storages install one)
+    is inherited by forked workers; without the default action a pool's ``terminate`` and
+    the parent-death signal would not end them."""
+    import multiprocessing
+
+    from marl_ribppo.rundir import die_with_parent
+
+    previous = signal.signal(signal.SIGTERM, lambda *_: None)
+    try:
+        context = multiprocessing.get_context("fork")
+        for initializer, default in ((None, False), (die_with_parent, True)):
+            pool = context.Pool(1, initializer=initializer)
+            try:
+                assert pool.map(_sigterm_disposition, [0]) == [default]
+            finally:
+                pool.close()  # the workers leave on the sentinel, not by a signal
+                pool.join()
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    die_with_parent()  # in the main process: nothing changes
+    assert signal.getsignal(signal.SIGTERM) is previous

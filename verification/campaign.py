@@ -66,7 +66,10 @@ from marl_ribppo.config import ConfigError, check_bounds, from_mapping, param
 from marl_ribppo.egos import SHIELD_SWITCH, make_ego
 from marl_ribppo.formats import RecordFormat, register_format
 from marl_ribppo.rundir import (
+    CAMPAIGN_DIR,
+    check_out_kind,
     check_output_dir,
+    check_outputs_apart,
     die_with_parent,
     locked,
     record_provenance,
@@ -629,6 +632,11 @@ def run_campaign(
     config = recorded_margin(config)
     camp = Campaign(config, sys.stderr if log == "stderr" else log)
     check_output_dir(camp.out, "--out")
+    check_out_kind(camp.out, CAMPAIGN_DIR)
+    reads = [("ego run", Path(config.ego))] if Path(config.ego).is_dir() else []
+    if config.adversary is not None:
+        reads.append(("adversary run", Path(config.adversary)))
+    check_outputs_apart([("--out", camp.out)], reads)
     _check_dir(camp.out, config)  # read-only checks first: bad input changes nothing
     records, _ = _read_records(camp.out / EVALUATIONS_FILE)
     _verify_record(camp, records)

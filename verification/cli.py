@@ -197,6 +197,9 @@ def cmd_matrix(args: argparse.Namespace) -> int:
             "scenario:FILE), "
             f"got {args.opponents!r}"
         )
+    _no_repeats("--opponents", opponents)
+    if args.egos is not None:
+        _no_repeats("--egos", args.egos)
     check_outputs_apart(
         [("--json", args.json), ("--out", args.out)],
         matrix_inputs(args.egos, opponents, args.from_json),
@@ -407,6 +410,15 @@ def bench_families() -> tuple[str, ...]:
     from verification.families import pool_families
 
     return pool_families()
+
+
+def _no_repeats(flag: str, names: Sequence[str]) -> None:
+    """A matrix row or column named twice would be measured twice and shown once."""
+    seen: set[str] = set()
+    for name in names:
+        if name in seen:
+            raise ConfigError(f"{flag}: {name!r} is given twice; name each once")
+        seen.add(name)
 
 
 def default_opponents() -> tuple[str, ...]:

@@ -420,7 +420,10 @@ def pool_for(out: Path, round_: int) -> list[Opponent]:
 def robust_train(config: RobustConfig, out: Path, log: TextIO | None = None) -> RobustResult:
     """Run (or resume) every round (module docstring)."""
     from marl_ribppo.rundir import (
+        ROBUST_DIR,
+        check_out_kind,
         check_output_dir,
+        check_outputs_apart,
         locked,
         record_provenance,
         write_json_atomically,
@@ -432,6 +435,9 @@ def robust_train(config: RobustConfig, out: Path, log: TextIO | None = None) -> 
 
         require_ray()  # before the directory is written, not when round 1's campaign starts
     check_output_dir(out, "--out")
+    check_out_kind(out, ROBUST_DIR)
+    if config.init is not None:
+        check_outputs_apart([("--out", out)], [("initial ego run", Path(config.init))])
     _check_dir(out, config)
     if config.init is not None:
         from marl_ribppo.ppo.runs import holds_run

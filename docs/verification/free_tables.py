@@ -84,7 +84,9 @@ def rejudge(campaign: Path, recs: list[dict[str, Any]], every: bool = False) -> 
 
     chosen = [r for r in recs if every or r["failed"]]
     by_index = {int(r["index"]): r for r in chosen}
-    with multiprocessing.get_context("fork").Pool(2) as pool:
+    from marl_ribppo.rundir import die_with_parent
+
+    with multiprocessing.get_context("fork").Pool(2, initializer=die_with_parent) as pool:
         for index, own, spawned in pool.imap_unordered(
             _judge, [(str(campaign), r) for r in chosen], chunksize=16
         ):

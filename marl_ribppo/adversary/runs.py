@@ -45,6 +45,7 @@ def adversary_run(
     from marl_ribppo.adversary.env import adversary_scenario
     from marl_ribppo.ppo.checkpoint import CHECKPOINT
     from marl_ribppo.ppo.learners import LEARNERS
+    from marl_ribppo.ppo.runs import check_nothing_logged
     from marl_ribppo.rundir import (
         ADVERSARY_RUN,
         check_out_kind,
@@ -66,6 +67,7 @@ def adversary_run(
     adversary_scenario(scene.to_dict(), config.hdvs, config.ego, config.shield)
     if resume and not (out / CHECKPOINT).exists() and kind == ADVERSARY_RUN:
         # Interrupted before its first checkpoint: nothing trained, from step 0.
+        check_nothing_logged(out)
         resume = False
         if not quiet:
             print(f"{out}: no checkpoint yet (interrupted before the first); from step 0")

@@ -215,7 +215,7 @@ def load_train_toml(path: str | Path, legacy: bool = False) -> dict[str, Any]:
     `legacy_defaults`); otherwise a ``--config`` file, whose ``format_version`` (a run's
     config.toml copied as a template) is checked and dropped, nothing else migrated."""
     path = Path(path)
-    data = read_toml(path)
+    data = read_toml(path, "" if legacy else "--config")
     if legacy:
         data = RUN_FORMAT.read(data, str(path))
     else:

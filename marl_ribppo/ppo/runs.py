@@ -126,7 +126,9 @@ def train_run(
 
 def _before_first_checkpoint(run_dir: Path, config: TrainConfig) -> bool:
     """Whether ``run_dir`` holds a run's config but nothing its learner can resume from:
-    no model file at all (a corrupt one is an error, never overwritten)."""
+    no model file at all (a corrupt one is an error, never overwritten), and no training
+    logged either (a checkpoint that was removed afterwards is an error: restarting from
+    step 0 would write over the logged run)."""
     from marl_ribppo.ppo.checkpoint import CheckpointError
 
     if holds_run(run_dir) or not (run_dir / "config.toml").is_file():
@@ -134,8 +136,24 @@ def _before_first_checkpoint(run_dir: Path, config: TrainConfig) -> bool:
     try:
         completed_steps(run_dir, config)
     except (CheckpointError, FileNotFoundError):
+        check_nothing_logged(run_dir)
         return True
     return False  # a learner that keeps its state elsewhere has something to resume
+
+
+def check_nothing_logged(run_dir: Path) -> None:
+    """Refuse a run directory without a checkpoint whose ``metrics.csv`` logs training."""
+    metrics = run_dir / "metrics.csv"
+    try:
+        rows = [line for line in metrics.read_text(encoding="utf-8").splitlines()[1:] if line]
+    except (OSError, UnicodeDecodeError):
+        return  # no log, or not one to read: nothing to protect
+    if rows:
+        last = rows[-1].split(",", 1)[0]
+        raise ConfigError(
+            f"{run_dir}: no checkpoint, though metrics.csv logs training (to step {last}); "
+            "restore the checkpoint, or train a new run in another directory"
+        )
 
 
 def completed_steps(run_dir: Path, config: TrainConfig) -> int:
@@ -160,9 +178,11 @@ def main_job(
     from marl_ribppo.config import from_mapping
     from marl_ribppo.ppo.evaluate import evaluate, format_report, write_json
     from marl_ribppo.ppo.report import write_report
-    from marl_ribppo.rundir import check_output_dir, locked
+    from marl_ribppo.rundir import EGO_RUN, check_out_kind, check_output_dir, locked
+    from marl_ribppo.scenario import load_scenario
 
     check_output_dir(out, "--out")
+    check_out_kind(out, EGO_RUN)
     if holds_run(out):
         print(f"{out} holds a run: resuming it up to {total_steps} steps")
         config, _ = resumed_config(out, {"total_steps": total_steps})
@@ -172,6 +192,7 @@ def main_job(
             {"algo": algo, "scenario": scenario, "total_steps": total_steps, "seed": seed},
             "train",
         )
+    load_scenario(config.scenario, **config.env_overrides())  # before the lock makes `out`
     resume = holds_run(out)
     with locked(out, "run"):  # train_run takes it again (re-entrant): one holder throughout
         outcome = train_run(config, out, resume=resume)

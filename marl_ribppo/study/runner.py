@@ -146,7 +146,13 @@ def run_study(
 
     ``max_runs`` stops after that many runs were attempted, as an interruption would.
     """
-    from marl_ribppo.rundir import check_output_dir, locked, record_provenance
+    from marl_ribppo.rundir import (
+        STUDY_DIR,
+        check_out_kind,
+        check_output_dir,
+        locked,
+        record_provenance,
+    )
     from marl_ribppo.study.aggregate import write_results
 
     if isinstance(workers, bool) or not 1 <= workers <= MAX_WORKERS:
@@ -162,6 +168,7 @@ def run_study(
     stream = log if log is not None else sys.stderr
     t0 = time.perf_counter()
     check_output_dir(out, "--out")
+    check_out_kind(out, STUDY_DIR)
     resumed = _check_study_dir(out, spec)
     with locked(out, "study"):
         record_provenance(out, "experiment")
