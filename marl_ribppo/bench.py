@@ -158,10 +158,16 @@ def _time_highway_env(
 
 
 def envpool_available() -> bool:
-    """Whether EnvPool (and its ``highway-v0``) can be imported."""
-    import importlib.util
-
-    return importlib.util.find_spec("envpool") is not None
+    """Whether EnvPool imports and has its ``highway-v0`` (an installed EnvPool that fails
+    to import, or lacks the task, leaves its rows out as a missing one does)."""
+    try:
+        import envpool
+    except Exception:  # ImportError, or a broken build (a numpy ABI mismatch, say)
+        return False
+    try:
+        return "highway-v0" in envpool.list_all_envs()
+    except Exception:
+        return False
 
 
 def _time_envpool(
@@ -326,7 +332,7 @@ def format_table(table: dict[str, Any]) -> str:
             "  (env-steps/s)",
         ]
     else:
-        lines.append("EnvPool: not installed (pip install envpool), its rows left out")
+        lines.append("EnvPool: not importable (pip install envpool), its rows left out")
     lines.append(f"{'ratio':<44} {'value':>9} {'target':>7}")
     for key, label in (
         ("all_agents_vs_highway_env_all_controlled", "all agents / highway-v0 all controlled"),

@@ -411,8 +411,10 @@ def die_with_parent() -> None:
     if multiprocessing.parent_process() is None:
         return  # the main process keeps its own fate
     import signal
+    import threading
 
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    if threading.current_thread() is threading.main_thread():  # signal.signal's rule
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
     if not sys.platform.startswith("linux"):
         return
     import ctypes

@@ -1320,7 +1320,8 @@ DIRECTORY_CASES += [
     DirectoryCase(
         "resume_after_the_checkpoint_was_removed",
         _resume_after_the_checkpoint_was_removed,
-        "no checkpoint, though metrics.csv logs training",
+        "checkpoint.pt is missing, though metrics.csv logs training to step 16, past the "
+        "first checkpoint (step 16)",
     ),
 ]
 

@@ -43,6 +43,7 @@ def fake_envpool(monkeypatch):
     module = types.ModuleType("envpool")
     module.__spec__ = importlib.machinery.ModuleSpec("envpool", None)
     module.make = FakePool
+    module.list_all_envs = lambda: ["highway-v0", "Pong-v5"]
     FakePool.made = []
     monkeypatch.setitem(sys.modules, "envpool", module)
     monkeypatch.setattr(bench, "envpool_version", lambda: "1.2.5")
@@ -104,3 +105,13 @@ def test_bench_env_adds_the_envpool_rows_and_ratios_when_it_is_importable(fake_e
     assert "numpy kinematics B = 64 / EnvPool 64 envs" in text
     # B = 1 and B = 64, scene-steps of the same configuration
     assert [m["num_envs"] for m in FakePool.made] == [1, 64]
+
+
+def test_an_envpool_that_does_not_import_or_lacks_the_task_leaves_its_rows_out(monkeypatch):
+    broken = types.ModuleType("envpool")
+    broken.__spec__ = importlib.machinery.ModuleSpec("envpool", None)
+    broken.list_all_envs = lambda: ["Pong-v5"]  # no highway-v0 in this build
+    monkeypatch.setitem(sys.modules, "envpool", broken)
+    assert not bench.envpool_available()
+    monkeypatch.setitem(sys.modules, "envpool", None)  # `import envpool` raises ImportError
+    assert not bench.envpool_available()

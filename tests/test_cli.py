@@ -106,7 +106,7 @@ def test_bench_env_runs_and_prints_ratios(tmp_path):
 
     if not envpool_available():
         assert table["envpool"] is None
-        assert "EnvPool: not installed (pip install envpool)" in out.stdout
+        assert "EnvPool: not importable (pip install envpool)" in out.stdout
 
 
 def test_plot_risk_field_writes_a_png(tmp_path):

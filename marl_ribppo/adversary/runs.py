@@ -6,7 +6,7 @@ from pathlib import Path
 from typing import Any
 
 from marl_ribppo.adversary.config import ADVERSARY_FORMAT, AdversaryConfig, load_adversary_config
-from marl_ribppo.config import ConfigError, check_resumed_settings, resumed
+from marl_ribppo.config import ConfigError, changed_settings, check_resumed_settings, resumed
 from marl_ribppo.ppo.results import TrainResult
 
 
@@ -24,8 +24,8 @@ def resumed_adversary_config(
     trained = None
     if (run_dir / CHECKPOINT).is_file():
         trained = load_checkpoint(run_dir / CHECKPOINT, ADVERSARY_ALGO).get("config")
-    if not isinstance(trained, dict):
-        return config, {}
+    if not isinstance(trained, dict):  # before the first checkpoint: the flags' changes
+        return config, changed_settings(saved, config.to_dict())
     where = run_dir / "config.toml"
     return config, check_resumed_settings(where, trained, config.to_dict(), override)
 
@@ -45,7 +45,7 @@ def adversary_run(
     from marl_ribppo.adversary.env import adversary_scenario
     from marl_ribppo.ppo.checkpoint import CHECKPOINT
     from marl_ribppo.ppo.learners import LEARNERS
-    from marl_ribppo.ppo.runs import check_nothing_logged
+    from marl_ribppo.ppo.runs import check_nothing_logged, first_checkpoint_step
     from marl_ribppo.rundir import (
         ADVERSARY_RUN,
         check_out_kind,
@@ -67,7 +67,7 @@ def adversary_run(
     adversary_scenario(scene.to_dict(), config.hdvs, config.ego, config.shield)
     if resume and not (out / CHECKPOINT).exists() and kind == ADVERSARY_RUN:
         # Interrupted before its first checkpoint: nothing trained, from step 0.
-        check_nothing_logged(out)
+        check_nothing_logged(out, first_checkpoint_step(load_adversary_config(out)))
         resume = False
         if not quiet:
             print(f"{out}: no checkpoint yet (interrupted before the first); from step 0")

@@ -71,6 +71,11 @@ class EgoLearner(Learner["TrainConfig", "Policy"], Protocol):
     """How ``--shield on`` puts the shield in this learner's stack: ``mask`` (the policy
     picks among the allowed actions) or ``replace`` (the shield replaces a vetoed action)."""
 
+    applies_overrides: bool
+    """Whether a resume can change settings outside `marl_ribppo.config.RESUMABLE`
+    (``--override``); False where the model file keeps its own (Stable-Baselines3's zip).
+    A learner without the attribute is taken to apply them."""
+
 
 def no_scene_mixtures(
     algo: str, extra_overrides: dict[str, Any] | None, env_fns: Sequence[Any] | None
@@ -88,6 +93,7 @@ class TorchPPO:
     """The project's PPO: `marl_ribppo.ppo.trainer`, checkpoints in ``checkpoint.pt``."""
 
     shield_mode = "mask"
+    applies_overrides = True
 
     def train(
         self,
@@ -119,6 +125,7 @@ class StableBaselines3:
     """Stable-Baselines3's algorithms (`marl_ribppo.ppo.baselines`), in ``sb3_model.zip``."""
 
     shield_mode = "replace"
+    applies_overrides = False  # SB3's zip holds the hyperparameters it resumes with
 
     def train(
         self,

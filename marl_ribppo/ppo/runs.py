@@ -42,19 +42,27 @@ def resumed_config(
     checkpoint holds), outside the resumable keys: a hand edit (a learning rate, the
     scenario) would otherwise be applied silently half-way through the run. With
     ``override`` it is applied, and `train_run` records it in ``provenance.json``."""
-    from marl_ribppo.config import check_resumed_settings, resumed
+    from marl_ribppo.config import changed_settings, check_resumed_settings, resumed
     from marl_ribppo.ppo.checkpoint import CHECKPOINT, load_checkpoint
     from marl_ribppo.ppo.config import load_run_config
+    from marl_ribppo.ppo.learners import learner_for
 
     saved = load_run_config(run_dir).to_dict()
     config = resumed(TrainConfig, saved, changes, "train", override)
     trained = None
     if (run_dir / CHECKPOINT).is_file():
         trained = load_checkpoint(run_dir / CHECKPOINT, saved["algo"]).get("config")
-    if not isinstance(trained, dict):
-        return config, {}
     where = run_dir / "config.toml"
-    return config, check_resumed_settings(where, trained, config.to_dict(), override)
+    if isinstance(trained, dict):
+        overrides = check_resumed_settings(where, trained, config.to_dict(), override)
+    else:  # no copy to compare the file with (before the first checkpoint, or SB3's zip)
+        overrides = changed_settings(saved, config.to_dict())
+    if overrides and not getattr(learner_for(config), "applies_overrides", True):
+        raise ConfigError(
+            f"--override: {config.algo} resumes with the settings its model file holds, so "
+            f"{', '.join(overrides)} cannot change; train a new run with them"
+        )
+    return config, overrides
 
 
 @dataclass
@@ -126,9 +134,8 @@ def train_run(
 
 def _before_first_checkpoint(run_dir: Path, config: TrainConfig) -> bool:
     """Whether ``run_dir`` holds a run's config but nothing its learner can resume from:
-    no model file at all (a corrupt one is an error, never overwritten), and no training
-    logged either (a checkpoint that was removed afterwards is an error: restarting from
-    step 0 would write over the logged run)."""
+    no model file at all (a corrupt one is an error, never overwritten), and no sign that
+    one was written and removed since (`check_nothing_logged`)."""
     from marl_ribppo.ppo.checkpoint import CheckpointError
 
     if holds_run(run_dir) or not (run_dir / "config.toml").is_file():
@@ -136,23 +143,43 @@ def _before_first_checkpoint(run_dir: Path, config: TrainConfig) -> bool:
     try:
         completed_steps(run_dir, config)
     except (CheckpointError, FileNotFoundError):
-        check_nothing_logged(run_dir)
+        from marl_ribppo.ppo.config import load_run_config
+
+        # the step of the first checkpoint of the run as it was started (its saved config:
+        # a resume may raise total_steps)
+        check_nothing_logged(run_dir, first_checkpoint_step(load_run_config(run_dir)))
         return True
     return False  # a learner that keeps its state elsewhere has something to resume
 
 
-def check_nothing_logged(run_dir: Path) -> None:
-    """Refuse a run directory without a checkpoint whose ``metrics.csv`` logs training."""
+def first_checkpoint_step(config: Any) -> int:
+    """The environment step of a run's first checkpoint: after ``checkpoint_every``
+    updates of ``num_envs * num_steps`` steps, or at the end of a shorter budget."""
+    per_update = config.num_envs * config.num_steps
+    return int(min(config.checkpoint_every * per_update, config.total_steps))
+
+
+def check_nothing_logged(run_dir: Path, first_checkpoint: int) -> None:
+    """Refuse a run directory without a checkpoint whose ``metrics.csv`` logs training at
+    or beyond ``first_checkpoint`` (the step its first checkpoint was written at): the
+    checkpoint was removed, and restarting from step 0 would write over the logged run.
+    A run that stopped before that step (killed, or failed) had none: it starts again."""
     metrics = run_dir / "metrics.csv"
     try:
         rows = [line for line in metrics.read_text(encoding="utf-8").splitlines()[1:] if line]
     except (OSError, UnicodeDecodeError):
         return  # no log, or not one to read: nothing to protect
-    if rows:
-        last = rows[-1].split(",", 1)[0]
+    steps = []
+    for row in rows:
+        try:
+            steps.append(int(float(row.split(",", 1)[0])))
+        except ValueError:
+            continue
+    if steps and max(steps) >= first_checkpoint:
         raise ConfigError(
-            f"{run_dir}: no checkpoint, though metrics.csv logs training (to step {last}); "
-            "restore the checkpoint, or train a new run in another directory"
+            f"{run_dir}: checkpoint.pt is missing, though metrics.csv logs training to step "
+            f"{max(steps)}, past the first checkpoint (step {first_checkpoint}); restore the "
+            "checkpoint, or train a new run in another directory"
         )
 
 

@@ -544,6 +544,46 @@ def test_a_resume_with_override_applies_the_edit_and_records_it(tmp_path, capsys
     assert not (tmp_path / "n").exists()
 
 
+def test_a_run_that_stopped_before_its_first_checkpoint_starts_again_though_it_logged(tmp_path):
+    """Killed (or failed) before its first checkpoint, a run may have flushed rows: they are
+    no sign of a removed checkpoint until they reach the step the first one is written at."""
+    from marl_ribppo.ppo.config import TrainConfig
+    from marl_ribppo.ppo.logging import MetricsLogger
+    from marl_ribppo.ppo.runs import _before_first_checkpoint, first_checkpoint_step
+
+    config = TrainConfig(algo="ppo", num_envs=2, num_steps=8, checkpoint_every=3)
+    assert first_checkpoint_step(config) == 48  # 3 updates of 2 x 8 steps
+    assert first_checkpoint_step(TrainConfig(algo="ppo", total_steps=20)) == 20
+    run = tmp_path / "r"
+    run.mkdir()
+    from marl_ribppo.ppo.config import RUN_FORMAT, dump_toml
+
+    (run / "config.toml").write_text(dump_toml(RUN_FORMAT.stamp(config.to_dict())))
+    logger = MetricsLogger(run)
+    logger.log_many(32, {"charts/SPS": 1.0})
+    logger.close()
+    assert _before_first_checkpoint(run, config)  # step 32 < 48: from step 0
+    logger = MetricsLogger(run)
+    logger.log_many(48, {"charts/SPS": 1.0})
+    logger.close()
+    with pytest.raises(ConfigError, match="past the first checkpoint \\(step 48\\)"):
+        _before_first_checkpoint(run, config)
+
+
+def test_an_sb3_run_refuses_overrides_its_model_file_would_not_apply(tmp_path, capsys):
+    run = tmp_path / "a2c"
+    argv = ["train", "--algo", "a2c", "--total-steps", "16", "--simulator", "numpy"]
+    assert main([*argv, "--num-envs", "1", "--out", str(run)]) == 0
+    capsys.readouterr()
+    again = ["train", "--resume", str(run), "--total-steps", "32", "--learning-rate", "0.1"]
+    assert main([*again, "--override"]) == 2
+    assert (
+        "--override: a2c resumes with the settings its model file holds, so learning_rate "
+        "cannot change" in capsys.readouterr().err
+    )
+    assert main(["train", "--resume", str(run), "--total-steps", "32"]) == 0
+
+
 def test_an_interrupt_before_the_first_checkpoint_leaves_a_run_that_resumes(
     tmp_path, monkeypatch, capsys
 ):
