@@ -16,7 +16,9 @@ git commit of the source tree when it is a git checkout.
 `check_output_file` and `check_output_dir` reject, before any work starts, an output path
 that cannot be written (a file where a directory is wanted, or the other way round), and
 `check_outputs_apart` one that would overwrite what the same command reads (a file it
-reads, or anything inside a run directory it reads).
+reads, or anything inside a run directory it reads), and `check_out_kind` an ``--out`` that
+holds another command's kind of directory (`DIRECTORY_KINDS`: an ego run, an adversary run,
+a campaign, a study, a robust-training run).
 """
 
 from __future__ import annotations
