@@ -228,17 +228,6 @@ def bench_env(
             lambda: _time_batched(scenario, BATCH, max(1, steps // 8), seed, "ipm"), repeats
         ),
     }
-    ratios = {
-        "all_agents_vs_highway_env_all_controlled": rates["ours_all_agents"]
-        / rates["highway_env_all_controlled"],
-        "scripted_vs_highway_env_one_controlled": rates["ours_scripted_hdvs"]
-        / rates["highway_env_one_controlled"],
-    }
-    for key in ("numpy_b1", "numpy_b64", "numpy_b64_ipm"):
-        ratios[f"{key}_vs_highway_env_one_controlled"] = (
-            rates[key] / rates["highway_env_one_controlled"]
-        )
-    targets = dict(BENCH_ENV_TARGETS)
     if envpool_available():
         kin = max(1, steps // 8)
         rates["numpy_kinematic_b1"] = _best_rate(
@@ -253,15 +242,7 @@ def bench_env(
         rates["envpool_b64"] = _best_rate(
             lambda: _time_envpool(lanes, vehicles, sim_hz, pol_hz, BATCH, steps, seed), repeats
         )
-        ratios["numpy_kinematic_b1_vs_envpool_b1"] = (
-            rates["numpy_kinematic_b1"] / rates["envpool_b1"]
-        )
-        ratios["numpy_kinematic_b64_vs_envpool_b64"] = (
-            rates["numpy_kinematic_b64"] / rates["envpool_b64"]
-        )
-    else:
-        for key in ENVPOOL_TARGETS:
-            targets.pop(key)
+    measured = {k: r for k, r in BENCH_ENV_RATIOS.items() if r[0] in rates and r[1] in rates}
     return {
         "scenario": config.name,
         "vehicles": vehicles,
@@ -270,26 +251,35 @@ def bench_env(
         "policy_frequency": pol_hz,
         "steps": steps,
         "steps_per_s": rates,
-        "ratios": ratios,
-        "targets": targets,
+        "ratios": {k: rates[mine] / rates[theirs] for k, (mine, theirs, _) in measured.items()},
+        "targets": {k: target for k, (_, _, target) in measured.items()},
         "envpool": envpool_version(),
     }
 
 
-ENVPOOL_TARGETS = {
-    "numpy_kinematic_b1_vs_envpool_b1": 0.1,
-    "numpy_kinematic_b64_vs_envpool_b64": 1 / 3,
+BENCH_ENV_RATIOS: dict[str, tuple[str, str, float]] = {
+    "all_agents_vs_highway_env_all_controlled": (
+        "ours_all_agents",
+        "highway_env_all_controlled",
+        3.0,
+    ),
+    "scripted_vs_highway_env_one_controlled": (
+        "ours_scripted_hdvs",
+        "highway_env_one_controlled",
+        1.0,
+    ),
+    "numpy_b1_vs_highway_env_one_controlled": ("numpy_b1", "highway_env_one_controlled", 10.0),
+    "numpy_b64_vs_highway_env_one_controlled": ("numpy_b64", "highway_env_one_controlled", 100.0),
+    "numpy_b64_ipm_vs_highway_env_one_controlled": (
+        "numpy_b64_ipm",
+        "highway_env_one_controlled",
+        100.0,
+    ),
+    "numpy_kinematic_b1_vs_envpool_b1": ("numpy_kinematic_b1", "envpool_b1", 0.1),
+    "numpy_kinematic_b64_vs_envpool_b64": ("numpy_kinematic_b64", "envpool_b64", 1 / 3),
 }
-"""The targets against EnvPool (measured only when it is importable)."""
-BENCH_ENV_TARGETS = {
-    "all_agents_vs_highway_env_all_controlled": 3.0,
-    "scripted_vs_highway_env_one_controlled": 1.0,
-    "numpy_b1_vs_highway_env_one_controlled": 10.0,
-    "numpy_b64_vs_highway_env_one_controlled": 100.0,
-    "numpy_b64_ipm_vs_highway_env_one_controlled": 100.0,
-    **ENVPOOL_TARGETS,
-}
-"""`bench_env`'s target ratios."""
+"""`bench_env`'s ratios: each is our rate over the reference's, with its target; a ratio
+whose rates were not measured (EnvPool's, where it does not import) is left out."""
 
 
 def envpool_version() -> str | None:
