@@ -334,13 +334,11 @@ def changed_settings(
 
 
 def check_resumed_settings(
-    file: Path | str, trained: Mapping[str, Any] | None, now: Mapping[str, Any], override: bool
+    file: Path | str, trained: Mapping[str, Any], now: Mapping[str, Any], override: bool
 ) -> dict[str, dict[str, Any]]:
     """The settings of ``now`` (the config a resume will train with) that differ from
     ``trained`` (what the checkpoint trained with), outside `RESUMABLE`: one `ConfigError`
     naming each unless ``override``; returned, for the run's provenance, when it is."""
-    if trained is None:
-        return {}
     changed = changed_settings(trained, now)
     if changed and not override:
         shown = "; ".join(f"{k} {v['before']!r} -> {v['after']!r}" for k, v in changed.items())

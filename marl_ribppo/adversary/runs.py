@@ -6,7 +6,7 @@ from pathlib import Path
 from typing import Any
 
 from marl_ribppo.adversary.config import ADVERSARY_FORMAT, AdversaryConfig, load_adversary_config
-from marl_ribppo.config import ConfigError, changed_settings, check_resumed_settings, resumed
+from marl_ribppo.config import ConfigError
 from marl_ribppo.ppo.results import TrainResult
 
 
@@ -15,19 +15,16 @@ def resumed_adversary_config(
 ) -> tuple[AdversaryConfig, dict[str, dict[str, Any]]]:
     """The saved config of ``run_dir`` with ``changes`` (only `config.RESUMABLE` keys, unless
     ``override``), and the settings it changes from what the checkpoint trained with (an
-    error naming them unless ``override``; as `marl_ribppo.ppo.runs.resumed_config`)."""
+    error naming them unless ``override``; `marl_ribppo.ppo.runs.resume_settings`)."""
     from marl_ribppo.adversary.config import ADVERSARY_ALGO
-    from marl_ribppo.ppo.checkpoint import CHECKPOINT, load_checkpoint
+    from marl_ribppo.ppo.runs import resume_settings
 
     saved = load_adversary_config(run_dir).to_dict()
-    config = resumed(AdversaryConfig, saved, changes, "adversary", override)
-    trained = None
-    if (run_dir / CHECKPOINT).is_file():
-        trained = load_checkpoint(run_dir / CHECKPOINT, ADVERSARY_ALGO).get("config")
-    if not isinstance(trained, dict):  # before the first checkpoint: the flags' changes
-        return config, changed_settings(saved, config.to_dict())
-    where = run_dir / "config.toml"
-    return config, check_resumed_settings(where, trained, config.to_dict(), override)
+    config: AdversaryConfig
+    config, overrides = resume_settings(
+        AdversaryConfig, run_dir, saved, changes, ADVERSARY_ALGO, "adversary", override
+    )
+    return config, overrides
 
 
 def adversary_run(

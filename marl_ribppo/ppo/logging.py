@@ -34,6 +34,24 @@ def complete_lines(lines: Iterable[str]) -> Iterator[str]:
             yield line
 
 
+def last_logged_step(path: Path) -> int | None:
+    """The largest step of ``path``'s rows (read as `complete_lines` and past the header),
+    or None for a file with none, a missing or unreadable one; rows whose step is not a
+    number are passed over."""
+    try:
+        with path.open(newline="", encoding="utf-8") as handle:
+            steps = []
+            for row in csv.reader(complete_lines(handle)):
+                if row and tuple(row) != HEADER:
+                    try:
+                        steps.append(int(float(row[0])))
+                    except ValueError:
+                        continue
+    except (OSError, UnicodeDecodeError):
+        return None
+    return max(steps, default=None)
+
+
 def prepare_metrics_file(path: Path) -> None:
     """Make ``path`` ready to append rows to: created with its header when missing; a file
     without the header (empty: killed before the first flush) gets it in front of whatever

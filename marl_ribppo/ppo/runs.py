@@ -36,33 +36,52 @@ def resumed_config(
 ) -> tuple[TrainConfig, dict[str, dict[str, Any]]]:
     """The saved config of ``run_dir`` with ``changes`` applied (only `config.RESUMABLE`
     keys, unless ``override``), and the settings it changes from what the checkpoint
-    trained with.
+    trained with (`resume_settings`).
 
     The saved ``config.toml`` must be what the checkpoint trained with (the copy the
     checkpoint holds), outside the resumable keys: a hand edit (a learning rate, the
     scenario) would otherwise be applied silently half-way through the run. With
     ``override`` it is applied, and `train_run` records it in ``provenance.json``."""
-    from marl_ribppo.config import changed_settings, check_resumed_settings, resumed
-    from marl_ribppo.ppo.checkpoint import CHECKPOINT, load_checkpoint
     from marl_ribppo.ppo.config import load_run_config
     from marl_ribppo.ppo.learners import learner_for
 
     saved = load_run_config(run_dir).to_dict()
-    config = resumed(TrainConfig, saved, changes, "train", override)
-    trained = None
-    if (run_dir / CHECKPOINT).is_file():
-        trained = load_checkpoint(run_dir / CHECKPOINT, saved["algo"]).get("config")
-    where = run_dir / "config.toml"
-    if isinstance(trained, dict):
-        overrides = check_resumed_settings(where, trained, config.to_dict(), override)
-    else:  # no copy to compare the file with (before the first checkpoint, or SB3's zip)
-        overrides = changed_settings(saved, config.to_dict())
+    config, overrides = resume_settings(
+        TrainConfig, run_dir, saved, changes, saved["algo"], "train", override
+    )
     if overrides and not getattr(learner_for(config), "applies_overrides", True):
         raise ConfigError(
             f"--override: {config.algo} resumes with the settings its model file holds, so "
             f"{', '.join(overrides)} cannot change; train a new run with them"
         )
     return config, overrides
+
+
+def resume_settings(
+    cls: type[Any],
+    run_dir: Path,
+    saved: dict[str, Any],
+    changes: dict[str, Any],
+    algo: str,
+    where: str,
+    override: bool,
+) -> tuple[Any, dict[str, dict[str, Any]]]:
+    """A resume's config (``saved`` with ``changes``, `config.resumed`) and the settings it
+    changes outside `config.RESUMABLE`: against the config the checkpoint of ``run_dir``
+    trained with (an error naming them unless ``override``, `config.check_resumed_settings`),
+    or, with no copy to compare with (before the first checkpoint, or a model file of its
+    own), against ``saved``. Every learner's resume goes through it."""
+    from marl_ribppo.config import changed_settings, check_resumed_settings, resumed
+    from marl_ribppo.ppo.checkpoint import CHECKPOINT, load_checkpoint
+
+    config = resumed(cls, saved, changes, where, override)
+    trained = None
+    if (run_dir / CHECKPOINT).is_file():
+        trained = load_checkpoint(run_dir / CHECKPOINT, algo).get("config")
+    if not isinstance(trained, dict):
+        return config, changed_settings(saved, config.to_dict())
+    file = run_dir / "config.toml"
+    return config, check_resumed_settings(file, trained, config.to_dict(), override)
 
 
 @dataclass
@@ -164,21 +183,13 @@ def check_nothing_logged(run_dir: Path, first_checkpoint: int) -> None:
     or beyond ``first_checkpoint`` (the step its first checkpoint was written at): the
     checkpoint was removed, and restarting from step 0 would write over the logged run.
     A run that stopped before that step (killed, or failed) had none: it starts again."""
-    metrics = run_dir / "metrics.csv"
-    try:
-        rows = [line for line in metrics.read_text(encoding="utf-8").splitlines()[1:] if line]
-    except (OSError, UnicodeDecodeError):
-        return  # no log, or not one to read: nothing to protect
-    steps = []
-    for row in rows:
-        try:
-            steps.append(int(float(row.split(",", 1)[0])))
-        except ValueError:
-            continue
-    if steps and max(steps) >= first_checkpoint:
+    from marl_ribppo.ppo.logging import last_logged_step
+
+    last = last_logged_step(run_dir / "metrics.csv")
+    if last is not None and last >= first_checkpoint:
         raise ConfigError(
             f"{run_dir}: checkpoint.pt is missing, though metrics.csv logs training to step "
-            f"{max(steps)}, past the first checkpoint (step {first_checkpoint}); restore the "
+            f"{last}, past the first checkpoint (step {first_checkpoint}); restore the "
             "checkpoint, or train a new run in another directory"
         )
 

@@ -70,3 +70,16 @@ def test_a_malformed_row_is_one_error_naming_its_line(tmp_path: Path) -> None:
     (tmp_path / "metrics.csv").write_bytes(HEADER + b"1,a,2\r\n1,a,2,3,b,4\r\n")
     with pytest.raises(ConfigError, match=r"metrics.csv:3: malformed row"):
         read_metrics(tmp_path)
+
+
+def test_the_last_logged_step_skips_the_header_and_a_line_cut_off_mid_write(tmp_path):
+    from marl_ribppo.ppo.logging import last_logged_step
+
+    path = tmp_path / "metrics.csv"
+    assert last_logged_step(path) is None  # no file
+    path.write_text("step,key,value\r\n")
+    assert last_logged_step(path) is None  # the header alone
+    path.write_text("step,key,value\r\n8,charts/SPS,1\r\n16,charts/SPS,2\r\n24,charts/SP")
+    assert last_logged_step(path) == 16  # the row a kill cut off does not count
+    path.write_text("8,charts/SPS,1\r\nstep?,x,1\r\n")  # no header (an older logger's file)
+    assert last_logged_step(path) == 8
