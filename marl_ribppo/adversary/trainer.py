@@ -44,6 +44,7 @@ from marl_ribppo.ppo.logging import MetricsLogger, Progress
 from marl_ribppo.ppo.loop import (
     Counters,
     begin,
+    close_quietly,
     counters_of,
     reward_normalizer,
     run_updates,
@@ -177,10 +178,7 @@ def train_adversary(config: AdversaryConfig, run_dir: Path, resume: bool = False
             progress.close()
         if logger is not None:
             logger.close()
-        try:
-            envs.close()
-        except Exception:  # workers may already have received the same Ctrl-C
-            pass
+        close_quietly(envs)
 
 
 def _build(

@@ -1,5 +1,5 @@
 """The on-policy loop that every PPO learner runs: start or resume, the updates under a
-budget with the resumable learning-rate schedule, checkpoints, Ctrl-C.
+budget with the resumable learning-rate schedule, checkpoints, Ctrl-C, closing the envs.
 
 What differs between learners is one update's work (collecting a rollout over their
 streams, the advantages, `marl_ribppo.ppo.core.ppo_update`, logging), which each passes in
@@ -179,6 +179,17 @@ def run_updates(
         raise TrainingInterrupted(completed_step) from None
 
 
+def close_quietly(envs: Any, terminate: bool = False) -> None:
+    """Close the envs; after an exception (a Ctrl-C in the middle of a step included) the
+    worker pipes may hold half a message, so the workers are terminated instead of asked."""
+    if envs is None:
+        return
+    try:
+        envs.close(terminate=True) if terminate else envs.close()
+    except Exception:  # workers may already have received the same Ctrl-C
+        pass
+
+
 def steps_per_second(transitions: int, started: float) -> float:
     """``charts/SPS`` of an update that began at ``started`` (`time.perf_counter`)."""
     return transitions / max(time.perf_counter() - started, 1e-9)
@@ -189,6 +200,7 @@ __all__ = [
     "LoopSettings",
     "Start",
     "begin",
+    "close_quietly",
     "counters_of",
     "reward_normalizer",
     "run_updates",

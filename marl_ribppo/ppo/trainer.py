@@ -48,6 +48,7 @@ from marl_ribppo.ppo.logging import MetricsLogger, Progress
 from marl_ribppo.ppo.loop import (
     Counters,
     begin,
+    close_quietly,
     counters_of,
     reward_normalizer,
     run_updates,
@@ -171,7 +172,7 @@ def train(
             progress.close()
         if learner is not None and learner.logger is not None:
             learner.logger.close()
-        _close_quietly(envs, terminate=sys.exc_info()[0] is not None)
+        close_quietly(envs, terminate=sys.exc_info()[0] is not None)
 
 
 def _build_learner(
@@ -338,14 +339,3 @@ def _window(state: LoopState) -> tuple[float | None, float | None]:
     returns = [r["return_raw"] for r in state.recent]
     collisions = [r["collision"] for r in state.recent]
     return float(np.mean(returns)), float(np.mean(collisions))
-
-
-def _close_quietly(envs: Any, terminate: bool = False) -> None:
-    """Close the envs; after an exception (a Ctrl-C in the middle of a step included) the
-    worker pipes may hold half a message, so the workers are terminated instead of asked."""
-    if envs is None:
-        return
-    try:
-        envs.close(terminate=True) if terminate else envs.close()
-    except Exception:  # workers may already have received the same Ctrl-C
-        pass
