@@ -33,7 +33,12 @@ class AdversaryConfig:
     shield: str = param("on", choices=("on", "off"), doc="the ego's shield and gap constraint")
     total_steps: int = param(50_000, lo=1, doc="environment steps (all envs together)")
     seed: int = param(0, lo=0, doc="seed of torch, numpy and the environments")
-    num_envs: int = param(2, lo=1, hi=64, doc="environments stepped in worker processes")
+    num_envs: int = param(
+        2,
+        lo=1,
+        hi=64,
+        doc="envs stepped together (numpy: one batch; highway-env: worker processes)",
+    )
     num_steps: int = ppo_param("num_steps", 256)
     learning_rate: float = ppo_param("learning_rate", 3e-4)
     anneal_lr: bool = ppo_param("anneal_lr", True)

@@ -114,14 +114,34 @@ class AdversaryEnv(gym.Env[np.ndarray, np.ndarray]):
         self._speeds: list[float] = []
         self._collision: dict[str, Any] = {}
         alive = self._alive()
+        self._alive_before = alive
         return self._stack(self._obs), {"alive": alive, "alive_next": alive}
 
     def _alive(self) -> np.ndarray:
         return np.array([slot in self.env.agents for slot in self.slots])
 
+    @property
+    def par_env(self) -> Any:
+        """The PettingZoo env underneath (what `marl_ribppo.env.vector.BatchedVectorEnv`
+        puts on its batched simulator)."""
+        return self.env
+
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        return self._end(self.env.step(self._begin(action)))
+
+    def step_begin(self, action: np.ndarray) -> None:
+        """`step`'s first half: the ego's and the adversaries' commands (see
+        `HighwayParallelEnv.step_begin`)."""
+        self.env.step_begin(self._begin(action))
+
+    def step_end(self) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """`step`'s second half, once the frames are simulated."""
+        return self._end(self.env.step_end())
+
+    def _begin(self, action: np.ndarray) -> dict[str, Any]:
+        """The step's actions: the frozen ego's and each live adversary's."""
         ego = self._ego_name
-        alive = self._alive()
+        self._alive_before = self._alive()
         state = self.env.traffic_state()
         actions: dict[str, Any] = {}
         if ego in self.env.agents:
@@ -131,7 +151,13 @@ class AdversaryEnv(gym.Env[np.ndarray, np.ndarray]):
         for k, slot in enumerate(self.slots):
             if slot in self.env.agents:
                 actions[slot] = int(np.asarray(action).reshape(-1)[k])
-        self._obs, _, terminations, truncations, self._infos = self.env.step(actions)
+        return actions
+
+    def _end(self, outputs: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """The adversaries' rewards and the episode's bookkeeping from the env's outputs."""
+        ego = self._ego_name
+        alive = self._alive_before
+        self._obs, _, terminations, truncations, self._infos = outputs
         new = self.env.traffic_state()
         ego_info = self._infos.get(ego, {})
         outcome = self.reward.step(new, float(ego_info.get("risk", 0.0)))

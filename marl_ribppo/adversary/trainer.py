@@ -2,7 +2,8 @@
 
 Registered as the ``adversary`` learner (`marl_ribppo.ppo.learners`). The loop is the one
 of `marl_ribppo.ppo.loop` that the ego's PPO runs too; an update runs over slots: ``num_envs``
-`AdversaryEnv` copies stepped in worker processes, each with ``K`` adversary slots, give
+`AdversaryEnv` copies (on the numpy simulator one batch in this process, on highway-env in
+worker processes; `adversary_vector_env`), each with ``K`` adversary slots, give
 ``num_envs * K`` streams of transitions. A slot's stream ends when its adversary crashes
 or the episode ends; while an adversary is gone its slot's transitions are masked out of
 the update. An episode that ends because the ego terminated is terminal for every
@@ -40,6 +41,7 @@ from marl_ribppo.ppo.core import (
     episode_records,
     ppo_update,
 )
+from marl_ribppo.ppo.envs import vector_env_for
 from marl_ribppo.ppo.logging import MetricsLogger, Progress
 from marl_ribppo.ppo.loop import (
     Counters,
@@ -68,14 +70,34 @@ class SlotState(Counters):
     recent: deque[dict[str, float]]
 
 
-def make_env_fn(config: AdversaryConfig, scenario: dict[str, Any], seed: int) -> Any:
-    """A thunk building one `AdversaryEnv` (in a worker process when there are several)."""
+def adversary_vector_env(config: AdversaryConfig, scenario: dict[str, Any], seed: int) -> Any:
+    """``config.num_envs`` `AdversaryEnv` of ``scenario``, env ``i`` seeded ``seed + i``: on
+    the numpy simulator one batch in this process, on highway-env in worker processes when
+    there are several (`marl_ribppo.ppo.envs.vector_env_for`)."""
+    from marl_ribppo.scenario import load_scenario
+
+    simulator = load_scenario(scenario).simulator
+    in_workers = simulator != "numpy" and config.num_envs > 1
+    fns = [make_env_fn(config, scenario, seed + i, in_workers) for i in range(config.num_envs)]
+    threads = torch.get_num_threads()
+    try:
+        return vector_env_for(fns, simulator)
+    finally:  # a trained ego loaded here sets its own (`marl_ribppo.egos`); the learner's stay
+        torch.set_num_threads(threads)
+
+
+def make_env_fn(
+    config: AdversaryConfig, scenario: dict[str, Any], seed: int, in_worker: bool = True
+) -> Any:
+    """A thunk building one `AdversaryEnv`; ``in_worker``: for a worker process (one torch
+    thread for the frozen ego, ended with the trainer)."""
 
     def thunk() -> AdversaryEnv:
         from marl_ribppo.rundir import die_with_parent
 
-        die_with_parent()
-        torch.set_num_threads(1)
+        if in_worker:
+            die_with_parent()
+            torch.set_num_threads(1)
         return AdversaryEnv(
             scenario,
             config.hdvs,
@@ -104,14 +126,10 @@ def _step_values(infos: dict[str, Any], ended: np.ndarray, key: str) -> np.ndarr
 
 def train_adversary(config: AdversaryConfig, run_dir: Path, resume: bool = False) -> TrainResult:
     """Train the shared adversary policy into ``run_dir`` (see the module docstring)."""
-    from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
-
     start = begin(config, run_dir, ADVERSARY_ALGO, resume)
     checkpoint = start.checkpoint
     scenario = _training_scenario(config, run_dir)
-    fns = [make_env_fn(config, scenario, start.env_seed + i) for i in range(config.num_envs)]
-    vector = SyncVectorEnv if config.num_envs == 1 else AsyncVectorEnv
-    envs = vector(fns, autoreset_mode=AutoresetMode.SAME_STEP)
+    envs = adversary_vector_env(config, scenario, start.env_seed)
     progress: Progress | None = None
     logger: MetricsLogger | None = None
     try:

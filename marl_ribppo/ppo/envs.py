@@ -120,22 +120,30 @@ def make_vector_env(
     seed: int,
     max_cycles: int | None = None,
 ) -> gym.vector.VectorEnv:
-    """``num_envs`` ego envs (same-step autoreset): on the numpy simulator, in this process
-    on one batched simulator (`marl_ribppo.env.vector.BatchedVectorEnv`); on highway-env,
-    in worker processes when more than one."""
+    """``num_envs`` ego envs (same-step autoreset), stepped as `vector_env_for` says."""
     from marl_ribppo.scenario import load_scenario
 
     fns = [
         make_env_fn(scenario, overrides, balanced, max_cycles, seed + i) for i in range(num_envs)
     ]
-    if load_scenario(scenario, **overrides).simulator == "numpy":
+    return vector_env_for(fns, load_scenario(scenario, **overrides).simulator)
+
+
+def vector_env_for(
+    fns: list[Callable[[], gym.Env[Any, Any]]], simulator: str
+) -> gym.vector.VectorEnv:
+    """The thunks' envs as one vector env (same-step autoreset): on the numpy simulator, in
+    this process on one batched simulator (`marl_ribppo.env.vector.BatchedVectorEnv`: the
+    envs' outer layer offers ``step_begin`` / ``step_end``); on highway-env, in worker
+    processes when there are several."""
+    if simulator == "numpy":
         from marl_ribppo.env.vector import BatchedVectorEnv
 
         return BatchedVectorEnv(fns)
     return vector_env_of(fns)
 
 
-def vector_env_of(fns: list[Callable[[], gym.Env[np.ndarray, Any]]]) -> gym.vector.VectorEnv:
+def vector_env_of(fns: list[Callable[[], gym.Env[Any, Any]]]) -> gym.vector.VectorEnv:
     """The thunks' envs as one vector env: in worker processes when there are several."""
     from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
 

@@ -437,3 +437,51 @@ def test_a_scenario_without_hdvs_has_none_to_train(tmp_path) -> None:
     one.write_text('name = "one"\n[[hdv]]\nlane = 1\nx = 30.0\n')
     with pytest.raises(ConfigError, match="hdvs: the scenario 'one' has HDV 0, got 2"):
         adversary_scenario(str(one), (2,), "greedy", "on")
+
+
+def test_on_the_numpy_simulator_the_envs_step_as_one_batch_with_the_same_weights(
+    tmp_path, monkeypatch
+) -> None:
+    """Two envs on the numpy simulator are one `BatchedVectorEnv` in the trainer's process;
+    trained so, the adversary's weights and logged series are those of the same envs in
+    worker processes, to the bit."""
+    import torch
+    from gymnasium.vector import AsyncVectorEnv, AutoresetMode
+
+    from marl_ribppo.adversary import trainer
+    from marl_ribppo.env.vector import BatchedVectorEnv
+
+    built: list[type] = []
+    real = trainer.adversary_vector_env
+
+    def spy(config, scenario, seed):
+        envs = real(config, scenario, seed)
+        built.append(type(envs))
+        return envs
+
+    def in_workers(config, scenario, seed):
+        fns = [trainer.make_env_fn(config, scenario, seed + i) for i in range(config.num_envs)]
+        return AsyncVectorEnv(fns, autoreset_mode=AutoresetMode.SAME_STEP)
+
+    argv = ["adversary", "train", "--ego", "greedy", "--scenario", "free", "--hdvs", "0,1"]
+    argv += ["--total-steps", "192", "--num-steps", "48", "--num-envs", "2", "--seed", "5"]
+    argv += ["--simulator", "numpy"]
+    monkeypatch.setattr(trainer, "adversary_vector_env", spy)
+    assert main([*argv, "--out", str(tmp_path / "batch")]) == 0
+    assert built == [BatchedVectorEnv]
+    monkeypatch.setattr(trainer, "adversary_vector_env", in_workers)
+    assert main([*argv, "--out", str(tmp_path / "workers")]) == 0
+
+    def weights(run: str) -> dict:
+        return torch.load(tmp_path / run / "checkpoint.pt", weights_only=False)["model"]
+
+    batch, workers = weights("batch"), weights("workers")
+    assert batch.keys() == workers.keys()
+    assert all(torch.equal(batch[k], workers[k]) for k in batch)
+
+    def series(run: str) -> list[str]:
+        lines = (tmp_path / run / "metrics.csv").read_text().splitlines()
+        return [line for line in lines if "SPS" not in line and "time" not in line]
+
+    assert sum("episodic_return" in line for line in series("batch")) >= 4  # episodes ended
+    assert series("batch") == series("workers")
