@@ -153,23 +153,47 @@ def episode_scenario(
     return load_scenario(merged, **simulator_overrides(simulator)).to_dict()
 
 
-def run_cell_episode(
-    task: tuple[str, str, int] | tuple[str, str, int, str | None],
-) -> dict[str, float]:
-    """One episode of one cell (the function matrix workers execute)."""
+Task = tuple[str, str, int] | tuple[str, str, int, str | None]
+"""One episode of one cell: (ego, opponent, seed[, simulator])."""
+
+BATCH = 64
+"""Episodes on the numpy simulator stepped together as one batch (`run_cell_episodes`)."""
+
+
+def run_cell_episode(task: Task) -> dict[str, float]:
+    """One episode of one cell."""
+    return run_cell_episodes([task])[0]
+
+
+def run_cell_episodes(tasks: Sequence[Task]) -> list[dict[str, float]]:
+    """The episodes of ``tasks`` in order (the function matrix workers execute): those on
+    the numpy simulator `BATCH` at a time as the scenes of one batched simulator
+    (`verification.evaluate.run_episodes`, whose traces are the one-by-one traces), the
+    others one by one."""
     from marl_ribppo.egos import make_ego
+    from marl_ribppo.scenario import load_scenario
+    from verification.evaluate import run_episodes
+
+    records: list[dict[str, float]] = []
+    for start in range(0, len(tasks), BATCH):
+        items = []
+        for task in tasks[start : start + BATCH]:
+            ego, opponent_name, seed = task[:3]
+            simulator = task[3] if len(task) > 3 else None
+            scene = episode_scenario(parse_opponent(opponent_name), ego, seed, simulator)
+            items.append((load_scenario(scene), seed, make_ego(ego), ()))
+        traces = run_episodes(items)
+        records += [_record(item[0], trace) for item, trace in zip(items, traces, strict=True)]
+    return records
+
+
+def _record(config: Any, trace: Any) -> dict[str, float]:
+    """The measures of one episode's trace."""
     from marl_ribppo.risk import vehicle_risks
     from marl_ribppo.rss_monitor import rss_invariant
-    from marl_ribppo.scenario import load_scenario
     from marl_ribppo.selection import select_surrounding
-    from verification.evaluate import run_episode
     from verification.specs import check_spec
 
-    ego, opponent_name, seed = task[:3]
-    simulator = task[3] if len(task) > 3 else None
-    opponent = parse_opponent(opponent_name)
-    config = load_scenario(episode_scenario(opponent, ego, seed, simulator))
-    trace, _ = run_episode(config, seed, make_ego(ego))
     states = trace.states[1:] or trace.states
     risks = [float(vehicle_risks(s, config.risk, kept=select_surrounding(s)).sum()) for s in states]
     invariant = rss_invariant(trace)
@@ -228,17 +252,22 @@ def run_matrix(
         (e, o.name, seed + k, simulator) for e in egos for o in parsed for k in range(episodes)
     ]
     if workers == 1:
-        results = [run_cell_episode(t) for t in tasks]
+        results = run_cell_episodes(tasks)
     else:
         import multiprocessing
 
         from marl_ribppo.rundir import die_with_parent
 
+        # one share of the episodes per worker, each stepped in batches (the same records)
+        shares = [list(range(k, len(tasks), workers)) for k in range(workers)]
+        shares = [share for share in shares if share]
         context = multiprocessing.get_context("fork")
+        results = [{}] * len(tasks)
         with ProcessPoolExecutor(workers, mp_context=context, initializer=die_with_parent) as pool:
-            results = list(
-                pool.map(run_cell_episode, tasks, chunksize=max(1, len(tasks) // (8 * workers)))
-            )
+            done = pool.map(run_cell_episodes, [[tasks[i] for i in share] for share in shares])
+            for share, records in zip(shares, done, strict=True):
+                for i, record in zip(share, records, strict=True):
+                    results[i] = record
     cells: dict[str, dict[str, Any]] = {}
     for e in egos:
         cells[e] = {}

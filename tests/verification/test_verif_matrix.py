@@ -221,3 +221,29 @@ def test_an_output_over_what_the_matrix_reads_is_refused_before_any_work(
     assert names.format(**values) in err[0]
     assert captured.out == ""  # no table: nothing ran
     assert _tree(tmp_path) == before
+
+
+def test_numpy_episodes_step_as_one_batch_with_the_records_one_by_one(monkeypatch):
+    """On the numpy simulator a cell's episodes are the scenes of one batch (one per road
+    and vehicle count); each record is the one its episode gives alone."""
+    from marl_ribppo.env import vector
+    from verification import matrix
+
+    tasks = [("greedy", o, 3 + k, "numpy") for o in ("cut_in", "tailgate") for k in range(3)]
+    sizes: list[int] = []
+    real = vector.batch_for
+
+    def spy(config, scenes):
+        sizes.append(scenes)
+        return real(config, scenes)
+
+    monkeypatch.setattr(vector, "batch_for", spy)
+    together = matrix.run_cell_episodes(tasks)
+    assert sum(sizes) == 6 and max(sizes) >= 3  # two families' episodes, batched
+    sizes.clear()
+    alone = [matrix.run_cell_episode(t) for t in tasks]
+    assert sizes == [1] * 6
+    assert together == alone
+    two = run_matrix(["greedy"], ["cut_in", "tailgate"], 3, seed=3, simulator="numpy", workers=2)
+    one = run_matrix(["greedy"], ["cut_in", "tailgate"], 3, seed=3, simulator="numpy")
+    assert two == one
