@@ -198,9 +198,11 @@ def test_falsify_on_numpy_reruns_every_counterexample_on_highway_env(numpy_campa
     assert [r["file"] for r in rerun] == [f"counterexamples/{p.name}" for p in files]
     for r in rerun:
         assert r["simulator"] == "numpy" and r["satisfied"] is False
-        # the simulators agree to the bit: the same verdict, robustness and trace
+        # the simulators agree: the same verdict and trace (states rounded to 1e-6), and the
+        # robustness to the last few bits (where numpy's vectorised kernels, AVX-512 ones
+        # for instance, round differently from the scalar maths highway-env runs on)
         assert r["highway_satisfied"] is False and r["same_trace"] is True
-        assert r["highway_robustness"] == r["robustness"]
+        assert r["highway_robustness"] == pytest.approx(r["robustness"], rel=0, abs=1e-9)
     line = "re-run on highway-env: 2 of 2 counterexamples fail there too"
     assert line in printed
     report = (out / "report.md").read_text()
