@@ -37,8 +37,8 @@ to the releases that suite has passed on).
 
 from __future__ import annotations
 
-from collections.abc import Hashable
-from typing import TYPE_CHECKING, Any
+from collections.abc import Callable, Hashable
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -49,6 +49,20 @@ if TYPE_CHECKING:
     import cvxpy as cp
 
 FloatArray = NDArray[np.float64]
+
+
+class ProgramParts(Protocol):
+    """What `DirectQP` compiles: a cvxpy problem, its parameters in their stacking order,
+    and the acceleration and speed variables to read from OSQP's solution."""
+
+    @property
+    def problem(self) -> cp.Problem: ...
+    @property
+    def parameters(self) -> tuple[cp.Parameter, ...]: ...
+    @property
+    def accel(self) -> cp.Variable: ...
+    @property
+    def speed(self) -> cp.Variable: ...
 
 
 _COMPILED_FIELDS = ("accel_index", "speed_index", "P", "A", "base", "M", "n", "n_eq", "_lower")
@@ -78,13 +92,13 @@ class DirectQP:
 
     def __init__(
         self,
-        problem: cp.Problem,
-        parameters: tuple[cp.Parameter, ...],
-        accel: cp.Variable,
-        speed: cp.Variable,
+        program: Callable[[], ProgramParts],
         p_setup: FloatArray,
         cache_key: Hashable | None = None,
     ) -> None:
+        """``program`` gives the cvxpy program to compile (problem, stacked parameters,
+        acceleration and speed variables); it is called only when ``cache_key`` is None
+        or names no program compiled before in this process."""
         import cvxpy as cp
 
         try:
@@ -101,7 +115,8 @@ class DirectQP:
         try:
             compiled = _COMPILED.get(cache_key) if cache_key is not None else None
             if compiled is None:
-                self._compile(problem, parameters, accel, speed)
+                parts = program()
+                self._compile(parts.problem, parts.parameters, parts.accel, parts.speed)
                 if cache_key is not None:
                     _COMPILED[cache_key] = {name: getattr(self, name) for name in _COMPILED_FIELDS}
             else:

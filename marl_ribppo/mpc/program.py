@@ -166,76 +166,15 @@ class LongitudinalMPC:
         front_gap_constraint: bool = True,
         fast: bool = True,
     ) -> None:
-        import cvxpy as cp
-
         self._fast_requested = fast
         self.params: MPCParams = params if params is not None else MPCParams()
         self.front_gap_constraint: bool = bool(front_gap_constraint)
         self._cold_next = False
         p = self.params
         h = p.horizon
-        dt = p.dt
-
-        # Parameters: everything that changes between solves.
-        self._speed = cp.Parameter(name="speed")
-        self._prev_accel = cp.Parameter(name="prev_acceleration")
-        self._target = cp.Parameter(name="target_speed")
-        self._gap = cp.Parameter(name="front_gap")
-        self._front_speed = cp.Parameter(name="front_speed")
-        self._v_lo = cp.Parameter(h, name="speed_lower_bound", nonpos=True)
-        self._v_hi = cp.Parameter(h, name="speed_upper_bound", nonneg=True)
-        # Their values are stacked in this order in `_p` (see `_set_parameters`).
-        self._parameters: tuple[cp.Parameter, ...] = (
-            self._speed,
-            self._prev_accel,
-            self._target,
-            self._gap,
-            self._front_speed,
-            self._v_lo,
-            self._v_hi,
-        )
         self._p: FloatArray = np.zeros(5 + 2 * h)
         self._params_stale = False
-
-        # Decision variables.
-        self._a = cp.Variable(h, name="acceleration")
-        self._v = cp.Variable(h + 1, name="speed")
-        self._s = cp.Variable(h + 1, name="position")
-        self._slack = cp.Variable(h, name="gap_slack", nonneg=True)
-        a, v, s, slack = self._a, self._v, self._s, self._slack
-
-        # jerk_k = a_k - a_{k-1}, with a_{-1} = prev_acceleration.
-        difference = np.eye(h) - np.eye(h, k=-1)
-        first = np.zeros(h)
-        first[0] = 1.0
-        jerk = difference @ a - self._prev_accel * first
-        times = dt * np.arange(1, h + 1, dtype=np.float64)  # k dt for k = 1..H
-        predicted_gap = self._gap + self._front_speed * times - s[1:]
-
-        constraints: list[cp.Constraint] = [
-            v[0] == self._speed,
-            s[0] == 0.0,
-            v[1:] == v[:-1] + dt * a,
-            s[1:] == s[:-1] + dt * v[:-1] + (0.5 * dt * dt) * a,
-            a >= p.a_min,
-            a <= p.a_max,
-            jerk <= p.jerk_step,
-            jerk >= -p.jerk_step,
-            v[1:] >= self._v_lo,
-            v[1:] <= self._v_hi,
-            predicted_gap + slack >= p.gap_min + p.time_headway * v[1:],
-        ]
-        cost = (
-            p.w_speed * cp.sum_squares(v[1:] - self._target)
-            + p.w_accel * cp.sum_squares(a)
-            + p.w_jerk * cp.sum_squares(jerk)
-            + p.w_slack * (cp.sum_squares(slack) + cp.sum(slack))
-        )
-        objective = cp.Minimize(COST_SCALE * cost)
-        self._problem = cp.Problem(objective, constraints)
-        # The same program for the second solver: a separate Problem keeps each solver's
-        # compiled form and warm start cached instead of recompiling on every switch.
-        self._backup = cp.Problem(objective, constraints)
+        self._built: _Program | None = None  # the cvxpy program, built on first use
 
         self._ramp = p.jerk_step * np.arange(1, h + 1, dtype=np.float64)
         self._set_parameters(0.0, 0.0, 0.0, FAR_GAP, 0.0)
@@ -247,10 +186,7 @@ class LongitudinalMPC:
         if fast:
             try:
                 self._direct = DirectQP(
-                    self._problem,
-                    self._parameters,
-                    a,
-                    v,
+                    self._program,
                     self._p_idle,
                     cache_key=(self.params, self.front_gap_constraint),
                 )
@@ -261,7 +197,8 @@ class LongitudinalMPC:
                     stacklevel=2,
                 )
             self._params_stale = True  # the construction probes overwrote the values
-        self._write_parameters()
+        if self._direct is None:
+            self._write_parameters()
         self._batched: BatchedQP | None = None
         if self.params.solver == "ipm":
             if self._direct is None:
@@ -280,6 +217,37 @@ class LongitudinalMPC:
         """
         self._write_parameters()
         return self._problem
+
+    def _program(self) -> _Program:
+        """The cvxpy program, built at the first call: the fast path needs it only to
+        compile (once per process and program, `marl_ribppo.mpc.fast`), so a controller
+        whose compiled data is cached never builds it unless it solves through cvxpy."""
+        if self._built is None:
+            self._built = _build_program(self.params)
+            self._params_stale = True
+        return self._built
+
+    @property
+    def _problem(self) -> cp.Problem:
+        return self._program().problem
+
+    @property
+    def _backup(self) -> cp.Problem:
+        """The same program for the second solver: a separate Problem keeps each solver's
+        compiled form and warm start cached instead of recompiling on every switch."""
+        return self._program().backup
+
+    @property
+    def _parameters(self) -> tuple[cp.Parameter, ...]:
+        return self._program().parameters
+
+    @property
+    def _a(self) -> cp.Variable:
+        return self._program().accel
+
+    @property
+    def _v(self) -> cp.Variable:
+        return self._program().speed
 
     @property
     def fast(self) -> bool:
@@ -501,9 +469,80 @@ class LongitudinalMPC:
 
     def _write_parameters(self) -> None:
         """Give the cvxpy parameters the values in `_p`, unless they hold them already."""
+        program = self._program()
         if self._params_stale:
-            assign_parameters(self._parameters, self._p)
+            assign_parameters(program.parameters, self._p)
             self._params_stale = False
+
+
+@dataclass(frozen=True, eq=False)
+class _Program:
+    """The controller's QP written in cvxpy (`_build_program`)."""
+
+    parameters: tuple[cp.Parameter, ...]
+    """speed, previous acceleration, target speed, front gap, front speed, lower and upper
+    speed bounds: their values are stacked in this order in ``LongitudinalMPC._p``."""
+    accel: cp.Variable
+    speed: cp.Variable
+    problem: cp.Problem
+    backup: cp.Problem
+
+
+def _build_program(p: MPCParams) -> _Program:
+    """The QP of the module docstring for ``p`` (DPP: only its parameters change between
+    solves)."""
+    import cvxpy as cp
+
+    h = p.horizon
+    dt = p.dt
+    speed0 = cp.Parameter(name="speed")
+    prev_accel = cp.Parameter(name="prev_acceleration")
+    target = cp.Parameter(name="target_speed")
+    gap = cp.Parameter(name="front_gap")
+    front_speed = cp.Parameter(name="front_speed")
+    v_lo = cp.Parameter(h, name="speed_lower_bound", nonpos=True)
+    v_hi = cp.Parameter(h, name="speed_upper_bound", nonneg=True)
+
+    a = cp.Variable(h, name="acceleration")
+    v = cp.Variable(h + 1, name="speed")
+    s = cp.Variable(h + 1, name="position")
+    slack = cp.Variable(h, name="gap_slack", nonneg=True)
+
+    # jerk_k = a_k - a_{k-1}, with a_{-1} = prev_acceleration.
+    difference = np.eye(h) - np.eye(h, k=-1)
+    first = np.zeros(h)
+    first[0] = 1.0
+    jerk = difference @ a - prev_accel * first
+    times = dt * np.arange(1, h + 1, dtype=np.float64)  # k dt for k = 1..H
+    predicted_gap = gap + front_speed * times - s[1:]
+
+    constraints: list[cp.Constraint] = [
+        v[0] == speed0,
+        s[0] == 0.0,
+        v[1:] == v[:-1] + dt * a,
+        s[1:] == s[:-1] + dt * v[:-1] + (0.5 * dt * dt) * a,
+        a >= p.a_min,
+        a <= p.a_max,
+        jerk <= p.jerk_step,
+        jerk >= -p.jerk_step,
+        v[1:] >= v_lo,
+        v[1:] <= v_hi,
+        predicted_gap + slack >= p.gap_min + p.time_headway * v[1:],
+    ]
+    cost = (
+        p.w_speed * cp.sum_squares(v[1:] - target)
+        + p.w_accel * cp.sum_squares(a)
+        + p.w_jerk * cp.sum_squares(jerk)
+        + p.w_slack * (cp.sum_squares(slack) + cp.sum(slack))
+    )
+    objective = cp.Minimize(COST_SCALE * cost)
+    return _Program(
+        parameters=(speed0, prev_accel, target, gap, front_speed, v_lo, v_hi),
+        accel=a,
+        speed=v,
+        problem=cp.Problem(objective, constraints),
+        backup=cp.Problem(objective, constraints),
+    )
 
 
 @dataclass(frozen=True, eq=False)

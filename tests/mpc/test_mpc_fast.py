@@ -129,9 +129,7 @@ def test_the_fast_path_builds_on_the_installed_cvxpy() -> None:
     fast path reads; the controller itself would only warn and fall back to cvxpy."""
     mpc = LongitudinalMPC(fast=False)
     try:
-        direct = mpc_fast.DirectQP(
-            mpc._problem, mpc._parameters, mpc._a, mpc._v, mpc._p_idle.copy()
-        )
+        direct = mpc_fast.DirectQP(mpc._program, mpc._p_idle.copy())
     except mpc_fast.FastPathUnavailable as exc:  # pragma: no cover - a cvxpy change
         pytest.fail(f"the MPC fast path no longer builds on this cvxpy: {exc}")
     assert direct.M.shape == (direct.base.size, mpc._p.size)
@@ -288,6 +286,9 @@ def test_controllers_of_one_program_share_its_compiled_data(
     assert len(calls) == 2  # once for the default program, once for the other weights
     assert first._direct.M is second._direct.M and first._direct.M is not other._direct.M
     assert first._direct.solver is not second._direct.solver  # each its own OSQP (warm start)
+    assert second._built is None  # from the cache: its cvxpy program is never written
     for args in ((20.0, 0.0, 25.0, 30.0, 18.0), (5.0, -2.0, 0.0), (30.0, 1.0, 30.0, 8.0, 25.0)):
         a, b = first.solve(*args), second.solve(*args)
         assert a.acceleration == b.acceleration and np.array_equal(a.speeds, b.speeds)
+    assert second._built is None  # the fast solves read only the compiled data
+    assert second.problem.is_dpp()  # built when asked for
