@@ -345,6 +345,12 @@ class SafetyShield:
         self._step.setflags(write=False)
         self._one_minus_step_col = np.concatenate((1.0 - self._step, 1.0 - self._step))[:, None]
         self._layouts: dict[tuple[int, int, tuple[int, ...], int, float], _Layout] = {}
+        # The last scan and lane-keeping margin with what they were computed from: an env
+        # asks for the action mask of a state and then checks the action taken in it, and
+        # a verifier checks it again. A `TrafficState` is frozen with read-only arrays, so
+        # the same object (with the same parameters and target lane) gives the same numbers.
+        self._last_scan: tuple[TrafficState, ShieldParams, int | None, _Scan] | None = None
+        self._last_keeping: tuple[TrafficState, ShieldParams, int | None, float] | None = None
 
     def __repr__(self) -> str:
         return f"SafetyShield({self.params!r})"
@@ -529,6 +535,19 @@ class SafetyShield:
 
     def _lane_keeping_margin(self, state: TrafficState, target_lane: int | None) -> float:
         """Smallest front-gap margin over the ego's lane (and the lane it heads for)."""
+        last = self._last_keeping
+        if (
+            last is not None
+            and last[0] is state
+            and last[1] is self.params
+            and last[2] == target_lane
+        ):
+            return last[3]
+        margin = self._compute_keeping_margin(state, target_lane)
+        self._last_keeping = (state, self.params, target_lane, margin)
+        return margin
+
+    def _compute_keeping_margin(self, state: TrafficState, target_lane: int | None) -> float:
         layout = self._layout(state, target_lane)
         rel = state.x - state.x[0]
         rel[0] = _NAN  # NaN fails every comparison: the ego is nobody's neighbour
@@ -567,7 +586,21 @@ class SafetyShield:
         return margin
 
     def _scan(self, state: TrafficState, target_lane: int | None) -> _Scan:
-        """One pass: neighbours, the selection rule, both lane changes' R_total and gaps."""
+        """One pass: neighbours, the selection rule, both lane changes' R_total and gaps
+        (the last one again when asked for the same state; read it, never change it)."""
+        last = self._last_scan
+        if (
+            last is not None
+            and last[0] is state
+            and last[1] is self.params
+            and last[2] == target_lane
+        ):
+            return last[3]
+        scan = self._compute_scan(state, target_lane)
+        self._last_scan = (state, self.params, target_lane, scan)
+        return scan
+
+    def _compute_scan(self, state: TrafficState, target_lane: int | None) -> _Scan:
         p = self.params
         layout = self._layout(state, target_lane)
         x0 = float(state.x[0])

@@ -465,3 +465,31 @@ def test_bench_shield_reports_every_call() -> None:
         assert table[key]["median_us"] > 0
     text = format_shield_table(table)
     assert "50 us target" in text and "reference loop" in text
+
+
+def test_one_state_asked_about_twice_is_scanned_once_and_answered_as_by_a_fresh_shield(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """An env asks for the mask of a state and then checks the action taken in it (a
+    verifier checks it once more): the second question reuses the first one's pass, and
+    every answer is the one a fresh shield gives."""
+    shield = SafetyShield()
+    scans, keeps = [], []
+    compute_scan, compute_keeping = shield._compute_scan, shield._compute_keeping_margin
+    monkeypatch.setattr(shield, "_compute_scan", lambda *a: (scans.append(1), compute_scan(*a))[1])
+    monkeypatch.setattr(
+        shield, "_compute_keeping_margin", lambda *a: (keeps.append(1), compute_keeping(*a))[1]
+    )
+    rng = np.random.default_rng(7)
+    for k in range(40):
+        state = random_scene(rng)
+        target = int(state.lane[0]) if k % 2 else None
+        mask = shield.mask(state, target_lane=target)
+        decisions = [shield.check(state, a, target_lane=target) for a in Action]
+        decisions += [shield.check(state, a, target_lane=target) for a in Action]
+        fresh = [SafetyShield().check(state, a, target_lane=target) for a in Action]
+        assert decisions == fresh + fresh
+        assert mask.tolist() == [d.allowed for d in fresh]
+        assert len(scans) == k + 1 and len(keeps) == k + 1  # one pass of each per state
+    shield.check(state.replace(), Action.IDLE, target_lane=target)  # the same numbers, anew
+    assert len(keeps) == 41
