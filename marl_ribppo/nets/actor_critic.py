@@ -267,10 +267,15 @@ class ActorCritic(nn.Module):
             raise ValueError("every mask row needs at least one allowed (True) action")
         return torch.where(allowed, logits, torch.full_like(logits, MASKED_LOGIT))
 
+    def logits(self, obs: Tensor, mask: Tensor | None = None) -> Tensor:
+        """The actor's logits ``(B, n_actions)`` alone (masked ones `MASKED_LOGIT`), the
+        same numbers as `forward`'s: what acting needs, without running the critic."""
+        self._check_obs(obs)
+        return self._masked_logits(self.actor(obs), mask)
+
     def forward(self, obs: Tensor, mask: Tensor | None = None) -> tuple[Tensor, Tensor]:
         """``(logits (B, n_actions), value (B,))``; masked logits are `MASKED_LOGIT`."""
-        self._check_obs(obs)
-        logits = self._masked_logits(self.actor(obs), mask)
+        logits = self.logits(obs, mask)
         policy = torch.softmax(logits, dim=-1).detach()  # the value loss must not move the actor
         return logits, self.critic(obs, policy)
 

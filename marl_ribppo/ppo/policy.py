@@ -95,7 +95,7 @@ class TorchPolicy:
         if any(mask is not None for mask in masks):
             m = torch.as_tensor(np.stack([np.asarray(mask, dtype=bool) for mask in masks]))
         with torch.no_grad():
-            logits, _ = self.agent(x, mask=m)  # masked logits are MASKED_LOGIT
+            logits = self.agent.logits(x, mask=m)  # masked ones MASKED_LOGIT; no critic
         return logits
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> int:

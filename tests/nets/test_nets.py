@@ -249,6 +249,26 @@ def test_masked_sampling_never_picks_a_masked_action(kind: str) -> None:
         assert bool((entropy[single].abs() < 1e-6).all())
 
 
+@pytest.mark.parametrize("kind", ARCHITECTURES)
+def test_acting_runs_the_actor_alone_with_the_logits_of_the_full_pass(kind: str) -> None:
+    obs_shape = (3 * 4, *SMALL_HW)
+    torch.manual_seed(0)
+    net = build_actor_critic(kind, obs_shape, N_ACTIONS, 3)
+    mask = _all_masks(repeat=2)
+    obs = _obs(len(mask), obs_shape, seed=3)
+    critic_calls: list[int] = []
+    handle = net.critic.register_forward_hook(lambda *_: critic_calls.append(1))
+    with torch.no_grad():
+        for m in (None, mask):
+            full, _ = net(obs, mask=m)
+            assert len(critic_calls) == 1
+            alone = net.logits(obs, mask=m)
+            assert len(critic_calls) == 1  # the critic did not run
+            assert torch.equal(alone, full)
+            critic_calls.clear()
+    handle.remove()
+
+
 def test_given_actions_are_evaluated() -> None:
     obs_shape = (2 * 4, *SMALL_HW)
     torch.manual_seed(0)
