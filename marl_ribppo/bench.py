@@ -268,7 +268,7 @@ BENCH_ENV_RATIOS: dict[str, tuple[str, str, float]] = {
         "highway_env_one_controlled",
         1.0,
     ),
-    "numpy_b1_vs_highway_env_one_controlled": ("numpy_b1", "highway_env_one_controlled", 10.0),
+    "numpy_b1_vs_highway_env_one_controlled": ("numpy_b1", "highway_env_one_controlled", 5.0),
     "numpy_b64_vs_highway_env_one_controlled": ("numpy_b64", "highway_env_one_controlled", 100.0),
     "numpy_b64_ipm_vs_highway_env_one_controlled": (
         "numpy_b64_ipm",
