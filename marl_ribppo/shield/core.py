@@ -63,9 +63,10 @@ Speed
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import StrEnum
-from typing import NamedTuple
+from typing import Any, NamedTuple, TypeVar, cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -77,6 +78,8 @@ from marl_ribppo.risk.fields import RiskParams, dynamic_risk, static_risk
 from marl_ribppo.safety import SafetyModel, rss_safe_distance
 from marl_ribppo.selection import NO_VEHICLE, SelectionParams, select_surrounding
 from marl_ribppo.state import TrafficState
+
+_T = TypeVar("_T")
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -349,8 +352,7 @@ class SafetyShield:
         # asks for the action mask of a state and then checks the action taken in it, and
         # a verifier checks it again. A `TrafficState` is frozen with read-only arrays, so
         # the same object (with the same parameters and target lane) gives the same numbers.
-        self._last_scan: tuple[TrafficState, ShieldParams, int | None, _Scan] | None = None
-        self._last_keeping: tuple[TrafficState, ShieldParams, int | None, float] | None = None
+        self._last: dict[str, tuple[TrafficState, ShieldParams, int | None, Any]] = {}
 
     def __repr__(self) -> str:
         return f"SafetyShield({self.params!r})"
@@ -535,17 +537,7 @@ class SafetyShield:
 
     def _lane_keeping_margin(self, state: TrafficState, target_lane: int | None) -> float:
         """Smallest front-gap margin over the ego's lane (and the lane it heads for)."""
-        last = self._last_keeping
-        if (
-            last is not None
-            and last[0] is state
-            and last[1] is self.params
-            and last[2] == target_lane
-        ):
-            return last[3]
-        margin = self._compute_keeping_margin(state, target_lane)
-        self._last_keeping = (state, self.params, target_lane, margin)
-        return margin
+        return self._remembered("keeping", state, target_lane, self._compute_keeping_margin)
 
     def _compute_keeping_margin(self, state: TrafficState, target_lane: int | None) -> float:
         layout = self._layout(state, target_lane)
@@ -588,17 +580,24 @@ class SafetyShield:
     def _scan(self, state: TrafficState, target_lane: int | None) -> _Scan:
         """One pass: neighbours, the selection rule, both lane changes' R_total and gaps
         (the last one again when asked for the same state; read it, never change it)."""
-        last = self._last_scan
-        if (
-            last is not None
-            and last[0] is state
-            and last[1] is self.params
-            and last[2] == target_lane
-        ):
-            return last[3]
-        scan = self._compute_scan(state, target_lane)
-        self._last_scan = (state, self.params, target_lane, scan)
-        return scan
+        return self._remembered("scan", state, target_lane, self._compute_scan)
+
+    def _remembered(
+        self,
+        kind: str,
+        state: TrafficState,
+        target_lane: int | None,
+        compute: Callable[[TrafficState, int | None], _T],
+    ) -> _T:
+        """``compute(state, target_lane)``, or its last result of this ``kind`` when that
+        was for the same state object, parameters and target lane."""
+        last = self._last.get(kind)
+        if last is not None and last[0] is state and last[1] is self.params:
+            if last[2] == target_lane:
+                return cast(_T, last[3])
+        value = compute(state, target_lane)
+        self._last[kind] = (state, self.params, target_lane, value)
+        return value
 
     def _compute_scan(self, state: TrafficState, target_lane: int | None) -> _Scan:
         p = self.params
