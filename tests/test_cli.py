@@ -88,6 +88,10 @@ def test_bench_env_runs_and_prints_ratios(tmp_path):
     assert out.returncode == 0, out.stderr
     assert "highway-v0, every vehicle controlled" in out.stdout and "ratio" in out.stdout
     table = json.loads(js.read_text())
+    from marl_ribppo.bench import envpool_available
+
+    # EnvPool's rows and our like-for-like rows beside them only where it imports
+    like_for_like = {"numpy_kinematic_b1", "numpy_kinematic_b64", "envpool_b1", "envpool_b64"}
     assert set(table["steps_per_s"]) == {
         "ours_all_agents",
         "highway_env_all_controlled",
@@ -96,14 +100,12 @@ def test_bench_env_runs_and_prints_ratios(tmp_path):
         "numpy_b1",
         "numpy_b64",
         "numpy_b64_ipm",
-    }
+    } | (like_for_like if envpool_available() else set())
     assert all(v > 0 for v in table["steps_per_s"].values())
     assert "numpy B = 64" in out.stdout and "(scene-steps/s)" in out.stdout
     assert set(table["ratios"]) == set(table["targets"])
     # EnvPool is an optional install: without it, its rows are said to be left out
     # (tests/test_bench.py covers them with a stand-in)
-    from marl_ribppo.bench import envpool_available
-
     if not envpool_available():
         assert table["envpool"] is None
         assert "EnvPool: not importable (pip install envpool)" in out.stdout
