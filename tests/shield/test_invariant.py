@@ -162,17 +162,18 @@ def controller_acceleration(guard, wish, unsafe_steps=None):
     return min(wish, guard.cap)
 
 
-def next_margins(state, lanes, accel):
-    """(row, `next_margin`) one step ahead, the ego applying ``accel``, for every vehicle
-    whose body is in ``lanes`` with its centre at or ahead of the ego's (a wreck standing,
-    the others holding their speed)."""
+def next_margins(state, lanes, accel, speed=None):
+    """(row, `next_margin`) one step ahead, the ego applying ``accel`` from ``speed``
+    (default its ``vx``), for every vehicle whose body is in ``lanes`` with its centre at or
+    ahead of the ego's (a wreck standing, the others holding their speed)."""
+    v0 = float(state.vx[0]) if speed is None else float(speed)
     hx, _ = state_extents(state)
     inside = occupants(state, lanes) & (state.x >= state.x[0])
     inside[0] = False
     for j in np.flatnonzero(inside):
         gap = float(state.x[j] - hx[j] - state.x[0] - hx[0])
         v_front = 0.0 if state.crashed[j] else float(state.vx[j])
-        yield int(j), float(M.next_margin(gap, float(state.vx[0]), v_front, accel, DT))
+        yield int(j), float(M.next_margin(gap, v0, v_front, accel, DT))
 
 
 @settings(max_examples=3000, deadline=None)
@@ -240,6 +241,29 @@ def test_the_guard_reads_the_speed_along_the_heading_as_the_egos_speed():
     assert float(M.next_margin(gap, 20.8, 21.0, heading.cap, DT)) == pytest.approx(M.tolerance)
     # a speed below vx changes nothing (vx is the ego's longitudinal speed at least)
     assert invariant_guard(state, (1,), M, DT, speed=19.0).cap == along.cap
+
+
+@settings(max_examples=1000, deadline=None)
+@given(
+    state=traffic_states(max_hdvs=6),
+    excess=st.floats(0.0, 0.16),
+    wish=st.floats(-6.0, 3.0),
+)
+def test_mid_lane_change_the_cap_holds_for_the_speed_along_the_heading(state, excess, wish):
+    """Mid lane change the ego's speed along its heading exceeds ``vx`` (by up to 16%, a
+    heading of 30 degrees); the heading straightens within a step, so the longitudinal
+    speed of the next step may be anything from ``vx`` to it. Safe now at that speed, the
+    controller's acceleration keeps every vehicle ahead in the guarded lanes at the RSS
+    distance one step ahead from either end of that range."""
+    speed = float(state.vx[0]) * (1.0 + excess)
+    lanes = guarded_lanes(state)
+    guard = invariant_guard(state, lanes, M, DT, speed=speed)
+    if guard.binding == -1 or guard.unsafe:
+        return
+    accel = controller_acceleration(guard, wish)
+    for v0 in (float(state.vx[0]), speed):
+        for j, margin in next_margins(state, lanes, accel, speed=v0):
+            assert margin >= -1e-9, (j, v0, margin, accel, guard)
 
 
 def test_the_fail_safe_gap_is_the_stopping_distances_difference():
