@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import contextlib
 import json
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -208,37 +208,53 @@ def evaluate(
         overrides = deep_merge(
             eval_overrides(config, shield, front_gap), simulator_overrides(simulator)
         )
-        base = gym_env(
-            name,
-            max_cycles=config.max_cycles or None,
-            render_mode="rgb_array" if gif else None,
-            **overrides,
-        )
-        env = EpisodeMetrics(base, balanced=config.variant.balanced)
+
+        def make_env() -> Any:
+            base = gym_env(
+                name,
+                max_cycles=config.max_cycles or None,
+                render_mode="rgb_array" if gif else None,
+                **overrides,
+            )
+            return EpisodeMetrics(base, balanced=config.variant.balanced)
+
+        env = make_env()
+        base = env.unwrapped
         period = 1.0 / base.par_env.config.policy_frequency
-        records: list[dict[str, float]] = []
-        frames: list[Any] = []
-        for k in range(episodes):
-            obs, info = env.reset(seed=seed + k)
-            driver.reset(seed + k)
-            states = [base.traffic_state()]
-            record = gif is not None and k == 0
-            if record:
-                frames.append(base.render())
-            while True:
-                action = driver.act(obs, info)
-                obs, _, terminated, truncated, info = env.step(action)
-                states.append(base.traffic_state())
+        seeds = [seed + k for k in range(episodes)]
+        batched = (
+            base.par_env.config.simulator == "numpy"
+            and gif is None
+            and policy == "greedy"
+            and hasattr(driver, "act_batch")
+        )
+        if batched:
+            env.close()
+            records = batched_records(make_env, driver, seeds, period)
+        else:
+            records = []
+            frames: list[Any] = []
+            for k, episode_seed in enumerate(seeds):
+                obs, info = env.reset(seed=episode_seed)
+                driver.reset(episode_seed)
+                states = [base.traffic_state()]
+                record = gif is not None and k == 0
                 if record:
                     frames.append(base.render())
-                if terminated or truncated:
-                    records.append(monitored(info["episode_metrics"], states, period))
-                    break
-        env.close()
-        if gif is not None:
-            from marl_ribppo.gif import save_gif
+                while True:
+                    action = driver.act(obs, info)
+                    obs, _, terminated, truncated, info = env.step(action)
+                    states.append(base.traffic_state())
+                    if record:
+                        frames.append(base.render())
+                    if terminated or truncated:
+                        records.append(monitored(info["episode_metrics"], states, period))
+                        break
+            env.close()
+            if gif is not None:
+                from marl_ribppo.gif import save_gif
 
-            save_gif(gif, frames, base.par_env.config.policy_frequency)
+                save_gif(gif, frames, base.par_env.config.policy_frequency)
         report: dict[str, Any] = summarise(records, seed)
         report.update(
             episodes=episodes,
@@ -249,6 +265,55 @@ def evaluate(
             simulator=base.par_env.config.simulator,
         )
         return report
+
+
+BATCH = 64
+"""Episodes `batched_records` steps together at most."""
+
+
+def batched_records(
+    make_env: Callable[[], Any], driver: Any, seeds: Sequence[int], period: float
+) -> list[dict[str, float]]:
+    """The `monitored` records of greedy episodes ``seeds`` (one each) on the numpy
+    simulator, up to `BATCH` at a time as the scenes of one `marl_ribppo.sim.BatchSim`:
+    the live episodes' actions from one forward pass (``driver.act_batch``, each the
+    action the policy gives alone), their ego MPCs solved in one call, the frames of all
+    scenes at once. ``make_env`` builds one `marl_ribppo.ppo.envs.EpisodeMetrics` env;
+    each record is the one the episode gives alone on its own env."""
+    from marl_ribppo.env.vector import batch_for, finish_step_begins, join_batch
+
+    records: list[dict[str, float]] = []
+    for start in range(0, len(seeds), BATCH):
+        chunk = seeds[start : start + BATCH]
+        envs = [make_env() for _ in chunk]
+        pars = [env.unwrapped.par_env for env in envs]
+        sim = batch_for(pars[0].config, len(envs))
+        for b, par in enumerate(pars):
+            join_batch(par, sim, b)
+        obs, infos = [], []
+        for env, episode_seed in zip(envs, chunk, strict=True):
+            o, info = env.reset(seed=episode_seed)
+            obs.append(o)
+            infos.append(info)
+        states = [[env.unwrapped.traffic_state()] for env in envs]
+        done: list[dict[str, float] | None] = [None] * len(envs)
+        live = list(range(len(envs)))
+        while live:
+            actions = driver.act_batch([obs[i] for i in live], [infos[i] for i in live])
+            for i, action in zip(live, actions, strict=True):
+                envs[i].step_begin(action)
+            finish_step_begins([pars[i] for i in live])
+            sim.step_frames(pars[0].config.frames_per_step)  # a finished scene runs on, unread
+            for i in live:
+                obs[i], _, terminated, truncated, infos[i] = envs[i].step_end()
+                states[i].append(envs[i].unwrapped.traffic_state())
+                if terminated or truncated:
+                    done[i] = monitored(infos[i]["episode_metrics"], states[i], period)
+            live = [i for i in live if done[i] is None]
+        for env in envs:
+            env.close()
+        records += [r for r in done if r is not None]
+    return records
 
 
 def format_report(report: dict[str, Any]) -> str:

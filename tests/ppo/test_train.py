@@ -404,6 +404,33 @@ def test_train_and_evaluate_on_the_numpy_simulator(tmp_path, capsys):
     assert "these settings differ from it: simulator" in capsys.readouterr().err
 
 
+def test_greedy_episodes_on_numpy_are_evaluated_as_batches_with_the_one_by_one_records(
+    tmp_path, monkeypatch
+):
+    """`evaluate` on the numpy simulator runs its greedy episodes as the scenes of one
+    batch (here 4 at a time: batches of 4 and 2), with the report the episodes give one by
+    one on their own env (`TorchPolicy.act_batch` removed forces that path)."""
+    import marl_ribppo.env.vector as vector
+    import marl_ribppo.ppo.evaluate as evaluate_module
+    from marl_ribppo.ppo.policy import TorchPolicy
+
+    run = tmp_path / "ribppo"
+    flags = ["--algo", "ribppo-s", "--simulator", "numpy", "--out", str(run), *TINY]
+    assert main(["train", *flags]) == 0
+    sizes: list[int] = []
+    batch_for = vector.batch_for
+    monkeypatch.setattr(
+        vector, "batch_for", lambda config, n: (sizes.append(n), batch_for(config, n))[1]
+    )
+    monkeypatch.setattr(evaluate_module, "BATCH", 4)
+    batched = evaluate_module.evaluate(run, 6, seed=3)
+    assert sizes == [4, 2]
+    monkeypatch.delattr(TorchPolicy, "act_batch")
+    alone = evaluate_module.evaluate(run, 6, seed=3)
+    assert sizes == [4, 2]  # no batch the second time
+    assert batched == alone and batched["episodes"] == 6
+
+
 @pytest.fixture
 def caller_threads():
     """Give the test process its torch thread count back, whatever the test does."""
