@@ -232,29 +232,7 @@ def evaluate(
             env.close()
             records = batched_records(make_env, driver, seeds, period)
         else:
-            records = []
-            frames: list[Any] = []
-            for k, episode_seed in enumerate(seeds):
-                obs, info = env.reset(seed=episode_seed)
-                driver.reset(episode_seed)
-                states = [base.traffic_state()]
-                record = gif is not None and k == 0
-                if record:
-                    frames.append(base.render())
-                while True:
-                    action = driver.act(obs, info)
-                    obs, _, terminated, truncated, info = env.step(action)
-                    states.append(base.traffic_state())
-                    if record:
-                        frames.append(base.render())
-                    if terminated or truncated:
-                        records.append(monitored(info["episode_metrics"], states, period))
-                        break
-            env.close()
-            if gif is not None:
-                from marl_ribppo.gif import save_gif
-
-                save_gif(gif, frames, base.par_env.config.policy_frequency)
+            records = one_by_one_records(env, driver, seeds, period, gif)
         report: dict[str, Any] = summarise(records, seed)
         report.update(
             episodes=episodes,
@@ -265,6 +243,39 @@ def evaluate(
             simulator=base.par_env.config.simulator,
         )
         return report
+
+
+def one_by_one_records(
+    env: Any, driver: Any, seeds: Sequence[int], period: float, gif: Path | None
+) -> list[dict[str, float]]:
+    """The `monitored` records of episodes ``seeds`` run one after the other on ``env``
+    (an `marl_ribppo.ppo.envs.EpisodeMetrics` env, closed at the end), the first drawn
+    into ``gif`` when given."""
+    base = env.unwrapped
+    records: list[dict[str, float]] = []
+    frames: list[Any] = []
+    for k, episode_seed in enumerate(seeds):
+        obs, info = env.reset(seed=episode_seed)
+        driver.reset(episode_seed)
+        states = [base.traffic_state()]
+        record = gif is not None and k == 0
+        if record:
+            frames.append(base.render())
+        while True:
+            action = driver.act(obs, info)
+            obs, _, terminated, truncated, info = env.step(action)
+            states.append(base.traffic_state())
+            if record:
+                frames.append(base.render())
+            if terminated or truncated:
+                records.append(monitored(info["episode_metrics"], states, period))
+                break
+    env.close()
+    if gif is not None:
+        from marl_ribppo.gif import save_gif
+
+        save_gif(gif, frames, base.par_env.config.policy_frequency)
+    return records
 
 
 BATCH = 64
