@@ -164,11 +164,11 @@ class _Episode:
         """One policy step of an episode on its own simulator."""
         self._record(self.env.step({EGO: self._decide()}))
 
-    def begin(self, action: Any = None) -> None:
+    def step_begin(self, action: Any = None) -> None:
         """The first half of a batched step (the ego's MPC solve left to the batch)."""
         self.env.step_begin({EGO: self._decide(action)})
 
-    def end(self) -> None:
+    def step_end(self) -> None:
         """The second half of a batched step, once the batch's frames are simulated."""
         self._record(self.env.step_end())
 
@@ -233,7 +233,7 @@ def run_episodes(
     `run_episode` gives for the same inputs (an episode's numbers do not depend on the
     others of the batch); the others run one by one.
     """
-    from marl_ribppo.env.vector import batch_for, batch_key, finish_step_begins
+    from marl_ribppo.env.vector import batch_for, batch_key, step_scenes
 
     traces: list[Trace | None] = [None] * len(items)
     groups: dict[tuple[Any, ...], list[int]] = {}
@@ -251,12 +251,9 @@ def run_episodes(
             live = [episode for episode in episodes if episode.live]
             if not live:
                 break
-            for episode, action in zip(live, _batched_actions(live), strict=True):
-                episode.begin(action)
-            finish_step_begins([episode.env for episode in live])
-            sim.step_frames(first.frames_per_step)  # a finished scene runs on, unread
-            for episode in live:
-                episode.end()
+            step_scenes(
+                sim, live, [e.env for e in live], _batched_actions(live), first.frames_per_step
+            )
         for i, episode in zip(members, episodes, strict=True):
             traces[i] = episode.trace()
     return [t for t in traces if t is not None]

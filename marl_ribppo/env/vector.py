@@ -77,6 +77,34 @@ def join_batch(env: HighwayParallelEnv, sim: BatchSim, b: int) -> None:
     env.defer_mpc = True
 
 
+def new_batch(pars: Sequence[HighwayParallelEnv]) -> BatchSim:
+    """A `BatchSim` of the first env's road with one scene per env of ``pars``, env ``b``
+    joined as scene ``b`` (`join_batch`); the envs must share a `batch_key`."""
+    sim = batch_for(pars[0].config, len(pars))
+    for b, par in enumerate(pars):
+        join_batch(par, sim, b)
+    return sim
+
+
+def step_scenes(
+    sim: BatchSim,
+    envs: Sequence[Any],
+    pars: Sequence[HighwayParallelEnv],
+    actions: Sequence[Any],
+    frames_per_step: int,
+) -> list[Any]:
+    """One policy step of the scenes of ``sim`` that ``envs`` drive (objects with
+    ``step_begin(action)`` / ``step_end()``, ``pars`` their PettingZoo envs): every env's
+    first half, their ego MPCs solved in one call, the frames of every scene of ``sim`` (a
+    scene no env here drives runs on, unread), every env's second half, whose outputs are
+    returned in order."""
+    for env, action in zip(envs, actions, strict=True):
+        env.step_begin(action)
+    finish_step_begins(pars)
+    sim.step_frames(frames_per_step)
+    return [env.step_end() for env in envs]
+
+
 def finish_step_begins(envs: Sequence[HighwayParallelEnv]) -> None:
     """Complete the `HighwayParallelEnv.step_begin` of every env of a batch: the MPC solves
     they wait for in one call (`marl_ribppo.ego_stack.solve_pending`), each env given its result."""
@@ -128,9 +156,7 @@ class BatchedVectorEnv(SyncVectorEnv):
                 f"frames per step and vehicle count; sub-envs {differ} differ from sub-env 0"
             )
         self.frames_per_step = int(configs[0].frames_per_step)
-        self.sim = batch_for(configs[0], len(pars))
-        for b, par in enumerate(pars):
-            join_batch(par, self.sim, b)
+        self.sim = new_batch(pars)
         self._pars = pars
 
     def reset(
@@ -161,19 +187,22 @@ class BatchedVectorEnv(SyncVectorEnv):
                 f"step(actions): {got} for {self.num_envs} scenes; give one per scene "
                 f"(shape ({self.num_envs},) for meta-actions)"
             )
-        for env, action in zip(self.envs, iterate(self.action_space, actions), strict=True):
-            env.step_begin(action)  # type: ignore[attr-defined]
-        finish_step_begins(self._pars)
-        self.sim.step_frames(self.frames_per_step)
+        outputs = step_scenes(
+            self.sim,
+            self.envs,
+            self._pars,
+            list(iterate(self.action_space, actions)),
+            self.frames_per_step,
+        )
         infos: dict[str, Any] = {}
-        for i, env in enumerate(self.envs):
+        for i, (env, output) in enumerate(zip(self.envs, outputs, strict=True)):
             (
                 self._env_obs[i],
                 self._rewards[i],
                 self._terminations[i],
                 self._truncations[i],
                 env_info,
-            ) = env.step_end()  # type: ignore[attr-defined]
+            ) = output
             if self._terminations[i] or self._truncations[i]:
                 infos = self._add_info(
                     infos, {"final_obs": self._env_obs[i], "final_info": env_info}, i

@@ -291,16 +291,14 @@ def batched_records(
     action the policy gives alone), their ego MPCs solved in one call, the frames of all
     scenes at once. ``make_env`` builds one `marl_ribppo.ppo.envs.EpisodeMetrics` env;
     each record is the one the episode gives alone on its own env."""
-    from marl_ribppo.env.vector import batch_for, finish_step_begins, join_batch
+    from marl_ribppo.env.vector import new_batch, step_scenes
 
     records: list[dict[str, float]] = []
     for start in range(0, len(seeds), BATCH):
         chunk = seeds[start : start + BATCH]
         envs = [make_env() for _ in chunk]
         pars = [env.unwrapped.par_env for env in envs]
-        sim = batch_for(pars[0].config, len(envs))
-        for b, par in enumerate(pars):
-            join_batch(par, sim, b)
+        sim = new_batch(pars)
         obs, infos = [], []
         for env, episode_seed in zip(envs, chunk, strict=True):
             o, info = env.reset(seed=episode_seed)
@@ -311,12 +309,15 @@ def batched_records(
         live = list(range(len(envs)))
         while live:
             actions = driver.act_batch([obs[i] for i in live], [infos[i] for i in live])
-            for i, action in zip(live, actions, strict=True):
-                envs[i].step_begin(action)
-            finish_step_begins([pars[i] for i in live])
-            sim.step_frames(pars[0].config.frames_per_step)  # a finished scene runs on, unread
-            for i in live:
-                obs[i], _, terminated, truncated, infos[i] = envs[i].step_end()
+            outputs = step_scenes(
+                sim,
+                [envs[i] for i in live],
+                [pars[i] for i in live],
+                actions,
+                pars[0].config.frames_per_step,
+            )
+            for i, output in zip(live, outputs, strict=True):
+                obs[i], _, terminated, truncated, infos[i] = output
                 states[i].append(envs[i].unwrapped.traffic_state())
                 if terminated or truncated:
                     done[i] = monitored(infos[i]["episode_metrics"], states[i], period)
