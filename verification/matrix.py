@@ -126,7 +126,12 @@ def episode_scenario(
     opponent: Opponent, ego: str, seed: int, simulator: str | None = None
 ) -> dict[str, Any]:
     """The resolved scenario of episode ``seed`` against ``opponent``, the ego's stack on
-    (stepped by ``simulator``; None: as the opponent's scene says)."""
+    (stepped by ``simulator``; None: as the opponent's scene says), as a dict."""
+    return episode_config(opponent, ego, seed, simulator).to_dict()
+
+
+def episode_config(opponent: Opponent, ego: str, seed: int, simulator: str | None = None) -> Any:
+    """`episode_scenario`'s `marl_ribppo.scenario.ScenarioConfig`, validated once."""
     from marl_ribppo.egos import make_ego
     from marl_ribppo.scenario import load_scenario, simulator_overrides
 
@@ -150,7 +155,7 @@ def episode_scenario(
     else:
         scene = load_scenario("normal").to_dict()
     merged = deep_merge(scene, make_ego(ego).overrides("on"))
-    return load_scenario(merged, **simulator_overrides(simulator)).to_dict()
+    return load_scenario(merged, **simulator_overrides(simulator))
 
 
 Task = tuple[str, str, int] | tuple[str, str, int, str | None]
@@ -171,7 +176,6 @@ def run_cell_episodes(tasks: Sequence[Task]) -> list[dict[str, float]]:
     (`verification.evaluate.run_episodes`, whose traces are the one-by-one traces), the
     others one by one."""
     from marl_ribppo.egos import make_ego
-    from marl_ribppo.scenario import load_scenario
     from verification.evaluate import run_episodes
 
     records: list[dict[str, float]] = []
@@ -180,8 +184,8 @@ def run_cell_episodes(tasks: Sequence[Task]) -> list[dict[str, float]]:
         for task in tasks[start : start + BATCH]:
             ego, opponent_name, seed = task[:3]
             simulator = task[3] if len(task) > 3 else None
-            scene = episode_scenario(parse_opponent(opponent_name), ego, seed, simulator)
-            items.append((load_scenario(scene), seed, make_ego(ego), ()))
+            config = episode_config(parse_opponent(opponent_name), ego, seed, simulator)
+            items.append((config, seed, make_ego(ego), ()))
         traces = run_episodes(items)
         records += [_record(item[0], trace) for item, trace in zip(items, traces, strict=True)]
     return records
