@@ -291,3 +291,34 @@ def test_the_free_tables_recount_what_the_campaign_recorded(tmp_path, capsys) ->
     assert row["ego_at_fault"] == sum(bool(r["failed"]) for r in recorded)
     assert row["at_fault_spawned_unsafe"] is not None
     assert "greedy:" in capsys.readouterr().out
+
+
+def test_the_no_mover_script_counts_what_the_campaign_recorded(tmp_path, capsys) -> None:
+    """no_mover.py on a tiny `free` campaign: every ego-at-fault evaluation is counted, and
+    each `no_mover` one replays to its recorded trace hash (the script stops otherwise)."""
+    import importlib.util
+    import json
+
+    from marl_ribppo.cli import main
+
+    campaign = tmp_path / "uniform_greedy"
+    # seed 6: the greedy ego's 6th evaluation is a `no_mover` verdict
+    argv = ["falsify", "--family", "free", "--sampler", "random", "--budget", "8", "--seed"]
+    argv += ["6", "--simulator", "numpy", "--max-counterexamples", "0", "--out", str(campaign)]
+    assert main(argv) == 0
+    recorded = [json.loads(line) for line in (campaign / "evaluations.jsonl").open()]
+    assert any(r["detail"].get("rule") == "no_mover" for r in recorded)
+    script = ROOT / "docs" / "verification" / "no_mover.py"
+    spec = importlib.util.spec_from_file_location("no_mover", script)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    out = tmp_path / "no_mover.json"
+    capsys.readouterr()
+    assert module.main([str(campaign), "--json", str(out)]) == 0
+    table = json.loads(out.read_text())["table"]
+    failed = [r for r in recorded if r["failed"]]
+    assert table["ego_at_fault"] == len(failed)
+    no_mover = sum(r["detail"].get("rule") == "no_mover" for r in failed)
+    assert sum(c["count"] for c in table["no_mover"].values()) == no_mover >= 1
+    assert f"{len(failed)} ego-at-fault" in capsys.readouterr().out

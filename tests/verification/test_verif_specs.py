@@ -192,6 +192,67 @@ def test_lateral_contacts_blame_the_later_mover(make_trace, ego, hdv, rule, ego_
     ) == ego_fault
 
 
+def swerve_trace():
+    """The ego keeps lane 1 (y = 4) at 20 m/s; an HDV 20 m ahead in lane 2 (y = 8) at 8 m/s
+    swerves across lane 1 at 4 m/s sideways (heading -0.4) and is clipped after its centre
+    has passed the ego's, in lane 0: the shape of most `no_mover` verdicts of the uniform
+    `free` campaigns (docs/verification.md, "Why `free` stays above zero")."""
+    x = np.array([[0.0, 20.0], [10.0, 24.0], [20.0, 28.0], [30.0, 32.0]])
+    y = np.array([[4.0, 8.0], [4.0, 6.0], [4.0, 4.0], [4.0, 1.9]])
+    vx = np.array([[20.0, 8.0]] * 4)
+    vy = np.array([[0.0, 0.0], [0.0, -4.0], [0.0, -4.0], [0.0, -4.0]])
+    heading = np.array([[0.0, 0.0], [0.0, -0.4], [0.0, -0.4], [0.0, -0.4]])
+    crashed = crash_at(x, 3)
+    states = tuple(
+        TrafficState(
+            x=x[k], y=y[k], vx=vx[k], vy=vy[k], heading=heading[k], crashed=crashed[k], time=k * DT
+        )
+        for k in range(4)
+    )
+    return Trace(states, (1,) * 3, (1,) * 3, ("ok",) * 3, (1,) * 3, DT, (1,))
+
+
+def test_a_swerve_across_the_egos_lane_is_judged_at_the_impact_side():
+    """What the rules decide today: at the impact the HDV is past the ego's centre line and
+    moving away from the side it is then on, so neither vehicle counts as moving towards the
+    other (`no_mover`), and the ego, which kept its lane, is at fault."""
+    verdict = responsibility(swerve_trace())
+    assert verdict.collision is not None and verdict.collision.kind == "lateral"
+    assert (verdict.rule, verdict.ego_at_fault) == ("no_mover", True)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="the lateral rules take the side at the impact, not before the move "
+    "(docs/verification.md, 'Why free stays above zero'); left as the judge is",
+)
+def test_an_hdv_that_swerves_across_the_egos_lane_is_the_lateral_mover():
+    verdict = responsibility(swerve_trace())
+    assert not verdict.ego_at_fault
+
+
+def test_the_no_mover_script_sorts_the_swerve_as_a_crossing_inside_the_fail_safe_gap():
+    """docs/verification/no_mover.py on the swerve: the HDV moved towards the ego from its
+    side at the window's start and crossed its centre line; its body entered the ego's path
+    at step 1, 24 - 10 - hx_hdv - 2.5 m ahead with hx_hdv = 2.5 cos 0.4 + sin 0.4, inside
+    D(20, 8) = 20^2 / 12 - 8^2 / 16 m."""
+    import importlib.util
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[2] / "docs" / "verification" / "no_mover.py"
+    spec = importlib.util.spec_from_file_location("no_mover", script)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    row = module.classify(swerve_trace(), partner=1, crash_step=3)
+    assert row["kind"] == "crossed" and not row["ego_moved_towards"]
+    assert row["entry_gap"] == pytest.approx(
+        14.0 - 2.5 * math.cos(0.4) - math.sin(0.4) - 2.5, abs=1e-3
+    )
+    assert row["fail_safe_gap"] == pytest.approx(400.0 / 12.0 - 64.0 / 16.0, abs=1e-3)
+    assert row["inside_fail_safe"] and row["partner_max_lateral_speed_towards"] == 4.0
+
+
 def wreck_trace(gap, ego_braking, v_ego=20.0, crash=2):
     """Rows 1 and 2 drive at ``v_ego`` beside each other ahead of the ego and crash into each
     other at step ``crash``, row 1 (in the ego's lane) stopping dead ``gap`` ahead of the
