@@ -72,10 +72,70 @@ def ego_target_lane(env: Any) -> int:
     return int(env.ego_target_lane())
 
 
+class EnvPool:
+    """The idle envs of this process that batched episodes left, by everything
+    `HighwayParallelEnv.reconfigure` must keep equal (and the road, which a scene of a
+    batch cannot change): an episode of a batch takes one that fits its scenario and
+    `run_episodes` gives it back with the trace, so a campaign builds an env (about 8 ms,
+    mostly the ego's MPC and observation builders) once per batch slot rather than once per
+    evaluation. `reset` from a seed starts the same episode in a reused env as in a new one
+    (cold MPC, fresh stack and statistics); the pooled and unpooled traces are tested equal.
+    """
+
+    LIMIT = 256
+    """Idle envs kept at most (the rest are closed)."""
+
+    def __init__(self) -> None:
+        self._idle: dict[str, list[Any]] = {}
+        self._count = 0
+
+    @staticmethod
+    def key(config: ScenarioConfig) -> str:
+        from marl_ribppo.env.parallel import HighwayParallelEnv
+
+        kept = tuple(getattr(config, k) for k in HighwayParallelEnv.SAME_FOR_RECONFIGURE)
+        ego = (config.ego.action, config.ego.observation, config.ego.front_gap_constraint)
+        road = (config.road_length, config.speed_limit, config.simulator)
+        return repr((kept, ego, config.external_hdvs, road))
+
+    def take(self, config: ScenarioConfig) -> Any:
+        """An env of ``config``: an idle one reconfigured, or a new one."""
+        from marl_ribppo.env.parallel import HighwayParallelEnv
+
+        idle = self._idle.get(self.key(config))
+        if idle:
+            self._count -= 1
+            env = idle.pop()
+            env.reconfigure(config)
+            return env
+        return HighwayParallelEnv(config)
+
+    def give(self, env: Any) -> None:
+        """Keep ``env`` for a later episode (or close it when the pool is full)."""
+        if self._count >= self.LIMIT:
+            env.close()
+            return
+        self._idle.setdefault(self.key(env.config), []).append(env)
+        self._count += 1
+
+    def clear(self) -> None:
+        """Close and forget every idle env."""
+        for envs in self._idle.values():
+            for env in envs:
+                env.close()
+        self._idle.clear()
+        self._count = 0
+
+
+ENV_POOL = EnvPool()
+"""This process's pool (`run_episodes` draws on it)."""
+
+
 class _Episode:
     """One evaluation episode, stepped one policy step at a time (`run_episode`), or in
     two halves around the simulation frames when it is one scene of a batch
-    (``batch``: the `BatchSim` and the scene's row; `run_episodes`)."""
+    (``batch``: the `BatchSim` and the scene's row; `run_episodes`, whose envs come from
+    ``pool``)."""
 
     def __init__(
         self,
@@ -85,6 +145,7 @@ class _Episode:
         adversaries: Sequence[int],
         render: bool,
         batch: tuple[Any, int] | None = None,
+        pool: EnvPool | None = None,
     ) -> None:
         from marl_ribppo.env.parallel import HighwayParallelEnv
         from marl_ribppo.shield import SafetyShield
@@ -95,11 +156,13 @@ class _Episode:
                 "must be scripted"
             )
         self.config = config
-        self.env = env = HighwayParallelEnv(config, render_mode="rgb_array" if render else None)
         if batch is not None:
             from marl_ribppo.env.vector import join_batch
 
+            self.env = env = (pool or EnvPool()).take(config)
             join_batch(env, *batch)
+        else:
+            self.env = env = HighwayParallelEnv(config, render_mode="rgb_array" if render else None)
         self.shield = SafetyShield(config.shield_params) if config.shield.mode != "off" else None
         self.continuous = env.is_continuous(EGO)
         self.adversaries = adversaries
@@ -172,8 +235,12 @@ class _Episode:
         """The second half of a batched step, once the batch's frames are simulated."""
         self._record(self.env.step_end())
 
-    def trace(self) -> Trace:
-        self.env.close()
+    def trace(self, pool: EnvPool | None = None) -> Trace:
+        """The episode's trace; its env goes back to ``pool`` (closed without one)."""
+        if pool is None:
+            self.env.close()
+        else:
+            pool.give(self.env)
         return Trace(
             states=tuple(self.states),
             proposed=tuple(self.proposed),
@@ -222,6 +289,7 @@ def _batched_actions(live: Sequence[_Episode]) -> list[Any]:
 
 def run_episodes(
     items: Sequence[tuple[ScenarioConfig, int, EgoDriver, Sequence[int]]],
+    pool: EnvPool | None = ENV_POOL,
 ) -> list[Trace]:
     """The traces of several episodes ``(config, seed, ego, adversaries)``.
 
@@ -231,7 +299,8 @@ def run_episodes(
     in one call (`marl_ribppo.mpc.solve_many`), the frames of all scenes are simulated at
     once, and every episode observes and records (`step_end`). Each trace is the one
     `run_episode` gives for the same inputs (an episode's numbers do not depend on the
-    others of the batch); the others run one by one.
+    others of the batch); the others run one by one. The batches' envs come from ``pool``
+    and go back to it (None: built for the call and closed after it).
     """
     from marl_ribppo.env.vector import batch_for, batch_key, step_scenes
 
@@ -246,7 +315,7 @@ def run_episodes(
     for members in groups.values():
         first = items[members[0]][0]
         sim = batch_for(first, len(members))
-        episodes = [_Episode(*items[i], False, (sim, b)) for b, i in enumerate(members)]
+        episodes = [_Episode(*items[i], False, (sim, b), pool) for b, i in enumerate(members)]
         while True:
             live = [episode for episode in episodes if episode.live]
             if not live:
@@ -255,7 +324,7 @@ def run_episodes(
                 sim, live, [e.env for e in live], _batched_actions(live), first.frames_per_step
             )
         for i, episode in zip(members, episodes, strict=True):
-            traces[i] = episode.trace()
+            traces[i] = episode.trace(pool)
     return [t for t in traces if t is not None]
 
 

@@ -151,3 +151,38 @@ def test_a_batch_of_evaluations_with_a_trained_ego_is_each_evaluation_alone(tiny
     assert policy.act_batch(obs, infos) == [
         policy.act(o, i) for o, i in zip(obs, infos, strict=True)
     ]
+
+
+def test_reused_envs_give_the_episodes_of_new_ones():
+    """`run_episodes` takes its batches' envs from an `EnvPool` and gives them back: a
+    second round, its requests in another order (so each env last drove another family's
+    or seed's episode), builds no env and gives the traces that new envs give."""
+    from marl_ribppo.scenario import load_scenario
+    from verification.evaluate import EnvPool, request_ego, run_episodes
+
+    rng = np.random.default_rng(11)
+    requests = []
+    for k, name in enumerate(("cut_in", "brake_check", "tailgate", "free", "cut_in", "free")):
+        fam = get_family(name)
+        point = fam.from_unit(rng.random(fam.ndim))
+        requests.append(make_request(name, point, seed=k, simulator="numpy"))
+
+    def items(order):
+        configs = [load_scenario(requests[i].scenario) for i in order]
+        return [
+            (c, requests[i].seed, request_ego(requests[i], c), requests[i].adversaries)
+            for i, c in zip(order, configs, strict=True)
+        ]
+
+    order = list(range(len(requests)))
+    fresh = [t.hash() for t in run_episodes(items(order), pool=None)]
+    pool = EnvPool()
+    first = [t.hash() for t in run_episodes(items(order), pool=pool)]
+    built = {id(env) for envs in pool._idle.values() for env in envs}
+    again = run_episodes(items(order[::-1]), pool=pool)
+    # one env per scene of a batch; a later batch of the same road reuses them already
+    assert 1 <= len(built) <= len(requests)
+    assert {id(env) for envs in pool._idle.values() for env in envs} == built
+    assert first == fresh and [t.hash() for t in again] == fresh[::-1]
+    pool.clear()
+    assert not pool._idle
