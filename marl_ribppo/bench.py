@@ -254,7 +254,15 @@ def bench_env(
         "ratios": {k: rates[mine] / rates[theirs] for k, (mine, theirs, _) in measured.items()},
         "targets": {k: target for k, (_, _, target) in measured.items()},
         "envpool": envpool_version(),
+        "kernels": kernels_name(),
     }
+
+
+def kernels_name() -> str:
+    """The numpy simulator's kernels in this process (`marl_ribppo.sim.kernels`)."""
+    from marl_ribppo.sim.kernels import backend_name
+
+    return backend_name()
 
 
 BENCH_ENV_RATIOS: dict[str, tuple[str, str, float]] = {
@@ -299,7 +307,8 @@ def format_table(table: dict[str, Any]) -> str:
     lines = [
         f"bench env: scenario {table['scenario']}, {table['vehicles']} vehicles, {table['lanes']} lanes, "
         f"{table['simulation_frequency']} Hz simulation / {table['policy_frequency']} Hz policy, "
-        f"{table['steps']} steps, best of repeats",
+        f"{table['steps']} steps, best of repeats; numpy simulator kernels: "
+        f"{table.get('kernels', 'numpy')}",
         f"{'configuration':<44} {'steps/s':>9}",
         f"{'marl-ribppo, every vehicle an agent':<44} {r['ours_all_agents']:>9.1f}",
         f"{'highway-v0, every vehicle controlled':<44} {r['highway_env_all_controlled']:>9.1f}",

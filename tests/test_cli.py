@@ -104,6 +104,10 @@ def test_bench_env_runs_and_prints_ratios(tmp_path):
     assert all(v > 0 for v in table["steps_per_s"].values())
     assert "numpy B = 64" in out.stdout and "(scene-steps/s)" in out.stdout
     assert set(table["ratios"]) == set(table["targets"])
+    from marl_ribppo.sim.kernels import backend_name
+
+    assert table["kernels"] == backend_name()  # the CLI's process chose as this one does
+    assert f"numpy simulator kernels: {table['kernels']}" in out.stdout
     # EnvPool is an optional install: without it, its rows are said to be left out
     # (tests/test_bench.py covers them with a stand-in)
     if not envpool_available():

@@ -58,6 +58,7 @@ from numpy.typing import NDArray
 
 from marl_ribppo.actions import Action
 from marl_ribppo.hdv import Accelerate, Command, Control, FollowIDM, IDMParams, Meta, Track
+from marl_ribppo.sim.kernels import load as load_kernels
 from marl_ribppo.state import TrafficState
 from marl_ribppo.vehicle import DEFAULT_LENGTH, DEFAULT_WIDTH, MAX_SPEED
 
@@ -406,6 +407,8 @@ class BatchSim:
         self.speed_limit = float(speed_limit)
         self.frame_dt = 1.0 / simulation_frequency
         self.lane_y: FloatArray = np.array([i * self.lane_width for i in range(lane_count)])
+        self._kernels = load_kernels()
+        """The compiled collision and neighbour kernels, None for the numpy path."""
         self.frames = 0
         self.seeds: list[int] = []
         self._allocate(0, 0)
@@ -654,6 +657,20 @@ class BatchSim:
         """
         n = self.n_vehicles
         x = self.x
+        if self._kernels is not None:  # the same rows, compiled (`marl_ribppo.sim.kernels`)
+            shape = (x.shape[0], n, self.lane_count)
+            front_k, rear_k = np.empty(shape, np.int64), np.empty(shape, np.int64)
+            self._kernels.neighbours(
+                x,
+                self.y,
+                self.lane_y,
+                self.lane_width / 2 + NEIGHBOUR_MARGIN,
+                -LANE_VEHICLE_LENGTH,
+                self.road_length + LANE_VEHICLE_LENGTH,
+                front_k,
+                rear_k,
+            )
+            return front_k, rear_k
         lateral = self.y[:, :, None] - self.lane_y  # (B, N_other, L)
         on_lane = (np.abs(lateral) <= self.lane_width / 2 + NEIGHBOUR_MARGIN) & (
             (-LANE_VEHICLE_LENGTH <= x) & (x < self.road_length + LANE_VEHICLE_LENGTH)
@@ -902,6 +919,27 @@ class BatchSim:
             return
         dt = self.frame_dt
         i, j = self._pairs
+        if self._kernels is not None:  # the same pairs, compiled (`marl_ribppo.sim.kernels`)
+            crashed = self.crashed.copy()  # a new array, as below: states may view the old
+            self._kernels.collide(
+                self.x,
+                self.y,
+                np.cos(self.heading),
+                np.sin(self.heading),
+                self.speeds,
+                self.length,
+                self.width,
+                self.diagonal,
+                i,
+                j,
+                dt,
+                crashed,
+                self.impact_x,
+                self.impact_y,
+                self.has_impact,
+            )
+            self.crashed = crashed
+            return
         dx = self.x[:, j] - self.x[:, i]
         dy = self.y[:, j] - self.y[:, i]
         reach = (self.diagonal[:, i] + self.diagonal[:, j]) / 2 + self.speeds[:, i] * dt

@@ -1,0 +1,156 @@
+"""The compiled kernels of `marl_ribppo.sim.kernels` give the numpy path's floats to the bit:
+the collision and neighbour steps on perturbed scenes (touching, overlapping and far
+apart), and whole episodes of every manoeuvre family (every state of every step equal).
+The choice of path, and what happens when numba is missing or asked for wrongly."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from marl_ribppo.sim import kernels
+from verification.families import family_names, get_family
+
+numba = pytest.importorskip("numba")
+
+
+@pytest.fixture
+def path(monkeypatch):
+    """``path("numpy")`` / ``path("numba")``: the kernels new `BatchSim`s take."""
+
+    def use(name: str) -> None:
+        monkeypatch.setenv(kernels.ENV_VAR, name)
+        kernels._LOADED.clear()
+
+    yield use
+    kernels._LOADED.clear()
+
+
+def scenes(batch: int, steps: int, seed: int):
+    """A batched env of ``dense`` traffic stepped ``steps`` policy steps (its sim)."""
+    from marl_ribppo.env.vector import batched_vector_env
+
+    envs = batched_vector_env("dense", batch, seed=seed, hdv_policy="idm")
+    envs.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    for _ in range(steps):
+        envs.step(rng.integers(5, size=batch))
+    return envs
+
+
+STATE = ("x", "y", "heading", "crashed", "impact_x", "impact_y", "has_impact")
+
+
+@pytest.mark.parametrize("batch", [1, 3, 64])
+def test_collisions_and_neighbours_are_the_numpy_paths(path, batch):
+    """On 120 perturbed copies of real scenes (positions moved by metres, headings by
+    tenths of a radian, so that pairs overlap, touch and miss), both kernels return what
+    the numpy code returns, bit for bit; the perturbations make contacts."""
+    path("numba")
+    envs = scenes(batch, 6, seed=batch)
+    sim = envs.sim
+    assert sim._kernels is not None
+    compiled = sim._kernels
+    rng = np.random.default_rng(0)
+    contacts = 0
+    for trial in range(120):
+        base = {k: getattr(sim, k).copy() for k in STATE}
+        sim.x = base["x"] + rng.normal(0.0, 3.0, sim.x.shape)
+        sim.y = base["y"] + rng.normal(0.0, 1.0, sim.y.shape)
+        sim.heading = base["heading"] + rng.normal(0.0, 0.2, sim.heading.shape)
+        moved = {k: getattr(sim, k).copy() for k in STATE}
+        out = {}
+        for name, k in (("numba", compiled), ("numpy", None)):
+            for key, value in moved.items():
+                setattr(sim, key, value.copy())
+            sim._kernels = k
+            with np.errstate(all="ignore"):
+                sim._collide()
+            out[name] = {key: getattr(sim, key).copy() for key in STATE}
+            out[name]["neighbours"] = sim._neighbours()
+        for key in STATE:
+            assert np.array_equal(out["numba"][key], out["numpy"][key]), (trial, key)
+        for a, b in zip(out["numba"]["neighbours"], out["numpy"]["neighbours"], strict=True):
+            assert a.dtype == b.dtype and np.array_equal(a, b), trial
+        contacts += int(out["numpy"]["has_impact"].sum() > base["has_impact"].sum())
+        sim._kernels = compiled
+        for key, value in base.items():
+            setattr(sim, key, value)
+    assert contacts > 0
+
+
+@pytest.mark.parametrize("family", [f for f in family_names() if f != "adversary"])
+def test_whole_episodes_are_the_same_on_either_path(path, family):
+    """12 episodes of each scripted family (shield off, so that some crash), run as one batch by the falsifier's
+    `run_episodes` with the numpy and then the compiled kernels: every state equal."""
+    from marl_ribppo.egos import make_ego
+    from marl_ribppo.scenario import load_scenario
+    from verification.evaluate import make_request, run_episodes
+
+    fam = get_family(family)
+    rng = np.random.default_rng(3)
+    requests = [
+        make_request(
+            family, fam.from_unit(rng.random(fam.ndim)), seed=k, shield="off", simulator="numpy"
+        )
+        for k in range(12)
+    ]
+
+    def run():
+        configs = [load_scenario(r.scenario) for r in requests]
+        items = [
+            (c, r.seed, make_ego("greedy"), r.adversaries)
+            for r, c in zip(requests, configs, strict=True)
+        ]
+        return run_episodes(items, pool=None)
+
+    path("numpy")
+    plain = run()
+    path("numba")
+    compiled = run()
+    crashes = 0
+    for a, b in zip(plain, compiled, strict=True):
+        assert a.steps == b.steps and a.hash() == b.hash()
+        for sa, sb in zip(a.states, b.states, strict=True):
+            assert np.array_equal(sa.as_array(), sb.as_array())
+        crashes += int(a.stacked.crashed.any())
+    assert crashes > 0  # the comparison covers contacts and impulses
+
+
+def test_the_path_is_chosen_by_the_environment_variable(path):
+    path("numpy")
+    assert kernels.load() is None and kernels.backend_name() == "numpy"
+    path("numba")
+    assert kernels.load() is not None
+    assert kernels.backend_name() == f"numba {numba.__version__}"
+    path("auto")
+    assert kernels.load() is not None
+    path("fortran")
+    with pytest.raises(ValueError, match="MARL_RIBPPO_KERNELS='fortran': expected one of auto"):
+        kernels.load()
+
+
+def test_numba_asked_for_but_missing_is_one_warning_then_numpy(path, monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "numba", None)  # import numba raises ImportError
+    path("numba")
+    with pytest.warns(RuntimeWarning, match="numba is not installed") as caught:
+        assert kernels.load() is None
+        assert kernels.load() is None  # decided once per process
+    assert len(caught) == 1
+    path("auto")
+    assert kernels.load() is None  # not asked for: the numpy path, silently
+
+
+def test_a_kernel_that_fails_to_compile_is_one_warning_then_numpy(path, monkeypatch):
+    def broken(**_):
+        def jit(fn):
+            raise RuntimeError("no LLVM here")
+
+        return jit
+
+    monkeypatch.setattr(numba, "njit", broken)
+    path("auto")
+    with pytest.warns(RuntimeWarning, match="could not compile .* no LLVM here"):
+        assert kernels.load() is None
