@@ -322,3 +322,33 @@ def test_the_no_mover_script_counts_what_the_campaign_recorded(tmp_path, capsys)
     no_mover = sum(r["detail"].get("rule") == "no_mover" for r in failed)
     assert sum(c["count"] for c in table["no_mover"].values()) == no_mover >= 1
     assert f"{len(failed)} ego-at-fault" in capsys.readouterr().out
+
+
+def test_the_minibatch_timing_prints_the_default_network(capsys) -> None:
+    """docs/learner/minibatch_timing.py builds the default run's network (the paper's
+    n_params) and times its minibatch, its forward pass and acting on two observations."""
+    import importlib.util
+
+    from marl_ribppo.env.gym_env import gym_env
+    from marl_ribppo.ppo.agent import build_agent
+    from marl_ribppo.ppo.config import TrainConfig
+
+    script = ROOT / "docs" / "learner" / "minibatch_timing.py"
+    spec = importlib.util.spec_from_file_location("minibatch_timing", script)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    import torch
+
+    threads = torch.get_num_threads()
+    try:
+        assert module.main(["--minibatch", "4", "--repeats", "1"]) == 0
+    finally:
+        torch.set_num_threads(threads)
+    out = capsys.readouterr().out
+    config = TrainConfig()
+    env = gym_env(config.scenario, simulator="numpy", **config.env_overrides())
+    shape = tuple(env.observation_space.shape)
+    params = sum(p.numel() for p in build_agent(config, shape, 5).parameters())
+    assert f"observation {shape}, {params} parameters" in out
+    assert "minibatch of 4, eager:" in out and "acting on 2 observations" in out
