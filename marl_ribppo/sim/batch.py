@@ -828,6 +828,9 @@ class BatchSim:
         self._sin = np.sin(self.heading)
         alive = ~self.crashed
         idm = alive & (self.mode == IDM)
+        if self._kernels is not None:
+            self._act_compiled(alive, idm)
+            return
         # An IDM vehicle drives to its IDM speed; set at its own turn, so a vehicle sees the
         # rows before it (and itself) updated and the rows after it not yet.
         seen_speed = np.where(
@@ -879,6 +882,87 @@ class BatchSim:
         floor = -self.speeds / self.frame_dt
         action = np.where(action < floor, floor, action)
         self.acceleration = np.where(alive, action, 0.0)
+        self.steering = np.where(alive, steer, 0.0)
+
+    def _act_compiled(self, alive: BoolArray, idm: BoolArray) -> None:
+        """`_act` with the compiled kernels (`marl_ribppo.sim.kernels`): the IDM terms'
+        gathers and bases, then numpy's ``power`` of them (the same call on the same arrays
+        as `idm_acceleration`'s), then IDM, MOBIL, the aborts and the accelerations
+        compiled, and the lane controller's trigonometry in numpy (`steering_control`)."""
+        k = self._kernels
+        assert k is not None
+        d = self.driver
+        front, rear = self._neighbours()
+        cols = (*self.x.shape, 6 + self.lane_count)
+        base_speed, base_gap = np.empty(cols), np.empty(cols)
+        k.idm_bases(
+            self.x,
+            self.speeds,
+            self._cos,
+            self._sin,
+            idm,
+            self.idm_speed,
+            self.target_speed,
+            front,
+            rear,
+            self.lane,
+            d.comfort_acc_max,
+            d.comfort_acc_min,
+            d.distance_wanted,
+            d.time_wanted,
+            self.speed_limit,
+            base_speed,
+            base_gap,
+        )
+        self.target_speed = np.where(idm, self.idm_speed, self.target_speed)
+        power_speed = np.power(base_speed, d.delta[..., None])
+        power_gap = np.power(base_gap, 2)
+        acc_all = np.empty(cols)
+        k.idm_finish(power_speed, power_gap, front, rear, self.lane, d.comfort_acc_max, acc_all)
+        timer = self.timer.copy()
+        target = np.empty_like(self.target_lanes)
+        acceleration = np.empty_like(self.speeds)
+        k.decide(
+            acc_all,
+            self.x,
+            self.y,
+            self.speeds,
+            self._cos,
+            self._sin,
+            self.lane,
+            self.target_lanes,
+            timer,
+            idm,
+            alive,
+            self.mode,
+            self.target_speed,
+            self.held_acceleration,
+            d.enable_lane_change,
+            d.acc_max,
+            d.comfort_acc_max,
+            d.comfort_acc_min,
+            d.distance_wanted,
+            d.time_wanted,
+            d.politeness,
+            d.lane_change_min_acc_gain,
+            d.lane_change_max_braking_imposed,
+            self.lane_y,
+            self.lane_width,
+            self.road_length + LANE_VEHICLE_LENGTH,
+            LANE_CHANGE_DELAY,
+            MOBIL_MIN_SPEED,
+            KP_A,
+            self.frame_dt,
+            target,
+            acceleration,
+        )
+        self.timer = timer
+        self.target_lanes = target
+        steer = steering_control(
+            self.y - self.lane_y[target], self.heading, self.speeds, self.length
+        )
+        steer = np.where(self.mode == CONTROL, self.held_steering, steer)
+        self.acceleration = acceleration
         self.steering = np.where(alive, steer, 0.0)
 
     def _step(self) -> None:

@@ -1,15 +1,24 @@
 """Compiled kernels of `marl_ribppo.sim.batch.BatchSim`'s frame, with numba, bit for bit.
 
-Two parts of a frame are loops over vehicle pairs that numpy runs as many small array
-operations: the collision step (`BatchSim._collide`: highway-env's spherical pre-check and
-separating axis test of every pair ``i < j``) and the neighbour search (`BatchSim._neighbours`:
-each vehicle's leader and follower on every lane). Here they are one compiled loop each,
-over scenes, pairs and lanes, that evaluates the same floating-point operations in the same
-order as the numpy code (sums, products, ``sqrt``, comparisons; no transcendental
-function, whose vectorised numpy kernels may round differently from a compiled scalar
-one): the results are the numpy path's to the last bit, which
-`tests/sim/test_kernels.py` checks on perturbed scenes of every family and through whole
-episodes. The trigonometry of a frame stays in numpy.
+A frame at small batch sizes is many numpy operations on arrays of a few elements, where
+the call overhead is the cost. Here the loops are compiled, over scenes, vehicles, pairs
+and lanes, evaluating the same floating-point operations in the same order as the numpy
+code (sums, products, quotients, ``sqrt``, comparisons):
+
+- the collision step (`BatchSim._collide`: highway-env's spherical pre-check and the
+  separating axis test of every pair ``i < j``, the impulses in pair order);
+- the neighbour search (`BatchSim._neighbours`: each vehicle's leader and follower on
+  every lane);
+- `BatchSim._act` but its transcendental functions: the IDM terms' gathers and bases
+  (`_idm_bases`), then numpy's ``power`` on those arrays, then IDM (`_idm_finish`), MOBIL,
+  the row-by-row abort of lane changes and the accelerations by mode (`_decide`), then the
+  lane controller's ``arcsin`` / ``arctan`` / ``tan`` in numpy (`steering_control`).
+
+The transcendental functions (``power``, the trigonometry of `_act`, `_step`'s bicycle
+model and the frame's ``cos`` / ``sin``) stay in numpy, whose vectorised kernels may
+round differently from a compiled scalar ``libm`` call. So the results are the numpy
+path's to the last bit, which `tests/sim/test_kernels.py` checks on perturbed scenes and
+through whole episodes of every family.
 
 Which path runs (`backend_name`): numba's when it is importable (``pip install
 "marl-ribppo[fast]"``), numpy's otherwise. The environment variable ``MARL_RIBPPO_KERNELS``
@@ -30,6 +39,7 @@ import numpy as np
 ENV_VAR = "MARL_RIBPPO_KERNELS"
 CHOICES = ("auto", "numpy", "numba")
 
+NOT_ZERO = 1e-2  # marl_ribppo.sim.batch.NOT_ZERO_EPS
 _CX = np.array([-1.0, -1.0, 1.0, 1.0])
 _CY = np.array([-1.0, 1.0, 1.0, -1.0])
 _NEXT = np.array([1, 2, 3, 0])
@@ -181,12 +191,246 @@ def _neighbours(  # pragma: no cover - compiled by numba, checked against numpy 
                 rear[b, k, lane] = best_r
 
 
+def _idm_bases(  # pragma: no cover - compiled by numba, checked against numpy by the tests
+    x: Any,
+    speeds: Any,
+    c: Any,
+    s: Any,
+    seen_idm: Any,
+    idm_speed: Any,
+    target_speed: Any,
+    front: Any,
+    rear: Any,
+    lane: Any,
+    a_max: Any,
+    a_min: Any,
+    d0: Any,
+    t_wanted: Any,
+    speed_limit: float,
+    base_speed: Any,
+    base_gap: Any,
+) -> None:
+    """The first half of `BatchSim._act`'s IDM terms: for each reasoning row k and each of
+    its ``6 + L`` (ego, leader) pairs (`BatchSim._act`'s ``ego`` and ``lead`` columns), the
+    two bases that `idm_acceleration` raises to a power, ``max(v, 0) / |not_zero(v0)|``
+    and ``d* / not_zero(gap)``, into ``base_speed`` and ``base_gap`` (B, N, 6 + L).
+
+    ``seen_idm[b, e]``: vehicle e drives by IDM, so rows at or after it see its IDM speed;
+    the rest see ``target_speed`` as the frame began. Rows -1 (no vehicle) read row 0, as
+    numpy's gathers do; `_idm_finish` zeroes those terms.
+    """
+    n = x.shape[1]
+    lanes = front.shape[2]
+    for b in range(x.shape[0]):
+        for k in range(n):
+            ab = -a_max[b, k] * a_min[b, k]
+            root = 2 * np.sqrt(ab)
+            own = lane[b, k]
+            for col in range(6 + lanes):
+                if col < 6:
+                    side = col % 2 if col < 4 else 0
+                    cand = own - 1 if side == 0 else own + 1
+                    cand = min(max(cand, 0), lanes - 1)
+                    if col < 2:
+                        e = rear[b, k, cand]
+                        f = front[b, k, cand]
+                    elif col < 4:
+                        e = rear[b, k, cand]
+                        f = k
+                    elif col == 4:
+                        e = rear[b, k, own]
+                        f = k
+                    else:
+                        e = rear[b, k, own]
+                        f = front[b, k, own]
+                else:
+                    e = k
+                    f = front[b, k, col - 6]
+                e0 = max(e, 0)
+                f0 = max(f, 0)
+                speed = speeds[b, e0]
+                seen = idm_speed[b, e0] if (e0 <= k and seen_idm[b, e0]) else target_speed[b, e0]
+                v0 = min(max(seen, 0.0), speed_limit)
+                if not abs(v0) > NOT_ZERO:  # highway-env's utils.not_zero
+                    v0 = NOT_ZERO if v0 >= 0 else -NOT_ZERO
+                base_speed[b, k, col] = max(speed, 0.0) / abs(v0)
+                speed_f = speeds[b, f0]
+                ce = c[b, e0]
+                se = s[b, e0]
+                dv = (speed * ce - speed_f * c[b, f0]) * ce + (speed * se - speed_f * s[b, f0]) * se
+                gap = x[b, f0] - x[b, e0]
+                d_star = d0[b, k] + speed * t_wanted[b, k] + speed * dv / root
+                if not abs(gap) > NOT_ZERO:
+                    gap = NOT_ZERO if gap >= 0 else -NOT_ZERO
+                base_gap[b, k, col] = d_star / gap
+
+
+def _idm_finish(  # pragma: no cover - compiled by numba, checked against numpy by the tests
+    power_speed: Any,
+    power_gap: Any,
+    front: Any,
+    rear: Any,
+    lane: Any,
+    a_max: Any,
+    acc_all: Any,
+) -> None:
+    """The second half: ``a_max (1 - power_speed) - a_max power_gap`` (the interaction
+    term only with a leader), 0 without an ego vehicle, into ``acc_all`` (B, N, 6 + L)."""
+    n = power_speed.shape[1]
+    lanes = front.shape[2]
+    for b in range(power_speed.shape[0]):
+        for k in range(n):
+            own = lane[b, k]
+            for col in range(6 + lanes):
+                if col < 6:
+                    side = col % 2 if col < 4 else 0
+                    cand = own - 1 if side == 0 else own + 1
+                    cand = min(max(cand, 0), lanes - 1)
+                    if col < 2:
+                        e = rear[b, k, cand]
+                        f = front[b, k, cand]
+                    elif col < 4:
+                        e = rear[b, k, cand]
+                        f = k
+                    elif col == 4:
+                        e = rear[b, k, own]
+                        f = k
+                    else:
+                        e = rear[b, k, own]
+                        f = front[b, k, own]
+                else:
+                    e = k
+                    f = front[b, k, col - 6]
+                if e < 0:
+                    acc_all[b, k, col] = 0.0
+                    continue
+                acc = a_max[b, k] * (1 - power_speed[b, k, col])
+                if f >= 0:
+                    acc = acc - a_max[b, k] * power_gap[b, k, col]
+                acc_all[b, k, col] = acc
+
+
+def _decide(  # pragma: no cover - compiled by numba, checked against numpy by the tests
+    acc_all: Any,
+    x: Any,
+    y: Any,
+    speeds: Any,
+    c: Any,
+    s: Any,
+    lane: Any,
+    old_target: Any,
+    timer: Any,
+    idm: Any,
+    alive: Any,
+    mode: Any,
+    target_speed: Any,
+    held_acceleration: Any,
+    enable: Any,
+    acc_max: Any,
+    a_max: Any,
+    a_min: Any,
+    d0: Any,
+    t_wanted: Any,
+    politeness: Any,
+    min_gain: Any,
+    max_braking: Any,
+    lane_y: Any,
+    lane_width: float,
+    x_high: float,
+    delay: float,
+    min_speed: float,
+    kp_a: float,
+    dt: float,
+    target_out: Any,
+    acceleration: Any,
+) -> None:
+    """The rest of `BatchSim._act` but the steering: ``change_lane_policy`` (MOBIL for the
+    rows whose timer has run out, which resets ``timer`` in place; the abort of a lane
+    change, row after row) into ``target_out``, then each row's acceleration by its mode,
+    with the speed floor, into ``acceleration``."""
+    n = x.shape[1]
+    lanes = lane_y.shape[0]
+    for b in range(x.shape[0]):
+        any_changing = False
+        for k in range(n):
+            own = lane[b, k]
+            target_out[b, k] = old_target[b, k]
+            deciding = idm[b, k] and enable[b, k]
+            if deciding and own != old_target[b, k]:
+                any_changing = True
+            if not (deciding and own == old_target[b, k] and timer[b, k] > delay):
+                continue
+            timer[b, k] = 0.0
+            moving = not (abs(speeds[b, k]) < min_speed)
+            self_acc = acc_all[b, k, 6 + own]
+            old_a = acc_all[b, k, 4]
+            old_pred = acc_all[b, k, 5]
+            for side in range(2):  # left, then right: a right change that passes wins
+                cand = own - 1 if side == 0 else own + 1
+                exists = 0 <= cand < lanes
+                clipped = min(max(cand, 0), lanes - 1)
+                lateral = y[b, k] - lane_y[clipped]
+                reachable = abs(lateral) <= 2 * lane_width and 0 <= x[b, k] < x_high
+                if not (exists and reachable and moving):
+                    continue
+                new_a = acc_all[b, k, side]
+                new_pred = acc_all[b, k, 2 + side]
+                if new_pred < -max_braking[b, k]:
+                    continue
+                self_pred = acc_all[b, k, 6 + clipped]
+                jerk = (
+                    self_pred - self_acc + politeness[b, k] * (new_pred - new_a + old_pred - old_a)
+                )
+                if jerk < min_gain[b, k]:
+                    continue
+                target_out[b, k] = cand
+        if any_changing:  # row by row: a row sees the rows before it decided, after it not
+            for k in range(n):
+                own = lane[b, k]
+                target = old_target[b, k]
+                if not (idm[b, k] and enable[b, k] and own != target):
+                    continue
+                root = 2 * np.sqrt(-a_max[b, k] * a_min[b, k])
+                for o in range(n):
+                    current = target_out[b, o] if o < k else old_target[b, o]
+                    if o == k or lane[b, o] == target or current != target:
+                        continue
+                    dv = (speeds[b, k] * c[b, k] - speeds[b, o] * c[b, o]) * c[b, k] + (
+                        speeds[b, k] * s[b, k] - speeds[b, o] * s[b, o]
+                    ) * s[b, k]
+                    d_star = d0[b, k] + speeds[b, k] * t_wanted[b, k] + speeds[b, k] * dv / root
+                    dist = x[b, o] - x[b, k]
+                    if 0 < dist < d_star:
+                        target_out[b, k] = own  # abort: the target lane is taken ahead
+                        break
+        for k in range(n):
+            own = lane[b, k]
+            target = target_out[b, k]
+            acc_lane = acc_all[b, k, 6 + own]
+            acc_target = acc_all[b, k, 6 + target]
+            acc_idm = acc_target if (own != target and acc_target < acc_lane) else acc_lane
+            acc_idm = min(max(acc_idm, -acc_max[b, k]), acc_max[b, k])
+            if mode[b, k] == 0:  # IDM
+                action = acc_idm
+            elif mode[b, k] == 1:  # TRACK
+                action = kp_a * (target_speed[b, k] - speeds[b, k])
+            else:
+                action = held_acceleration[b, k]
+            floor = -speeds[b, k] / dt
+            if action < floor:
+                action = floor
+            acceleration[b, k] = action if alive[b, k] else 0.0
+
+
 class Kernels:
     """The compiled kernels (`load` builds them)."""
 
-    def __init__(self, collide: Callable[..., None], neighbours: Callable[..., None]) -> None:
-        self.collide = collide
-        self.neighbours = neighbours
+    def __init__(self, jit: Callable[[Callable[..., None]], Callable[..., None]]) -> None:
+        self.collide = jit(_collide)
+        self.neighbours = jit(_neighbours)
+        self.idm_bases = jit(_idm_bases)
+        self.idm_finish = jit(_idm_finish)
+        self.decide = jit(_decide)
 
 
 _LOADED: dict[str, Kernels | None] = {}
@@ -220,8 +464,7 @@ def load() -> Kernels | None:
                 )
         else:
             try:
-                jit = numba.njit(cache=True, nogil=True)
-                kernels = Kernels(jit(_collide), jit(_neighbours))
+                kernels = Kernels(numba.njit(cache=True, nogil=True))
                 _warm_up(kernels)
             except Exception as exc:  # any build failure: the numpy path
                 warnings.warn(
@@ -236,18 +479,32 @@ def load() -> Kernels | None:
 
 
 def _warm_up(kernels: Kernels) -> None:
-    """Compile both kernels now (on two touching vehicles), so a failure shows at load."""
-    z = np.zeros((1, 2))
-    x = np.array([[0.0, 1.0]])
+    """Compile every kernel now, for the argument types `BatchSim` passes (two vehicles,
+    two lanes), so that a failure shows at load rather than in a frame."""
+    f = np.zeros((1, 2))
     one = np.ones((1, 2))
+    x = np.array([[0.0, 1.0]])
+    i = np.zeros((1, 2), np.int64)
+    t = np.ones((1, 2), bool)
+    lanes = np.array([0.0, 4.0])
+    front = np.full((1, 2, 2), -1, np.int64)
+    rear = np.full((1, 2, 2), -1, np.int64)
     pairs = (np.array([0]), np.array([1]))
     kernels.collide(
-        x, z, one, z.copy(), z, 5 * one, 2 * one, 5.4 * one, *pairs, 0.1,
-        np.zeros((1, 2), bool), z.copy(), z.copy(), np.zeros((1, 2), bool),
+        x, f, one, f.copy(), f, 5 * one, 2 * one, 5.4 * one, *pairs, 0.1,
+        ~t, f.copy(), f.copy(), ~t,
     )  # fmt: skip
-    kernels.neighbours(
-        x, z, np.zeros(1), 3.0, -5.0, 100.0, np.zeros((1, 2, 1), np.int64),
-        np.zeros((1, 2, 1), np.int64),
+    kernels.neighbours(x, f, lanes, 3.0, -5.0, 100.0, front, rear)
+    cols = np.zeros((1, 2, 8))
+    kernels.idm_bases(
+        x, one, one, f, t, one, one, front, rear, i, 3 * one, -5 * one, 5 * one, 1.5 * one,
+        30.0, cols, cols.copy(),
+    )  # fmt: skip
+    kernels.idm_finish(cols, cols.copy(), front, rear, i, 3 * one, cols.copy())
+    kernels.decide(
+        cols, x, f, one, one, f, i, i.copy(), f.copy(), t, t, i.copy(), one, f, t, 6 * one,
+        3 * one, -5 * one, 5 * one, 1.5 * one, f, 0.2 * one, 2 * one, lanes, 4.0, 105.0, 1.0,
+        1.0, 1 / 0.6, 0.1, i.copy(), f.copy(),
     )  # fmt: skip
 
 

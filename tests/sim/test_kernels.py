@@ -79,6 +79,57 @@ def test_collisions_and_neighbours_are_the_numpy_paths(path, batch):
     assert contacts > 0
 
 
+ACT = ("target_speed", "target_lanes", "timer", "acceleration", "steering", "_cos", "_sin")
+
+
+@pytest.mark.parametrize("batch", [1, 3, 64])
+def test_the_act_step_is_the_numpy_paths(path, batch):
+    """`BatchSim._act` (IDM, MOBIL, the aborts of lane changes, the accelerations by mode,
+    the lane controller) compiled and in numpy, from 120 perturbed copies of real scenes:
+    positions, speeds and headings moved, lane changes under way (target lanes other than
+    the lanes), MOBIL timers run out, every mode; the same floats and lanes."""
+    from marl_ribppo.sim.batch import MODES
+
+    path("numba")
+    envs = scenes(batch, 4, seed=10 + batch)
+    sim = envs.sim
+    compiled = sim._kernels
+    assert compiled is not None
+    rng = np.random.default_rng(1)
+    fields = ("x", "y", "heading", "speeds", "target_lanes", "timer", "mode", "target_speed")
+    decisions = 0
+    for trial in range(120):
+        base = {k: getattr(sim, k).copy() for k in (*fields, *ACT)}
+        shape = sim.x.shape
+        sim.x = base["x"] + rng.normal(0.0, 4.0, shape)
+        sim.y = base["y"] + rng.normal(0.0, 1.5, shape)
+        sim.heading = base["heading"] + rng.normal(0.0, 0.1, shape)
+        sim.speeds = np.abs(base["speeds"] + rng.normal(0.0, 4.0, shape))
+        sim.target_lanes = np.clip(base["target_lanes"] + rng.integers(-1, 2, shape), 0, 2)
+        sim.timer = rng.uniform(0.0, 2.0, shape)
+        if trial % 3 == 0:
+            sim.mode = rng.integers(0, len(MODES), shape)
+        moved = {k: getattr(sim, k).copy() for k in (*fields, *ACT)}
+        out = {}
+        for name, k in (("numba", compiled), ("numpy", None)):
+            for key, value in moved.items():
+                setattr(sim, key, value.copy())
+            sim._kernels = k
+            with np.errstate(all="ignore"):
+                sim._act()
+            out[name] = {key: getattr(sim, key).copy() for key in ACT}
+        for key in ACT:
+            assert np.array_equal(out["numba"][key], out["numpy"][key], equal_nan=True), (
+                trial,
+                key,
+            )
+        decisions += int(np.any(out["numpy"]["target_lanes"] != moved["target_lanes"]))
+        sim._kernels = compiled
+        for key, value in base.items():
+            setattr(sim, key, value)
+    assert decisions > 10  # MOBIL changes and aborts were exercised
+
+
 @pytest.mark.parametrize("family", [f for f in family_names() if f != "adversary"])
 def test_whole_episodes_are_the_same_on_either_path(path, family):
     """12 episodes of each scripted family (shield off, so that some crash), run as one batch by the falsifier's
