@@ -895,6 +895,7 @@ class BatchSim:
         front, rear = self._neighbours()
         cols = (*self.x.shape, 6 + self.lane_count)
         base_speed, base_gap = np.empty(cols), np.empty(cols)
+        ego_rows, lead_rows = np.empty(cols, np.int64), np.empty(cols, np.int64)
         k.idm_bases(
             self.x,
             self.speeds,
@@ -911,6 +912,8 @@ class BatchSim:
             d.distance_wanted,
             d.time_wanted,
             self.speed_limit,
+            ego_rows,
+            lead_rows,
             base_speed,
             base_gap,
         )
@@ -918,7 +921,7 @@ class BatchSim:
         power_speed = np.power(base_speed, d.delta[..., None])
         power_gap = np.power(base_gap, 2)
         acc_all = np.empty(cols)
-        k.idm_finish(power_speed, power_gap, front, rear, self.lane, d.comfort_acc_max, acc_all)
+        k.idm_finish(power_speed, power_gap, ego_rows, lead_rows, d.comfort_acc_max, acc_all)
         timer = self.timer.copy()
         target = np.empty_like(self.target_lanes)
         acceleration = np.empty_like(self.speeds)

@@ -207,13 +207,16 @@ def _idm_bases(  # pragma: no cover - compiled by numba, checked against numpy b
     d0: Any,
     t_wanted: Any,
     speed_limit: float,
+    ego_rows: Any,
+    lead_rows: Any,
     base_speed: Any,
     base_gap: Any,
 ) -> None:
-    """The first half of `BatchSim._act`'s IDM terms: for each reasoning row k and each of
-    its ``6 + L`` (ego, leader) pairs (`BatchSim._act`'s ``ego`` and ``lead`` columns), the
-    two bases that `idm_acceleration` raises to a power, ``max(v, 0) / |not_zero(v0)|``
-    and ``d* / not_zero(gap)``, into ``base_speed`` and ``base_gap`` (B, N, 6 + L).
+    """The first half of `BatchSim._act`'s IDM terms: for each reasoning row k, its ``6 +
+    L`` (ego, leader) pairs (`BatchSim._act`'s ``ego`` and ``lead`` columns) into
+    ``ego_rows`` and ``lead_rows``, and the two bases that `idm_acceleration` raises to a
+    power, ``max(v, 0) / |not_zero(v0)|`` and ``d* / not_zero(gap)``, into ``base_speed``
+    and ``base_gap`` (each B, N, 6 + L).
 
     ``seen_idm[b, e]``: vehicle e drives by IDM, so rows at or after it see its IDM speed;
     the rest see ``target_speed`` as the frame began. Rows -1 (no vehicle) read row 0, as
@@ -246,6 +249,8 @@ def _idm_bases(  # pragma: no cover - compiled by numba, checked against numpy b
                 else:
                     e = k
                     f = front[b, k, col - 6]
+                ego_rows[b, k, col] = e
+                lead_rows[b, k, col] = f
                 e0 = max(e, 0)
                 f0 = max(f, 0)
                 speed = speeds[b, e0]
@@ -268,44 +273,21 @@ def _idm_bases(  # pragma: no cover - compiled by numba, checked against numpy b
 def _idm_finish(  # pragma: no cover - compiled by numba, checked against numpy by the tests
     power_speed: Any,
     power_gap: Any,
-    front: Any,
-    rear: Any,
-    lane: Any,
+    ego_rows: Any,
+    lead_rows: Any,
     a_max: Any,
     acc_all: Any,
 ) -> None:
     """The second half: ``a_max (1 - power_speed) - a_max power_gap`` (the interaction
     term only with a leader), 0 without an ego vehicle, into ``acc_all`` (B, N, 6 + L)."""
-    n = power_speed.shape[1]
-    lanes = front.shape[2]
     for b in range(power_speed.shape[0]):
-        for k in range(n):
-            own = lane[b, k]
-            for col in range(6 + lanes):
-                if col < 6:
-                    side = col % 2 if col < 4 else 0
-                    cand = own - 1 if side == 0 else own + 1
-                    cand = min(max(cand, 0), lanes - 1)
-                    if col < 2:
-                        e = rear[b, k, cand]
-                        f = front[b, k, cand]
-                    elif col < 4:
-                        e = rear[b, k, cand]
-                        f = k
-                    elif col == 4:
-                        e = rear[b, k, own]
-                        f = k
-                    else:
-                        e = rear[b, k, own]
-                        f = front[b, k, own]
-                else:
-                    e = k
-                    f = front[b, k, col - 6]
-                if e < 0:
+        for k in range(power_speed.shape[1]):
+            for col in range(power_speed.shape[2]):
+                if ego_rows[b, k, col] < 0:
                     acc_all[b, k, col] = 0.0
                     continue
                 acc = a_max[b, k] * (1 - power_speed[b, k, col])
-                if f >= 0:
+                if lead_rows[b, k, col] >= 0:
                     acc = acc - a_max[b, k] * power_gap[b, k, col]
                 acc_all[b, k, col] = acc
 
@@ -496,11 +478,12 @@ def _warm_up(kernels: Kernels) -> None:
     )  # fmt: skip
     kernels.neighbours(x, f, lanes, 3.0, -5.0, 100.0, front, rear)
     cols = np.zeros((1, 2, 8))
+    rows = np.zeros((1, 2, 8), np.int64)
     kernels.idm_bases(
         x, one, one, f, t, one, one, front, rear, i, 3 * one, -5 * one, 5 * one, 1.5 * one,
-        30.0, cols, cols.copy(),
+        30.0, rows, rows.copy(), cols, cols.copy(),
     )  # fmt: skip
-    kernels.idm_finish(cols, cols.copy(), front, rear, i, 3 * one, cols.copy())
+    kernels.idm_finish(cols, cols.copy(), rows, rows.copy(), 3 * one, cols.copy())
     kernels.decide(
         cols, x, f, one, one, f, i, i.copy(), f.copy(), t, t, i.copy(), one, f, t, 6 * one,
         3 * one, -5 * one, 5 * one, 1.5 * one, f, 0.2 * one, 2 * one, lanes, 4.0, 105.0, 1.0,

@@ -41,6 +41,22 @@ def scenes(batch: int, steps: int, seed: int):
 STATE = ("x", "y", "heading", "crashed", "impact_x", "impact_y", "has_impact")
 
 
+def on_both_paths(sim, compiled, moved, step, read):
+    """``read(sim)`` after ``step(sim)`` from the state ``moved`` (name -> array), with the
+    ``compiled`` kernels and with the numpy code: {"numba": ..., "numpy": ...}; the sim
+    keeps its kernels."""
+    out = {}
+    for name, kernels_ in (("numba", compiled), ("numpy", None)):
+        for key, value in moved.items():
+            setattr(sim, key, value.copy())
+        sim._kernels = kernels_
+        with np.errstate(all="ignore"):
+            step(sim)
+        out[name] = read(sim)
+    sim._kernels = compiled
+    return out
+
+
 @pytest.mark.parametrize("batch", [1, 3, 64])
 def test_collisions_and_neighbours_are_the_numpy_paths(path, batch):
     """On 120 perturbed copies of real scenes (positions moved by metres, headings by
@@ -59,21 +75,18 @@ def test_collisions_and_neighbours_are_the_numpy_paths(path, batch):
         sim.y = base["y"] + rng.normal(0.0, 1.0, sim.y.shape)
         sim.heading = base["heading"] + rng.normal(0.0, 0.2, sim.heading.shape)
         moved = {k: getattr(sim, k).copy() for k in STATE}
-        out = {}
-        for name, k in (("numba", compiled), ("numpy", None)):
-            for key, value in moved.items():
-                setattr(sim, key, value.copy())
-            sim._kernels = k
-            with np.errstate(all="ignore"):
-                sim._collide()
-            out[name] = {key: getattr(sim, key).copy() for key in STATE}
-            out[name]["neighbours"] = sim._neighbours()
+
+        def read(sim):
+            return {key: getattr(sim, key).copy() for key in STATE} | {
+                "neighbours": sim._neighbours()
+            }
+
+        out = on_both_paths(sim, compiled, moved, lambda sim: sim._collide(), read)
         for key in STATE:
             assert np.array_equal(out["numba"][key], out["numpy"][key]), (trial, key)
         for a, b in zip(out["numba"]["neighbours"], out["numpy"]["neighbours"], strict=True):
             assert a.dtype == b.dtype and np.array_equal(a, b), trial
         contacts += int(out["numpy"]["has_impact"].sum() > base["has_impact"].sum())
-        sim._kernels = compiled
         for key, value in base.items():
             setattr(sim, key, value)
     assert contacts > 0
@@ -110,21 +123,19 @@ def test_the_act_step_is_the_numpy_paths(path, batch):
         if trial % 3 == 0:
             sim.mode = rng.integers(0, len(MODES), shape)
         moved = {k: getattr(sim, k).copy() for k in (*fields, *ACT)}
-        out = {}
-        for name, k in (("numba", compiled), ("numpy", None)):
-            for key, value in moved.items():
-                setattr(sim, key, value.copy())
-            sim._kernels = k
-            with np.errstate(all="ignore"):
-                sim._act()
-            out[name] = {key: getattr(sim, key).copy() for key in ACT}
+        out = on_both_paths(
+            sim,
+            compiled,
+            moved,
+            lambda sim: sim._act(),
+            lambda sim: {key: getattr(sim, key).copy() for key in ACT},
+        )
         for key in ACT:
             assert np.array_equal(out["numba"][key], out["numpy"][key], equal_nan=True), (
                 trial,
                 key,
             )
         decisions += int(np.any(out["numpy"]["target_lanes"] != moved["target_lanes"]))
-        sim._kernels = compiled
         for key, value in base.items():
             setattr(sim, key, value)
     assert decisions > 10  # MOBIL changes and aborts were exercised
