@@ -404,23 +404,11 @@ class Campaign:
     # ------------------------------------------------------------------ requests
 
     def request(self, proposal: Proposal) -> EvaluationRequest:
-        c = self.config
         point = None
         if proposal.point is not None:
             point = dict(zip(self.family.names, proposal.point, strict=True))
-        return make_request(
-            self.family,
-            point,
-            commands=proposal.commands,
-            scenario=c.scenario,
-            seed=c.seed,
-            ego=c.ego,
-            shield=c.shield,
-            spec=c.spec,
-            spec_params=self.spec_params,
-            feedback=self.feedback,
-            front_gap=c.front_gap,
-            simulator=c.simulator,
+        return campaign_request(
+            self.config, self.family, self.spec_params, point, proposal.commands, self.feedback
         )
 
     def record(self, index: int, proposal: Proposal, evaluation: Evaluation) -> dict[str, Any]:
@@ -609,6 +597,63 @@ def read_campaign_file(path: Path) -> dict[str, Any]:
     """A campaign's ``campaign.json`` in the current format (`CAMPAIGN_FORMAT`; a version
     this code cannot read, or a malformed file, is one `ConfigError`)."""
     return _read_campaign(Path(path))[0]
+
+
+def campaign_request(
+    config: CampaignConfig,
+    family: ManoeuvreFamily,
+    spec_params: SpecParams,
+    point: Mapping[str, float] | None,
+    commands: Sequence[float] | None = None,
+    feedback: bool = False,
+) -> EvaluationRequest:
+    """The request of one evaluation of the campaign ``config`` (its ``family`` and
+    ``spec_params``, resolved once by the caller): the point or command sequence, with the
+    campaign's scenario, seed, ego, shield, front gap, spec and simulator."""
+    return make_request(
+        family,
+        point,
+        commands=commands,
+        scenario=config.scenario,
+        seed=config.seed,
+        ego=config.ego,
+        shield=config.shield,
+        spec=config.spec,
+        spec_params=spec_params,
+        feedback=feedback,
+        front_gap=config.front_gap,
+        simulator=config.simulator,
+    )
+
+
+def saved_config(directory: Path) -> CampaignConfig:
+    """The `CampaignConfig` that the ``campaign.json`` of campaign ``directory`` records
+    (its fields; ``out`` the directory)."""
+    saved = read_campaign_file(Path(directory) / CAMPAIGN_FILE)
+    names = {f.name for f in dataclasses.fields(CampaignConfig)}
+    fields = {k: v for k, v in saved.items() if k in names}
+    return config_from_mapping({**fields, "out": str(directory)})
+
+
+def recorded_trace(
+    directory: Path, record: Mapping[str, Any], config: CampaignConfig | None = None
+) -> Any:
+    """The trace of evaluation ``record`` (a line of ``evaluations.jsonl``) of campaign
+    ``directory``, run again from the request the campaign built (`campaign_request`;
+    ``config``: its `saved_config`, read here when not given). A trace whose hash is not
+    the recorded one is one `ConfigError` naming the evaluation."""
+    from verification.evaluate import trace_of
+
+    config = config if config is not None else saved_config(directory)
+    spec_params = SpecParams.from_dict(config.spec_params)
+    point, commands = record["point"], record["commands"]
+    request = campaign_request(config, config.get_family(), spec_params, point, commands)
+    trace, _ = trace_of(request)
+    if trace.hash() != record["trace_hash"]:
+        raise ConfigError(
+            f"{directory}: evaluation {record['index']} does not replay to its recorded trace"
+        )
+    return trace
 
 
 def run_campaign(

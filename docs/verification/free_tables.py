@@ -45,34 +45,20 @@ def records(campaign: Path) -> list[dict[str, Any]]:
 
 
 @functools.cache
-def _campaign(campaign: str) -> tuple[Any, Any, str | None]:
-    """A recorded campaign's config, family and simulator (read once per process)."""
-    from verification.campaign import config_from_mapping, read_campaign_file
+def _config(campaign: str) -> Any:
+    """A recorded campaign's config (read once per process)."""
+    from verification.campaign import saved_config
 
-    saved = read_campaign_file(Path(campaign) / "campaign.json")
-    known = {k: v for k, v in saved.items() if k in ("family", "family_params", "scenario")}
-    config = config_from_mapping({**known, "ego": saved["ego"], "seed": saved["seed"]})
-    return config, config.get_family(), saved.get("simulator")
+    return saved_config(Path(campaign))
 
 
 def _judge(job: tuple[str, dict[str, Any]]) -> tuple[int, int, bool]:
     """(index, own breaks, spawned unsafe) of one recorded evaluation, re-run."""
     from marl_ribppo.rss_monitor import rss_invariant
-    from verification.evaluate import make_request, trace_of
+    from verification.campaign import recorded_trace
 
     campaign, rec = job
-    config, family, simulator = _campaign(campaign)
-    request = make_request(
-        family,
-        rec["point"],
-        scenario=config.scenario,
-        seed=config.seed,
-        ego=config.ego,
-        simulator=simulator,
-    )
-    trace, _ = trace_of(request)
-    if trace.hash() != rec["trace_hash"]:
-        raise SystemExit(f"{campaign}: evaluation {rec['index']} does not replay")
+    trace = recorded_trace(Path(campaign), rec, _config(campaign))
     return int(rec["index"]), rss_invariant(trace).own_breaks, spawned_unsafe(trace)
 
 

@@ -4,7 +4,8 @@
     python docs/verification/no_mover.py CAMPAIGN [--json OUT]
 
 CAMPAIGN is a `marl-ribppo falsify` directory; the ego-at-fault evaluations are re-run from
-its records (each must replay to its recorded trace hash) and every one the rules decided
+its records (`verification.campaign.recorded_trace`: each must replay to its recorded trace
+hash) and every one the rules decided
 by `no_mover` (a lateral contact with neither vehicle moving towards the other at the
 impact, so both, hence the ego, are responsible) is sorted by what the partner did before
 the impact, with ``side`` the side of the ego the partner was on *before its move began*:
@@ -88,13 +89,9 @@ def classify(trace: Any, partner: int, crash_step: int) -> dict[str, Any]:
 
 def failures(campaign: Path) -> list[dict[str, Any]]:
     """The ego-at-fault evaluations of ``campaign``, each re-run and classified."""
-    from verification.campaign import config_from_mapping, read_campaign_file
-    from verification.evaluate import make_request, trace_of
+    from verification.campaign import recorded_trace, saved_config
 
-    saved = read_campaign_file(campaign / "campaign.json")
-    known = {k: v for k, v in saved.items() if k in ("family", "family_params", "scenario")}
-    config = config_from_mapping({**known, "ego": saved["ego"], "seed": saved["seed"]})
-    family = config.get_family()
+    config = saved_config(campaign)
     lines = (campaign / "evaluations.jsonl").read_text().splitlines()
     out = []
     for rec in (json.loads(line) for line in lines if line.strip()):
@@ -103,17 +100,7 @@ def failures(campaign: Path) -> list[dict[str, Any]]:
         detail = rec["detail"]
         row = {"index": rec["index"], "rule": detail.get("rule")}
         if detail.get("rule") == "no_mover":
-            request = make_request(
-                family,
-                rec["point"],
-                scenario=config.scenario,
-                seed=config.seed,
-                ego=config.ego,
-                simulator=saved.get("simulator"),
-            )
-            trace, _ = trace_of(request)
-            if trace.hash() != rec["trace_hash"]:
-                raise SystemExit(f"{campaign}: evaluation {rec['index']} does not replay")
+            trace = recorded_trace(campaign, rec, config)
             row |= classify(trace, int(detail["partner_row"]), int(detail["crash_step"]))
         out.append(row)
     return out
