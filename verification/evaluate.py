@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -25,6 +25,9 @@ from marl_ribppo.scenario import ScenarioConfig, load_scenario, simulator_overri
 from verification.families import ManoeuvreFamily, base_scenario_dict, get_family
 from verification.specs import SpecParams, check_spec, get_spec
 from verification.trace import Trace
+
+if TYPE_CHECKING:
+    from marl_ribppo.env.parallel import HighwayParallelEnv
 
 EGO = "ego_0"
 
@@ -86,7 +89,7 @@ class EnvPool:
     """Idle envs kept at most (the rest are closed)."""
 
     def __init__(self) -> None:
-        self._idle: dict[str, list[Any]] = {}
+        self._idle: dict[str, list[HighwayParallelEnv]] = {}
         self._count = 0
 
     @staticmethod
@@ -98,7 +101,7 @@ class EnvPool:
         road = (config.road_length, config.speed_limit, config.simulator)
         return repr((kept, ego, config.external_hdvs, road))
 
-    def take(self, config: ScenarioConfig) -> Any:
+    def take(self, config: ScenarioConfig) -> HighwayParallelEnv:
         """An env of ``config``: an idle one reconfigured, or a new one."""
         from marl_ribppo.env.parallel import HighwayParallelEnv
 
@@ -110,7 +113,7 @@ class EnvPool:
             return env
         return HighwayParallelEnv(config)
 
-    def give(self, env: Any) -> None:
+    def give(self, env: HighwayParallelEnv) -> None:
         """Keep ``env`` for a later episode (or close it when the pool is full)."""
         if self._count >= self.LIMIT:
             env.close()
@@ -159,7 +162,7 @@ class _Episode:
         if batch is not None:
             from marl_ribppo.env.vector import join_batch
 
-            self.env = env = (pool or EnvPool()).take(config)
+            self.env = env = pool.take(config) if pool is not None else HighwayParallelEnv(config)
             join_batch(env, *batch)
         else:
             self.env = env = HighwayParallelEnv(config, render_mode="rgb_array" if render else None)

@@ -408,7 +408,7 @@ class BatchSim:
         self.frame_dt = 1.0 / simulation_frequency
         self.lane_y: FloatArray = np.array([i * self.lane_width for i in range(lane_count)])
         self._kernels = load_kernels()
-        """The compiled collision and neighbour kernels, None for the numpy path."""
+        """The compiled kernels of a frame (`marl_ribppo.sim.kernels`), None for numpy's."""
         self.frames = 0
         self.seeds: list[int] = []
         self._allocate(0, 0)
@@ -865,9 +865,6 @@ class BatchSim:
         self.target_lanes = self._lane_change_policy(idm, candidates, acc)
         target = self.target_lanes
 
-        steer = steering_control(
-            self.y - self.lane_y[target], self.heading, self.speeds, self.length
-        )
         acc_lane = behind_leader.reshape(-1)[own[..., 0]]
         acc_target = behind_leader.reshape(-1)[cell[..., 0] + target]
         acc_idm = np.where((lane != target) & (acc_target < acc_lane), acc_target, acc_lane)
@@ -878,11 +875,20 @@ class BatchSim:
         action = np.where(
             mode == IDM, acc_idm, np.where(mode == TRACK, acc_track, self.held_acceleration)
         )
-        steer = np.where(mode == CONTROL, self.held_steering, steer)
         floor = -self.speeds / self.frame_dt
         action = np.where(action < floor, floor, action)
         self.acceleration = np.where(alive, action, 0.0)
-        self.steering = np.where(alive, steer, 0.0)
+        self.steering = self._steering(alive)
+
+    def _steering(self, alive: BoolArray) -> FloatArray:
+        """Every row's steering for the frame: the lane controller towards its target lane
+        (`steering_control`), the held angle in ``control`` mode, 0 for a wreck."""
+        steer = steering_control(
+            self.y - self.lane_y[self.target_lanes], self.heading, self.speeds, self.length
+        )
+        steer = np.where(self.mode == CONTROL, self.held_steering, steer)
+        out: FloatArray = np.where(alive, steer, 0.0)
+        return out
 
     def _act_compiled(self, alive: BoolArray, idm: BoolArray) -> None:
         """`_act` with the compiled kernels (`marl_ribppo.sim.kernels`): the IDM terms'
@@ -961,12 +967,8 @@ class BatchSim:
         )
         self.timer = timer
         self.target_lanes = target
-        steer = steering_control(
-            self.y - self.lane_y[target], self.heading, self.speeds, self.length
-        )
-        steer = np.where(self.mode == CONTROL, self.held_steering, steer)
         self.acceleration = acceleration
-        self.steering = np.where(alive, steer, 0.0)
+        self.steering = self._steering(alive)
 
     def _step(self) -> None:
         """``Road.step``'s vehicle part: clip the actions, integrate, update the lane."""
