@@ -322,6 +322,14 @@ def test_the_no_mover_script_counts_what_the_campaign_recorded(tmp_path, capsys)
     no_mover = sum(r["detail"].get("rule") == "no_mover" for r in failed)
     assert sum(c["count"] for c in table["no_mover"].values()) == no_mover >= 1
     assert f"{len(failed)} ego-at-fault" in capsys.readouterr().out
+    # an output over one of the campaign's files is refused before any work, the file kept
+    records = campaign / "evaluations.jsonl"
+    before = records.read_bytes()
+    assert module.main([str(campaign), "--json", str(records)]) == 2
+    assert "which this command reads" in capsys.readouterr().err
+    assert records.read_bytes() == before
+    assert module.main([str(tmp_path / "nowhere")]) == 2
+    assert "campaign.json" in capsys.readouterr().err
 
 
 def test_the_minibatch_timing_prints_the_default_network(capsys) -> None:

@@ -41,6 +41,8 @@ from typing import Any
 import numpy as np
 
 KINDS = ("crossed", "stopped", "creep", "already", "other")
+CAMPAIGN_FILES = ("campaign.json", "evaluations.jsonl")
+"""What the script reads of a campaign directory (``--json`` may be neither)."""
 
 
 def classify(trace: Any, partner: int, crash_step: int) -> dict[str, Any]:
@@ -130,7 +132,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("campaign", type=Path)
     parser.add_argument("--json", type=Path, default=None, help="write the rows and table")
     args = parser.parse_args(argv)
-    rows = failures(args.campaign)
+    from marl_ribppo.config import ConfigError
+    from marl_ribppo.rundir import check_output_file, check_outputs_apart, os_error_line
+
+    reads = [(f"campaign's {name}", args.campaign / name) for name in CAMPAIGN_FILES]
+    try:  # before any work: an output that cannot be written, or that is an input
+        check_output_file(args.json, "--json")
+        check_outputs_apart([("--json", args.json)], reads)
+        rows = failures(args.campaign)
+    except ConfigError as exc:
+        print(f"no_mover.py: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # a campaign directory without its files, unreadable
+        print(f"no_mover.py: {os_error_line(exc)}", file=sys.stderr)
+        return 2
     summary = table(rows)
     print(f"{args.campaign}: {summary['ego_at_fault']} ego-at-fault, rules {summary['rules']}")
     print("| no_mover kind | count | ego moved towards | inside D at entry | from behind |")
@@ -141,7 +156,11 @@ def main(argv: list[str] | None = None) -> int:
             f"{c['inside_fail_safe_at_entry']} | {c['partner_behind_at_entry']} |"
         )
     if args.json is not None:
-        args.json.write_text(json.dumps({"table": summary, "rows": rows}, indent=1) + "\n")
+        try:
+            args.json.write_text(json.dumps({"table": summary, "rows": rows}, indent=1) + "\n")
+        except OSError as exc:  # a full disk, a directory made read-only meanwhile
+            print(f"no_mover.py: {os_error_line(exc)}", file=sys.stderr)
+            return 1
     return 0
 
 
