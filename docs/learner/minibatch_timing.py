@@ -1,21 +1,25 @@
 """One PPO minibatch of RIBPPO-S's network, timed eager and under ``torch.compile``
 (docs/learner.md, "Where a RIBPPO-S run's time goes").
 
-    python docs/learner/minibatch_timing.py [--minibatch 64] [--repeats 20] [--compile]
+    python docs/learner/minibatch_timing.py [--minibatch 64] [--repeats 20] [--compile [--rounds 5]]
 
 The network is the default run's (`TrainConfig()`: `ribppo-s`, 4 stacked frames of the
 `normal` scenario's risk-attention image), built as training builds it, on one torch
 thread. A minibatch is a forward pass of actor and critic over ``--minibatch`` random
-observations, a surrogate of the PPO loss, the backward pass and an Adam step; it prints
+observations, the PPO loss (`marl_ribppo.ppo.core.ppo_loss`, the run's coefficients, on
+random old log-probabilities, values, advantages and returns), the backward pass, the
+gradient clipping and an Adam step, as `ppo_update` does each minibatch; it prints
 the mean of ``--repeats`` after 3 untimed ones, then the same for the forward pass alone
 and for acting on 2 observations (the rollout's batch). ``--compile`` adds
-``torch.compile(agent.get_action_and_value)`` (inductor): its compile time, then its
-minibatch. Nothing is written.
+``torch.compile(agent.get_action_and_value)`` (inductor): its compile time, then
+``--rounds`` rounds that each time the eager and the compiled minibatch, one after the
+other, and their medians. Nothing is written.
 """
 
 from __future__ import annotations
 
 import argparse
+import statistics
 import sys
 import time
 from collections.abc import Callable
@@ -39,11 +43,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--minibatch", type=int, default=64)
     parser.add_argument("--repeats", type=int, default=20)
     parser.add_argument("--compile", action="store_true")
+    parser.add_argument("--rounds", type=int, default=5, help="--compile: alternating rounds")
     args = parser.parse_args(argv)
 
     from marl_ribppo.env.gym_env import gym_env
     from marl_ribppo.ppo.agent import build_agent
     from marl_ribppo.ppo.config import TrainConfig
+    from marl_ribppo.ppo.core import ppo_loss
 
     torch.set_num_threads(1)
     torch.manual_seed(0)
@@ -56,12 +62,27 @@ def main(argv: list[str] | None = None) -> int:
     optimizer = torch.optim.Adam(agent.parameters(), lr=config.learning_rate)
     obs = torch.rand((args.minibatch, *shape))
     actions = torch.randint(0, n_actions, (args.minibatch,))
+    old_logprob, old_value, advantages, returns = torch.randn((4, args.minibatch))
 
     def minibatch(forward: Callable[..., Any]) -> None:
         _, logprob, entropy, value = forward(obs, actions)
-        loss = -logprob.mean() + 0.5 * value.pow(2).mean() - 0.01 * entropy.mean()
+        loss = ppo_loss(
+            logprob,
+            old_logprob,
+            advantages,
+            value.flatten(),
+            old_value,
+            returns,
+            entropy,
+            config.clip_coef,
+            config.vf_coef,
+            config.ent_coef,
+            clip_vloss=config.clip_vloss,
+            norm_adv=config.norm_adv,
+        )
         optimizer.zero_grad()
-        loss.backward()
+        loss.total.backward()
+        torch.nn.utils.clip_grad_norm_(agent.parameters(), config.max_grad_norm)
         optimizer.step()
 
     params = sum(p.numel() for p in agent.parameters())
@@ -78,7 +99,18 @@ def main(argv: list[str] | None = None) -> int:
         start = time.perf_counter()
         minibatch(compiled)
         print(f"torch.compile: first minibatch (compiling) {time.perf_counter() - start:.1f} s")
-        print(f"minibatch, compiled: {timed(lambda: minibatch(compiled), args.repeats):.1f} ms")
+        # alternating rounds, so that a machine whose speed drifts weighs on both alike
+        rounds: dict[str, list[float]] = {"eager": [], "compiled": []}
+        for _ in range(args.rounds):
+            rounds["eager"].append(
+                timed(lambda: minibatch(agent.get_action_and_value), args.repeats)
+            )
+            rounds["compiled"].append(timed(lambda: minibatch(compiled), args.repeats))
+        medians = {k: statistics.median(v) for k, v in rounds.items()}
+        print(
+            f"minibatch, median of {args.rounds} alternating rounds: eager "
+            f"{medians['eager']:.1f} ms, compiled {medians['compiled']:.1f} ms"
+        )
     return 0
 
 
