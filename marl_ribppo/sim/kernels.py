@@ -230,23 +230,15 @@ def _idm_bases(  # pragma: no cover - compiled by numba, checked against numpy b
             root = 2 * np.sqrt(ab)
             own = lane[b, k]
             for col in range(6 + lanes):
-                if col < 6:
-                    side = col % 2 if col < 4 else 0
-                    cand = own - 1 if side == 0 else own + 1
+                if col < 4:  # the new follower behind the new leader / behind this vehicle
+                    cand = own - 1 if col % 2 == 0 else own + 1
                     cand = min(max(cand, 0), lanes - 1)
-                    if col < 2:
-                        e = rear[b, k, cand]
-                        f = front[b, k, cand]
-                    elif col < 4:
-                        e = rear[b, k, cand]
-                        f = k
-                    elif col == 4:
-                        e = rear[b, k, own]
-                        f = k
-                    else:
-                        e = rear[b, k, own]
-                        f = front[b, k, own]
-                else:
+                    e = rear[b, k, cand]
+                    f = front[b, k, cand] if col < 2 else k
+                elif col < 6:  # the old follower behind this vehicle / behind the old leader
+                    e = rear[b, k, own]
+                    f = k if col == 4 else front[b, k, own]
+                else:  # this vehicle behind its leader on lane col - 6
                     e = k
                     f = front[b, k, col - 6]
                 ego_rows[b, k, col] = e
