@@ -34,7 +34,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from marl_ribppo.config import check_bounds, param
-from marl_ribppo.state import TrafficState
+from marl_ribppo.state import TrafficBatch, TrafficState
 
 IntArray = NDArray[np.int64]
 
@@ -99,7 +99,9 @@ def select_surrounding(
 ) -> IntArray:
     """Row indices (sorted, ego excluded) of the HDVs that count for the ego (row 0).
 
-    See the module docstring for the reading of the paper's rule.
+    See the module docstring for the reading of the paper's rule; `keep_surrounding` is
+    the same rule for a batch of scenes at once (tests/test_selection.py checks that the two
+    agree).
     """
     ego_lane = int(state.lane[0])
     gaps = longitudinal_gaps(state, 0)
@@ -137,3 +139,56 @@ def select_surrounding(
             keep[candidates[order[0]]] = True
     keep[0] = False
     return np.flatnonzero(keep).astype(np.int64)
+
+
+def keep_surrounding(
+    batch: TrafficBatch, params: SelectionParams = DEFAULT_SELECTION
+) -> NDArray[np.bool_]:
+    """`select_surrounding` of every scene of ``batch`` at once: a (B, N) mask, True where
+    the vehicle of that column counts for the scene's ego (column 0, always False).
+
+    The rule on arrays: each scene's nearest own-lane vehicles ahead (``x_i >= x_ego``,
+    the nearest centre; a tie goes to the lower row) and behind, their combined
+    bumper-to-bumper gap (infinite when one is missing), and per adjacent lane either every
+    vehicle within the longitudinal range or reaching into the ego's lane (the gap above
+    the threshold), or the nearest by bumper-to-bumper distance, ties broken by centre
+    distance, then by row.
+    """
+    n_scenes, n = batch.x.shape
+    x, lane = batch.x, batch.lane
+    ego_lane = lane[:, :1]
+    dx = x - x[:, :1]
+    gaps = np.maximum(np.abs(dx) - 0.5 * (batch.length + batch.length[:, :1]), 0.0)
+    is_hdv = np.arange(n) > 0
+    keep = np.zeros((n_scenes, n), dtype=bool)
+    scenes = np.arange(n_scenes)
+
+    own = is_hdv & (lane == ego_lane)
+    ahead = own & (dx >= 0)
+    behind = own & (dx < 0)
+    has_front, has_rear = ahead.any(axis=1), behind.any(axis=1)
+    front = np.argmin(np.where(ahead, dx, np.inf), axis=1)
+    rear = np.argmax(np.where(behind, dx, -np.inf), axis=1)
+    keep[scenes[has_front], front[has_front]] = True
+    keep[scenes[has_rear], rear[has_rear]] = True
+    combined = np.where(has_front & has_rear, gaps[scenes, front] + gaps[scenes, rear], np.inf)
+    lanes_open = (combined > params.gap_threshold)[:, None]
+
+    band_low = (ego_lane - 0.5) * batch.lane_width
+    band_high = (ego_lane + 0.5) * batch.lane_width
+    half_width = 0.5 * batch.width
+    reaches_in = (batch.y + half_width > band_low) & (batch.y - half_width < band_high)
+    near = (gaps <= params.longitudinal_range) | reaches_in
+    centre = np.abs(dx)
+    for side in (-1, 1):
+        side_lane = ego_lane + side
+        in_lane = is_hdv & (lane == side_lane) & ((side_lane >= 0) & (side_lane < batch.lane_count))
+        keep |= lanes_open & in_lane & near
+        # boxed in: the nearest of the lane by bumper-to-bumper gap, then centre distance
+        nearest_gap = np.where(in_lane, gaps, np.inf).min(axis=1, keepdims=True)
+        tied = in_lane & (gaps == nearest_gap)
+        nearest = np.argmin(np.where(tied, centre, np.inf), axis=1)
+        boxed = ~lanes_open[:, 0] & in_lane.any(axis=1)
+        keep[scenes[boxed], nearest[boxed]] = True
+    keep[:, 0] = False
+    return keep

@@ -212,6 +212,24 @@ class TrafficState:
         """Number of HDVs (rows 1..n)."""
         return self.n_vehicles - 1
 
+    def as_batch(self) -> TrafficBatch:
+        """This state as a `TrafficBatch` of one scene (views of its arrays, no copies)."""
+        return TrafficBatch(
+            x=self.x[None],
+            y=self.y[None],
+            vx=self.vx[None],
+            vy=self.vy[None],
+            heading=self.heading[None],
+            length=self.length[None],
+            width=self.width[None],
+            ax=self.ax[None],
+            lane=self.lane[None],
+            crashed=self.crashed[None],
+            time=np.array([self.time]),
+            lane_count=self.lane_count,
+            lane_width=self.lane_width,
+        )
+
     def lane_of(self, y: ArrayLike) -> NDArray[np.int64]:
         """Index of the lane whose centre is nearest to each lateral position ``y``."""
         idx = np.rint(np.asarray(y, dtype=np.float64) / self.lane_width).astype(np.int64)
@@ -324,3 +342,95 @@ def _positive(name: str, value: Any) -> float:
     if number <= 0:
         raise ValueError(f"TrafficState.{name} must be > 0, got {value!r}")
     return number
+
+
+@dataclass(frozen=True, eq=False)
+class TrafficBatch:
+    """The `TrafficState` of B scenes of one road at once, as (B, N) arrays.
+
+    Row ``b`` of every array is scene ``b``; column 0 is each scene's ego. The fields are
+    those of `TrafficState` with a leading scene axis (``time`` has one entry per scene),
+    read-only, and `scene` gives scene ``b`` as a `TrafficState` of views into them, the
+    state `TrafficState.trusted` builds from the same rows. The batched forms of the pure
+    components (`marl_ribppo.selection.keep_surrounding`,
+    `marl_ribppo.risk.fields.vehicle_risks_batch`,
+    `marl_ribppo.observations.kinematics.KinematicsObservation.observe_batch`) read it, and
+    their per-scene forms are their one-scene case (`TrafficState.as_batch`), so a batch of
+    scenes gets, scene for scene, the floats each scene gets alone: every operation is
+    elementwise or a reduction along the vehicle axis of one scene.
+    """
+
+    x: FloatArray
+    y: FloatArray
+    vx: FloatArray
+    vy: FloatArray
+    heading: FloatArray
+    length: FloatArray
+    width: FloatArray
+    ax: FloatArray
+    lane: NDArray[np.int64]
+    crashed: NDArray[np.bool_]
+    time: FloatArray
+    lane_count: int
+    lane_width: float
+
+    @classmethod
+    def trusted(
+        cls,
+        x: FloatArray,
+        y: FloatArray,
+        vx: FloatArray,
+        vy: FloatArray,
+        heading: FloatArray,
+        length: FloatArray,
+        width: FloatArray,
+        ax: FloatArray,
+        crashed: NDArray[np.bool_],
+        time: FloatArray,
+        lane_count: int,
+        lane_width: float,
+    ) -> TrafficBatch:
+        """A batch from a simulator's own (B, N) arrays (and ``time`` of shape (B,)), with
+        no checks (as `TrafficState.trusted`): copies made read-only, ``lane`` from ``y``."""
+        arrays: dict[str, Any] = {}
+        for name, value, dtype in (
+            ("x", x, np.float64),
+            ("y", y, np.float64),
+            ("vx", vx, np.float64),
+            ("vy", vy, np.float64),
+            ("heading", heading, np.float64),
+            ("length", length, np.float64),
+            ("width", width, np.float64),
+            ("ax", ax, np.float64),
+            ("crashed", crashed, bool),
+            ("time", time, np.float64),
+        ):
+            arr = np.array(value, dtype=dtype, copy=True)
+            arr.setflags(write=False)
+            arrays[name] = arr
+        lane = np.clip(
+            np.rint(arrays["y"] / float(lane_width)).astype(np.int64), 0, int(lane_count) - 1
+        )
+        lane.setflags(write=False)
+        return cls(lane=lane, lane_count=int(lane_count), lane_width=float(lane_width), **arrays)
+
+    @property
+    def n_scenes(self) -> int:
+        """B, the number of scenes."""
+        return int(self.x.shape[0])
+
+    @property
+    def n_vehicles(self) -> int:
+        """N, the vehicles of each scene, the ego included."""
+        return int(self.x.shape[1])
+
+    def scene(self, b: int) -> TrafficState:
+        """Scene ``b`` as a `TrafficState` whose arrays are read-only views of this batch's."""
+        state = object.__new__(TrafficState)
+        set_ = object.__setattr__
+        set_(state, "lane_count", self.lane_count)
+        set_(state, "lane_width", self.lane_width)
+        set_(state, "time", float(self.time[b]))
+        for name in ("x", "y", "vx", "vy", "heading", "length", "width", "ax", "lane", "crashed"):
+            set_(state, name, getattr(self, name)[b])
+        return state

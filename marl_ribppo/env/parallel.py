@@ -45,10 +45,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
 from gymnasium import spaces
+from numpy.typing import NDArray
 from pettingzoo import ParallelEnv
 
 from marl_ribppo.actions import Action
@@ -118,6 +120,21 @@ def check_seed(seed: Any) -> int | None:
 def hdv_agent_name(index: int) -> str:
     """Agent name of HDV ``index`` of the scenario (row ``index + 1``)."""
     return f"hdv_{index}"
+
+
+@dataclass(frozen=True, eq=False)
+class StagedMeasure:
+    """One scene's measurements after a step's frames, computed by a batch driver for all
+    the scenes of its batch at once (`HighwayParallelEnv.stage_step_end`)."""
+
+    state: TrafficState
+    """The scene's state (the backend's `traffic_state`)."""
+    keep: NDArray[np.bool_]
+    """`marl_ribppo.selection.keep_surrounding`'s row of the scene: the HDVs that count."""
+    risk: float
+    """The ego's risk: the scene's row of `marl_ribppo.risk.fields.vehicle_risks_batch`, summed."""
+    ego_kinematics: np.ndarray | None
+    """The ego's kinematics observation (None when the ego observes an image)."""
 
 
 class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
@@ -205,6 +222,10 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         self._previous: TrafficState | None = None
         """The state before the step in progress (between `step_begin` and `step_end`)."""
         self._pending_commands: list[Command | None] | None = None
+        self._staged: StagedMeasure | None = None
+        """What a batch driver computed for the coming `step_end` (`stage_step_end`)."""
+        self._kept = np.zeros(0, dtype=np.int64)
+        """The HDVs the selection rule keeps in the current state (`_measure_ego`)."""
         self.defer_mpc = False
         """Whether `step_begin` leaves the ego's MPC solve to the caller (`mpc_request`,
         `step_begin_finish`), as a batched vector env does."""
@@ -242,6 +263,16 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
             config.speed_limit,
             config.simulation_frequency,
         )
+
+    @property
+    def kinematics_observer(self) -> KinematicsObservation:
+        """The kinematics observation of the env's agents (and of a kinematics ego)."""
+        return self._observer
+
+    @property
+    def backend(self) -> Backend:
+        """The simulator backend the env steps on."""
+        return self._backend
 
     def use_backend(self, backend: Backend) -> None:
         """Simulate on ``backend`` from the next `reset` on (a batched vector env gives each
@@ -395,6 +426,7 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         self._state = state
         self._previous = None
         self._pending_commands = None
+        self._staged = None
         self._context = PolicyContext(
             rng=rng, policy_period=1.0 / cfg.policy_frequency, observe=self._observe_row
         )
@@ -450,17 +482,25 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         if self._ego.request is None or not self.defer_mpc:
             self.step_begin_finish()
 
+    def stage_step_end(self, staged: StagedMeasure) -> None:
+        """Hand the coming `step_end` what a batch driver computed for this env's scene of
+        its batch, for all scenes at once, after the frames (`marl_ribppo.env.vector.stage_scenes`):
+        the state, the selection, the risk and the ego's kinematics observation, each the
+        value `step_end` would compute itself."""
+        self._staged = staged
+
     def step_end(self) -> StepOutputs:
         """The second half of `step`, once the frames are simulated: measure, observe."""
         previous = self._previous
         if previous is None:
             raise RuntimeError("step_end without step_begin")
         self._previous = None
-        new = self._backend.traffic_state()
+        staged, self._staged = self._staged, None
+        new = self._backend.traffic_state() if staged is None else staged.state
         self._state = new
         self._cycles += 1
-        self._measure(previous, new)
-        outputs = self._outputs(new)
+        self._measure(previous, new, staged)
+        outputs = self._outputs(new, staged)
         if self.render_mode == "human":
             self.render()
         return outputs
@@ -511,7 +551,9 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
             commands[row] = policy.command(state, row, self._context)
         return commands
 
-    def _measure(self, previous: TrafficState, new: TrafficState) -> None:
+    def _measure(
+        self, previous: TrafficState, new: TrafficState, staged: StagedMeasure | None = None
+    ) -> None:
         """The episode statistics and the ego's risk and rewards after a step."""
         stats = self._stats
         stats.steps += 1
@@ -524,14 +566,14 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         if not stats.off_road and new.off_road(0):  # into the barrier (module docstring)
             stats.off_road = True
             stats.collisions += int(not new.crashed[0])
-        self._measure_ego(new)
+        self._measure_ego(new, staged)
         if self._risk > self.config.risk_threshold:
             stats.risky_time += 1.0 / self.config.policy_frequency
         distance = float(new.x[0]) - self._start_x
         goal = self.config.goal_distance > 0 and distance >= self.config.goal_distance
         stats.goal_reached = bool(goal)
 
-    def _outputs(self, new: TrafficState) -> StepOutputs:
+    def _outputs(self, new: TrafficState, staged: StagedMeasure | None = None) -> StepOutputs:
         """Observations, rewards, terminations, truncations and infos of the live agents;
         the agents that are done leave."""
         live = list(self.agents)
@@ -544,7 +586,7 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
             self.max_cycles is not None and self._cycles >= self.max_cycles
         )
         truncations = {a: (not terminations[a]) and (ego_done or out_of_time) for a in live}
-        observations = {a: self._observe(a) for a in live}
+        observations = {a: self._observe(a, staged=staged) for a in live}
         rewards = {a: self._reward(new, self._row[a]) for a in live}
         infos = {a: self._info(a, new, goal=goal) for a in live}
         self.agents = [a for a in live if not (terminations[a] or truncations[a])]
@@ -554,15 +596,20 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
         """The simulator's collision flag, or the ego has left the road (module docstring)."""
         return bool(state.crashed[0]) or self._stats.off_road
 
-    def _measure_ego(self, state: TrafficState) -> None:
+    def _measure_ego(self, state: TrafficState, staged: StagedMeasure | None = None) -> None:
         """The ego's risk, surrounding count and reward components of ``state``.
 
-        One run of the selection rule serves the risk (summed over the kept HDVs) and the
-        count the balanced reward reads.
+        One run of the selection rule serves the risk (summed over the kept HDVs), the
+        count the balanced reward reads and the risk image (``staged``: the batch's).
         """
-        kept = select_surrounding(state)
+        if staged is None:
+            kept = select_surrounding(state)
+            self._risk = float(vehicle_risks(state, self.config.risk, kept=kept).sum())
+        else:
+            kept = np.flatnonzero(staged.keep).astype(np.int64)
+            self._risk = staged.risk
+        self._kept = kept
         self._n_surrounding = int(kept.size)
-        self._risk = float(vehicle_risks(state, self.config.risk, kept=kept).sum())
         self._rewards = reward_components(
             float(state.vx[0]),
             self._ego.desired_speed,
@@ -652,13 +699,17 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
 
     # ------------------------------------------------------------------ outputs
 
-    def _observe(self, agent: str, reset: bool = False) -> np.ndarray:
+    def _observe(
+        self, agent: str, reset: bool = False, staged: StagedMeasure | None = None
+    ) -> np.ndarray:
         """The agent's observation of the current state (advances the ego's frame stack)."""
         assert self._state is not None
         if agent == EGO and self._ego_image is not None:
             if reset:
-                return self._ego_image.reset(self._state)
-            return self._ego_image.push(self._state)
+                return self._ego_image.reset(self._state, self._kept)
+            return self._ego_image.push(self._state, self._kept)
+        if agent == EGO and staged is not None and staged.ego_kinematics is not None:
+            return staged.ego_kinematics
         return self._observer.observe(self._state, self._row[agent])
 
     def _observe_row(self, row: int) -> np.ndarray:

@@ -35,9 +35,12 @@ from gymnasium.vector import SyncVectorEnv
 from gymnasium.vector.utils import concatenate, iterate
 
 from marl_ribppo.ego_stack import solve_pending
-from marl_ribppo.env.parallel import HighwayParallelEnv, check_seed
+from marl_ribppo.env.parallel import HighwayParallelEnv, StagedMeasure, check_seed
+from marl_ribppo.risk.fields import RiskParams, vehicle_risks_batch
 from marl_ribppo.scenario import ScenarioConfig
+from marl_ribppo.selection import keep_surrounding
 from marl_ribppo.sim import BatchSim, SceneBackend
+from marl_ribppo.state import TrafficBatch
 
 
 def batch_key(config: ScenarioConfig) -> tuple[Any, ...] | None:
@@ -102,7 +105,64 @@ def step_scenes(
         env.step_begin(action)
     finish_step_begins(pars)
     sim.step_frames(frames_per_step)
+    stage_scenes(sim, pars)
     return [env.step_end() for env in envs]
+
+
+STAGE_MIN_SCENES = 4
+"""Fewest envs for which `stage_scenes` measures the batch at once: below it each env's
+own per-scene code is faster (both give the same floats)."""
+
+
+def stage_scenes(sim: BatchSim, pars: Sequence[HighwayParallelEnv]) -> None:
+    """Measure the scenes of ``pars`` (envs of ``sim`` between the frames and ``step_end``)
+    all at once and stage each env's share (`HighwayParallelEnv.stage_step_end`): one
+    `BatchSim.snapshot`, one selection mask (`keep_surrounding`), the egos' risks once per
+    risk configuration among the envs and their kinematics observations once per
+    observation configuration. Each staged value is the float the env's own code computes
+    for its scene alone (tests/env/test_vector_env.py steps both side by side)."""
+    if len(pars) < STAGE_MIN_SCENES:
+        return
+    batch = sim.snapshot()
+    keep = keep_surrounding(batch)
+    done: list[tuple[Any, np.ndarray]] = []
+    for par in pars:
+        backend = par.backend
+        if not isinstance(backend, SceneBackend) or backend.sim is not sim:
+            raise ValueError("stage_scenes: an env that is not a scene of this batch")
+        config = par.config
+        b = backend.b
+        risks = _once(done, config.risk, _risk_sums, batch, config.risk, keep)
+        ego_kinematics = None
+        if config.ego.observation == "kinematics":
+            observer = par.kinematics_observer
+            ego_kinematics = _once(done, observer.config, observer.observe_batch, batch)[b]
+        par.stage_step_end(
+            StagedMeasure(
+                state=batch.scene(b),
+                keep=keep[b],
+                risk=float(risks[b]),
+                ego_kinematics=ego_kinematics,
+            )
+        )
+
+
+def _risk_sums(batch: TrafficBatch, params: RiskParams, keep: np.ndarray) -> np.ndarray:
+    """Each scene's ego risk, shape (B,): its row of `vehicle_risks_batch`, summed."""
+    return vehicle_risks_batch(batch, params, keep).sum(axis=1)
+
+
+def _once(
+    done: list[tuple[Any, np.ndarray]], key: Any, compute: Callable[..., np.ndarray], *args: Any
+) -> np.ndarray:
+    """``compute(*args)`` for ``key``, computed once per distinct key: equal keys (a frozen
+    configuration, usually the very object an earlier env had) share it."""
+    for known, value in done:
+        if known is key or (type(known) is type(key) and known == key):
+            return value
+    value = compute(*args)
+    done.append((key, value))
+    return value
 
 
 def finish_step_begins(envs: Sequence[HighwayParallelEnv]) -> None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 from gymnasium import spaces
+from numpy.typing import NDArray
 
 from marl_ribppo.observations.raster import FrameStack, RasterConfig, image_shape, rasterize
 from marl_ribppo.risk import RiskParams
@@ -29,11 +30,12 @@ class ImageObservation:
     def space(self) -> spaces.Box:
         return spaces.Box(low=0.0, high=1.0, shape=self.shape, dtype=np.float32)
 
-    def frame(self, state: TrafficState) -> np.ndarray:
-        return rasterize(state, self.raster, self.risk)
+    def frame(self, state: TrafficState, kept: NDArray[np.int64] | None = None) -> np.ndarray:
+        """One frame of ``state`` (``kept``: the selection's HDVs, when the caller has them)."""
+        return rasterize(state, self.raster, self.risk, kept=kept)
 
-    def reset(self, state: TrafficState) -> np.ndarray:
-        return self._stack.reset(self.frame(state))
+    def reset(self, state: TrafficState, kept: NDArray[np.int64] | None = None) -> np.ndarray:
+        return self._stack.reset(self.frame(state, kept))
 
-    def push(self, state: TrafficState) -> np.ndarray:
-        return self._stack.push(self.frame(state))
+    def push(self, state: TrafficState, kept: NDArray[np.int64] | None = None) -> np.ndarray:
+        return self._stack.push(self.frame(state, kept))

@@ -21,7 +21,7 @@ import numpy as np
 from gymnasium import spaces
 
 from marl_ribppo.config import check_bounds, param
-from marl_ribppo.state import TrafficState
+from marl_ribppo.state import TrafficBatch, TrafficState
 from marl_ribppo.vehicle import MAX_SPEED
 
 FEATURES = ("presence", "x", "y", "vx", "vy", "lane")
@@ -86,3 +86,44 @@ class KinematicsObservation:
             out[1 : m + 1, 5] = (state.lane[order] - state.lane[row]) / self.lane_norm
         np.clip(out, -1.0, 1.0, out=out)
         return out.reshape(-1).astype(np.float32)
+
+    def observe_batch(self, batch: TrafficBatch, row: int = 0) -> np.ndarray:
+        """`observe` of vehicle ``row`` in every scene of ``batch`` at once, shape (B, D).
+
+        The same features by the same elementwise operations, and the same order (a
+        stable sort of the visible vehicles by distance), so row ``b`` is the vector
+        `observe` gives for scene ``b`` alone (tests/observations checks it bit for bit).
+        """
+        c = self.config
+        n_scenes, n = batch.x.shape
+        out = np.zeros((n_scenes, self.k + 1, len(FEATURES)), dtype=np.float64)
+        out[:, 0, 0] = 1.0
+        out[:, 0, 1] = batch.y[:, row] / self.road_width
+        out[:, 0, 2] = batch.vx[:, row] / c.v_scale
+        out[:, 0, 3] = batch.vy[:, row] / c.v_scale
+        out[:, 0, 4] = batch.heading[:, row] / np.pi
+        out[:, 0, 5] = batch.lane[:, row] / self.lane_norm
+        dx = batch.x - batch.x[:, row : row + 1]
+        dy = batch.y - batch.y[:, row : row + 1]
+        dist = np.hypot(dx, dy)
+        dist[:, row] = np.inf
+        visible = dist <= c.perception_range
+        m = min(self.k, n)
+        order = np.argsort(np.where(visible, dist, np.inf), axis=1, kind="stable")[:, :m]
+        shown = np.arange(m) < np.minimum(visible.sum(axis=1), self.k)[:, None]
+
+        def rows_of(values: np.ndarray) -> np.ndarray:
+            return np.take_along_axis(values, order, axis=1)
+
+        features = (
+            np.ones((n_scenes, m)),
+            rows_of(dx) / c.x_scale,
+            rows_of(dy) / self.road_width,
+            (rows_of(batch.vx) - batch.vx[:, row : row + 1]) / c.v_scale,
+            (rows_of(batch.vy) - batch.vy[:, row : row + 1]) / c.v_scale,
+            (rows_of(batch.lane) - batch.lane[:, row : row + 1]) / self.lane_norm,
+        )
+        for index, value in enumerate(features):
+            out[:, 1 : m + 1, index] = np.where(shown, value, 0.0)
+        np.clip(out, -1.0, 1.0, out=out)
+        return out.reshape(n_scenes, -1).astype(np.float32)

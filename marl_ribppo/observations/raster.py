@@ -218,12 +218,14 @@ def rasterize(
     config: RasterConfig = DEFAULT_RASTER,
     risk_params: RiskParams | None = None,
     selection: SelectionParams = DEFAULT_SELECTION,
+    kept: NDArray[np.int64] | None = None,
 ) -> Float32Array:
     """One frame of the top-down observation, float32 in [0, 1], shape (C, H, W).
 
     Channels follow ``config.channels``; see the module docstring for what each holds.
     ``risk_params`` defaults to `RiskParams()`; ``selection`` picks the HDVs of the risk
-    channel. Deterministic: the same state and config give the same bytes.
+    channel, unless ``kept`` gives them (`marl_ribppo.selection.select_surrounding`'s
+    result, when the caller has it). Deterministic: the same state and config give the same bytes.
     """
     shape = image_shape(config, state.lane_count, state.lane_width, stacked=False)
     out = np.zeros(shape, dtype=np.float32)
@@ -240,7 +242,7 @@ def rasterize(
         else:  # "risk"
             xs, ys = pixel_centers(state, config)
             params = DEFAULT_RISK if risk_params is None else risk_params
-            field = risk_map(state, xs, ys, params, selection)
+            field = risk_map(state, xs, ys, params, selection, kept)
             np.clip(field / config.risk_scale, 0.0, 1.0, out=field)
             out[index] = field
     return out

@@ -50,8 +50,13 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from marl_ribppo.config import check_bounds, param
-from marl_ribppo.selection import DEFAULT_SELECTION, SelectionParams, select_surrounding
-from marl_ribppo.state import TrafficState
+from marl_ribppo.selection import (
+    DEFAULT_SELECTION,
+    SelectionParams,
+    keep_surrounding,
+    select_surrounding,
+)
+from marl_ribppo.state import TrafficBatch, TrafficState
 
 FloatArray = NDArray[np.float64]
 
@@ -188,6 +193,7 @@ def risk_map(
     ys: ArrayLike,
     params: RiskParams = DEFAULT_RISK,
     selection: SelectionParams = DEFAULT_SELECTION,
+    kept: NDArray[np.int64] | None = None,
 ) -> FloatArray:
     """Hybrid field over a grid of road positions, shape ``(len(ys), len(xs))``.
 
@@ -199,11 +205,13 @@ def risk_map(
     ``c_k(x) d_k(y)`` (the sigmoid and ``xi_v`` depend on ``dx`` and ``dv`` only). Stacking
     the factors of all kept HDVs gives matrices ``A, C`` of shape (K, nx) and ``B, D`` of
     shape (K, ny), and the map is ``B.T @ A + D.T @ C`` (one product when ``rho == lam``,
-    since then ``B == D``). No loop over grid points or vehicles.
+    since then ``B == D``). No loop over grid points or vehicles. ``kept`` is the
+    selection's result when the caller already has it (then ``selection`` is not used).
     """
     xs = _as_axis("xs", xs)
     ys = _as_axis("ys", ys)
-    kept = select_surrounding(state, selection)
+    if kept is None:
+        kept = select_surrounding(state, selection)
     if kept.size == 0:
         return np.zeros((ys.shape[0], xs.shape[0]))
     p = params
@@ -244,6 +252,31 @@ def vehicle_risks(
             state.vx[kept] - state.vx[0],
             params,
         )
+    return out
+
+
+def vehicle_risks_batch(
+    batch: TrafficBatch,
+    params: RiskParams = DEFAULT_RISK,
+    keep: NDArray[np.bool_] | None = None,
+    selection: SelectionParams = DEFAULT_SELECTION,
+) -> FloatArray:
+    """`vehicle_risks` of every scene of ``batch`` at once, shape (B, N).
+
+    ``keep`` is `marl_ribppo.selection.keep_surrounding`'s mask when the caller has it.
+    The field is evaluated elementwise on every column and kept where the mask is, so each
+    entry is the float `vehicle_risks` gives for that scene alone, and a row's sum is
+    `ego_risk`'s.
+    """
+    if keep is None:
+        keep = keep_surrounding(batch, selection)
+    field = hybrid_risk(
+        batch.x[:, :1] - batch.x,
+        batch.y[:, :1] - batch.y,
+        batch.vx - batch.vx[:, :1],
+        params,
+    )
+    out: FloatArray = np.where(keep, field, 0.0)
     return out
 
 

@@ -59,7 +59,7 @@ from numpy.typing import NDArray
 from marl_ribppo.actions import Action
 from marl_ribppo.hdv import Accelerate, Command, Control, FollowIDM, IDMParams, Meta, Track
 from marl_ribppo.sim.kernels import load as load_kernels
-from marl_ribppo.state import TrafficState
+from marl_ribppo.state import TrafficBatch, TrafficState
 from marl_ribppo.vehicle import DEFAULT_LENGTH, DEFAULT_WIDTH, MAX_SPEED
 
 if TYPE_CHECKING:
@@ -1083,6 +1083,26 @@ class BatchSim:
             lane_count=self.lane_count,
             lane_width=self.lane_width,
             time=int(self.scene_frames[b]) * self.frame_dt,
+        )
+
+    def snapshot(self) -> TrafficBatch:
+        """Every scene as one `TrafficBatch`: row ``b`` is `traffic_state` ``(b)``'s state,
+        computed by the same elementwise operations on the whole (B, N) arrays."""
+        heading = self.heading
+        speed = self.speeds
+        return TrafficBatch.trusted(
+            x=self.x,
+            y=self.y,
+            vx=speed * np.cos(heading),
+            vy=speed * np.sin(heading),
+            heading=heading,
+            length=self.length,
+            width=self.width,
+            ax=self.acceleration,
+            crashed=self.crashed,
+            time=np.multiply(self.scene_frames, self.frame_dt, dtype=np.float64),
+            lane_count=self.lane_count,
+            lane_width=self.lane_width,
         )
 
     def speed(self, b: int, row: int) -> float:

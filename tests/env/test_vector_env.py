@@ -64,6 +64,50 @@ def test_a_batch_steps_as_its_envs_do_one_by_one(scenario, overrides):
     batched.close()
 
 
+def test_a_batch_measures_its_scenes_at_once_and_mixed_configs_keep_their_own(monkeypatch):
+    """From `STAGE_MIN_SCENES` envs on, a step's selection, risks and kinematics vectors are
+    computed for every scene at once (no env runs its own selection in a step, only in its
+    resets), and envs of one batch with different risk and observation settings each get
+    theirs: the batch still steps as its envs do one by one."""
+    from marl_ribppo.env import parallel, vector
+
+    calls: list[int] = []
+    alone = parallel.select_surrounding
+
+    def counted(state: Any, *args: Any) -> Any:
+        calls.append(1)
+        return alone(state, *args)
+
+    settings = [
+        {},
+        {"risk": {"w_s": 0.2, "w_d": 0.8}},
+        {"observation": {"perception_range": 40.0, "x_scale": 50.0}},
+        {"risk": {"w_s": 0.2, "w_d": 0.8}},
+        {},
+    ]
+    fns = [thunks("dense", 1, **extra)[0] for extra in settings]
+    one_by_one = SyncVectorEnv(fns, autoreset_mode=AutoresetMode.SAME_STEP)
+    batched = BatchedVectorEnv(fns)
+    assert len(fns) >= vector.STAGE_MIN_SCENES
+    out = {"single": one_by_one.reset(seed=2), "batch": batched.reset(seed=2)}
+    monkeypatch.setattr(parallel, "select_surrounding", counted)
+    rng = np.random.default_rng(1)
+    resets = 0
+    for step in range(12):
+        actions = rng.integers(0, 5, size=len(fns))
+        out = {"single": one_by_one.step(actions)}
+        single_calls = len(calls)
+        out["batch"] = batched.step(actions)
+        assert_same(out["single"], out["batch"], f"step {step}")
+        ended = int(np.sum(out["batch"][2] | out["batch"][3]))
+        assert len(calls) - single_calls == ended  # each autoreset measures its new scene
+        calls.clear()
+        resets += ended
+    assert resets >= 2
+    one_by_one.close()
+    batched.close()
+
+
 def spawns(x0: float, speeds: tuple[float, ...]) -> list[Spawn]:
     return [
         Spawn(x0 + 20.0 * k, k % 3, v, IDMParams(), "ego" if k == 0 else "hdv")
