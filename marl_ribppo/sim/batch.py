@@ -883,6 +883,22 @@ class BatchSim:
     def _steering(self, alive: BoolArray) -> FloatArray:
         """Every row's steering for the frame: the lane controller towards its target lane
         (`steering_control`), the held angle in ``control`` mode, 0 for a wreck."""
+        k = self._kernels
+        if k is not None:
+            # steering_control's arithmetic compiled, its arcsin / arctan / tan in numpy
+            nz, sine = np.empty_like(self.y), np.empty_like(self.y)
+            k.lateral_command(
+                self.y, self.lane_y[self.target_lanes], self.speeds, KP_LATERAL, NOT_ZERO_EPS,
+                nz, sine,
+            )  # fmt: skip
+            slip_sine = np.empty_like(self.y)
+            k.heading_command(np.arcsin(sine), self.heading, self.length, nz, KP_HEADING,
+                              np.pi, slip_sine)  # fmt: skip
+            raw = np.arctan(2 * np.tan(np.arcsin(slip_sine)))
+            steering = np.empty_like(raw)
+            k.steering_finish(raw, self.mode, self.held_steering, alive, MAX_STEERING_ANGLE,
+                              CONTROL, steering)  # fmt: skip
+            return steering
         steer = steering_control(
             self.y - self.lane_y[self.target_lanes], self.heading, self.speeds, self.length
         )
@@ -974,6 +990,10 @@ class BatchSim:
         """``Road.step``'s vehicle part: clip the actions, integrate, update the lane."""
         dt = self.frame_dt
         self.timer = self.timer + dt
+        k = self._kernels
+        if k is not None:
+            self._step_compiled(k, dt)
+            return
         speed = self.speeds
         acc, steer = self.acceleration, self.steering
         wreck = -np.minimum(np.maximum(speed, 0.0) / dt, WRECK_DECELERATION)
@@ -996,6 +1016,31 @@ class BatchSim:
         self.crashed = self.crashed | hit
         self.has_impact = np.zeros_like(hit)
         self.lane = closest_lane(self.x, self.y, self.heading, self.lane_y, self.road_length)
+
+    def _step_compiled(self, k: Any, dt: float) -> None:
+        """`_step` with the compiled kernels: the clipping, then the bicycle model's
+        trigonometry in numpy (`bicycle_step`'s calls, on the same arrays), then the Euler
+        step, the impulses and `closest_lane` compiled."""
+        acc, steer = np.empty_like(self.speeds), np.empty_like(self.speeds)
+        k.step_clip(
+            self.speeds, self.acceleration, self.steering, self.crashed, dt, MAX_SPEED,
+            MIN_SPEED, WRECK_DECELERATION, acc, steer,
+        )  # fmt: skip
+        self.acceleration, self.steering = acc, steer
+        beta = np.arctan(1 / 2 * np.tan(steer))
+        course = self.heading + beta
+        x, y, heading = np.empty_like(self.x), np.empty_like(self.y), np.empty_like(self.x)
+        speeds, crashed = np.empty_like(self.speeds), np.empty_like(self.crashed)
+        lane = np.empty_like(self.lane)
+        k.step_move(
+            self.x, self.y, self.heading, self.speeds, acc, np.cos(course), np.sin(course),
+            np.sin(beta), self.length, dt, self.has_impact, self.impact_x, self.impact_y,
+            self.crashed, self.lane_y, self.road_length, np.pi, x, y, heading, speeds,
+            crashed, lane,
+        )  # fmt: skip
+        self.x, self.y, self.heading, self.speeds, self.crashed = x, y, heading, speeds, crashed
+        self.has_impact = np.zeros_like(self.has_impact)
+        self.lane = lane
 
     def _collide(self) -> None:
         """``Road.step``'s collision part: every pair ``i < j``, in order (see the module doc).

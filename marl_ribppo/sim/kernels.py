@@ -12,11 +12,17 @@ code (sums, products, quotients, ``sqrt``, comparisons):
 - `BatchSim._act` but its transcendental functions: the IDM terms' gathers and bases
   (`_idm_bases`), then numpy's ``power`` on those arrays, then IDM (`_idm_finish`), MOBIL,
   the row-by-row abort of lane changes and the accelerations by mode (`_decide`), then the
-  lane controller's ``arcsin`` / ``arctan`` / ``tan`` in numpy (`steering_control`).
+  lane controller (`steering_control`) in three compiled pieces around numpy's ``arcsin``,
+  ``arcsin`` and ``arctan(2 tan(.))`` (`_lateral_command`, `_heading_command`,
+  `_steering_finish`);
+- `BatchSim._step` around the bicycle model's trigonometry: the speed caps and a wreck's
+  braking (`_step_clip`), numpy's ``arctan(tan(.) / 2)``, ``cos`` and ``sin``, then the
+  Euler step, the pending impulses and `closest_lane` (`_step_move`).
 
-The transcendental functions (``power``, the trigonometry of `_act`, `_step`'s bicycle
-model and the frame's ``cos`` / ``sin``) stay in numpy, whose vectorised kernels may
-round differently from a compiled scalar ``libm`` call. So the results are the numpy
+The transcendental functions (``power``, the trigonometry of the lane controller and of
+the bicycle model, the frame's ``cos`` / ``sin``) stay in numpy, whose vectorised kernels
+may round differently from a compiled scalar ``libm`` call; ``remainder`` (`wrap_to_pi`)
+is exact arithmetic, and numba's gives numpy's bits. So the results are the numpy
 path's to the last bit, which `tests/sim/test_kernels.py` checks on perturbed scenes and
 through whole episodes of every family.
 
@@ -396,6 +402,175 @@ def _decide(  # pragma: no cover - compiled by numba, checked against numpy by t
             acceleration[b, k] = action if alive[b, k] else 0.0
 
 
+# numpy's ``maximum(a, b)`` is ``a if a > b else b`` and ``minimum(a, b)`` ``a if a < b
+# else b`` (on a tie, signed zeros included, the second argument): the kernels below write
+# ``np.clip`` and the two that way, inline.
+
+
+def _step_clip(  # pragma: no cover - compiled by numba, checked against numpy by the tests
+    speeds: Any,
+    acceleration: Any,
+    steering: Any,
+    crashed: Any,
+    dt: float,
+    max_speed: float,
+    min_speed: float,
+    wreck_deceleration: float,
+    acc_out: Any,
+    steer_out: Any,
+) -> None:
+    """`BatchSim._step`'s clipping of the actions: the speed caps, then a wreck's braking
+    and zero steering."""
+    n_scenes, n = speeds.shape
+    for b in range(n_scenes):
+        for k in range(n):
+            v = speeds[b, k]
+            acc = acceleration[b, k]
+            over = v > max_speed
+            cap = 1.0 * (max_speed - v)
+            if over and cap < acc:
+                acc = cap
+            low = 1.0 * (min_speed - v)
+            if (not over) and v < min_speed and low > acc:
+                acc = low
+            if crashed[b, k]:
+                stop = (v if v > 0.0 else 0.0) / dt
+                acc = -(stop if stop < wreck_deceleration else wreck_deceleration)
+                steer_out[b, k] = 0.0
+            else:
+                steer_out[b, k] = steering[b, k]
+            acc_out[b, k] = acc
+
+
+def _step_move(  # pragma: no cover - compiled by numba, checked against numpy by the tests
+    x: Any,
+    y: Any,
+    heading: Any,
+    speeds: Any,
+    acceleration: Any,
+    cos_course: Any,
+    sin_course: Any,
+    sin_beta: Any,
+    length: Any,
+    dt: float,
+    has_impact: Any,
+    impact_x: Any,
+    impact_y: Any,
+    crashed: Any,
+    lane_y: Any,
+    road_length: float,
+    pi: float,
+    x_out: Any,
+    y_out: Any,
+    heading_out: Any,
+    speed_out: Any,
+    crashed_out: Any,
+    lane_out: Any,
+) -> None:
+    """The rest of `BatchSim._step` once numpy has the bicycle model's trigonometry: the
+    Euler step, a pending impulse's shift and wreck, and `closest_lane`."""
+    n_scenes, n = x.shape
+    lanes = lane_y.shape[0]
+    two_pi = 2 * pi
+    for b in range(n_scenes):
+        for k in range(n):
+            v = speeds[b, k]
+            nx = x[b, k] + v * cos_course[b, k] * dt
+            ny = y[b, k] + v * sin_course[b, k] * dt
+            h = heading[b, k] + v * sin_beta[b, k] / (length[b, k] / 2) * dt
+            speed_out[b, k] = v + acceleration[b, k] * dt
+            hit = has_impact[b, k]
+            if hit:
+                nx = nx + impact_x[b, k]
+                ny = ny + impact_y[b, k]
+            x_out[b, k] = nx
+            y_out[b, k] = ny
+            heading_out[b, k] = h
+            crashed_out[b, k] = crashed[b, k] or hit
+            angle = abs(np.remainder(h - 0.0 + pi, two_pi) - pi)
+            ahead = nx - road_length
+            ahead = ahead if ahead > 0.0 else 0.0
+            behind = 0.0 - nx
+            behind = behind if behind > 0.0 else 0.0
+            best = 0
+            best_dist = 0.0
+            for lane in range(lanes):
+                dist = abs(ny - lane_y[lane]) + ahead + behind + 1.0 * angle
+                if lane == 0 or dist < best_dist:
+                    best, best_dist = lane, dist
+            lane_out[b, k] = best
+
+
+def _lateral_command(  # pragma: no cover - compiled by numba, checked against numpy by the tests
+    y: Any,
+    target_y: Any,
+    speeds: Any,
+    kp_lateral: float,
+    not_zero: float,
+    nz_out: Any,
+    sine_out: Any,
+) -> None:
+    """`steering_control` up to its first ``arcsin``: ``not_zero(v)`` and the clipped sine
+    of the heading command."""
+    n_scenes, n = y.shape
+    for b in range(n_scenes):
+        for k in range(n):
+            v = speeds[b, k]
+            nz = v if abs(v) > not_zero else (not_zero if v >= 0 else -not_zero)
+            command = -kp_lateral * (y[b, k] - target_y[b, k])
+            nz_out[b, k] = nz
+            sine = command / nz
+            sine = sine if sine > -1.0 else -1.0
+            sine_out[b, k] = sine if sine < 1.0 else 1.0
+
+
+def _heading_command(  # pragma: no cover - compiled by numba, checked against numpy by the tests
+    heading_command: Any,
+    heading: Any,
+    length: Any,
+    nz: Any,
+    kp_heading: float,
+    pi: float,
+    sine_out: Any,
+) -> None:
+    """`steering_control` between its two ``arcsin``: the heading reference, the yaw rate
+    and the clipped sine of the slip angle."""
+    n_scenes, n = heading.shape
+    quarter = pi / 4
+    two_pi = 2 * pi
+    for b in range(n_scenes):
+        for k in range(n):
+            command = heading_command[b, k]
+            command = command if command > -quarter else -quarter
+            ref = 0.0 + (command if command < quarter else quarter)
+            rate = kp_heading * (np.remainder(ref - heading[b, k] + pi, two_pi) - pi)
+            sine = length[b, k] / 2 / nz[b, k] * rate
+            sine = sine if sine > -1.0 else -1.0
+            sine_out[b, k] = sine if sine < 1.0 else 1.0
+
+
+def _steering_finish(  # pragma: no cover - compiled by numba, checked against numpy by the tests
+    steering: Any,
+    mode: Any,
+    held_steering: Any,
+    alive: Any,
+    max_angle: float,
+    control: int,
+    out: Any,
+) -> None:
+    """`BatchSim._steering` after the lane controller's trigonometry: its clip, the held
+    angle in ``control`` mode, 0 for a wreck."""
+    n_scenes, n = steering.shape
+    for b in range(n_scenes):
+        for k in range(n):
+            steer = steering[b, k]
+            steer = steer if steer > -max_angle else -max_angle
+            steer = steer if steer < max_angle else max_angle
+            if mode[b, k] == control:
+                steer = held_steering[b, k]
+            out[b, k] = steer if alive[b, k] else 0.0
+
+
 class Kernels:
     """The compiled kernels (`load` builds them)."""
 
@@ -405,6 +580,11 @@ class Kernels:
         self.idm_bases = jit(_idm_bases)
         self.idm_finish = jit(_idm_finish)
         self.decide = jit(_decide)
+        self.step_clip = jit(_step_clip)
+        self.step_move = jit(_step_move)
+        self.lateral_command = jit(_lateral_command)
+        self.heading_command = jit(_heading_command)
+        self.steering_finish = jit(_steering_finish)
 
 
 _LOADED: dict[str, Kernels | None] = {}
@@ -481,6 +661,14 @@ def _warm_up(kernels: Kernels) -> None:
         3 * one, -5 * one, 5 * one, 1.5 * one, f, 0.2 * one, 2 * one, lanes, 4.0, 105.0, 1.0,
         1.0, 1 / 0.6, 0.1, i.copy(), f.copy(),
     )  # fmt: skip
+    kernels.step_clip(one, f, f, ~t, 0.1, 40.0, -40.0, 10.0, f.copy(), f.copy())
+    kernels.step_move(
+        x, f, f, one, f, one, f, f, 5 * one, 0.1, ~t, f, f, ~t, lanes, 100.0, np.pi,
+        f.copy(), f.copy(), f.copy(), f.copy(), ~t, i.copy(),
+    )  # fmt: skip
+    kernels.lateral_command(f, f, one, 1 / 0.6, NOT_ZERO, f.copy(), f.copy())
+    kernels.heading_command(f, f, 5 * one, one, 5.0, np.pi, f.copy())
+    kernels.steering_finish(f, i, f, t, np.pi / 3, 3, f.copy())
 
 
 def backend_name() -> str:

@@ -141,6 +141,71 @@ def test_the_act_step_is_the_numpy_paths(path, batch):
     assert decisions > 10  # MOBIL changes and aborts were exercised
 
 
+STEP = (
+    "x", "y", "heading", "speeds", "acceleration", "steering", "crashed", "has_impact",
+    "impact_x", "impact_y", "lane", "timer",
+)  # fmt: skip
+
+
+@pytest.mark.parametrize("batch", [1, 3, 64])
+def test_the_integration_step_is_the_numpy_paths(path, batch):
+    """`BatchSim._step` (the speed caps, a wreck's braking, the bicycle model, pending
+    impulses, the lane of each vehicle) compiled and in numpy, from 120 perturbed copies of
+    real scenes: speeds over the cap and at zero (both signs), hard and zero accelerations,
+    steering up to the limit, wrecks, impulses pending, headings past +-pi, vehicles off
+    the road's ends and exactly half way between two lanes; the same floats and lanes."""
+    from marl_ribppo.sim.batch import MAX_STEERING_ANGLE
+    from marl_ribppo.vehicle import MAX_SPEED
+
+    path("numba")
+    envs = scenes(batch, 5, seed=20 + batch)
+    sim = envs.sim
+    compiled = sim._kernels
+    assert compiled is not None
+    rng = np.random.default_rng(2)
+    shape = sim.x.shape
+    capped = lanes_changed = 0
+    for trial in range(120):
+        base = {k: getattr(sim, k).copy() for k in STEP}
+        speeds = np.abs(base["speeds"] + rng.normal(0.0, 8.0, shape))
+        pick = rng.random(shape)
+        speeds = np.where(pick < 0.15, MAX_SPEED + rng.uniform(0.0, 5.0, shape), speeds)
+        speeds = np.where((pick > 0.85) & (pick < 0.9), 0.0, speeds)
+        speeds = np.where(pick >= 0.95, -0.0, speeds)
+        sim.speeds = speeds
+        sim.acceleration = rng.choice([-10.0, -3.0, 0.0, 2.0, 6.0], shape)
+        sim.steering = rng.uniform(-1.0, 1.0, shape) * MAX_STEERING_ANGLE
+        sim.heading = base["heading"] + rng.choice([0.0, 0.0, 3.2, -3.2], shape)
+        sim.x = base["x"] + rng.choice([0.0, 0.0, -400.0, 2000.0], shape)
+        sim.y = base["y"] + rng.normal(0.0, 2.5, shape)
+        # some exactly half way between two lanes, still: a tie of closest_lane
+        between = (rng.integers(0, sim.lane_count - 1, shape) + 0.5) * sim.lane_width
+        still = rng.random(shape) < 0.1
+        sim.y = np.where(still, between, sim.y)
+        sim.heading = np.where(still, 0.0, sim.heading)
+        sim.steering = np.where(still, 0.0, sim.steering)
+        sim.crashed = rng.random(shape) < 0.2
+        sim.has_impact = rng.random(shape) < 0.2
+        sim.impact_x = rng.normal(0.0, 0.5, shape)
+        sim.impact_y = rng.normal(0.0, 0.5, shape)
+        moved = {k: getattr(sim, k).copy() for k in STEP}
+        out = on_both_paths(
+            sim,
+            compiled,
+            moved,
+            lambda sim: sim._step(),
+            lambda sim: {key: getattr(sim, key).copy() for key in STEP},
+        )
+        for key in STEP:
+            a, b = out["numba"][key], out["numpy"][key]
+            assert a.dtype == b.dtype and a.tobytes() == b.tobytes(), (trial, key)
+        capped += int(np.any(out["numpy"]["acceleration"] != moved["acceleration"]))
+        lanes_changed += int(np.any(out["numpy"]["lane"] != base["lane"]))
+        for key, value in base.items():
+            setattr(sim, key, value)
+    assert capped > 100 and lanes_changed > 10  # the caps, wrecks and lane updates ran
+
+
 @pytest.mark.parametrize("family", [f for f in family_names() if f != "adversary"])
 def test_whole_episodes_are_the_same_on_either_path(path, family):
     """12 episodes of each scripted family (shield off, so that some crash), run as one batch by the falsifier's
