@@ -25,7 +25,7 @@ supported on a batched sub-env (the batch is sized for one road and one vehicle 
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from copy import deepcopy
 from typing import Any
 
@@ -254,7 +254,7 @@ class BatchedVectorEnv(SyncVectorEnv):
             list(iterate(self.action_space, actions)),
             self.frames_per_step,
         )
-        infos: dict[str, Any] = {}
+        additions: list[tuple[int, dict[str, Any]]] = []
         for i, (env, output) in enumerate(zip(self.envs, outputs, strict=True)):
             (
                 self._env_obs[i],
@@ -264,11 +264,10 @@ class BatchedVectorEnv(SyncVectorEnv):
                 env_info,
             ) = output
             if self._terminations[i] or self._truncations[i]:
-                infos = self._add_info(
-                    infos, {"final_obs": self._env_obs[i], "final_info": env_info}, i
-                )
+                additions.append((i, {"final_obs": self._env_obs[i], "final_info": env_info}))
                 self._env_obs[i], env_info = env.reset()
-            infos = self._add_info(infos, env_info, i)
+            additions.append((i, env_info))
+        infos = merge_infos(additions, self.num_envs)
         self._observations = concatenate(
             self.single_observation_space, self._env_obs, self._observations
         )
@@ -280,6 +279,43 @@ class BatchedVectorEnv(SyncVectorEnv):
             np.copy(self._truncations),
             infos,
         )
+
+
+def merge_infos(
+    additions: Sequence[tuple[int, Mapping[str, Any]]], num_envs: int
+) -> dict[str, Any]:
+    """The vector info of ``additions`` ((env index, info) pairs, in the order the envs
+    gave them): what calling gymnasium's ``VectorEnv._add_info`` on each in turn builds,
+    in one pass. Every key is an array over the envs (its dtype from the first value: a
+    Python or numpy number its type, an array its dtype and shape, anything else an object
+    array; ``final_obs`` always objects; a table merged the same way), paired with the
+    boolean mask ``_key`` of the envs that gave it, in the order the keys first appear."""
+    columns: dict[str, list[tuple[int, Any]]] = {}
+    for i, info in additions:
+        for key, value in info.items():
+            columns.setdefault(key, []).append((i, value))
+    out: dict[str, Any] = {}
+    for key, entries in columns.items():
+        first = entries[0][1]
+        array: Any
+        if key != "final_obs" and isinstance(first, dict):
+            array = merge_infos(entries, num_envs)
+        else:
+            if key == "final_obs":
+                array = np.full(num_envs, fill_value=None, dtype=object)
+            elif type(first) in (int, float, bool) or issubclass(type(first), np.number):
+                array = np.zeros(num_envs, dtype=type(first))
+            elif isinstance(first, np.ndarray):
+                array = np.zeros((num_envs, *first.shape), dtype=first.dtype)
+            else:
+                array = np.full(num_envs, fill_value=None, dtype=object)
+            for i, value in entries:
+                array[i] = value
+        mask = np.zeros(num_envs, dtype=np.bool_)
+        mask[[i for i, _ in entries]] = True
+        out[key] = array
+        out[f"_{key}"] = mask
+    return out
 
 
 def batched_vector_env(

@@ -108,6 +108,64 @@ def test_a_batch_measures_its_scenes_at_once_and_mixed_configs_keep_their_own(mo
     batched.close()
 
 
+def same_infos(a: Any, b: Any, where: str) -> None:
+    """Equal vector infos: the same keys in the same order, arrays of one dtype and shape
+    with equal entries (object arrays entry by entry), tables recursively."""
+    assert list(a) == list(b), where
+    for key in a:
+        x, y = a[key], b[key]
+        if isinstance(x, dict):
+            same_infos(x, y, f"{where}.{key}")
+            continue
+        assert type(x) is type(y) and x.dtype == y.dtype and x.shape == y.shape, (where, key)
+        if x.dtype == object:
+            for u, v in zip(x, y, strict=True):
+                if isinstance(u, dict):
+                    same_infos(u, v, f"{where}.{key}[]")
+                else:
+                    assert (u is None and v is None) or np.array_equal(u, v), (where, key)
+        else:
+            assert np.array_equal(x, y), (where, key)
+
+
+def test_the_vector_info_is_the_one_gymnasium_builds(monkeypatch):
+    """`merge_infos` builds in one pass what gymnasium's ``_add_info`` builds env by env:
+    the same keys in order, dtypes, entries and masks, on steps where some episodes end
+    (their ``final_obs`` / ``final_info``) and others go on; and on mixed value types."""
+    from marl_ribppo.env import vector
+
+    batched = BatchedVectorEnv(thunks("cut_in", 4, shield={"mode": "mask"}))
+    calls: list[Any] = []
+    merge = vector.merge_infos
+
+    def checked(additions: Any, num_envs: int) -> Any:
+        ours = merge(additions, num_envs)
+        theirs: dict[str, Any] = {}
+        for i, info in additions:
+            theirs = batched._add_info(theirs, info, i)
+        same_infos(ours, theirs, f"step {len(calls)}")
+        calls.append(sum("final_obs" in info for _, info in additions))
+        return ours
+
+    monkeypatch.setattr(vector, "merge_infos", checked)
+    batched.reset(seed=3)
+    rng = np.random.default_rng(4)
+    for _ in range(20):
+        batched.step(rng.integers(0, 5, size=4))
+    # 20 steps, some with endings and some without, and the merges of their final_info
+    assert len(calls) > 20 and sum(calls) >= 4 and min(calls) == 0
+    batched.close()
+    mixed = [
+        (1, {"a": 1, "b": np.float32(2.0), "c": np.ones(3, np.int8), "d": "x", "e": True}),
+        (0, {"a": 2.5, "b": 1, "f": {"g": 1.0}, "e": np.bool_(False)}),
+        (3, {"f": {"g": 2, "h": [1, 2]}, "d": None, "c": np.zeros(3, np.int8)}),
+    ]
+    theirs = {}
+    for i, info in mixed:
+        theirs = batched._add_info(theirs, info, i)
+    same_infos(merge(mixed, 4), theirs, "mixed")
+
+
 def spawns(x0: float, speeds: tuple[float, ...]) -> list[Spawn]:
     return [
         Spawn(x0 + 20.0 * k, k % 3, v, IDMParams(), "ego" if k == 0 else "hdv")
