@@ -169,26 +169,25 @@ def _road_profile(config: RasterConfig, lane_count: int, lane_width: float) -> F
     return profile
 
 
-def _paint_boxes(
-    image: Float32Array,
+def _box_pixels(
+    shape: tuple[int, int],
     rows_of: tuple[float, float],
     cols_of: tuple[float, float, int],
     state: TrafficState,
-    which: NDArray[np.int64],
-) -> None:
-    """Set ``image`` to 1 at the pixels whose centre lies in a rotated vehicle rectangle.
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
+    """The pixels of a (H, W) image whose centre lies in a vehicle's rotated rectangle:
+    ``(vehicle rows, pixel rows, pixel columns)``, every vehicle of ``state``.
 
-    Vectorised over the vehicles in ``which``: each gets a window of rows and columns
-    around its centre, large enough for its half-diagonal, and the point-in-oriented-box
-    test runs on the (n, rows, columns) block of windows at once.
+    Vectorised over the vehicles: each gets a window of rows and columns around its
+    centre, large enough for the largest half-diagonal, and the point-in-oriented-box test
+    runs on the (n, rows, columns) block of windows at once. A pixel's test does not depend
+    on the window, so the pixels of each vehicle are those a window of its own would give.
     """
-    if which.size == 0:
-        return
     top, res_y = rows_of
     x_origin, res_x, ego_col = cols_of
-    height, width = image.shape
-    cx, cy = state.x[which], state.y[which]
-    half_len, half_wid = 0.5 * state.length[which], 0.5 * state.width[which]
+    height, width = shape
+    cx, cy = state.x, state.y
+    half_len, half_wid = 0.5 * state.length, 0.5 * state.width
     reach = float(np.hypot(half_len, half_wid).max())
     # Rounding the centre to a pixel index moves it by at most half a pixel.
     m_col = math.ceil(reach / res_x + 0.5)
@@ -199,8 +198,8 @@ def _paint_boxes(
     rows = row0[:, None] + np.arange(-m_row, m_row + 1)  # (n, wr)
     ex = x_origin + (cols - ego_col) * res_x - cx[:, None]  # same formula as pixel_centers
     ey = top + (rows + 0.5) * res_y - cy[:, None]
-    cos = np.cos(state.heading[which])[:, None, None]
-    sin = np.sin(state.heading[which])[:, None, None]
+    cos = np.cos(state.heading)[:, None, None]
+    sin = np.sin(state.heading)[:, None, None]
     ex3, ey3 = ex[:, None, :], ey[:, :, None]
     along = ex3 * cos + ey3 * sin  # coordinate along the heading
     across = ey3 * cos - ex3 * sin  # coordinate across it
@@ -210,7 +209,7 @@ def _paint_boxes(
     inside &= ((cols >= 0) & (cols < width))[:, None, :]
     inside &= ((rows >= 0) & (rows < height))[:, :, None]
     k, a, b = np.nonzero(inside)
-    image[rows[k, a], cols[k, b]] = 1.0
+    return k, rows[k, a], cols[k, b]
 
 
 def rasterize(
@@ -231,14 +230,16 @@ def rasterize(
     out = np.zeros(shape, dtype=np.float32)
     top = _top_edge(config, state.lane_width)
     cols_of = (float(state.x[0]), config.res_x, config.ego_column)
+    boxes = None
     for index, name in enumerate(config.channels):
         if name == "road":
             out[index] = _road_profile(config, state.lane_count, state.lane_width)[:, None]
-        elif name == "ego":
-            _paint_boxes(out[index], (top, config.res_y), cols_of, state, np.zeros(1, np.int64))
-        elif name == "hdv":
-            hdvs = np.arange(1, state.n_vehicles, dtype=np.int64)
-            _paint_boxes(out[index], (top, config.res_y), cols_of, state, hdvs)
+        elif name in ("ego", "hdv"):
+            if boxes is None:  # one test of every vehicle serves both channels
+                boxes = _box_pixels(shape[1:], (top, config.res_y), cols_of, state)
+            vehicle, rows, cols = boxes
+            mine = vehicle == 0 if name == "ego" else vehicle > 0
+            out[index, rows[mine], cols[mine]] = 1.0
         else:  # "risk"
             xs, ys = pixel_centers(state, config)
             params = DEFAULT_RISK if risk_params is None else risk_params
