@@ -64,6 +64,32 @@ def test_a_batch_steps_as_its_envs_do_one_by_one(scenario, overrides):
     batched.close()
 
 
+@pytest.mark.parametrize("scenario", sorted(marl_ribppo.scenario.list_scenarios()))
+@pytest.mark.parametrize("observation", ["kinematics", "risk_image"])
+def test_every_scenario_batches_as_its_scenes_step_alone(scenario, observation):
+    """Every bundled scenario, with either ego observation, stepped as a batch of four
+    (its selection, risks and observations measured for the batch at once) and one by one:
+    the same outputs at every step, resets included."""
+    fns = [
+        (lambda i=i: marl_ribppo.gym_env(
+            scenario, seed=40 + i, max_cycles=4, simulator="numpy",
+            ego={"observation": observation},
+        ))
+        for i in range(4)
+    ]  # fmt: skip
+    one_by_one = SyncVectorEnv(fns, autoreset_mode=AutoresetMode.SAME_STEP)
+    batched = BatchedVectorEnv(fns)
+    out = {"single": one_by_one.reset(seed=1), "batch": batched.reset(seed=1)}
+    assert_same(out["single"], out["batch"], "reset")
+    rng = np.random.default_rng(5)
+    for step in range(9):  # two resets of every scene
+        actions = rng.integers(0, 5, size=4)
+        out = {"single": one_by_one.step(actions), "batch": batched.step(actions)}
+        assert_same(out["single"], out["batch"], f"{scenario} step {step}")
+    one_by_one.close()
+    batched.close()
+
+
 def test_a_batch_measures_its_scenes_at_once_and_mixed_configs_keep_their_own(monkeypatch):
     """From `STAGE_MIN_SCENES` envs on, a step's selection, risks and kinematics vectors are
     computed for every scene at once (no env runs its own selection in a step, only in its
