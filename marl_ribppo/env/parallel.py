@@ -691,11 +691,18 @@ class HighwayParallelEnv(ParallelEnv[str, np.ndarray, Any]):
             raise ValueError(
                 f"invalid action for {agent}: expected (acceleration, steering) in [-1, 1]^2, got {action!r}"
             ) from None
-        if a.shape != (2,) or not np.all(np.isfinite(a)) or np.any(np.abs(a) > 1.0 + 1e-6):
-            raise ValueError(
-                f"invalid action for {agent}: expected (acceleration, steering) in [-1, 1]^2, got {action!r}"
-            )
-        return np.clip(a, -1.0, 1.0)
+        if a.shape == (2,):
+            accel, steer = a.tolist()  # Python floats: cheaper to check than numpy's calls
+            if (
+                math.isfinite(accel)
+                and math.isfinite(steer)
+                and abs(accel) <= 1.0 + 1e-6
+                and abs(steer) <= 1.0 + 1e-6
+            ):
+                return np.minimum(np.maximum(a, -1.0), 1.0)  # np.clip's floats
+        raise ValueError(
+            f"invalid action for {agent}: expected (acceleration, steering) in [-1, 1]^2, got {action!r}"
+        )
 
     # ------------------------------------------------------------------ outputs
 
