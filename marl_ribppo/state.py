@@ -50,6 +50,39 @@ def _as_float(name: str, value: ArrayLike, n: int | None) -> FloatArray:
     return arr
 
 
+def nearest_lanes(y: ArrayLike, lane_width: float, lane_count: int) -> NDArray[np.int64]:
+    """Index of the lane whose centre is nearest to each lateral position ``y`` [m]."""
+    idx = np.rint(np.asarray(y, dtype=np.float64) / float(lane_width)).astype(np.int64)
+    return np.clip(idx, 0, int(lane_count) - 1)
+
+
+def _read_only(arr: NDArray[Any]) -> NDArray[Any]:
+    arr.setflags(write=False)
+    return arr
+
+
+_VEHICLE_FIELDS = (
+    ("x", np.float64),
+    ("y", np.float64),
+    ("vx", np.float64),
+    ("vy", np.float64),
+    ("heading", np.float64),
+    ("length", np.float64),
+    ("width", np.float64),
+    ("ax", np.float64),
+    ("crashed", np.bool_),
+)
+"""The per-vehicle fields a simulator hands over, with their dtypes (``lane`` is derived)."""
+
+
+def _read_only_copies(**values: ArrayLike) -> dict[str, NDArray[Any]]:
+    """Read-only copies of a simulator's per-vehicle arrays (`_VEHICLE_FIELDS`), unchecked."""
+    return {
+        name: _read_only(np.array(values[name], dtype=dtype, copy=True))
+        for name, dtype in _VEHICLE_FIELDS
+    }
+
+
 @dataclass(frozen=True, eq=False)
 class TrafficState:
     """Positions, speeds and sizes of every vehicle at one instant.
@@ -171,23 +204,13 @@ class TrafficState:
         set_(state, "lane_count", int(lane_count))
         set_(state, "lane_width", float(lane_width))
         set_(state, "time", float(time))
-        for name, value, dtype in (
-            ("x", x, np.float64),
-            ("y", y, np.float64),
-            ("vx", vx, np.float64),
-            ("vy", vy, np.float64),
-            ("heading", heading, np.float64),
-            ("length", length, np.float64),
-            ("width", width, np.float64),
-            ("ax", ax, np.float64),
-            ("crashed", crashed, bool),
-        ):
-            arr = np.array(value, dtype=dtype, copy=True)
-            arr.setflags(write=False)
+        arrays = _read_only_copies(
+            x=x, y=y, vx=vx, vy=vy, heading=heading, length=length, width=width, ax=ax,
+            crashed=crashed,
+        )  # fmt: skip
+        arrays["lane"] = _read_only(nearest_lanes(arrays["y"], lane_width, lane_count))
+        for name, arr in arrays.items():
             set_(state, name, arr)
-        lane = state.lane_of(state.y)
-        lane.setflags(write=False)
-        set_(state, "lane", lane)
         return state
 
     def _checked_lanes(self, n: int) -> NDArray[np.int64]:
@@ -232,8 +255,7 @@ class TrafficState:
 
     def lane_of(self, y: ArrayLike) -> NDArray[np.int64]:
         """Index of the lane whose centre is nearest to each lateral position ``y``."""
-        idx = np.rint(np.asarray(y, dtype=np.float64) / self.lane_width).astype(np.int64)
-        return np.clip(idx, 0, self.lane_count - 1)
+        return nearest_lanes(y, self.lane_width, self.lane_count)
 
     def off_road(self, row: int) -> bool:
         """Whether the centre of the vehicle in ``row`` is beyond the road's outer edges
@@ -392,27 +414,17 @@ class TrafficBatch:
     ) -> TrafficBatch:
         """A batch from a simulator's own (B, N) arrays (and ``time`` of shape (B,)), with
         no checks (as `TrafficState.trusted`): copies made read-only, ``lane`` from ``y``."""
-        arrays: dict[str, Any] = {}
-        for name, value, dtype in (
-            ("x", x, np.float64),
-            ("y", y, np.float64),
-            ("vx", vx, np.float64),
-            ("vy", vy, np.float64),
-            ("heading", heading, np.float64),
-            ("length", length, np.float64),
-            ("width", width, np.float64),
-            ("ax", ax, np.float64),
-            ("crashed", crashed, bool),
-            ("time", time, np.float64),
-        ):
-            arr = np.array(value, dtype=dtype, copy=True)
-            arr.setflags(write=False)
-            arrays[name] = arr
-        lane = np.clip(
-            np.rint(arrays["y"] / float(lane_width)).astype(np.int64), 0, int(lane_count) - 1
+        arrays = _read_only_copies(
+            x=x, y=y, vx=vx, vy=vy, heading=heading, length=length, width=width, ax=ax,
+            crashed=crashed,
+        )  # fmt: skip
+        return cls(
+            **arrays,
+            lane=_read_only(nearest_lanes(arrays["y"], lane_width, lane_count)),
+            time=_read_only(np.array(time, dtype=np.float64, copy=True)),
+            lane_count=int(lane_count),
+            lane_width=float(lane_width),
         )
-        lane.setflags(write=False)
-        return cls(lane=lane, lane_count=int(lane_count), lane_width=float(lane_width), **arrays)
 
     @property
     def n_scenes(self) -> int:
