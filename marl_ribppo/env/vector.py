@@ -8,9 +8,11 @@ give their commands), then the frames of all B scenes in one vectorised call, th
 sub-env's ``step_end`` (risk, reward, observation, info) and the autoreset of the sub-envs
 whose episode ended. Between the two halves the ego MPCs of all sub-envs are solved in one
 call (`marl_ribppo.mpc.solve_many`): one batched interior-point solve for all scenes with
-``[mpc] solver = "ipm"``, one OSQP solve each with the default ``"osqp"``. Everything a
-sub-env computes outside the frames and that solve is its own, so the
-results are those of a `SyncVectorEnv` of the same envs stepped one by one on their own
+``[mpc] solver = "ipm"``, one OSQP solve each with the default ``"osqp"``. After the
+frames the scenes' states, selections, risks and kinematics observations are computed for
+the whole batch at once (`stage_scenes`), float for float what each sub-env computes
+alone; everything else a sub-env computes is its own, so the results are those of a
+`SyncVectorEnv` of the same envs stepped one by one on their own
 `marl_ribppo.sim.NumpyBackend` (tests/env/test_vector_env.py checks it step for step).
 
 The sub-envs must all be built from one scenario road (lanes, lane width, length, speed
