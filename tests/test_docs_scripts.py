@@ -260,7 +260,9 @@ def test_the_results_page_fills_its_blocks_and_names_a_missing_one() -> None:
 
 def test_the_free_tables_recount_what_the_campaign_recorded(tmp_path, capsys) -> None:
     """free_tables.py on a tiny `free` campaign: re-run with the code that recorded it, every
-    evaluation replays and the recounted own breaks equal the recorded ones."""
+    evaluation replays and the recounted own breaks equal the recorded ones; an ``--out``
+    that is a directory or one of the campaign's files, or a missing directory, is one line
+    and exit 2 before any work."""
     import json
 
     from marl_ribppo.cli import main
@@ -280,7 +282,20 @@ def test_the_free_tables_recount_what_the_campaign_recorded(tmp_path, capsys) ->
     try:
         spec.loader.exec_module(module)
         out = tmp_path / "tables.json"
+        # refused before any work, one line, exit 2, nothing written over
+        records_file = campaign / "evaluations.jsonl"
+        before = records_file.read_bytes()
         capsys.readouterr()
+        refusals = {
+            "--out": [str(tmp_path), "--out", str(records_file)],
+            "is a directory": [str(tmp_path), "--out", str(tmp_path)],
+            "not a directory of campaigns": [str(tmp_path / "none"), "--out", str(out)],
+        }
+        for what, args in refusals.items():
+            assert module.main(args) == 2, what
+            err = capsys.readouterr().err
+            assert what in err and len(err.strip().splitlines()) == 1, err
+        assert records_file.read_bytes() == before and not out.exists()
         code = module.main([str(tmp_path), "--rejudge", "--all", "greedy", "--out", str(out)])
     finally:
         del sys.modules["free_tables"]

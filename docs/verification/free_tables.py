@@ -164,13 +164,28 @@ def main(argv: list[str] | None = None) -> int:
         "(for the own breaks per 1,000 steps), not only the failing ones",
     )
     args = parser.parse_args(argv)
+    from marl_ribppo.config import ConfigError
+    from marl_ribppo.rundir import check_output_file, check_outputs_apart, os_error_line
+
     every = set((args.all or "").split(",")) - {""}
-    rows = [
-        row
-        for name in EGOS
-        if (row := uniform_row(args.directory, name, args.rejudge, name in every)) is not None
-    ]
-    firsts = first_failures(args.directory)
+    try:  # before any work: no campaigns, an output that cannot be written or is an input
+        if not args.directory.is_dir():
+            raise ConfigError(f"{args.directory}: not a directory of campaigns")
+        reads = [("campaign file", path) for path in sorted(args.directory.glob("*/*"))]
+        check_output_file(args.out, "--out")
+        check_outputs_apart([("--out", args.out)], reads)
+        rows = [
+            row
+            for name in EGOS
+            if (row := uniform_row(args.directory, name, args.rejudge, name in every)) is not None
+        ]
+        firsts = first_failures(args.directory)
+    except ConfigError as exc:
+        print(f"free_tables.py: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # a campaign's records unreadable
+        print(f"free_tables.py: {os_error_line(exc)}", file=sys.stderr)
+        return 2
     print(
         "| ego | evaluations | ego at fault | rate [95% interval] | of which with an own break "
         "| rate [95% interval] | spawned unsafe | neither | rules | wall clock |"
@@ -205,8 +220,12 @@ def main(argv: list[str] | None = None) -> int:
             mean = f"{sum(found) / len(found):.1f}" if len(found) == len(values) else "n/a"
             cells = " | ".join("none" if v is None else str(v) for v in values)
             print(f"| {sampler} | {cells} | {mean} |")
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps({"uniform": rows, "first_failure": firsts}, indent=1) + "\n")
+    try:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps({"uniform": rows, "first_failure": firsts}, indent=1) + "\n")
+    except OSError as exc:  # a full disk, a directory made read-only meanwhile
+        print(f"free_tables.py: {os_error_line(exc)}", file=sys.stderr)
+        return 1
     print(f"wrote {args.out}", file=sys.stderr)
     return 0
 
