@@ -235,24 +235,6 @@ class TrafficState:
         """Number of HDVs (rows 1..n)."""
         return self.n_vehicles - 1
 
-    def as_batch(self) -> TrafficBatch:
-        """This state as a `TrafficBatch` of one scene (views of its arrays, no copies)."""
-        return TrafficBatch(
-            x=self.x[None],
-            y=self.y[None],
-            vx=self.vx[None],
-            vy=self.vy[None],
-            heading=self.heading[None],
-            length=self.length[None],
-            width=self.width[None],
-            ax=self.ax[None],
-            lane=self.lane[None],
-            crashed=self.crashed[None],
-            time=np.array([self.time]),
-            lane_count=self.lane_count,
-            lane_width=self.lane_width,
-        )
-
     def lane_of(self, y: ArrayLike) -> NDArray[np.int64]:
         """Index of the lane whose centre is nearest to each lateral position ``y``."""
         return nearest_lanes(y, self.lane_width, self.lane_count)
@@ -376,10 +358,10 @@ class TrafficBatch:
     state `TrafficState.trusted` builds from the same rows. The batched forms of the pure
     components (`marl_ribppo.selection.keep_surrounding`,
     `marl_ribppo.risk.fields.vehicle_risks_batch`,
-    `marl_ribppo.observations.kinematics.KinematicsObservation.observe_batch`) read it, and
-    their per-scene forms are their one-scene case (`TrafficState.as_batch`), so a batch of
-    scenes gets, scene for scene, the floats each scene gets alone: every operation is
-    elementwise or a reduction along the vehicle axis of one scene.
+    `marl_ribppo.observations.kinematics.KinematicsObservation.observe_batch`) read it and
+    give, scene for scene, the floats their one-scene forms give each scene alone (every
+    operation is elementwise or a reduction along one scene's vehicle axis;
+    tests/test_batch_components.py compares them).
     """
 
     x: FloatArray
@@ -443,6 +425,6 @@ class TrafficBatch:
         set_(state, "lane_count", self.lane_count)
         set_(state, "lane_width", self.lane_width)
         set_(state, "time", float(self.time[b]))
-        for name in ("x", "y", "vx", "vy", "heading", "length", "width", "ax", "lane", "crashed"):
+        for name in (*(field for field, _ in _VEHICLE_FIELDS), "lane"):
             set_(state, name, getattr(self, name)[b])
         return state

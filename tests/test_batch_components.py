@@ -73,9 +73,6 @@ def test_a_batchs_scenes_are_the_states_it_was_built_from():
             np.testing.assert_array_equal(getattr(scene, name), getattr(state, name))
             assert not getattr(scene, name).flags.writeable
         assert scene.time == state.time
-        one = state.as_batch()
-        np.testing.assert_array_equal(one.lane, state.lane[None])
-        np.testing.assert_array_equal(one.time, [state.time])
 
 
 @pytest.mark.parametrize(("n", "seed"), SIZES)

@@ -5,6 +5,7 @@ Public names::
     RiskParams, DEFAULT_RISK
     static_risk(dx, dy, params), dynamic_risk(dx, dy, dv, params), hybrid_risk(dx, dy, dv, params)
     risk_map(state, xs, ys, params), ego_risk(state, params), vehicle_risks(state, params)
+    vehicle_risks_batch(batch, params, keep)   # every scene of a TrafficBatch at once
     plot_risk_field(out, params)   # imports matplotlib only when called
 
 Sign conventions: ``dx = x_AV - x_HDV``, ``dy = y_AV - y_HDV``, ``dv = vx_HDV - vx_AV``.
@@ -21,6 +22,7 @@ from marl_ribppo.risk.fields import (
     risk_map,
     static_risk,
     vehicle_risks,
+    vehicle_risks_batch,
 )
 from marl_ribppo.risk.plot import plot_risk_field
 
@@ -34,4 +36,5 @@ __all__ = [
     "risk_map",
     "static_risk",
     "vehicle_risks",
+    "vehicle_risks_batch",
 ]
