@@ -100,7 +100,7 @@ def select_surrounding(
     """Row indices (sorted, ego excluded) of the HDVs that count for the ego (row 0).
 
     See the module docstring for the reading of the paper's rule; `keep_surrounding` is
-    the same rule for a batch of scenes at once (tests/test_selection.py checks that the two
+    the same rule for a batch of scenes at once (tests/test_batch_components.py checks that the two
     agree).
     """
     ego_lane = int(state.lane[0])

@@ -92,7 +92,7 @@ class KinematicsObservation:
 
         The same features by the same elementwise operations, and the same order (a
         stable sort of the visible vehicles by distance), so row ``b`` is the vector
-        `observe` gives for scene ``b`` alone (tests/observations checks it bit for bit).
+        `observe` gives for scene ``b`` alone (tests/test_batch_components.py checks it bit for bit).
         """
         c = self.config
         n_scenes, n = batch.x.shape
