@@ -36,6 +36,7 @@ from marl_ribppo.ppo.checkpoint import CHECKPOINT, restore_training
 from marl_ribppo.ppo.core import (
     PPOLoss,
     Rollout,
+    adam,
     bootstrap_truncations,
     compute_gae,
     episode_records,
@@ -204,7 +205,7 @@ def _build(
 ) -> tuple[MLPActorCritic, torch.optim.Optimizer]:
     """The shared policy and its optimiser, restored from ``checkpoint`` when resuming."""
     agent = MLPActorCritic(obs_dim, N_ACTIONS, MLPConfig(config.hidden))
-    optimizer = torch.optim.Adam(agent.parameters(), lr=config.learning_rate, eps=1e-5)
+    optimizer = adam(agent.parameters(), config.learning_rate)
     if checkpoint:
         if list(checkpoint["obs_shape"]) != [obs_dim]:
             raise ConfigError(

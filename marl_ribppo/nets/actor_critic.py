@@ -40,6 +40,7 @@ from torch.distributions import Categorical
 
 from marl_ribppo.config import ConfigError, check_bounds, param
 from marl_ribppo.nets.attention import ChannelAttention, SpatialAttention, layer_init
+from marl_ribppo.nets.frames import FrameIndex
 
 ARCHITECTURES = ("attention", "cnn")
 """The kinds `build_actor_critic` builds."""
@@ -140,12 +141,18 @@ class AttentionEncoder(nn.Module):
         self.spatial_attention = SpatialAttention(config.spatial_kernel, config.spatial_channels)
         self.feature_dim = c * h * w
 
-    def forward(self, obs: Tensor) -> Tensor:
-        """``(B, k * C, H, W) -> (B, c2 * h * w)``."""
+    def forward(self, obs: Tensor, frames: FrameIndex | None = None) -> Tensor:
+        """``(B, k * C, H, W) -> (B, c2 * h * w)``; with ``frames`` (``obs`` as its distinct
+        frames, `marl_ribppo.nets.frames`) the trunk runs once per distinct frame."""
         b, _, height, width = obs.shape
-        # One trunk for all frames: fold the frame axis into the batch axis and back.
-        per_frame = self.trunk(obs.reshape(b * self.frames, self.channels_per_frame, height, width))
-        per_frame = per_frame.reshape(b, self.frames, *per_frame.shape[1:])
+        if frames is None:
+            # One trunk for all frames: fold the frame axis into the batch axis and back.
+            per_frame = self.trunk(
+                obs.reshape(b * self.frames, self.channels_per_frame, height, width)
+            )
+            per_frame = per_frame.reshape(b, self.frames, *per_frame.shape[1:])
+        else:
+            per_frame = frames.features(self.trunk)
         return self.spatial_attention(self.channel_attention(per_frame)).flatten(1)
 
 
@@ -158,8 +165,9 @@ class StackedEncoder(nn.Module):
         c, h, w = self.trunk.out_shape
         self.feature_dim = c * h * w
 
-    def forward(self, obs: Tensor) -> Tensor:
-        """``(B, k * C, H, W) -> (B, c2 * h * w)``."""
+    def forward(self, obs: Tensor, frames: FrameIndex | None = None) -> Tensor:
+        """``(B, k * C, H, W) -> (B, c2 * h * w)`` (``frames`` unused: one trunk pass
+        sees the whole stack)."""
         return self.trunk(obs).flatten(1)
 
 
@@ -175,9 +183,9 @@ class Actor(nn.Module):
             layer_init(nn.Linear(hidden, n_actions), gain=0.01),
         )
 
-    def forward(self, obs: Tensor) -> Tensor:
+    def forward(self, obs: Tensor, frames: FrameIndex | None = None) -> Tensor:
         """Action logits ``(B, n_actions)``."""
-        return self.head(self.encoder(obs))
+        return self.head(self.encoder(obs, frames))
 
 
 class Critic(nn.Module):
@@ -188,9 +196,9 @@ class Critic(nn.Module):
         self.encoder = encoder
         self.head = layer_init(nn.Linear(encoder.feature_dim + n_actions, 1), gain=1.0)
 
-    def forward(self, obs: Tensor, policy: Tensor) -> Tensor:
+    def forward(self, obs: Tensor, policy: Tensor, frames: FrameIndex | None = None) -> Tensor:
         """State value ``(B,)`` given the actor's probabilities ``policy`` ``(B, n_actions)``."""
-        return self.head(torch.cat((self.encoder(obs), policy), dim=1)).squeeze(-1)
+        return self.head(torch.cat((self.encoder(obs, frames), policy), dim=1)).squeeze(-1)
 
 
 class AttentionActor(Actor):
@@ -240,6 +248,10 @@ class ActorCritic(nn.Module):
         self.n_actions = n_actions
         self.channels_per_frame = channels_per_frame
 
+    per_frame: bool = False
+    """Whether the encoders run their trunk on each stacked frame apart (the attention
+    network), so that `forward`'s ``frames`` saves work."""
+
     @property
     def n_params(self) -> int:
         """Trainable scalars of actor and critic together."""
@@ -254,6 +266,10 @@ class ActorCritic(nn.Module):
         if not obs.is_floating_point():
             raise TypeError(f"expected float observations in [0, 1], got dtype {obs.dtype}")
 
+    def _check_frames(self, obs: Tensor, frames: FrameIndex | None) -> None:
+        if frames is not None:
+            frames.check(obs, self.frames)
+
     def _masked_logits(self, logits: Tensor, mask: Tensor | None) -> Tensor:
         if mask is None:
             return logits
@@ -267,17 +283,28 @@ class ActorCritic(nn.Module):
             raise ValueError("every mask row needs at least one allowed (True) action")
         return torch.where(allowed, logits, torch.full_like(logits, MASKED_LOGIT))
 
-    def logits(self, obs: Tensor, mask: Tensor | None = None) -> Tensor:
+    def logits(
+        self, obs: Tensor, mask: Tensor | None = None, frames: FrameIndex | None = None
+    ) -> Tensor:
         """The actor's logits ``(B, n_actions)`` alone (masked ones `MASKED_LOGIT`), the
         same numbers as `forward`'s: what acting needs, without running the critic."""
         self._check_obs(obs)
-        return self._masked_logits(self.actor(obs), mask)
+        self._check_frames(obs, frames)
+        return self._masked_logits(self.actor(obs, frames), mask)
 
-    def forward(self, obs: Tensor, mask: Tensor | None = None) -> tuple[Tensor, Tensor]:
-        """``(logits (B, n_actions), value (B,))``; masked logits are `MASKED_LOGIT`."""
-        logits = self.logits(obs, mask)
+    def forward(
+        self, obs: Tensor, mask: Tensor | None = None, frames: FrameIndex | None = None
+    ) -> tuple[Tensor, Tensor]:
+        """``(logits (B, n_actions), value (B,))``; masked logits are `MASKED_LOGIT`.
+
+        ``frames``: the same observations as their distinct frames
+        (`marl_ribppo.nets.frames.minibatch_frames`), for a network whose trunk runs per
+        frame (`per_frame`): its trunks then run once per distinct frame, the same outputs
+        to float rounding in less time when frames repeat. The early-fusion network
+        ignores it."""
+        logits = self.logits(obs, mask, frames)
         policy = torch.softmax(logits, dim=-1).detach()  # the value loss must not move the actor
-        return logits, self.critic(obs, policy)
+        return logits, self.critic(obs, policy, frames)
 
     def get_value(self, obs: Tensor, mask: Tensor | None = None) -> Tensor:
         """State values ``(B,)``."""
@@ -289,15 +316,16 @@ class ActorCritic(nn.Module):
         action: Tensor | None = None,
         mask: Tensor | None = None,
         generator: torch.Generator | None = None,
+        frames: FrameIndex | None = None,
     ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """``(action, log_prob, entropy, value)``, each of shape (B,).
 
         Without ``action``, samples one from the (masked) policy, drawing from ``generator``
         when one is given (else from torch's global generator); with ``action`` (B,), returns
         its log-probabilities under the current policy. The entropy is the masked
-        distribution's.
+        distribution's. ``frames`` as in `forward`.
         """
-        logits, value = self.forward(obs, mask)
+        logits, value = self.forward(obs, mask, frames)
         dist = Categorical(logits=logits)
         if action is None:
             if generator is None:
@@ -310,6 +338,8 @@ class ActorCritic(nn.Module):
 
 class AttentionActorCritic(ActorCritic):
     """RIBPPO's risk-attention actor-critic: `AttentionActor` and `AttentionCritic`."""
+
+    per_frame = True
 
     def __init__(
         self,

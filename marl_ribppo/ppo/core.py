@@ -16,6 +16,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from marl_ribppo.nets.frames import frame_ids, minibatch_frames
+
 
 def compute_gae(
     rewards: Tensor,
@@ -248,21 +250,30 @@ class Rollout:
             masks=torch.ones((steps, streams, n_actions), dtype=torch.bool),
         )
 
-    def batch(self, steps: int, advantages: Tensor, returns: Tensor, masked: bool) -> Batch:
+    def batch(
+        self, steps: int, advantages: Tensor, returns: Tensor, masked: bool, frames: int = 0
+    ) -> Batch:
         """The first ``steps`` steps flattened over time and streams, the invalid
         transitions dropped, with their ``advantages`` and ``returns`` (same shape as the
-        rewards); the action masks when ``masked``."""
+        rewards); the action masks when ``masked``; with ``frames`` > 1 (observations that
+        stack that many frames), the frames' numbers (`marl_ribppo.nets.frames.frame_ids`)."""
         valid = self.valid[:steps].reshape(-1)
-        obs_shape = self.obs.shape[2:]
-        n_actions = self.masks.shape[-1]
+        every = bool(valid.all())  # then the flattened storage itself, not a copy
+
+        def flat(x: Tensor, *shape: int) -> Tensor:
+            x = x[:steps].reshape(-1, *shape)
+            return x if every else x[valid]
+
+        ids = frame_ids(self.obs[:steps], frames) if frames > 1 else None
         return Batch(
-            obs=self.obs[:steps].reshape((-1, *obs_shape))[valid],
-            actions=self.actions[:steps].reshape(-1)[valid],
-            logprobs=self.logprobs[:steps].reshape(-1)[valid],
-            advantages=advantages.reshape(-1)[valid],
-            returns=returns.reshape(-1)[valid],
-            values=self.values[:steps].reshape(-1)[valid],
-            masks=self.masks[:steps].reshape(-1, n_actions)[valid] if masked else None,
+            obs=flat(self.obs, *self.obs.shape[2:]),
+            actions=flat(self.actions),
+            logprobs=flat(self.logprobs),
+            advantages=flat(advantages),
+            returns=flat(returns),
+            values=flat(self.values),
+            masks=flat(self.masks, self.masks.shape[-1]) if masked else None,
+            frame_ids=None if ids is None else flat(ids, frames),
         )
 
 
@@ -277,6 +288,9 @@ class Batch(NamedTuple):
     values: Tensor
     masks: Tensor | None = None
     """The shield's action masks (B, n_actions), or None for an unmasked policy."""
+    frame_ids: Tensor | None = None
+    """(B, k) numbers of the observations' stacked frames (`Rollout.batch`'s ``frames``):
+    `ppo_update` then runs a per-frame trunk once per distinct frame of a minibatch."""
 
 
 def ppo_update(
@@ -302,8 +316,12 @@ def ppo_update(
         for start in range(0, size, minibatch):
             idx = torch.as_tensor(order[start : start + minibatch])
             mask = batch.masks[idx] if batch.masks is not None else None
+            obs = batch.obs.index_select(0, idx)  # the same rows, a faster copy than obs[idx]
+            shared = {}
+            if batch.frame_ids is not None:
+                shared["frames"] = minibatch_frames(obs, batch.frame_ids[idx])
             _, new_logprob, entropy, new_value = agent.get_action_and_value(
-                batch.obs[idx], batch.actions[idx], mask=mask
+                obs, batch.actions[idx], mask=mask, **shared
             )
             loss = ppo_loss(
                 new_logprob,
@@ -328,6 +346,13 @@ def ppo_update(
             break
     assert loss is not None
     return loss, float(np.mean(clipfracs))
+
+
+def adam(parameters: Any, learning_rate: float) -> torch.optim.Adam:
+    """Every PPO learner's optimiser: Adam with CleanRL's ``eps = 1e-5``, its fused kernel
+    (one pass over all the weights; a step of the attention network's 425k weights took
+    0.5 ms against 2.5 ms for the per-tensor loop on one thread, docs/learner.md)."""
+    return torch.optim.Adam(parameters, lr=learning_rate, eps=1e-5, fused=True)
 
 
 def learning_rate_share(global_step: int, start: int, total: int) -> float:

@@ -38,6 +38,7 @@ from marl_ribppo.ppo.core import (
     PPOLoss,
     ReturnNormalizer,
     Rollout,
+    adam,
     bootstrap_truncations,
     compute_gae,
     episode_records,
@@ -183,7 +184,7 @@ def _build_learner(
     n_actions = int(envs.single_action_space.n)
     net = checkpoint.get("net") if checkpoint else None
     agent = build_agent(config, obs_shape, n_actions, net)
-    optimizer = torch.optim.Adam(agent.parameters(), lr=config.learning_rate, eps=1e-5)
+    optimizer = adam(agent.parameters(), config.learning_rate)
     if checkpoint:
         if (
             list(checkpoint["obs_shape"]) != list(obs_shape)
@@ -292,7 +293,9 @@ def update_policy(
 ) -> tuple[PPOLoss, float]:
     """``update_epochs`` epochs of minibatch PPO updates (`ppo_update`); the last loss and
     the clip fraction."""
-    batch = rollout.batch(steps, adv, returns, masked=learner.config.variant.shield)
+    agent = learner.agent
+    frames = agent.frames if agent.per_frame else 0  # each distinct frame's trunk run once
+    batch = rollout.batch(steps, adv, returns, masked=learner.config.variant.shield, frames=frames)
     result = ppo_update(learner.agent, learner.optimizer, batch, learner.config, update)
     assert result is not None  # the ego's streams are never masked out
     return result
