@@ -400,7 +400,6 @@ class BatchSim:
     ) -> None:
         if lane_count < 1:
             raise ValueError(f"BatchSim needs at least one lane, got {lane_count}")
-        self._road = (lane_count, lane_width, length, speed_limit, simulation_frequency)
         self.lane_count = int(lane_count)
         self.lane_width = float(lane_width)
         self.road_length = float(np.sqrt(float(length) ** 2))  # StraightLane: |end - start|
@@ -519,22 +518,50 @@ class BatchSim:
             raise ValueError(f"{len(seeds)} seeds for {len(scenes)} scenes")
         self.seeds = [int(s) for s in seeds]
         self._allocate(len(scenes), n)
-        self.x = np.array([[float(sp.x) for sp in s] for s in scenes], dtype=np.float64)
-        self.y = np.array([[sp.lane * self.lane_width for sp in s] for s in scenes], np.float64)
-        self.speeds = np.array([[sp.speed for sp in s] for s in scenes], dtype=np.float64)
-        self.idm_speed = np.array(
+        arrays, self.driver = self._spawned(scenes)
+        for name, value in arrays.items():
+            setattr(self, name, value)
+        self.frames = 0
+
+    def _spawned(
+        self, scenes: Sequence[Sequence[Spawn]]
+    ) -> tuple[dict[str, NDArray[Any]], DriverArrays]:
+        """Every `_SCENE_ARRAYS` array of ``scenes`` (S, n) as `reset` starts them, and
+        their drivers."""
+        shape = (len(scenes), len(scenes[0]))
+        x = np.array([[float(sp.x) for sp in s] for s in scenes], dtype=np.float64)
+        y = np.array([[sp.lane * self.lane_width for sp in s] for s in scenes], np.float64)
+        heading = np.zeros(shape)
+        idm_speed = np.array(
             [
                 [sp.speed if sp.idm.target_speed is None else sp.idm.target_speed for sp in s]
                 for s in scenes
             ],
             dtype=np.float64,
         )
-        self.target_speed = self.idm_speed.copy()
-        self.driver = DriverArrays.from_params([[sp.idm for sp in s] for s in scenes])
-        self.lane = closest_lane(self.x, self.y, self.heading, self.lane_y, self.road_length)
-        self.target_lanes = self.lane.copy()
-        self.timer = np.remainder((self.x + self.y) * np.pi, LANE_CHANGE_DELAY)
-        self.frames = 0
+        lane = closest_lane(x, y, heading, self.lane_y, self.road_length)
+        length, width = np.full(shape, DEFAULT_LENGTH), np.full(shape, DEFAULT_WIDTH)
+        arrays: dict[str, NDArray[Any]] = {
+            "x": x,
+            "y": y,
+            "heading": heading,
+            "speeds": np.array([[sp.speed for sp in s] for s in scenes], dtype=np.float64),
+            "length": length,
+            "width": width,
+            "diagonal": np.sqrt(length**2 + width**2),
+            "crashed": np.zeros(shape, dtype=bool),
+            "mode": np.full(shape, IDM, dtype=np.int64),
+            "idm_speed": idm_speed,
+            "target_speed": idm_speed.copy(),
+            "lane": lane,
+            "target_lanes": lane.copy(),
+            "timer": np.remainder((x + y) * np.pi, LANE_CHANGE_DELAY),
+            "_cos": np.ones(shape),
+            "has_impact": np.zeros(shape, dtype=bool),
+        }
+        for name in self._SCENE_ARRAYS:
+            arrays.setdefault(name, np.zeros(shape))
+        return arrays, DriverArrays.from_params([[sp.idm for sp in s] for s in scenes])
 
     def allocate(self, batch_size: int, n_vehicles: int) -> None:
         """Make room for ``batch_size`` scenes of ``n_vehicles`` each, to be filled one by one
@@ -559,12 +586,11 @@ class BatchSim:
                 f"scene {b}: {len(spawns)} spawns, the batch holds {self.n_vehicles} vehicles "
                 "per scene"
             )
-        one = BatchSim(*self._road)
-        one.reset([spawns], [seed])
+        arrays, driver = self._spawned([spawns])
         for name in self._SCENE_ARRAYS:
-            getattr(self, name)[b] = getattr(one, name)[0]
+            getattr(self, name)[b] = arrays[name][0]
         for f in fields(DriverArrays):
-            getattr(self.driver, f.name)[b] = getattr(one.driver, f.name)[0]
+            getattr(self.driver, f.name)[b] = getattr(driver, f.name)[0]
         self.seeds[b] = int(seed)
         self.scene_frames[b] = 0
 

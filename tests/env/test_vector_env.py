@@ -4,6 +4,7 @@ autoresets and final observations included; and what it refuses."""
 
 from __future__ import annotations
 
+from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +20,7 @@ from marl_ribppo.env.backend import Spawn
 from marl_ribppo.env.vector import BatchedVectorEnv, batched_vector_env
 from marl_ribppo.hdv import IDMParams, Meta
 from marl_ribppo.sim import BatchSim, SceneBackend
+from marl_ribppo.sim.batch import DriverArrays
 
 RIBPPO_S = {"shield": {"mode": "mask"}, "ego": {"observation": "risk_image"}}
 
@@ -215,6 +217,13 @@ def test_resetting_one_scene_leaves_the_others_and_starts_as_a_fresh_batch_of_on
         np.testing.assert_array_equal(batch.traffic_state(b).x, state.x)
     alone = BatchSim(*road)
     alone.reset([fresh], [9])
+    for name in BatchSim._SCENE_ARRAYS:  # every array of the scene's state, bit for bit
+        row, one = getattr(batch, name)[1], getattr(alone, name)[0]
+        assert row.dtype == one.dtype and row.tobytes() == one.tobytes(), name
+    for f in fields(DriverArrays):
+        assert (
+            getattr(batch.driver, f.name)[1].tobytes() == getattr(alone.driver, f.name)[0].tobytes()
+        )
     batch.step_frames(12)
     alone.step_frames(12)
     for name in ("x", "y", "vx", "vy", "heading", "crashed"):
