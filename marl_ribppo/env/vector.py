@@ -299,9 +299,15 @@ def merge_infos(
     out: dict[str, Any] = {}
     for key, entries in columns.items():
         first = entries[0][1]
+        every = len(entries) == num_envs and all(i == k for k, (i, _) in enumerate(entries))
         array: Any
         if key != "final_obs" and isinstance(first, dict):
             array = merge_infos(entries, num_envs)
+        elif every and key != "final_obs" and _one_kind(first, entries):
+            # every env in order, every value of the first's kind (the usual step): the
+            # array at once, the values cast as the one-by-one assignment casts them
+            dtype = first.dtype if isinstance(first, np.ndarray) else type(first)
+            array = np.array([value for _, value in entries], dtype=dtype)
         else:
             if key == "final_obs":
                 array = np.full(num_envs, fill_value=None, dtype=object)
@@ -313,11 +319,28 @@ def merge_infos(
                 array = np.full(num_envs, fill_value=None, dtype=object)
             for i, value in entries:
                 array[i] = value
-        mask = np.zeros(num_envs, dtype=np.bool_)
-        mask[[i for i, _ in entries]] = True
+        if every:
+            mask = np.ones(num_envs, dtype=np.bool_)
+        else:
+            mask = np.zeros(num_envs, dtype=np.bool_)
+            mask[[i for i, _ in entries]] = True
         out[key] = array
         out[f"_{key}"] = mask
     return out
+
+
+def _one_kind(first: Any, entries: Sequence[tuple[int, Any]]) -> bool:
+    """Whether the values of ``entries`` are of ``first``'s kind: numbers of its type, or
+    arrays of its shape and dtype."""
+    kind = type(first)
+    if isinstance(first, np.ndarray):
+        return all(
+            type(v) is kind and v.shape == first.shape and v.dtype == first.dtype
+            for _, v in entries
+        )
+    if kind in (int, float, bool) or issubclass(kind, np.number):
+        return all(type(v) is kind for _, v in entries)
+    return False
 
 
 def batched_vector_env(

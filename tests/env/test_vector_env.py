@@ -192,6 +192,17 @@ def test_the_vector_info_is_the_one_gymnasium_builds(monkeypatch):
     for i, info in mixed:
         theirs = batched._add_info(theirs, info, i)
     same_infos(merge(mixed, 4), theirs, "mixed")
+    # every env in order, of mixed kinds (cast by the first) and of one kind
+    full = [
+        (0, {"a": 1, "c": np.ones(2, np.int8), "k": np.float32(1.5)}),
+        (1, {"a": 2.5, "c": np.ones(2, np.float64), "k": np.float32(2.5)}),
+        (2, {"a": True, "c": np.zeros(2, np.int8), "k": np.float32(0.5)}),
+        (3, {"a": np.int64(7), "c": np.ones(2, np.int8), "k": np.float32(3.0)}),
+    ]
+    theirs = {}
+    for i, info in full:
+        theirs = batched._add_info(theirs, info, i)
+    same_infos(merge(full, 4), theirs, "full")
 
 
 def spawns(x0: float, speeds: tuple[float, ...]) -> list[Spawn]:
