@@ -292,55 +292,48 @@ def merge_infos(
     Python or numpy number its type, an array its dtype and shape, anything else an object
     array; ``final_obs`` always objects; a table merged the same way), paired with the
     boolean mask ``_key`` of the envs that gave it, in the order the keys first appear."""
-    columns: dict[str, list[tuple[int, Any]]] = {}
+    columns: dict[str, tuple[list[int], list[Any]]] = {}
     for i, info in additions:
         for key, value in info.items():
-            columns.setdefault(key, []).append((i, value))
+            column = columns.get(key)
+            if column is None:
+                columns[key] = ([i], [value])
+            else:
+                column[0].append(i)
+                column[1].append(value)
+    in_order = list(range(num_envs))
     out: dict[str, Any] = {}
-    for key, entries in columns.items():
-        first = entries[0][1]
-        every = len(entries) == num_envs and all(i == k for k, (i, _) in enumerate(entries))
+    for key, (rows, values) in columns.items():
+        first = values[0]
+        kind = type(first)
+        every = rows == in_order
+        number = kind in (int, float, bool) or issubclass(kind, np.number)
         array: Any
         if key != "final_obs" and isinstance(first, dict):
-            array = merge_infos(entries, num_envs)
-        elif every and key != "final_obs" and _one_kind(first, entries):
-            # every env in order, every value of the first's kind (the usual step): the
-            # array at once, the values cast as the one-by-one assignment casts them
-            dtype = first.dtype if isinstance(first, np.ndarray) else type(first)
-            array = np.array([value for _, value in entries], dtype=dtype)
+            array = merge_infos(list(zip(rows, values, strict=True)), num_envs)
+        elif every and number and len(set(map(type, values))) == 1:
+            # every env in order with numbers of one type (the usual step): the array at
+            # once, the values as the one-by-one assignment stores them
+            array = np.array(values, dtype=kind)
         else:
             if key == "final_obs":
                 array = np.full(num_envs, fill_value=None, dtype=object)
-            elif type(first) in (int, float, bool) or issubclass(type(first), np.number):
-                array = np.zeros(num_envs, dtype=type(first))
+            elif number:
+                array = np.zeros(num_envs, dtype=kind)
             elif isinstance(first, np.ndarray):
                 array = np.zeros((num_envs, *first.shape), dtype=first.dtype)
             else:
                 array = np.full(num_envs, fill_value=None, dtype=object)
-            for i, value in entries:
+            for i, value in zip(rows, values, strict=True):
                 array[i] = value
         if every:
             mask = np.ones(num_envs, dtype=np.bool_)
         else:
             mask = np.zeros(num_envs, dtype=np.bool_)
-            mask[[i for i, _ in entries]] = True
+            mask[rows] = True
         out[key] = array
         out[f"_{key}"] = mask
     return out
-
-
-def _one_kind(first: Any, entries: Sequence[tuple[int, Any]]) -> bool:
-    """Whether the values of ``entries`` are of ``first``'s kind: numbers of its type, or
-    arrays of its shape and dtype."""
-    kind = type(first)
-    if isinstance(first, np.ndarray):
-        return all(
-            type(v) is kind and v.shape == first.shape and v.dtype == first.dtype
-            for _, v in entries
-        )
-    if kind in (int, float, bool) or issubclass(kind, np.number):
-        return all(type(v) is kind for _, v in entries)
-    return False
 
 
 def batched_vector_env(
