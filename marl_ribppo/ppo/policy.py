@@ -94,7 +94,7 @@ class TorchPolicy:
         m = None
         if any(mask is not None for mask in masks):
             m = torch.as_tensor(np.stack([np.asarray(mask, dtype=bool) for mask in masks]))
-        with torch.no_grad():
+        with torch.inference_mode():  # as no_grad, with less bookkeeping per op
             logits = self.agent.logits(x, mask=m)  # masked ones MASKED_LOGIT; no critic
         return logits
 

@@ -222,7 +222,7 @@ def collect_rollout(learner: Learner, rollout: Rollout, state: LoopState, steps:
         rollout.starts[step] = state.next_done
         if state.next_mask is not None:
             rollout.masks[step] = state.next_mask
-        with torch.no_grad():
+        with torch.inference_mode():  # as no_grad, with less bookkeeping per op
             action, logprob, _, value = learner.agent.get_action_and_value(
                 state.next_obs, mask=state.next_mask
             )
