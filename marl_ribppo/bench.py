@@ -526,6 +526,14 @@ def bench_train(scenario: str = "normal", steps: int = 1024, seed: int = 0) -> d
         rates[f"sb3_ppo_cnn@{simulator}"], shape = _sb3_rate(
             scenario, steps, seed, simulator, image
         )
+    # the default run as `marl-ribppo train --simulator numpy` trains it: 2 envs of 128
+    # steps stepped as one batch, 4 epochs of 4 minibatches of 64, the default image
+    default = TrainConfig(
+        scenario=scenario, total_steps=steps, checkpoint_every=10_000, seed=seed, simulator="numpy"
+    )
+    with tempfile.TemporaryDirectory() as tmp:
+        train(default, Path(tmp))
+        rates[DEFAULT_ROW] = float(read_metrics(Path(tmp))["charts/SPS"][1].mean())
     reference = rates["sb3_ppo_cnn@highway"]
     return {
         "scenario": scenario,
@@ -539,6 +547,9 @@ def bench_train(scenario: str = "normal", steps: int = 1024, seed: int = 0) -> d
     }
 
 
+DEFAULT_ROW = "ribppo-s@default"
+"""`bench_train`'s row of the default training run (its own image and rollout size, so it
+is not compared with SB3; its 50,000-step projection is the run `marl-ribppo train` makes)."""
 PROJECTED_STEPS = 50_000
 """The run `bench_train` projects each row's wall time to (the study's run length)."""
 BATCHED_ENVS = 8
@@ -612,9 +623,15 @@ def format_train_table(table: dict[str, Any]) -> str:
             f"{label:<42} {where:<24} {r[key]:>12.1f} {q[key]:>7.2f}x "
             f"{projected[key] / 60:>7.1f} min"
         )
+    if DEFAULT_ROW in r:
+        lines.append(
+            f"{'marl-ribppo ribppo-s, default settings':<42} {'numpy, 2 envs batched':<24} "
+            f"{r[DEFAULT_ROW]:>12.1f} {'-':>8} {projected[DEFAULT_ROW] / 60:>7.1f} min"
+        )
     lines.append(
         "vs SB3: the ratio to Stable-Baselines3 on highway-env with 1 env (target: ribppo-s at "
         f"least 3.00x); 50k steps: a {PROJECTED_STEPS:,}-step run's wall time at the measured "
-        "rate (target: ribppo-s within 10 min)"
+        "rate (target: ribppo-s within 10 min); default settings: `train --simulator numpy` "
+        "as it trains (2 envs x 128 steps, minibatches of 64, its own image), not like SB3's"
     )
     return "\n".join(lines)

@@ -361,11 +361,15 @@ def test_bench_train_runs(tmp_path):
     assert out.returncode == 0, out.stderr
     table = json.loads((tmp_path / "b.json").read_text())
     rows = {f"{a}@{s}" for a in ("ribppo-s", "ppo") for s in ("highway", "numpy_batched")}
-    assert set(table["steps_per_s"]) == rows | {"sb3_ppo_cnn@highway", "sb3_ppo_cnn@numpy"}
+    others = {"sb3_ppo_cnn@highway", "sb3_ppo_cnn@numpy", "ribppo-s@default"}
+    assert set(table["steps_per_s"]) == rows | others
     assert table["ratios"]["sb3_ppo_cnn@highway"] == 1.0
     assert table["observation"] == [12, 64, 90]  # ppo's image: 4 frames x 3 channels, res_y 0.25
     assert out.stdout.count("Stable-Baselines3 PPO, CnnPolicy") == 2
     assert "numpy, 8 envs batched" in out.stdout
+    # the default run's row: its rate and projection, no ratio to SB3's differently shaped run
+    default = next(line for line in out.stdout.splitlines() if "default settings" in line)
+    assert "numpy, 2 envs batched" in default and " - " in default
     # each row's 50,000-step wall time, projected from its own rate
     for key, rate in table["steps_per_s"].items():
         assert table["projected_seconds"][key] == pytest.approx(50_000 / rate)
