@@ -175,13 +175,38 @@ def deep_merge(base: Mapping[str, Any], overrides: Mapping[str, Any]) -> dict[st
 
     Neither argument is modified; the result shares no mutable value with either.
     """
-    out = copy.deepcopy(dict(base))
-    for key, value in overrides.items():
-        if isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
-            out[key] = deep_merge(out[key], value)
+    out: dict[str, Any] = {}
+    for key, value in base.items():  # base's keys in its order, then the new ones
+        if key not in overrides:
+            out[key] = plain_copy(value)
+        elif isinstance(value, Mapping) and isinstance(overrides[key], Mapping):
+            out[key] = deep_merge(value, overrides[key])
         else:
-            out[key] = copy.deepcopy(value)
+            out[key] = plain_copy(overrides[key])
+    for key, value in overrides.items():
+        if key not in out:
+            out[key] = plain_copy(value)
     return out
+
+
+_ATOMS = (str, int, float, bool, type(None))
+
+
+def plain_copy(value: Any) -> Any:
+    """A deep copy of configuration data: dicts, lists and tuples rebuilt (their exact
+    types), strings, numbers, booleans and None shared (immutable), anything else
+    `copy.deepcopy`'d. What `copy.deepcopy` gives for such data, in a fraction of its time
+    (no memo: a value that appears twice becomes two copies)."""
+    kind = type(value)
+    if kind in _ATOMS:
+        return value
+    if kind is dict:
+        return {key: plain_copy(item) for key, item in value.items()}
+    if kind is list:
+        return [plain_copy(item) for item in value]
+    if kind is tuple:
+        return tuple(plain_copy(item) for item in value)
+    return copy.deepcopy(value)
 
 
 def _not_a_choice(where: str, value: Any, choices: tuple[Any, ...]) -> str:

@@ -30,7 +30,6 @@ differences of a few m/s, cut-in gaps from 2 m, trigger times inside the episode
 
 from __future__ import annotations
 
-import copy
 import functools
 import math
 from collections.abc import Callable, Mapping, Sequence
@@ -41,7 +40,14 @@ from typing import Any, NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from marl_ribppo.config import ConfigError, check_bounds, from_mapping, nearest_key, param
+from marl_ribppo.config import (
+    ConfigError,
+    check_bounds,
+    from_mapping,
+    nearest_key,
+    param,
+    plain_copy,
+)
 from marl_ribppo.registry import Registry
 from marl_ribppo.responsibility import ResponsibilityParams
 from marl_ribppo.safety import SafetyModel
@@ -237,7 +243,7 @@ class ManoeuvreFamily:
         family's base scenario.
         """
         data = dict(scenario) if scenario is not None else base_scenario_dict(self.base_scenario)
-        hdvs = copy.deepcopy(list(data.get("hdv", [])))
+        hdvs = plain_copy(list(data.get("hdv", [])))
         if data.get("name") == self.base_scenario and self.layout is not None:
             hdvs = self.layout(hdvs)
         if self.rows is not None:
@@ -279,7 +285,7 @@ class ManoeuvreFamily:
         assert self.configure is not None
         hdvs, rows = self.base_tables(scenario)
         for k, row in enumerate(rows):
-            hdvs[row] = self.configure(copy.deepcopy(hdvs[row]), p, k)
+            hdvs[row] = self.configure(plain_copy(hdvs[row]), p, k)
         out: dict[str, Any] = {"duration": self.duration, "hdv": hdvs}
         if self.ego:
             out["ego"] = dict(self.ego)
@@ -318,7 +324,7 @@ def _base_scenario(name: str) -> dict[str, Any]:
 
 def base_scenario_dict(name: str) -> dict[str, Any]:
     """A deep copy of a shipped scenario, resolved (`ScenarioConfig.to_dict`)."""
-    return copy.deepcopy(_base_scenario(name))
+    return plain_copy(_base_scenario(name))
 
 
 def _table(
