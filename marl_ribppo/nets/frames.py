@@ -1,5 +1,5 @@
 """The distinct frames of a batch of stacked observations, so that a per-frame trunk runs
-once on each (docs/learner.md, "Where a RIBPPO-S run's time goes").
+once on each (docs/learner.md, "Networks": each distinct frame through the trunks once).
 
 A stacked observation holds the last ``k`` frames of its scene, oldest first
 (`marl_ribppo.observations.raster.FrameStack`): the observation of the next step holds
