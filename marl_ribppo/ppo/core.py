@@ -317,7 +317,7 @@ def ppo_update(
             idx = torch.as_tensor(order[start : start + minibatch])
             mask = batch.masks[idx] if batch.masks is not None else None
             obs = batch.obs.index_select(0, idx)  # the same rows, a faster copy than obs[idx]
-            shared = {}
+            shared = {}  # only for a batch with frame numbers: the adversaries' MLP takes none
             if batch.frame_ids is not None:
                 shared["frames"] = minibatch_frames(obs, batch.frame_ids[idx])
             _, new_logprob, entropy, new_value = agent.get_action_and_value(

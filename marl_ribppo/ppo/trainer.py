@@ -296,7 +296,7 @@ def update_policy(
     agent = learner.agent
     frames = agent.frames if agent.per_frame else 0  # each distinct frame's trunk run once
     batch = rollout.batch(steps, adv, returns, masked=learner.config.variant.shield, frames=frames)
-    result = ppo_update(learner.agent, learner.optimizer, batch, learner.config, update)
+    result = ppo_update(agent, learner.optimizer, batch, learner.config, update)
     assert result is not None  # the ego's streams are never masked out
     return result
 
